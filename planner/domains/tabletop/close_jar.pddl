@@ -1,0 +1,6 @@
+(define (problem close_jar) (:domain tabletop)
+  (:objects lid1 - lid jar1 jar2 - jar)
+  (:init (free) (ground lid1) (ground jar1) (ground jar2) (clear lid1) (clear jar1) (clear jar2)
+    (open jar1) (open jar2) (empty jar1) (empty jar2)
+    (left jar1 jar2) (right jar2 jar1) (front lid1 jar1) (behind jar1 lid1))
+  (:goal (and (on lid1 jar1) (not (open jar1)))))

@@ -1,0 +1,6 @@
+(define (problem compose_bowl_then_button) (:domain tabletop)
+  (:objects block1 block2 - block bowl1 - bowl button1 - button)
+  (:init (free) (ground block1) (ground block2) (ground bowl1) (ground button1)
+    (clear block1) (clear block2) (clear bowl1) (clear button1) (empty bowl1)
+    (left block1 bowl1) (right bowl1 block1) (behind button1 bowl1) (front bowl1 button1))
+  (:goal (and (in block1 bowl1) (open button1))))

@@ -1,0 +1,10 @@
+(define (problem compose_kitchen) (:domain tabletop)
+  (:objects steak - meat grill1 - grill lid1 - lid jar1 - jar tap1 - tap drawer1 - drawer
+            block1 block2 - block pad1 - pad button1 - button)
+  (:init (free) (ground grill1) (on steak grill1) (above steak grill1) (clear steak)
+    (ground lid1) (clear lid1) (ground jar1) (open jar1) (clear jar1) (empty jar1)
+    (ground tap1) (clear tap1) (ground drawer1) (clear drawer1) (empty drawer1)
+    (ground block1) (clear block1) (ground block2) (clear block2) (ground pad1) (clear pad1)
+    (ground button1) (clear button1))
+  (:goal (and (ground steak) (not (open jar1)) (on lid1 jar1) (open tap1) (open drawer1)
+              (on block1 pad1) (on block2 block1) (open button1))))

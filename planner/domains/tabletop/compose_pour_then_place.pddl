@@ -1,0 +1,5 @@
+(define (problem compose_pour_then_place) (:domain tabletop)
+  (:objects cup1 cup2 - cup target - pad)
+  (:init (free) (ground cup1) (ground cup2) (ground target) (clear cup1) (clear cup2) (clear target)
+    (empty cup2) (left cup1 cup2) (right cup2 cup1))
+  (:goal (and (not (empty cup2)) (on cup1 target))))

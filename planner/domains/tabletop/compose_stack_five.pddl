@@ -1,0 +1,7 @@
+(define (problem compose_stack_five) (:domain tabletop)
+  (:objects block1 block2 block3 block4 block5 - block)
+  (:init (free)
+    (ground block1) (on block2 block1) (above block2 block1) (clear block2)
+    (ground block3) (on block4 block3) (above block4 block3) (on block5 block4) (above block5 block4) (above block5 block3)
+    (clear block5))
+  (:goal (and (on block4 block5) (on block3 block4) (on block2 block3) (on block1 block2))))

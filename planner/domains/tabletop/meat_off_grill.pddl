@@ -1,0 +1,6 @@
+(define (problem meat_off_grill) (:domain tabletop)
+  (:objects steak chicken - meat grill1 - grill)
+  (:init (free) (ground grill1) (on steak grill1) (on chicken grill1)
+    (above steak grill1) (above chicken grill1) (clear steak) (clear chicken)
+    (left steak chicken) (right chicken steak))
+  (:goal (and (ground steak) (not (on steak grill1)))))

@@ -1,0 +1,5 @@
+(define (problem open_drawer) (:domain tabletop)
+  (:objects drawer1 - drawer block1 - block)
+  (:init (free) (ground drawer1) (ground block1) (clear drawer1) (clear block1) (empty drawer1)
+    (left block1 drawer1) (right drawer1 block1))
+  (:goal (open drawer1)))

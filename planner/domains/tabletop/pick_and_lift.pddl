@@ -1,0 +1,6 @@
+(define (problem pick_and_lift) (:domain tabletop)
+  (:objects block1 block2 block3 - block target - marker)
+  (:init (free) (ground block1) (ground block2) (ground block3)
+    (clear block1) (clear block2) (clear block3) (clear target)
+    (left block1 block2) (right block2 block1) (behind target block1) (front block1 target))
+  (:goal (and (holding block1) (above block1 target))))

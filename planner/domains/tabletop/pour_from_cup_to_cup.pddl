@@ -1,0 +1,5 @@
+(define (problem pour_from_cup_to_cup) (:domain tabletop)
+  (:objects cup1 cup2 - cup)
+  (:init (free) (ground cup1) (ground cup2) (clear cup1) (clear cup2) (empty cup2)
+    (left cup1 cup2) (right cup2 cup1))
+  (:goal (and (not (empty cup2)) (empty cup1))))

@@ -1,0 +1,6 @@
+(define (problem push_buttons) (:domain tabletop)
+  (:objects button1 button2 button3 - button)
+  (:init (free) (ground button1) (ground button2) (ground button3)
+    (clear button1) (clear button2) (clear button3)
+    (left button1 button2) (right button2 button1) (left button2 button3) (right button3 button2))
+  (:goal (and (open button1) (open button3))))

@@ -1,0 +1,5 @@
+(define (problem slide_block_to_target) (:domain tabletop)
+  (:objects block1 - block target - pad)
+  (:init (free) (ground block1) (ground target) (clear block1) (clear target)
+    (front block1 target) (behind target block1))
+  (:goal (on block1 target)))

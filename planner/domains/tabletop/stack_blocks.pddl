@@ -1,0 +1,8 @@
+(define (problem stack_blocks) (:domain tabletop)
+  (:objects block1 block2 block3 block4 - block)
+  (:init (free)
+    (ground block1) (ground block2) (ground block3) (ground block4)
+    (clear block1) (clear block2) (clear block3) (clear block4)
+    (left block1 block2) (right block2 block1) (left block2 block3) (right block3 block2)
+    (front block4 block1) (behind block1 block4))
+  (:goal (and (on block2 block1) (on block3 block2))))

@@ -1,0 +1,5 @@
+(define (problem stack_wine) (:domain tabletop)
+  (:objects bottle1 - bottle rack1 - rack)
+  (:init (free) (ground bottle1) (ground rack1) (clear bottle1) (clear rack1) (empty rack1)
+    (left bottle1 rack1) (right rack1 bottle1))
+  (:goal (in bottle1 rack1)))

@@ -1,0 +1,6 @@
+(define (problem sweep_to_dustpan) (:domain tabletop)
+  (:objects broom1 - broom debris1 - debris dustpan1 - dustpan)
+  (:init (free) (ground broom1) (ground debris1) (ground dustpan1) (empty dustpan1)
+    (clear broom1) (clear debris1) (clear dustpan1)
+    (left debris1 dustpan1) (right dustpan1 debris1) (front broom1 debris1) (behind debris1 broom1))
+  (:goal (in debris1 dustpan1)))

@@ -1,0 +1,5 @@
+(define (problem turn_tap) (:domain tabletop)
+  (:objects tap1 - tap block1 - block)
+  (:init (free) (ground tap1) (ground block1) (clear tap1) (clear block1)
+    (left block1 tap1) (right tap1 block1))
+  (:goal (open tap1)))

@@ -1,0 +1,223 @@
+"""Search engines: eager best-first (greedy, A*, weighted A*) and lazy greedy best-first search.
+
+Lazy search is Fast Downward's ``lazy_greedy``: successors are queued with their parent's
+heuristic value and evaluated only when taken from the open list (deferred evaluation); with
+preferred operators each heuristic gets a second queue for the successors its preferred
+operators lead to, the queues alternate, and a preferred queue is boosted whenever a heuristic
+reaches a new best value. ``lama-first`` is lazy greedy over [ff, landmark] with both preferred.
+"""
+from __future__ import annotations
+
+import itertools
+import resource
+import time
+from dataclasses import dataclass, field
+from heapq import heappop, heappush
+
+from .heuristics import Heuristic
+from .task import Task, bits
+
+
+@dataclass
+class SearchStats:
+    expanded: int = 0
+    generated: int = 0
+    evaluated: int = 0
+    dead_ends: int = 0
+    reopened: int = 0
+    search_time: float = 0.0
+
+
+class LimitReached(Exception):
+    def __init__(self, kind: str) -> None:  # "time" or "memory"
+        super().__init__(kind)
+        self.kind = kind
+
+
+@dataclass
+class Limits:
+    """Time (seconds, from ``start``) and memory (peak resident MB of this process) limits."""
+
+    time_limit: float | None = None
+    memory_limit_mb: float | None = None
+    start: float = field(default_factory=time.perf_counter)
+
+    def check(self) -> None:
+        if self.time_limit is not None and time.perf_counter() - self.start > self.time_limit:
+            raise LimitReached("time")
+        if self.memory_limit_mb is not None:
+            peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+            if peak_mb > self.memory_limit_mb:
+                raise LimitReached("memory")
+
+
+CHECK_EVERY = 128
+
+
+def _extract(parents: dict, state: int) -> list[int]:
+    plan = []
+    while True:
+        entry = parents[state]
+        if entry is None:
+            break
+        state, op = entry
+        plan.append(op)
+    plan.reverse()
+    return plan
+
+
+def _evaluate(heuristics: list[Heuristic], state: int, atoms: list[int], applicable, stats):
+    stats.evaluated += 1
+    values = []
+    preferred: set[int] = set()
+    for h in heuristics:
+        v, pref = h.evaluate(state, atoms, applicable)
+        if v is None:
+            return None, preferred
+        values.append(v)
+        preferred.update(pref)
+    return values, preferred
+
+
+def eager_search(task: Task, heuristic: Heuristic, kind: str = "astar", weight: float = 1.0,
+                 limits: Limits | None = None) -> tuple[list[int] | None, SearchStats]:
+    """Best-first search evaluating states when generated.
+
+    kind: "astar" (f = g + h, reopening), "wastar" (f = g + weight * h, reopening) or
+    "greedy" (f = h, no reopening). Returns (operator ids or None if unsolvable, stats).
+    """
+    limits = limits or Limits()
+    stats = SearchStats()
+    t0 = time.perf_counter()
+    ops = task.operators
+    greedy = kind == "greedy"
+    w = 1.0 if kind == "astar" else weight
+    tie = itertools.count()
+    s0 = task.init
+    heuristic.notify(None, None, s0)
+    h0, _ = heuristic.evaluate(s0, bits(s0))
+    stats.evaluated += 1
+    if h0 is None:
+        stats.search_time = time.perf_counter() - t0
+        return None, stats
+    parents: dict[int, tuple[int, int] | None] = {s0: None}
+    g_of: dict[int, int] = {s0: 0}
+    h_of: dict[int, int | None] = {s0: h0}
+    open_: list = [(h0 if greedy else w * h0, h0, next(tie), 0, s0)]
+    closed: set[int] = set()
+    try:
+        while open_:
+            _, _, _, g, s = heappop(open_)
+            if g > g_of[s] or (greedy and s in closed):
+                continue
+            if s in closed:
+                stats.reopened += 1
+            closed.add(s)
+            if task.is_goal(s):
+                return _extract(parents, s), stats
+            stats.expanded += 1
+            if stats.expanded % CHECK_EVERY == 0:
+                limits.check()
+            atoms = bits(s)
+            for o in task.applicable(s, atoms):
+                op = ops[o]
+                t = (s & op.keep_mask) | op.add_mask
+                ng = g + op.cost
+                stats.generated += 1
+                old = g_of.get(t)
+                if old is not None and (greedy or ng >= old):
+                    continue
+                g_of[t] = ng
+                parents[t] = (s, o)
+                if heuristic.path_dependent:
+                    heuristic.notify(s, o, t)
+                if t in h_of and not heuristic.path_dependent:
+                    ht = h_of[t]
+                else:
+                    ht, _ = heuristic.evaluate(t, bits(t))
+                    stats.evaluated += 1
+                    h_of[t] = ht
+                if ht is None:
+                    stats.dead_ends += 1
+                    continue
+                if greedy and task.is_goal(t):
+                    return _extract(parents, t), stats
+                heappush(open_, (ht if greedy else ng + w * ht, ht, next(tie), ng, t))
+        return None, stats
+    finally:
+        stats.search_time = time.perf_counter() - t0
+
+
+def lazy_greedy_search(task: Task, heuristics: list[Heuristic], preferred: bool = True,
+                       boost: int = 1000, limits: Limits | None = None
+                       ) -> tuple[list[int] | None, SearchStats]:
+    """Greedy best-first search with deferred evaluation, alternating over the heuristics' queues."""
+    limits = limits or Limits()
+    stats = SearchStats()
+    t0 = time.perf_counter()
+    ops = task.operators
+    use_pref = preferred and any(h.has_preferred for h in heuristics)
+    n_h = len(heuristics)
+    # queues: one regular per heuristic, then one preferred per heuristic
+    queues: list[list] = [[] for _ in range(n_h * (2 if use_pref else 1))]
+    priority = [0] * len(queues)
+    tie = itertools.count()
+    best = [None] * n_h
+    closed: dict[int, tuple[int, int] | None] = {}
+    path_dep = [h for h in heuristics if h.path_dependent]
+
+    # the initial state as a pseudo-entry (parent None)
+    pending: list[tuple[int | None, int | None]] = [(None, None)]
+    try:
+        while True:
+            if pending:
+                parent, o = pending.pop()
+            else:
+                qi = -1
+                for i, q in enumerate(queues):
+                    if q and (qi < 0 or priority[i] < priority[qi]):
+                        qi = i
+                if qi < 0:
+                    return None, stats
+                priority[qi] += 1
+                _, _, parent, o = heappop(queues[qi])
+            if parent is None:
+                s = task.init
+            else:
+                op = ops[o]
+                s = (parent & op.keep_mask) | op.add_mask
+            if s in closed:
+                continue
+            closed[s] = None if parent is None else (parent, o)
+            for h in path_dep:
+                h.notify(parent, o, s)
+            if task.is_goal(s):
+                return _extract(closed, s), stats
+            atoms = bits(s)
+            applicable = task.applicable(s, atoms)
+            values, pref = _evaluate(heuristics, s, atoms, applicable if use_pref else None, stats)
+            if values is None:
+                stats.dead_ends += 1
+                continue
+            stats.expanded += 1
+            if stats.expanded % CHECK_EVERY == 0:
+                limits.check()
+            improved = False
+            for i, v in enumerate(values):
+                if best[i] is None or v < best[i]:
+                    best[i] = v
+                    improved = True
+            if improved and use_pref and stats.expanded > 1:
+                for i in range(n_h, 2 * n_h):
+                    priority[i] -= boost
+            stats.generated += len(applicable)
+            # preferred successors first within equal keys (FD's successor order)
+            order = sorted(applicable, key=lambda x: x not in pref) if pref else applicable
+            for x in order:
+                t = next(tie)
+                for i, v in enumerate(values):
+                    heappush(queues[i], (v, t, s, x))
+                    if use_pref and x in pref:
+                        heappush(queues[n_h + i], (v, t, s, x))
+    finally:
+        stats.search_time = time.perf_counter() - t0

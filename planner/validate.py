@@ -1,0 +1,128 @@
+"""An independent plan validator: applies each action to the lifted PDDL semantics.
+
+It shares nothing with grounding or search (only the parsed domain and problem), so it checks
+them: every action must exist, take objects of the right types and have its precondition true;
+the goal must hold at the end. ``python -m planner.validate DOMAIN PROBLEM PLAN``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+
+from .pddl import Domain, PDDLError, Problem, parse_domain, parse_problem
+from .symbols import Action
+
+
+@dataclass(frozen=True)
+class Validation:
+    ok: bool
+    message: str
+    failed_step: int | None = None            # 0-based index of the failing action
+    final_state: frozenset = frozenset()
+
+    def __bool__(self) -> bool:
+        return self.ok
+
+
+def validate(domain: Domain, problem: Problem, plan: list[Action]) -> Validation:
+    objects = {**domain.constants, **problem.objects}
+    state = set(problem.init)
+    schemas = {s.name: s for s in domain.schemas}
+
+    def fail(k: int, msg: str) -> Validation:
+        return Validation(False, f"step {k + 1} {plan[k]}: {msg}", k, frozenset(state))
+
+    for k, action in enumerate(plan):
+        s = schemas.get(action.name)
+        if s is None:
+            return fail(k, f"no action '{action.name}' in domain '{domain.name}'")
+        if len(action.args) != len(s.parameters):
+            return fail(k, f"'{s.name}' takes {len(s.parameters)} argument(s)")
+        binding = {}
+        for (var, typ), obj in zip(s.parameters, action.args):
+            if obj not in objects:
+                return fail(k, f"unknown object '{obj}'")
+            if not domain.is_subtype(objects[obj], typ):
+                return fail(k, f"'{obj}' is a {objects[obj]}, parameter {var} needs a {typ}")
+            binding[var] = obj
+
+        def g(atom):
+            return (atom[0],) + tuple(binding.get(t, t) for t in atom[1:])
+        pre = s.precondition
+        for a in pre.positive:
+            if g(a) not in state:
+                return fail(k, f"precondition ({' '.join(g(a))}) is false")
+        for a in pre.negative:
+            if g(a) in state:
+                return fail(k, f"precondition (not ({' '.join(g(a))})) is false")
+        for x, y in pre.equal:
+            if binding.get(x, x) != binding.get(y, y):
+                return fail(k, f"precondition (= {x} {y}) is false")
+        for x, y in pre.unequal:
+            if binding.get(x, x) == binding.get(y, y):
+                return fail(k, f"precondition (not (= {x} {y})) is false")
+        adds = {g(a) for a in s.add}
+        state -= {g(a) for a in s.delete}
+        state |= adds
+    goal = problem.goal
+    final = frozenset(state)
+    for a in goal.positive:
+        if a not in state:
+            return Validation(False, f"goal ({' '.join(a)}) is false after the plan", None, final)
+    for a in goal.negative:
+        if a in state:
+            return Validation(False, f"goal (not ({' '.join(a)})) is false after the plan", None, final)
+    for x, y in goal.equal:
+        if x != y:
+            return Validation(False, f"goal (= {x} {y}) is false", None, final)
+    for x, y in goal.unequal:
+        if x == y:
+            return Validation(False, f"goal (not (= {x} {y})) is false", None, final)
+    return Validation(True, f"plan valid: {len(plan)} action(s)", None, final)
+
+
+def read_plan(text: str, file: str | None = None) -> list[Action]:
+    """IPC plan text: one ``(action arg ...)`` per line, ``;`` starts a comment."""
+    plan = []
+    for n, line in enumerate(text.splitlines(), 1):
+        line = line.split(";", 1)[0].strip()
+        if not line:
+            continue
+        try:
+            plan.append(Action.parse(line))
+        except ValueError as e:
+            raise PDDLError(str(e), file, n) from None
+    return plan
+
+
+def validate_files(domain_file: str, problem_file: str, plan_file: str) -> Validation:
+    domain = parse_domain(domain_file)
+    problem = parse_problem(problem_file, domain)
+    try:
+        with open(plan_file, encoding="utf-8") as f:
+            text = f.read()
+    except OSError as e:
+        raise PDDLError(f"cannot read plan: {e.strerror}", plan_file) from None
+    return validate(domain, problem, read_plan(text, plan_file))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m planner.validate",
+                                 description="Check a plan against a PDDL domain and problem. "
+                                             "Exit 0 if valid, 1 if not, 31 on bad input.")
+    ap.add_argument("domain")
+    ap.add_argument("problem")
+    ap.add_argument("plan", help="IPC plan file: one (action arg ...) per line")
+    args = ap.parse_args(argv)
+    try:
+        v = validate_files(args.domain, args.problem, args.plan)
+    except PDDLError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 31
+    print(v.message)
+    return 0 if v.ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
