@@ -70,6 +70,7 @@ class Tool:
     command: Callable[[Path, Path, Path, Path], list[str]]
     expanded_pattern: str
     strips_only: bool = False  # pyperplan: no negative preconditions, no equality
+    optimal: bool = False  # A*: run on the smallest instance of each other IPC domain only
 
 
 @dataclass
@@ -108,10 +109,11 @@ TOOLS = {t.name: t for t in [
     Tool("ours-lazy-ff", _ours("--search", "lazy_greedy", "--heuristic", "ff"),
          r"Expanded:\s*(\d+)"),
     Tool("ours-astar-lmcut", _ours("--search", "astar", "--heuristic", "lmcut"),
-         r"Expanded:\s*(\d+)"),
+         r"Expanded:\s*(\d+)", optimal=True),
     Tool("pyperplan-gbf-hff", _pyperplan, r"(\d+) Nodes expanded", strips_only=True),
     Tool("fd-lama", _fd(("--alias", "lama-first")), r"Expanded (\d+) state"),
-    Tool("fd-astar-lmcut", _fd((), ("--search", "astar(lmcut())")), r"Expanded (\d+) state"),
+    Tool("fd-astar-lmcut", _fd((), ("--search", "astar(lmcut())")), r"Expanded (\d+) state",
+         optimal=True),
 ]}
 
 
@@ -568,7 +570,9 @@ def write_markdown(results: list[Result], summary: list[str], args: argparse.Nam
              "pyperplan supports neither negative preconditions nor equality "
              "(tabletop, rovers-lite, ferry: unsupported). After a tool hits the limit on every "
              "seed of a size, larger sizes of that domain are skipped for it (`> limit`), "
-             "except pyperplan and ours-lazy-ff on blocksworld 10-30 (the target range).", "",
+             "except pyperplan and ours-lazy-ff on blocksworld 10-30 (the target range). "
+             "The A* configurations run on the smallest instance of each other IPC domain only.",
+             "",
              "## Against the targets", "", *summary, "",
              f"![wall time vs blocks]({plot_name})", "",
              "## Blocksworld, median wall time [s] over seeds", ""]
@@ -675,6 +679,9 @@ def main(argv: Optional[list[str]] = None) -> int:
                     and r.instance.family == inst.family and r.instance.size == s)]
                 protected = (inst.family == "blocksworld" and 10 <= inst.size <= 30
                              and name in ("pyperplan-gbf-hff", "ours-lazy-ff"))  # the targets
+                smallest = min(i.size for i in instances if i.family == inst.family)
+                if tool.optimal and inst.family in ipc and inst.size > smallest:
+                    continue
                 if blocked and not protected:
                     res = Result(inst, name, "skipped", args.time_limit,
                                  message=f"timed out on every {inst.family} of size "
@@ -696,7 +703,8 @@ def main(argv: Optional[list[str]] = None) -> int:
         summary.append("- planner.validate could not check (the pddlpy simulation did): " +
                        "".join(f"\n  - {k}: {v}" for k, v in validators.notes.items()))
     elapsed = time.perf_counter() - t_start
-    write_plot(results, args.time_limit, args.out / "planner_benchmark.png")
+    if any(r.instance.family == "blocksworld" for r in results):
+        write_plot(results, args.time_limit, args.out / "planner_benchmark.png")
     write_markdown(results, summary, args, env_line, args.out / "planner_benchmark.md",
                    "planner_benchmark.png", elapsed)
     print("\n".join(summary))

@@ -16,9 +16,9 @@ from .symbols import Action, Atom, Literal
 def __getattr__(name: str):
     # the validator is imported on first use, so that `python -m planner.validate` runs cleanly
     if name in ("validate", "validate_files", "Validation"):
-        from . import validate as _v
-        return getattr(_v, name) if name != "validate" else _v.validate
-    raise AttributeError(name)
+        import importlib
+        return getattr(importlib.import_module(".validator", __name__), name)
+    raise AttributeError(f"module 'planner' has no attribute {name!r}")
 
 __all__ = [
     "Atom", "Action", "Literal", "Domain", "Problem", "PDDLError", "load_domain", "make_problem",

@@ -125,10 +125,14 @@ def solve(domain: Domain, problem: Problem, config: SearchConfig | None = None, 
     times: dict[str, float] = {}
     t = time.perf_counter()
     try:
-        task = ground(domain, problem)
+        task = ground(domain, problem, limits.check)
     except Unsolvable as e:
         times["ground"] = time.perf_counter() - t
         return PlanResult(Status.UNSOLVABLE, times=times, message=str(e))
+    except LimitReached as e:
+        times["ground"] = time.perf_counter() - t
+        status = Status.TIME_LIMIT if e.kind == "time" else Status.MEMORY_LIMIT
+        return PlanResult(status, times=times, message=f"{e.kind} limit reached while grounding")
     except MemoryError:
         return PlanResult(Status.MEMORY_LIMIT, times=times, message="out of memory while grounding")
     times["ground"] = time.perf_counter() - t
@@ -145,7 +149,8 @@ def solve(domain: Domain, problem: Problem, config: SearchConfig | None = None, 
     except LimitReached as e:
         times["search"] = time.perf_counter() - t
         status = Status.TIME_LIMIT if e.kind == "time" else Status.MEMORY_LIMIT
-        return PlanResult(status, times=times, task_size=size, message=f"{e.kind} limit reached")
+        return PlanResult(status, stats=e.stats or SearchStats(), times=times, task_size=size,
+                          message=f"{e.kind} limit reached")
     except MemoryError:
         return PlanResult(Status.MEMORY_LIMIT, times=times, task_size=size, message="out of memory")
     times["search"] = stats.search_time

@@ -62,8 +62,11 @@ class _Facts:
             self.index[(pred, i, v)].append(args)
 
 
-def ground(domain: Domain, problem: Problem) -> Task:
-    """Reachable ground operators and atoms of a problem, as a STRIPS `Task` over atom ids."""
+def ground(domain: Domain, problem: Problem, check=None) -> Task:
+    """Reachable ground operators and atoms of a problem, as a STRIPS `Task` over atom ids.
+
+    ``check`` (optional) is called now and then; it may raise to stop (time/memory limits).
+    """
     objects = {**domain.constants, **problem.objects}
     of_type: dict[str, list[str]] = defaultdict(list)
     for o, t in sorted(objects.items()):
@@ -178,8 +181,12 @@ def ground(domain: Domain, problem: Problem) -> Task:
 
     for plan in no_pre:
         _free(plan, 0, {})
+    processed = 0
     while queue:
         atom = queue.popleft()
+        processed += 1
+        if check is not None and processed % 256 == 0:
+            check()
         pred, args = atom[0], atom[1:]
         facts.add(pred, args)
         for plan in triggers.get(pred, ()):

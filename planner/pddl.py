@@ -279,7 +279,7 @@ class _Reader:
                 a, b = (terms_ok(t, where) for t in lst[1:])
                 (ne if negated else eq).append((a, b))
                 return
-            if h in self.UNSUPPORTED:
+            if h in self.UNSUPPORTED and h not in predicates:
                 raise self.error(f"unsupported construct: {self.UNSUPPORTED[h]} in {where}", lst)
             if h in ("and", "not"):
                 raise self.error(f"'({h} ...)' is not allowed here in {where}", lst)
@@ -489,7 +489,7 @@ def _parse_action(r: _Reader, s: SList, predicates, constants, check_type, requi
                 raise r.error("'not' takes exactly one atom", node)
             a = node[1]
             h = r.head(a)
-        if h in r.UNSUPPORTED:
+        if h in r.UNSUPPORTED and h not in predicates:
             raise r.error(f"unsupported construct: {r.UNSUPPORTED[h]} in {where} effect", a)
         if h in ("and", "not", "="):
             raise r.error(f"'({h} ...)' is not allowed here in {where} effect", a)
@@ -567,7 +567,7 @@ def parse_problem_text(text: str, domain: Domain, file: str | None = None, stric
             raise r.error("unsupported construct: numeric fluents in :init", a)
         if h == "not":
             continue  # closed world: a negative initial fact is implied
-        if h in ("and", "at"):
+        if h == "and" or (h == "at" and "at" not in domain.predicates):
             raise r.error(f"unsupported construct '({h} ...)' in :init", a)
         args = tuple(term(t, ":init") for t in a[1:])
         r.check_atom(h, args, domain.predicates, a, ":init")

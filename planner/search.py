@@ -32,6 +32,7 @@ class LimitReached(Exception):
     def __init__(self, kind: str) -> None:  # "time" or "memory"
         super().__init__(kind)
         self.kind = kind
+        self.stats: SearchStats | None = None   # filled in by the search that hit the limit
 
 
 @dataclass
@@ -42,16 +43,17 @@ class Limits:
     memory_limit_mb: float | None = None
     start: float = field(default_factory=time.perf_counter)
 
+    _calls: int = field(default=0, init=False, repr=False)
+
     def check(self) -> None:
+        """Raise `LimitReached` when over a limit (memory is looked at every 64th call)."""
         if self.time_limit is not None and time.perf_counter() - self.start > self.time_limit:
             raise LimitReached("time")
-        if self.memory_limit_mb is not None:
+        self._calls += 1
+        if self.memory_limit_mb is not None and self._calls % 64 == 0:
             peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
             if peak_mb > self.memory_limit_mb:
                 raise LimitReached("memory")
-
-
-CHECK_EVERY = 128
 
 
 def _extract(parents: dict, state: int) -> list[int]:
@@ -116,8 +118,7 @@ def eager_search(task: Task, heuristic: Heuristic, kind: str = "astar", weight: 
             if task.is_goal(s):
                 return _extract(parents, s), stats
             stats.expanded += 1
-            if stats.expanded % CHECK_EVERY == 0:
-                limits.check()
+            limits.check()
             atoms = bits(s)
             for o in task.applicable(s, atoms):
                 op = ops[o]
@@ -144,6 +145,9 @@ def eager_search(task: Task, heuristic: Heuristic, kind: str = "astar", weight: 
                     return _extract(parents, t), stats
                 heappush(open_, (ht if greedy else ng + w * ht, ht, next(tie), ng, t))
         return None, stats
+    except LimitReached as e:
+        e.stats = stats
+        raise
     finally:
         stats.search_time = time.perf_counter() - t0
 
@@ -200,8 +204,7 @@ def lazy_greedy_search(task: Task, heuristics: list[Heuristic], preferred: bool 
                 stats.dead_ends += 1
                 continue
             stats.expanded += 1
-            if stats.expanded % CHECK_EVERY == 0:
-                limits.check()
+            limits.check()
             improved = False
             for i, v in enumerate(values):
                 if best[i] is None or v < best[i]:
@@ -219,5 +222,8 @@ def lazy_greedy_search(task: Task, heuristics: list[Heuristic], preferred: bool 
                     heappush(queues[i], (v, t, s, x))
                     if use_pref and x in pref:
                         heappush(queues[n_h + i], (v, t, s, x))
+    except LimitReached as e:
+        e.stats = stats
+        raise
     finally:
         stats.search_time = time.perf_counter() - t0

@@ -217,15 +217,15 @@ def _block(size) -> ObjectModel:
 
 def _cup(size) -> ObjectModel:
     w, h = size
-    t = 0.005
-    parts = [_box((w, w, t), (0, 0, t / 2))]
-    zc = t + (h - t) / 2
+    t, base = 0.005, 0.012  # a thick bottom: falling particles must not tunnel through it
+    parts = [_box((w, w, base), (0, 0, base / 2))]
+    zc = base + (h - base) / 2
     for s in (-1, 1):
-        parts.append(_box((t, w, h - t), (s * (w - t) / 2, 0, zc)))
-        parts.append(_box((w - 2 * t, t, h - t), (0, s * (w - t) / 2, zc)))
+        parts.append(_box((t, w, h - base), (s * (w - t) / 2, 0, zc)))
+        parts.append(_box((w - 2 * t, t, h - base), (0, s * (w - t) / 2, zc)))
     inner = (w - 2 * t) / 2
     return ObjectModel((Link("body", tuple(parts), 0.08),),
-                       interior=Interior("body", (0, 0, t + (h - t) / 2), (inner, inner, (h - t) / 2)))
+                       interior=Interior("body", (0, 0, zc), (inner, inner, (h - base) / 2)))
 
 
 def _bowl(size) -> ObjectModel:
@@ -431,7 +431,7 @@ class ContactParams:
 
     friction: float = 1.0
     table_friction: float = 0.6
-    hydroelastic_modulus: float = 1e6
+    hydroelastic_modulus: float = 3e5
     point_stiffness: float = 2e4
     dissipation: float = 5.0           # Hunt-Crossley, s/m
     relaxation_time: float | None = None  # SAP; None: the plant's time step
@@ -480,7 +480,6 @@ def add_object(plant: MultibodyPlant, name: str, model: ObjectModel, *, kind: st
         body = plant.AddRigidBody(link.name, instance, _link_inertia(link))
         bodies[link.name] = body
         for i, part in enumerate(link.parts):
-            rgba = _rgba(part.color or color)
             pname = f"{link.name}_{i}"
             if part.collide:
                 hint = max(0.004, float(np.min(_half_extents(part.shape))))
@@ -495,14 +494,14 @@ def add_object(plant: MultibodyPlant, name: str, model: ObjectModel, *, kind: st
                     if relax is not None:
                         props.AddProperty("material", "relaxation_time", relax)
                 gids.append(plant.RegisterCollisionGeometry(body, part.X_LP, part.shape, pname, props))
-            if part.visual:
-                gi = GeometryInstance(part.X_LP, part.shape, pname + "_visual")
-                gi.set_illustration_properties(MakePhongIllustrationProperties(rgba.rgba))
-                perception = PerceptionProperties()
-                perception.AddProperty("phong", "diffuse", rgba)
-                perception.AddProperty("label", "id", label)
-                gi.set_perception_properties(perception)
-                plant.RegisterVisualGeometry(body, gi)
+        for j, (rgba, X_LP, shape) in enumerate(_visuals(link, color)):
+            gi = GeometryInstance(X_LP, shape, f"{link.name}_visual{j}")
+            gi.set_illustration_properties(MakePhongIllustrationProperties(rgba.rgba))
+            perception = PerceptionProperties()
+            perception.AddProperty("phong", "diffuse", rgba)
+            perception.AddProperty("label", "id", label)
+            gi.set_perception_properties(perception)
+            plant.RegisterVisualGeometry(body, gi)
     base = bodies[model.links[0].name]
     if welded:
         plant.WeldFrames(plant.world_frame(), base.body_frame(), X_WB)
@@ -521,6 +520,100 @@ def add_object(plant: MultibodyPlant, name: str, model: ObjectModel, *, kind: st
     if not model.gravity:
         plant.set_gravity_enabled(instance, False)
     return AddedObject(name, kind, model, instance, bodies, joint, gids)
+
+
+def _visuals(link: Link, color: RGBA) -> list[tuple[Rgba, RigidTransform, Shape]]:
+    """The link's visual geometry: boxes and cylinders of one colour merged into one OBJ mesh
+    (one render actor instead of many: rendering cost is per actor at 128 px)."""
+    groups: dict[RGBA, list[Part]] = {}
+    out = []
+    for part in link.parts:
+        if not part.visual:
+            continue
+        rgba = tuple(part.color or color)
+        if isinstance(part.shape, (Box, Cylinder)):
+            groups.setdefault(rgba, []).append(part)
+        else:
+            out.append((_rgba(rgba), part.X_LP, part.shape))
+    for rgba, parts in groups.items():
+        if len(parts) == 1:
+            out.append((_rgba(rgba), parts[0].X_LP, parts[0].shape))
+        else:
+            out.append((_rgba(rgba), RigidTransform(), _merged_mesh(parts)))
+    return out
+
+
+def _part_triangles(part: Part, segments: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices (n,3), normals (n,3), triangles (m,3)) of a box or cylinder part, in the link frame."""
+    if isinstance(part.shape, Box):
+        h = _half_extents(part.shape)
+        verts, norms, tris = [], [], []
+        for axis in range(3):
+            for sign in (-1.0, 1.0):
+                n = np.zeros(3)
+                n[axis] = sign
+                u, v = [a for a in range(3) if a != axis]
+                base = len(verts)
+                for du, dv in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                    p = np.zeros(3)
+                    p[axis], p[u], p[v] = sign * h[axis], du * h[u], dv * h[v]
+                    verts.append(p)
+                    norms.append(n)
+                quad = [(0, 1, 2), (0, 2, 3)]
+                flip = np.dot(np.cross(np.eye(3)[u], np.eye(3)[v]), n) < 0
+                tris += [(base + a, base + c, base + b) if flip else (base + a, base + b, base + c) for a, b, c in quad]
+        V, N, T = np.array(verts), np.array(norms), np.array(tris)
+    else:
+        r, half = part.shape.radius(), part.shape.length() / 2
+        ang = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+        ring = np.column_stack([r * np.cos(ang), r * np.sin(ang)])
+        radial = np.column_stack([np.cos(ang), np.sin(ang), np.zeros(segments)])
+        V = [np.column_stack([ring, np.full(segments, -half)]), np.column_stack([ring, np.full(segments, half)])]
+        N = [radial, radial]
+        T = []
+        for k in range(segments):
+            k2 = (k + 1) % segments
+            T += [(k, k2, segments + k2), (k, segments + k2, segments + k)]
+        for z, sign in ((-half, -1.0), (half, 1.0)):
+            base = 2 * segments + (0 if sign < 0 else segments + 1)
+            V.append(np.vstack([np.column_stack([ring, np.full(segments, z)]), [[0, 0, z]]]))
+            N.append(np.tile([0, 0, sign], (segments + 1, 1)))
+            c = base + segments
+            for k in range(segments):
+                k2 = (k + 1) % segments
+                T.append((c, base + k, base + k2) if sign > 0 else (c, base + k2, base + k))
+        V, N, T = np.vstack(V), np.vstack(N), np.array(T)
+    R, p = part.X_LP.rotation().matrix(), part.X_LP.translation()
+    return V @ R.T + p, N @ R.T, T
+
+
+def _merged_mesh(parts: list[Part]):
+    """One OBJ of all `parts`, cached by content under the tampil cache dir (written atomically)."""
+    import hashlib
+    import os
+    import tempfile
+
+    from pydrake.geometry import Mesh
+
+    from sim.assets import default_cache_dir
+
+    lines, offset = [], 0
+    for part in parts:
+        V, N, T = _part_triangles(part)
+        lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in V]
+        lines += [f"vn {x:.5f} {y:.5f} {z:.5f}" for x, y, z in N]
+        lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in (T + offset + 1)]
+        offset += len(V)
+    text = "\n".join(lines) + "\n"
+    folder = default_cache_dir() / "meshes"
+    path = folder / f"{hashlib.sha256(text.encode()).hexdigest()[:20]}.obj"
+    if not path.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".mesh-", suffix=".obj", dir=folder)
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    return Mesh(str(path))
 
 
 def _fixed_frame(name, body, X_BF):

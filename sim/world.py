@@ -58,7 +58,7 @@ EE_FRAME = "panda_grasptarget"
 
 @dataclass(frozen=True)
 class PhysicsConfig:
-    time_step: float = 0.005
+    time_step: float = 0.01
     contact_model: str = "hydroelastic_with_fallback"  # or "point"
     discrete_contact_approximation: str = "sap"
     contact: lib.ContactParams = lib.ContactParams()

@@ -9,8 +9,7 @@ The heuristic (path-dependent, as in LAMA) keeps for each state the set of landm
 the path to it; a landmark is reached when it is true and all landmarks ordered before it were
 reached. h = landmarks not yet reached + reached ones that are required again (a false goal, or
 a false landmark greedy-necessary for one not yet reached). Preferred operators: applicable
-operators that achieve a landmark that is next (not reached, all its predecessors reached) or
-required again.
+operators that achieve a landmark that is next (not reached, all its predecessors reached).
 """
 from __future__ import annotations
 
@@ -115,7 +114,7 @@ class LandmarkCount(Heuristic):
         h = unreached.bit_count() + needed.bit_count()
         preferred = []
         if applicable is not None and h:
-            nxt = needed
+            nxt = 0
             u = unreached
             while u:
                 low = u & -u

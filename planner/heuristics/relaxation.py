@@ -38,6 +38,10 @@ class RelaxedTask:
         self._inf_atoms = [INF] * n
         self._zero_ops = [0] * len(ops)
         self._none_atoms = [-1] * n
+        self.unit_cost = all(c == 1 for c in self.cost)
+        self._goal_flags = [False] * n
+        for g in self.goal:
+            self._goal_flags[g] = True
 
     def reachable(self, atoms, excluded_ops=frozenset()) -> list[bool]:
         """Atoms reachable in the relaxation from ``atoms`` without the excluded operators."""
@@ -70,6 +74,8 @@ class RelaxedTask:
         Returns (cost per atom, supporter per atom or None). Costs of atoms not needed to settle
         the goals may be left at infinity or unsettled.
         """
+        if self.unit_cost and op_cost is None:
+            return self._explore_unit(atoms, additive, want_supporters)
         cost = self._inf_atoms[:]
         acc = self._zero_ops[:]
         remaining = self.n_pre[:]
@@ -114,6 +120,55 @@ class RelaxedTask:
                             if supp is not None:
                                 supp[b] = o
                             heappush(heap, (nc, b))
+        return cost, supp
+
+    def _explore_unit(self, atoms, additive: bool, want_supporters: bool):
+        """`explore` for unit costs: a bucket queue instead of a heap (costs are small ints)."""
+        cost = self._inf_atoms[:]
+        acc = self._zero_ops[:]
+        remaining = self.n_pre[:]
+        supp = self._none_atoms[:]
+        add_of, pre_of = self.add, self.pre_of
+        layer = list(atoms)
+        for a in layer:
+            cost[a] = 0
+        buckets = [layer]
+        for o in self.no_pre:
+            for b in add_of[o]:
+                if cost[b] > 1:
+                    cost[b] = 1
+                    supp[b] = o
+                    if len(buckets) < 2:
+                        buckets.append([])
+                    buckets[1].append(b)
+        goals_left = len(self.goal)
+        is_goal = self._goal_flags
+        c = 0
+        while c < len(buckets):
+            for a in buckets[c]:
+                if cost[a] != c:
+                    continue
+                if is_goal[a]:
+                    goals_left -= 1
+                    if goals_left == 0:
+                        return cost, supp
+                for o in pre_of[a]:
+                    if additive:
+                        acc[o] += c
+                    elif c > acc[o]:
+                        acc[o] = c
+                    r = remaining[o] - 1
+                    remaining[o] = r
+                    if r == 0:
+                        nc = acc[o] + 1
+                        for b in add_of[o]:
+                            if nc < cost[b]:
+                                cost[b] = nc
+                                supp[b] = o
+                                while len(buckets) <= nc:
+                                    buckets.append([])
+                                buckets[nc].append(b)
+            c += 1
         return cost, supp
 
 

@@ -2,7 +2,7 @@
 
 It shares nothing with grounding or search (only the parsed domain and problem), so it checks
 them: every action must exist, take objects of the right types and have its precondition true;
-the goal must hold at the end. ``python -m planner.validate DOMAIN PROBLEM PLAN``.
+the goal must hold at the end. ``python -m planner.validator DOMAIN PROBLEM PLAN``.
 """
 from __future__ import annotations
 
@@ -108,7 +108,7 @@ def validate_files(domain_file: str, problem_file: str, plan_file: str) -> Valid
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m planner.validate",
+    ap = argparse.ArgumentParser(prog="python -m planner.validator",
                                  description="Check a plan against a PDDL domain and problem. "
                                              "Exit 0 if valid, 1 if not, 31 on bad input.")
     ap.add_argument("domain")
