@@ -2,7 +2,7 @@
 
 Every run is a separate process whose wall time is measured around the whole process (start-up,
 parsing and translation included), one run at a time. Every plan is checked by the project's
-validator (``planner.validate``) and, as a cross-check, by an independent pddlpy-based
+validator (``planner.validate_files``) and, as a cross-check, by an independent pddlpy-based
 simulation written here. Writes ``planner_benchmark.md`` (summary against the issue's targets
 and the full table) and ``planner_benchmark.png`` (wall time against blocks) into ``--out``.
 
@@ -332,12 +332,12 @@ class Validators:
 
     def __init__(self) -> None:
         try:
-            from planner.validate import validate_files
+            from planner import validate_files
             self.project: Optional[Callable] = validate_files
         except ImportError:
             self.project = None
         self._sims: dict[Path, PddlpySimulation] = {}
-        self.notes: dict[str, str] = {}  # instance -> why planner.validate could not check it
+        self.notes: dict[str, str] = {}  # instance -> why planner.validate_files could not check it
         self.disagreements: list[str] = []
 
     def check(self, inst: Instance, plan: Path, tool: str) -> tuple[bool, str]:
@@ -352,7 +352,7 @@ class Validators:
             self.notes.setdefault(inst.name, f"{type(e).__name__}: {e}")
             return ok, msg
         if bool(res.ok) != ok:
-            note = (f"{tool} on {inst.name}: planner.validate says ok={bool(res.ok)} "
+            note = (f"{tool} on {inst.name}: planner.validate_files says ok={bool(res.ok)} "
                     f"({res.message}), the pddlpy simulation says ok={ok} ({msg})")
             self.disagreements.append(note)
             return False, "validators disagree: " + note
@@ -566,7 +566,7 @@ def write_markdown(results: list[Result], summary: list[str], args: argparse.Nam
              f"memory limit {args.memory_limit} MiB; wall time is measured around the whole "
              "process (start-up, parsing, translation/grounding and search). Expanded states are "
              "each tool's own count. Valid: checked by the project's validator "
-             "(`planner.validate`, when present) and an independent pddlpy simulation. "
+             "(`planner.validate_files`, when present) and an independent pddlpy simulation. "
              "pyperplan supports neither negative preconditions nor equality "
              "(tabletop, rovers-lite, ferry: unsupported). After a tool hits the limit on every "
              "seed of a size, larger sizes of that domain are skipped for it (`> limit`), "
@@ -661,7 +661,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     env_line = _environment()
     validators = Validators()
     if validators.project is None:
-        print("planner.validate not importable: validating with the pddlpy simulation only")
+        print("planner.validate_files not importable: validating with the pddlpy simulation only")
     results: list[Result] = []
     with tempfile.TemporaryDirectory(prefix="bench-instances-") as tmp:
         instances = make_instances(sizes, seeds, ipc, "tabletop" in args.families, Path(tmp))
@@ -700,7 +700,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     summary.append(f"- Validator disagreements: {len(validators.disagreements)}" +
                    "".join(f"\n  - {x}" for x in validators.disagreements))
     if validators.notes:
-        summary.append("- planner.validate could not check (the pddlpy simulation did): " +
+        summary.append("- planner.validate_files could not check (the pddlpy simulation did): " +
                        "".join(f"\n  - {k}: {v}" for k, v in validators.notes.items()))
     elapsed = time.perf_counter() - t_start
     if any(r.instance.family == "blocksworld" for r in results):

@@ -78,7 +78,7 @@ class PhysicsConfig:
 class WorldConfig:
     physics: PhysicsConfig = PhysicsConfig()
     cameras: CameraConfig | None = CameraConfig()  # None: no rendering
-    panda_visual: str = "collision"                 # "full": the heavy visual meshes
+    panda_visual: str = "hull"                      # or "collision", "full" (see sim.assets)
     cache_dir: str | None = None                    # Panda model cache (default ~/.cache/tampil)
 
 
