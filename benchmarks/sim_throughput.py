@@ -3,7 +3,7 @@
     python benchmarks/sim_throughput.py [--renders 60] [--trials 3] [--out docs/sim_benchmark.md]
 
 Pinned to one CPU core. Observation set = 4 cameras x (RGB + depth + instance mask) at 128x128
-with the Panda and five objects in view (physics advanced 10 ms between sets so every set renders
+with the Panda and five objects in view (physics advanced 10 ms between sets, untimed, so every set renders
 anew). Real-time factor = simulated seconds / seconds of a scripted top-down pick-and-lift of a
 block among five objects (approach, descend, close, lift, hold), with the grasp checked afterwards
 (`snapshot().held`). Both wall-clock and process-CPU time are reported: on a shared machine the
@@ -38,11 +38,13 @@ def bench_render(n: int) -> dict:
     world = World(five_object_scene(0))
     world.step(0.2)
     world.observe()  # warm-up (first frame compiles shaders)
-    wall, cpu = time.perf_counter(), time.process_time()
+    wall = cpu = 0.0
     for _ in range(n):
-        world.step(0.01)
+        world.step(0.01)  # a new state, so that the set renders anew (not timed)
+        w0, c0 = time.perf_counter(), time.process_time()
         obs = world.observe()
-    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        wall += time.perf_counter() - w0
+        cpu += time.process_time() - c0
     visible = [sum(obs.mask(c, o).sum() > 0 for c in obs.cameras) for o in world.scene.names]
     return {"sets_per_s_wall": n / wall, "sets_per_s_cpu": n / cpu, "ms_per_set": 1e3 * wall / n,
             "min_cameras_seeing_each_object": int(min(visible))}
@@ -80,11 +82,12 @@ def main(argv=None) -> int:
     os.environ.setdefault("LP_NUM_THREADS", "1")  # Mesa software rasteriser: one thread
 
     default = PhysicsConfig()
-    settings = [("default: hydroelastic + fallback, SAP, 5 ms", default, 0),
-                ("default, cup with 6 particles", default, 6)]
+    ms = f"{default.time_step * 1e3:g} ms"
+    settings = [(f"default: hydroelastic + fallback, SAP, {ms}", default, 0),
+                (f"default ({ms}), cup with 6 particles", default, 6)]
     if not args.quick:
-        settings += [("hydroelastic + fallback, SAP, 2 ms", replace(default, time_step=0.002), 0),
-                     ("point contact, SAP, 5 ms", replace(default, contact_model="point"), 0)]
+        settings += [("hydroelastic + fallback, SAP, 5 ms", replace(default, time_step=0.005), 0),
+                     (f"point contact, SAP, {ms}", replace(default, contact_model="point"), 0)]
     render = bench_render(args.renders)
     rows = [(name, bench_grasp(cfg, args.trials, particles)) for name, cfg, particles in settings]
 
@@ -111,6 +114,14 @@ def main(argv=None) -> int:
     ]
     for name, r in rows:
         lines.append(f"| {name} | {r['rtf_wall']:.2f} | {r['rtf_cpu']:.2f} | {r['held']}/{r['trials']} | RTF >= 3, holds |")
+    lines += [
+        "",
+        "Why the default: point contact is fastest and holds grasps, but a box resting on the table",
+        "drifts (9 mm in 2 s: one contact point per box pair); hydroelastic keeps resting and stacked",
+        "blocks still (tests/sim/test_physics.py). With 10 ms steps the hydroelastic modulus is 3e5 Pa:",
+        "at 1e6 Pa a light broom became unstable above 7 ms. Cups have a 12 mm bottom so that falling",
+        "particles do not tunnel through it.",
+    ]
     text = "\n".join(lines) + "\n"
     atomic_write_text(args.out, text)
     print(text)

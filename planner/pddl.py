@@ -160,7 +160,7 @@ class _Reader:
     def sexpr(self) -> SList:
         from antlr4 import CommonTokenStream, InputStream
         from antlr4.error.ErrorListener import ErrorListener
-        from pddlpy.pddlLexer import pddlLexer
+        pddlLexer = _pddlpy_lexer()
 
         reader = self
 
@@ -316,6 +316,29 @@ class _Reader:
         if len(args) != len(predicates[pred]):
             raise self.error(f"predicate '{pred}' takes {len(predicates[pred])} argument(s), "
                              f"given {len(args)} in {where}", at)
+
+
+@lru_cache(maxsize=1)
+def _pddlpy_lexer():
+    """pddlpy's generated ANTLR lexer class.
+
+    Loaded from its module file so that pddlpy's package ``__init__`` (its object model and the
+    ANTLR parser, about 25 ms of imports) is only imported when the full grammar check runs.
+    """
+    import importlib.util
+    import sys
+    if "pddlpy.pddlLexer" in sys.modules:
+        return sys.modules["pddlpy.pddlLexer"].pddlLexer
+    spec = importlib.util.find_spec("pddlpy")
+    if spec is not None and spec.submodule_search_locations:
+        path = os.path.join(list(spec.submodule_search_locations)[0], "pddlLexer.py")
+        lex_spec = importlib.util.spec_from_file_location("_tampil_pddlpy_lexer", path)
+        if lex_spec is not None and lex_spec.loader is not None:
+            module = importlib.util.module_from_spec(lex_spec)
+            lex_spec.loader.exec_module(module)
+            return module.pddlLexer
+    from pddlpy.pddlLexer import pddlLexer  # pragma: no cover - unusual installs
+    return pddlLexer
 
 
 def _sections(r: _Reader, top: SList, kind: str) -> tuple[str, list[SList]]:

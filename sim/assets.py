@@ -9,10 +9,9 @@ The `pybullet_data/franka_panda` URDF loads in Drake once repaired (see shared n
 - every other link's placeholder inertia (0.1 kg m^2) is replaced by the COM and inertia of its
   collision mesh's convex hull at the URDF mass;
 - ``<safety_controller>`` and pybullet's ``<contact>`` tags are stripped;
-- visuals: ``"hull"`` (the default) renders each link as the convex hull of its collision mesh
-  (a few hundred triangles: the software rasteriser's cost is per triangle), ``"collision"``
-  uses the collision meshes (about 6x faster than ``"full"``, the original visual meshes, and
-  alike at 128 px); the collision OBJs lose their dangling ``mtllib``/``usemtl``.
+- with ``visual="collision"`` (the default) the collision meshes double as visuals, which renders
+  about 6x faster than the original visual meshes (``"full"``) and looks alike at 128 px; the
+  collision OBJs lose their dangling ``mtllib``/``usemtl`` lines.
 
 The result is cached under ``<cache_dir>/panda-<hash>/`` keyed by a hash of the source files and
 of this recipe, written to a temporary folder first and renamed into place (atomic).
@@ -29,12 +28,15 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from pydrake.geometry import Convex
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.tree import CalcSpatialInertia
 
 RECIPE_VERSION = "4"  # bump when the fixes below change, to invalidate caches
 PANDA_ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 PANDA_FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 _PHANTOM_LINKS = ("panda_link8", "panda_grasptarget")
-Visual = Literal["hull", "collision", "full"]
+Visual = Literal["collision", "full"]
 
 
 def default_cache_dir() -> Path:
@@ -63,10 +65,10 @@ def _source_hash(src: Path, visual: Visual) -> str:
     return h.hexdigest()[:16]
 
 
-def panda_urdf(cache_dir: Path | None = None, visual: Visual = "hull") -> Path:
+def panda_urdf(cache_dir: Path | None = None, visual: Visual = "collision") -> Path:
     """Path of the fixed Panda URDF, preparing and caching it on first use."""
-    if visual not in ("hull", "collision", "full"):
-        raise ValueError(f"visual must be 'hull', 'collision' or 'full', got {visual!r}")
+    if visual not in ("collision", "full"):
+        raise ValueError(f"visual must be 'collision' or 'full', got {visual!r}")
     src = pybullet_panda_dir()
     root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     final = root / f"panda-{_source_hash(src, visual)}"
@@ -96,10 +98,6 @@ def _prepare(src: Path, out: Path, final: Path, visual: Visual) -> None:
         (out / "meshes" / "collision" / obj.name).write_text(re.sub(r"(?m)^(mtllib|usemtl) .*$", "", text))
     if visual == "full":
         shutil.copytree(src / "meshes" / "visual", out / "meshes" / "visual")
-    if visual == "hull":
-        (out / "meshes" / "hull").mkdir()
-        for obj in (out / "meshes" / "collision").glob("*.obj"):
-            (out / "meshes" / "hull" / obj.name).write_text(_hull_obj(obj))
 
     tree = ET.parse(src / "panda.urdf")
     robot = tree.getroot()
@@ -117,45 +115,14 @@ def _prepare(src: Path, out: Path, final: Path, visual: Visual) -> None:
             if mesh is None:
                 continue
             rel = mesh.get("filename").removeprefix("package://")
-            if element.tag == "visual" and visual != "full":
+            if element.tag == "visual" and visual == "collision":
                 rel = rel.replace("meshes/visual/", "meshes/collision/")
-                if visual == "hull":
-                    rel = rel.replace("meshes/collision/", "meshes/hull/")
             mesh.set("filename", str(final / rel))
         _fix_inertia(link, out, final)
     tree.write(out / "panda.urdf", xml_declaration=True, encoding="utf-8")
 
 
-def _hull_obj(obj: Path) -> str:
-    """OBJ text of the convex hull of an OBJ's vertices, outward faces, per-vertex normals."""
-    from scipy.spatial import ConvexHull
-
-    verts = np.array([[float(v) for v in line.split()[1:4]] for line in obj.read_text().splitlines()
-                      if line.startswith("v ")])
-    hull = ConvexHull(verts)
-    used = np.unique(hull.simplices)
-    index = {int(v): i for i, v in enumerate(used)}
-    centre = verts[used].mean(axis=0)
-    normals = np.zeros((len(used), 3))
-    faces = []
-    for tri in hull.simplices:
-        a, b, c = verts[tri]
-        n = np.cross(b - a, c - a)
-        if np.dot(n, a - centre) < 0:
-            tri, n = tri[[0, 2, 1]], -n
-        for v in tri:
-            normals[index[int(v)]] += n
-        faces.append([index[int(v)] + 1 for v in tri])
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in verts[used]]
-    lines += [f"vn {x:.5f} {y:.5f} {z:.5f}" for x, y, z in normals]
-    lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in faces]
-    return "\n".join(lines) + "\n"
-
-
-def _origin(element) -> "RigidTransform":
-    from pydrake.math import RigidTransform, RollPitchYaw
-
+def _origin(element) -> RigidTransform:
     origin = element.find("origin")
     if origin is None:
         return RigidTransform()
@@ -166,9 +133,6 @@ def _origin(element) -> "RigidTransform":
 
 def _fix_inertia(link, out: Path, final: Path) -> None:
     """Replace the placeholder inertia by the collision hull's, at the URDF mass."""
-    from pydrake.geometry import Convex
-    from pydrake.multibody.tree import CalcSpatialInertia
-
     inertial = link.find("inertial")
     collision = link.find("collision")
     if inertial is None or collision is None or collision.find("geometry/mesh") is None:

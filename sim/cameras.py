@@ -4,7 +4,8 @@ Four cameras by default: ``front`` (across the table, facing the robot), ``left_
 ``right_shoulder`` (behind the robot base, looking over the table) and ``wrist`` (on
 ``panda_hand``, looking along the fingers). Each gives colour (uint8 RGB), depth (float32 metres,
 0 where nothing is within range) and an instance mask from the label image (int16: 0 background,
-k > 0 the k-th name of `Observation.instances`). Intrinsics K (3x3) and extrinsics X_WC (4x4
+k > 0 the k-th name of `Observation.instances`: the scene's objects in scene order, then
+"table", "robot" (arm and hand) and "particle"). Intrinsics K (3x3) and extrinsics X_WC (4x4
 world-from-camera; camera frame +z forward, +x right, +y down) are recorded per image.
 
 Rendering uses Drake's VTK engine (EGL, headless, no display needed) with added lights.

@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
@@ -57,12 +57,13 @@ class PandaKinematics:
         result = Solve(prog, seed)
         return result.GetSolution(q)[:7] if result.is_success() else None
 
-    def top_down(self, yaw: float) -> RotationMatrix:
-        """Gripper pointing down with the fingers closing along world direction `yaw` (+k*90 deg
-        chosen nearest to the home posture's hand yaw, so the wrist does not wind up)."""
+    def top_down(self, yaw: float, symmetry: float = np.pi / 2) -> RotationMatrix:
+        """Gripper pointing down, fingers closing along world direction `yaw` + k * `symmetry`
+        (pi/2 for a square block, pi for a bar), k chosen nearest to the home posture's hand yaw
+        so that the wrist does not wind up."""
         home = self.forward(HOME_Q).rotation().matrix()
         home_yaw = np.arctan2(home[1, 1], home[0, 1])  # direction of the finger axis (hand y)
-        candidates = yaw + np.arange(4) * np.pi / 2
+        candidates = yaw + np.arange(int(round(2 * np.pi / symmetry))) * symmetry
         best = candidates[np.argmin(np.abs(np.angle(np.exp(1j * (candidates - home_yaw)))))]
         # columns: x, y (finger axis), z (down)
         y = np.array([np.cos(best), np.sin(best), 0.0])
@@ -86,7 +87,7 @@ def scripted_pick(world: "World", name: str, lift: float = 0.15, kin: PandaKinem
     """Top-down pick of movable object `name` and lift by `lift` metres, with IK keyframes.
 
     Approach 10 cm above, descend to `grasp_depth` of the object's height (from its top, clamped
-    to the finger's usable length), close, lift. Returns whether the IK found every keyframe
+    to the finger's usable length), close across the object's narrower side, lift. Returns whether the IK found every keyframe
     (not whether the grasp held: check `world.snapshot().held`).
     """
     kin = kin or PandaKinematics(world.urdf, world.scene.table_height)
@@ -96,17 +97,20 @@ def scripted_pick(world: "World", name: str, lift: float = 0.15, kin: PandaKinem
     top = X[2, 3] + obj.half_extents[2]
     depth = min(grasp_depth * 2 * obj.half_extents[2], 0.035)
     yaw = float(np.arctan2(X[1, 0], X[0, 0]))
-    R = kin.top_down(yaw)
+    hx, hy = obj.half_extents[:2]
+    if abs(hx - hy) < 0.005:
+        R = kin.top_down(yaw)
+    else:  # close across the narrower side
+        R = kin.top_down(yaw if hx < hy else yaw + np.pi / 2, symmetry=np.pi)
     above = np.array([X[0, 3], X[1, 3], top + 0.10])
     grasp = np.array([X[0, 3], X[1, 3], top - depth])
     q0 = world.q()
     approach = kin.solve(above, R, q_seed=q0)
     if approach is None:
         return False
-    steps = [above + (grasp - above) * s for s in (0.5, 1.0)]
-    down = kin.path(approach, [(p, R) for p in steps])
-    up = kin.path(down[-1] if down else approach, [(grasp + [0, 0, lift], R)]) if down else None
-    if down is None or up is None:
+    down = kin.path(approach, [(above + (grasp - above) * s, R) for s in (0.5, 1.0)])
+    up = kin.path(down[-1], [(grasp + [0, 0, lift], R)]) if down else None
+    if up is None:
         return False
     d_approach = max(1.0, np.linalg.norm(world.ee_pose().translation() - above) / speed)
     world.move_to(approach, duration=d_approach, gripper=0.08)

@@ -13,6 +13,7 @@ frame; movable objects are free bodies, fixtures are welded to the table.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -32,7 +33,7 @@ from pydrake.geometry import (
     Shape,
     Sphere,
 )
-from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 from pydrake.multibody.tree import (
     CalcSpatialInertia,
@@ -72,6 +73,7 @@ TABLE_COLOR: RGBA = (0.72, 0.62, 0.48, 1.0)
 PARTICLE_COLOR: RGBA = (0.95, 0.95, 0.30, 1.0)
 PARTICLE_RADIUS = 0.007
 PARTICLE_MASS = 0.003
+PARTICLE_FRICTION = 0.3
 
 
 # ---------------------------------------------------------------------------------------------
@@ -330,9 +332,11 @@ def _drawer(size) -> ObjectModel:
         tray.append(_box((dd, t, dh - t), (0, s * (dw - t) / 2, t + (dh - t) / 2)))
     tray.append(_box((t, dw, dh - t), ((dd - t) / 2, 0, t + (dh - t) / 2)))
     tray.append(_box((t, width - 0.004, height - 2 * t - 0.004), (-(depth - t) / 2, 0, (height - 2 * t) / 2)))
-    tray.append(_box((0.015, 0.10, 0.015), (-depth / 2 - 0.025, 0, (height - 2 * t) / 2), _METAL))
+    # A vertical handle bar on two standoffs: grasped from above, fingers closing along y.
+    standoff, zh, bar = 0.04, (height - 2 * t) / 2, 0.07
+    tray.append(_box((0.015, 0.015, bar), (-depth / 2 - standoff, 0, zh), _METAL))
     for s in (-1, 1):
-        tray.append(_box((0.025, 0.012, 0.015), (-depth / 2 - 0.0125, s * 0.044, (height - 2 * t) / 2), _METAL))
+        tray.append(_box((standoff, 0.012, 0.012), (-depth / 2 - standoff / 2, 0, zh + s * (bar / 2 - 0.006)), _METAL))
     drawer = Link("drawer", tuple(tray), 0.4)
     travel = 0.8 * depth
     joint = Articulation("prismatic", "drawer", RigidTransform([0, 0, t]), (-1, 0, 0),
@@ -469,8 +473,12 @@ def proximity_properties(contact: ContactParams, *, compliant: bool, friction: f
 
 def add_object(plant: MultibodyPlant, name: str, model: ObjectModel, *, kind: str, color: RGBA,
                X_WB: RigidTransform, welded: bool, label: RenderLabel, contact: ContactParams,
-               compliant: bool | None = None, hydroelastic: bool = True, friction: float | None = None) -> AddedObject:
-    """Add `model` as model instance `name`; its base frame at X_WB (welded or default free pose)."""
+               compliant: bool | None = None, hydroelastic: bool = True, friction: float | None = None,
+               mesh_dir: Path | None = None) -> AddedObject:
+    """Add `model` as model instance `name`, its base frame at X_WB (welded, or the default pose
+    of a free body). Movable objects are compliant hydroelastic unless `compliant` says otherwise;
+    `hydroelastic=False` gives point-contact properties only; merged visual meshes are cached in
+    `mesh_dir` (default: the tampil cache dir)."""
     instance = plant.AddModelInstance(name)
     compliant = (not welded) if compliant is None else compliant
     mu = contact.friction if friction is None else friction
@@ -494,7 +502,7 @@ def add_object(plant: MultibodyPlant, name: str, model: ObjectModel, *, kind: st
                     if relax is not None:
                         props.AddProperty("material", "relaxation_time", relax)
                 gids.append(plant.RegisterCollisionGeometry(body, part.X_LP, part.shape, pname, props))
-        for j, (rgba, X_LP, shape) in enumerate(_visuals(link, color)):
+        for j, (rgba, X_LP, shape) in enumerate(_visuals(link, color, mesh_dir)):
             gi = GeometryInstance(X_LP, shape, f"{link.name}_visual{j}")
             gi.set_illustration_properties(MakePhongIllustrationProperties(rgba.rgba))
             perception = PerceptionProperties()
@@ -522,7 +530,7 @@ def add_object(plant: MultibodyPlant, name: str, model: ObjectModel, *, kind: st
     return AddedObject(name, kind, model, instance, bodies, joint, gids)
 
 
-def _visuals(link: Link, color: RGBA) -> list[tuple[Rgba, RigidTransform, Shape]]:
+def _visuals(link: Link, color: RGBA, mesh_dir: Path | None) -> list[tuple[Rgba, RigidTransform, Shape]]:
     """The link's visual geometry: boxes and cylinders of one colour merged into one OBJ mesh
     (one render actor instead of many: rendering cost is per actor at 128 px)."""
     groups: dict[RGBA, list[Part]] = {}
@@ -539,7 +547,7 @@ def _visuals(link: Link, color: RGBA) -> list[tuple[Rgba, RigidTransform, Shape]
         if len(parts) == 1:
             out.append((_rgba(rgba), parts[0].X_LP, parts[0].shape))
         else:
-            out.append((_rgba(rgba), RigidTransform(), _merged_mesh(parts)))
+            out.append((_rgba(rgba), RigidTransform(), _merged_mesh(parts, mesh_dir)))
     return out
 
 
@@ -587,7 +595,7 @@ def _part_triangles(part: Part, segments: int = 20) -> tuple[np.ndarray, np.ndar
     return V @ R.T + p, N @ R.T, T
 
 
-def _merged_mesh(parts: list[Part]):
+def _merged_mesh(parts: list[Part], folder: Path | None = None):
     """One OBJ of all `parts`, cached by content under the tampil cache dir (written atomically)."""
     import hashlib
     import os
@@ -605,7 +613,7 @@ def _merged_mesh(parts: list[Part]):
         lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in (T + offset + 1)]
         offset += len(V)
     text = "\n".join(lines) + "\n"
-    folder = default_cache_dir() / "meshes"
+    folder = Path(folder) if folder is not None else default_cache_dir() / "meshes"
     path = folder / f"{hashlib.sha256(text.encode()).hexdigest()[:20]}.obj"
     if not path.is_file():
         folder.mkdir(parents=True, exist_ok=True)

@@ -1,8 +1,9 @@
 """The Drake tabletop world: a Panda, a table and the objects of a `SceneSpec`, with cameras.
 
 Physics (measured, see docs/sim_benchmark.md and shared notes/panda.md): a discrete
-MultibodyPlant with the SAP solver and hydroelastic contact with point-contact fallback; movable
-objects compliant hydroelastic, table, fixtures and the Panda's hand and fingers rigid. The arm is
+MultibodyPlant, 10 ms steps, the SAP solver and hydroelastic contact with point-contact fallback;
+movable objects compliant hydroelastic (modulus 3e5 Pa: 1e6 made a light broom unstable at steps
+above 7 ms), table, fixtures and the Panda's hand and fingers rigid; particles point contact. The arm is
 driven by Drake's PD-controlled joint actuators (gains from notes/panda.md) tracking a commanded
 joint trajectory, plus gravity compensation (`InverseDynamics` on a Panda-only plant) as
 feed-forward. `panda_finger_joint2` mimics joint 1 through SAP's coupler constraint.
@@ -13,7 +14,7 @@ are not reported.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -78,7 +79,7 @@ class PhysicsConfig:
 class WorldConfig:
     physics: PhysicsConfig = PhysicsConfig()
     cameras: CameraConfig | None = CameraConfig()  # None: no rendering
-    panda_visual: str = "hull"                      # or "collision", "full" (see sim.assets)
+    panda_visual: str = "collision"                 # or "full": the heavy visual meshes (sim.assets)
     cache_dir: str | None = None                    # Panda model cache (default ~/.cache/tampil)
 
 
@@ -137,6 +138,7 @@ class _Handles:
     cameras: CameraRig | None
     instances: tuple[str, ...]
     visualizer: object | None = None
+    control_plant: MultibodyPlant | None = None
 
 
 class World:
@@ -152,7 +154,9 @@ class World:
     def __init__(self, scene: SceneSpec, config: WorldConfig = WorldConfig(), meshcat=None):
         self.config = config
         self._meshcat = meshcat
-        self._urdf = panda_urdf(Path(config.cache_dir) if config.cache_dir else None, config.panda_visual)
+        cache = Path(config.cache_dir) if config.cache_dir else None
+        self._urdf = panda_urdf(cache, config.panda_visual)
+        self._mesh_dir = cache / "meshes" if cache else None
         self.scene: SceneSpec | None = None
         self.reset(scene)
 
@@ -190,7 +194,8 @@ class World:
         contact = phys.contact
         table = lib.add_object(plant, "table", lib.table_model(), kind="table", color=lib.TABLE_COLOR,
                                X_WB=RigidTransform([0, 0, th]), welded=True, label=label["table"],
-                               contact=contact, hydroelastic=hydro, friction=contact.table_friction)
+                               contact=contact, hydroelastic=hydro, friction=contact.table_friction,
+                               mesh_dir=self._mesh_dir)
         objs: dict[str, lib.AddedObject] = {}
         particles = []
         for spec in scene.objects:
@@ -198,13 +203,14 @@ class World:
             X_WB = _base_pose(spec, th)
             objs[spec.name] = lib.add_object(plant, spec.name, spec.model(), kind=spec.kind, color=spec.rgba,
                                              X_WB=X_WB, welded=not info.movable, label=label[spec.name],
-                                             contact=contact, hydroelastic=hydro)
+                                             contact=contact, hydroelastic=hydro, mesh_dir=self._mesh_dir)
             if spec.joint is not None:
                 objs[spec.name].joint.set_default_positions([spec.model().articulation.denormalise(spec.joint)])
             for k, p_B in enumerate(_particle_slots(spec.model(), spec.particles)):
                 added = lib.add_object(plant, f"{spec.name}_particle{k}", lib.particle_model(), kind="particle",
                                        color=lib.PARTICLE_COLOR, X_WB=X_WB @ RigidTransform(p_B), welded=False,
-                                       label=label["particle"], contact=contact, hydroelastic=False)
+                                       label=label["particle"], contact=contact, hydroelastic=False,
+                                       friction=lib.PARTICLE_FRICTION)
                 particles.append(added.bodies["body"])
         self._configure_panda_geometry(plant, scene_graph, panda, contact, hydro, label["robot"])
         plant.Finalize()
@@ -218,6 +224,7 @@ class World:
         fingers = (plant.GetBodyByName("panda_leftfinger", panda).index(),
                    plant.GetBodyByName("panda_rightfinger", panda).index())
 
+        control = None  # the gravity-compensation plant: InverseDynamics needs it kept alive
         command = builder.AddSystem(JointCommandSource())
         builder.Connect(command.get_output_port(), plant.get_desired_state_input_port(panda))
         if phys.gravity_compensation:
@@ -238,7 +245,6 @@ class World:
             zero = builder.AddSystem(ConstantVectorSource(np.zeros(9)))
             builder.Connect(zero.get_output_port(), plant.get_actuation_input_port(panda))
 
-        self._control_plant = control if phys.gravity_compensation else None  # InverseDynamics needs it alive
         rig = None
         if self.config.cameras is not None:
             rig = CameraRig.add_to(builder, plant, scene_graph, self.config.cameras)
@@ -250,7 +256,7 @@ class World:
         diagram = builder.Build()
         corners = {n: a.model.link_corners() for n, a in objs.items()}
         return _Handles(plant, scene_graph, diagram, panda, command, objs, particles, body_names, fingers,
-                        corners, rig, instances, visualizer)
+                        corners, rig, instances, visualizer, control)
 
     @staticmethod
     def _configure_panda_geometry(plant, scene_graph, panda, contact: lib.ContactParams, hydro: bool,
@@ -321,6 +327,11 @@ class World:
         return self._h.cameras
 
     @property
+    def particle_bodies(self) -> list:
+        """The RigidBody of every particle (scene order of their starting containers)."""
+        return list(self._h.particles)
+
+    @property
     def visualizer(self):
         """The MeshcatVisualizer when built with `meshcat`, else None."""
         return self._h.visualizer
@@ -368,7 +379,12 @@ class World:
         shape-preserving cubic with zero end velocities. Does not advance time."""
         q_now, w_now = self.commanded
         t0 = self.time
-        times = np.concatenate([[t0], t0 + np.asarray(times, float)])
+        rel = np.asarray(times, float).reshape(-1)
+        if len(rel) == 0 or rel[0] <= 0 or np.any(np.diff(rel) <= 0):
+            raise ValueError(f"follow(): times must be positive and increasing, got {rel}")
+        if len(rel) != len(np.asarray(qs, float).reshape(-1, 7)):
+            raise ValueError(f"follow(): {len(rel)} times for {len(np.asarray(qs).reshape(-1, 7))} configurations")
+        times = np.concatenate([[t0], t0 + rel])
         qs = np.vstack([q_now, np.asarray(qs, float).reshape(-1, 7)])
         arm = PiecewisePolynomial.CubicShapePreserving(times, qs.T, zero_end_point_derivatives=True)
         w = w_now if gripper is None else _check_gripper(gripper)

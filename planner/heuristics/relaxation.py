@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from heapq import heappop, heappush
 
+import numpy as np
+
 from ..task import Task
 from .base import Heuristic
 
@@ -129,47 +131,108 @@ class RelaxedTask:
         remaining = self.n_pre[:]
         supp = self._none_atoms[:]
         add_of, pre_of = self.add, self.pre_of
-        layer = list(atoms)
-        for a in layer:
+        first = list(atoms)
+        for a in first:
             cost[a] = 0
-        buckets = [layer]
+        buckets = [first, []]
         for o in self.no_pre:
             for b in add_of[o]:
                 if cost[b] > 1:
                     cost[b] = 1
                     supp[b] = o
-                    if len(buckets) < 2:
-                        buckets.append([])
                     buckets[1].append(b)
         goals_left = len(self.goal)
         is_goal = self._goal_flags
-        c = 0
-        while c < len(buckets):
-            for a in buckets[c]:
+        for c, bucket in enumerate(buckets):   # buckets grows while we walk it
+            for a in bucket:
                 if cost[a] != c:
                     continue
                 if is_goal[a]:
                     goals_left -= 1
-                    if goals_left == 0:
+                    if not goals_left:
                         return cost, supp
                 for o in pre_of[a]:
                     if additive:
                         acc[o] += c
                     elif c > acc[o]:
                         acc[o] = c
-                    r = remaining[o] - 1
-                    remaining[o] = r
-                    if r == 0:
+                    remaining[o] -= 1
+                    if not remaining[o]:
                         nc = acc[o] + 1
                         for b in add_of[o]:
                             if nc < cost[b]:
                                 cost[b] = nc
                                 supp[b] = o
-                                while len(buckets) <= nc:
-                                    buckets.append([])
-                                buckets[nc].append(b)
-            c += 1
+                                try:
+                                    buckets[nc].append(b)
+                                except IndexError:
+                                    buckets.extend([] for _ in range(nc + 1 - len(buckets)))
+                                    buckets[nc].append(b)
         return cost, supp
+
+
+VECTOR_MIN_OPERATORS = 1500   # from here on, numpy's sweeps beat the Python bucket queue
+
+
+class VectorRelaxation:
+    """h^add / h^max by Bellman-Ford sweeps in numpy, for large tasks.
+
+    Each sweep computes every operator's cost from its preconditions' costs (a segmented sum or
+    max), then every atom's cost as the cheapest achiever's; sweeps repeat until nothing
+    changes (as many as the longest chain of best supporters, about 10-20 on IPC tasks).
+    """
+
+    def __init__(self, relaxed: RelaxedTask) -> None:
+        m = len(relaxed.pre)
+        self.n_atoms = relaxed.n_atoms
+        with_pre = [o for o in range(m) if relaxed.pre[o]]
+        self.pre_ops = np.array(with_pre, dtype=np.int64)
+        self.pre_flat = np.array([p for o in with_pre for p in relaxed.pre[o]], dtype=np.int64)
+        lens = np.array([len(relaxed.pre[o]) for o in with_pre], dtype=np.int64)
+        self.pre_starts = np.concatenate(([0], np.cumsum(lens)[:-1])).astype(np.int64)
+        self.op_cost = np.array(relaxed.cost, dtype=np.float64)
+        self.pre_op_cost = self.op_cost[self.pre_ops]
+        pairs = sorted((a, o) for o in range(m) for a in relaxed.add[o])
+        atoms = np.array([a for a, _ in pairs], dtype=np.int64)
+        self.ach_ops = np.array([o for _, o in pairs], dtype=np.int64)
+        first = np.ones(len(atoms), dtype=bool)
+        first[1:] = atoms[1:] != atoms[:-1]
+        self.ach_starts = np.flatnonzero(first)
+        self.ach_atoms = atoms[self.ach_starts]
+        self.arange_pairs = np.arange(len(pairs))
+        from scipy.sparse import csr_matrix
+        rows = np.repeat(self.pre_ops, lens)
+        self.pre_matrix = csr_matrix((np.ones(len(rows)), (rows, self.pre_flat)), shape=(m, self.n_atoms))
+
+    def explore(self, atoms, additive: bool):
+        cost = np.full(self.n_atoms, np.inf)
+        cost[list(atoms)] = 0.0
+        opc = self.op_cost.copy()
+        if len(self.ach_atoms) == 0:
+            return cost, opc
+        while True:
+            if additive:
+                opc = self.pre_matrix @ cost + self.op_cost   # sum over preconditions
+            elif len(self.pre_ops):
+                opc[self.pre_ops] = np.maximum.reduceat(cost[self.pre_flat], self.pre_starts) + self.pre_op_cost
+            cur = cost[self.ach_atoms]
+            new = np.minimum(cur, np.minimum.reduceat(opc[self.ach_ops], self.ach_starts))
+            if np.array_equal(new, cur):
+                return cost, opc
+            cost[self.ach_atoms] = new
+
+    def supporters(self, cost, opc) -> list[int]:
+        """For each atom the first cheapest achiever (-1 for atoms without one)."""
+        vals = opc[self.ach_ops]
+        best = np.minimum.reduceat(vals, self.ach_starts)
+        is_best = vals == np.repeat(best, np.diff(np.append(self.ach_starts, len(vals))))
+        idx = np.where(is_best, self.arange_pairs, len(vals))
+        first = np.minimum.reduceat(idx, self.ach_starts)
+        supp = np.full(self.n_atoms, -1, dtype=np.int64)
+        ok = first < len(vals)
+        supp[self.ach_atoms[ok]] = self.ach_ops[first[ok]]
+        supp[cost == 0] = -1   # true atoms need no supporter
+        return supp.tolist()
 
 
 class MaxHeuristic(Heuristic):
@@ -211,11 +274,19 @@ class FFHeuristic(Heuristic):
     def __init__(self, task: Task) -> None:
         super().__init__(task)
         self.relaxed = RelaxedTask(task)
+        self.vector = VectorRelaxation(self.relaxed) if len(task.operators) >= VECTOR_MIN_OPERATORS else None
         self._marked = [False] * len(task.atoms)
 
     def evaluate(self, state, atoms, applicable=None):
         r = self.relaxed
-        cost, supp = r.explore(atoms, True, True)
+        if self.vector is not None:
+            cost_np, opc = self.vector.explore(atoms, True)
+            if np.isinf(cost_np[list(self.task.goal)]).any():
+                return None, []
+            supp = self.vector.supporters(cost_np, opc)
+            cost = cost_np.tolist()
+        else:
+            cost, supp = r.explore(atoms, True, True)
         for g in self.task.goal:
             if cost[g] == INF:
                 return None, []

@@ -97,3 +97,25 @@ def test_every_heuristic_is_zero_at_a_goal_state_and_registered():
 def test_same_input_same_plan(instance):
     d, p = instance("blocksworld", 15, 11)
     assert [str(a) for a in solve(d, p).plan] == [str(a) for a in solve(d, p).plan]
+
+
+def test_vectorised_relaxation_agrees_with_the_bucket_queue(instance):
+    from planner.heuristics.relaxation import INF, RelaxedTask, VectorRelaxation
+    import random
+    d, p = instance("logistics", 6, 2)
+    task = ground(d, p)
+    relaxed = RelaxedTask(task)
+    vec = VectorRelaxation(relaxed)
+    rng = random.Random(0)
+    s = task.init
+    for _ in range(20):  # states along a random walk
+        atoms = bits(s)
+        for additive in (True, False):
+            ours, _ = relaxed.explore(atoms, additive, False)
+            v, _ = vec.explore(atoms, additive)
+            for g in task.goal:
+                assert ours[g] == v[g] or (ours[g] == INF and v[g] == float("inf"))
+        app = task.applicable(s, atoms)
+        if not app:
+            break
+        s = task.operators[rng.choice(app)].apply(s)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from sim.cameras import CameraConfig, CameraSpec
-from sim.references import canonical_views
+from sim.references import canonical_views, object_masks
 from sim.scene import ObjectSpec, Pose, SceneSpec, random_scene
 from sim.world import World, WorldConfig
 
@@ -26,6 +26,9 @@ def test_four_cameras_give_non_empty_images(camera_world):
     for name in ("block1", "block2", "block3", "cup1", "bowl1"):
         assert obs.mask("front", name).sum() > 5, name
         assert max(obs.mask(c, name).sum() for c in ("left_shoulder", "right_shoulder")) > 5, name
+    masks = object_masks(obs)
+    assert set(masks["cup1"]) == set(obs.cameras)
+    assert np.array_equal(masks["cup1"]["front"], obs.cameras["front"].mask == obs.instances.index("cup1") + 1)
     assert obs.mask("front", "robot").sum() > 20
     assert obs.mask("wrist", "robot").sum() > 20       # the fingers are in the wrist view
 
@@ -96,3 +99,17 @@ def test_same_seed_renders_the_same_images():
               WorldConfig(cameras=CameraConfig(cameras=CameraConfig().cameras[:1]))).observe()
     assert np.array_equal(a.cameras["front"].rgb, b.cameras["front"].rgb)
     assert np.array_equal(a.cameras["front"].mask, b.cameras["front"].mask)
+
+
+def test_meshcat_html_recording(tmp_path):
+    from sim.viewer import save_recording, start_meshcat, start_recording
+
+    meshcat = start_meshcat()
+    world = World(SceneSpec(objects=(ObjectSpec("block", "block1", Pose(0.5, 0.0)),)),
+                  WorldConfig(cameras=None), meshcat=meshcat)
+    start_recording(world)
+    world.move_to([0.2, -0.6, 0.0, -2.2, 0.0, 1.6, 0.8], duration=0.5)
+    path = save_recording(world, tmp_path / "episode.html")
+    html = path.read_text()
+    assert html.startswith("<!DOCTYPE html>") or "<html" in html[:500]
+    assert len(html) > 100_000 and "animation" in html

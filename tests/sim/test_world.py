@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from pydrake.math import RigidTransform
 
 from sim import objects as lib
 from sim.kinematics import PandaKinematics
@@ -150,3 +151,32 @@ def test_bad_file_names_the_file(tmp_path):
     path.write_text("objects: [{kind: block, name: b1}]\n")
     with pytest.raises(SceneError, match=r"broken.yaml.objects\[0\].pose: missing"):
         SceneSpec.load(path)
+
+
+def test_reset_restores_the_initial_state(physics_world):
+    world = physics_world
+    world.reset()
+    start = world.snapshot().objects["block2"].pose
+    world.move_to([0.3, -0.4, 0.0, -2.2, 0.0, 1.8, 0.8], duration=0.5)
+    body = world.plant.GetBodyByName("body", world.plant.GetModelInstanceByName("block2"))
+    world.plant.SetFreeBodyPose(world.plant_context, body, world.object_pose("block2") @ RigidTransform([0.05, 0, 0]))
+    world.reset()
+    assert world.time == 0.0
+    assert world.q() == pytest.approx(world.scene.robot_q)
+    assert world.snapshot().objects["block2"].pose == pytest.approx(start)
+    assert world.commanded[0] == pytest.approx(world.scene.robot_q)
+
+
+def test_show_cli_writes_images_and_scene(tmp_path):
+    from sim.show import main
+
+    assert main(["--seed", "1", "--kinds", "block,cup", "--out", str(tmp_path), "--size", "64",
+                 "--settle", "0.1", "--references"]) == 0
+    for cam in ("front", "left_shoulder", "right_shoulder", "wrist"):
+        for kind in ("rgb", "depth", "mask"):
+            assert (tmp_path / f"{cam}_{kind}.png").stat().st_size > 100
+    assert (tmp_path / "ref_block1.png").is_file()
+    assert SceneSpec.load(tmp_path / "scene.yaml") == random_scene(1, ("block", "cup"))
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("objects: 3\n")
+    assert main(["--scene", str(bad), "--out", str(tmp_path)]) == 2

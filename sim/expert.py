@@ -1,0 +1,296 @@
+"""The motion-planning expert: keypoints per symbolic action, executed with `sim.motion`, annotated.
+
+For each action of the tabletop domain a keypoint generator computes end-effector keypoints from
+the objects' current poses (as RLBench's waypoints): pick = pre-grasp above, grasp, close, lift;
+put-on / put-in / place = above the target, descend, open, retreat; lift = carry above the marker;
+push = close, above the button, press, retreat; slide-on = close, behind the object, lower, push
+to the pad, retreat. `Expert.execute(plan)` runs a plan action by action (keypoints of an action
+are computed when it starts), checks grasps (a lost object is `slipped`), and records annotated
+observations: the start, `samples` intermediate ones on the way to every keypoint and one on
+arrival at every keypoint.
+
+Annotation convention (also docs/dataset.md): an observation's *next keypoint* is the keypoint the
+arm moves to next after it; its *action* is the action that next keypoint belongs to (on arrival
+at an action's last keypoint this is already the next action; the final observation points at the
+last keypoint). `is_keypoint` marks the start and the arrival observations.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from pydrake.math import RotationMatrix
+
+from planner.symbols import Action, Atom
+from sim.keypoint import Keypoint, matrix_to_quaternion
+from sim.motion import MotionConfig, MotionFailure, MotionPlanner
+from sim.predicates import state_vector
+from sim.snapshot import ObjectState, WorldSnapshot
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    approach: float = 0.10        # m above an object / target for pre-grasp and pre-release
+    lift: float = 0.15            # m lifted after a grasp
+    grasp_depth: float = 0.035    # m below an object's top, at most half its height
+    release_gap: float = 0.004    # m between the held object's bottom and the support on release
+    carry_height: float = 0.20    # m: lift(o, m) carries o's bottom this high above the table
+    fingertip: float = 0.008      # m from the grasp frame down to the closed fingertips
+    samples: int = 3              # intermediate observations on the way to each keypoint
+    motion: MotionConfig = MotionConfig()
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One keypoint of an action and how to reach it."""
+
+    keypoint: Keypoint
+    linear: bool                      # straight-line move (approach/contact/retreat) or transit
+    must_hold: str | None = None      # after arriving, this object must be held (else `slipped`)
+    must_release: bool = False        # after arriving, nothing may be held
+
+
+@dataclass
+class Trace:
+    """What one execution recorded; steps are (observation, state, action index, keypoint index,
+    is_keypoint) with indices resolved by the annotation convention."""
+
+    keypoints: list[Keypoint] = field(default_factory=list)
+    keypoint_actions: list[int] = field(default_factory=list)
+    steps: list[tuple] = field(default_factory=list)
+
+
+# ----------------------------------------------------------------------------------------------
+# Geometry helpers
+
+def _top(o: ObjectState) -> float:
+    return float(o.position[2] + np.abs(o.pose[2, :3]) @ o.half_extents)
+
+
+def _bottom(o: ObjectState) -> float:
+    return float(o.position[2] - np.abs(o.pose[2, :3]) @ o.half_extents)
+
+
+def _yaw(o: ObjectState) -> float:
+    return float(np.arctan2(o.pose[1, 0], o.pose[0, 0]))
+
+
+def _finger_yaw(R: np.ndarray) -> float:
+    return float(np.arctan2(R[1, 1], R[0, 1]))
+
+
+def _wrap(a: float, period: float) -> float:
+    """a wrapped to [-period/2, period/2)."""
+    return float((a + period / 2) % period - period / 2)
+
+
+class _Context:
+    """What generators read: the snapshot, the kinematics, the current ee pose, an rng."""
+
+    def __init__(self, expert: "Expert"):
+        self.snap: WorldSnapshot = expert.world.snapshot()
+        self.kin = expert.motion.kin
+        self.ee = expert.world.ee_pose().GetAsMatrix4()
+        self.rng = expert.rng
+        self.config = expert.config
+        self.table = self.snap.table_height
+        self.scene = expert.world.scene
+
+    def kp(self, p, R, gripper_open: bool) -> Keypoint:
+        R = R.matrix() if isinstance(R, RotationMatrix) else np.asarray(R)
+        return Keypoint(np.asarray(p, float), matrix_to_quaternion(R), gripper_open)
+
+    def hang(self, name: str) -> float:
+        """Height of the grasp frame above the held object's bottom."""
+        return float(self.ee[2, 3] - _bottom(self.snap.objects[name]))
+
+    def grasp_rotation(self, o: ObjectState) -> RotationMatrix:
+        hx, hy = o.half_extents[:2]
+        yaw = _yaw(o)
+        if abs(hx - hy) < 0.005:
+            return self.kin.top_down(yaw)
+        return self.kin.top_down(yaw if hx < hy else yaw + np.pi / 2, symmetry=np.pi)  # across the narrow side
+
+    def release_rotation(self, held: ObjectState, target: ObjectState | None) -> RotationMatrix:
+        """Keep the hand's orientation, turned so the held object's yaw matches the target's (mod 90 deg)."""
+        turn = 0.0 if target is None else _wrap(_yaw(target) - _yaw(held), np.pi / 2)
+        return self.kin.top_down(_finger_yaw(self.ee[:3, :3]) + turn, symmetry=np.pi)
+
+
+Generator = Callable[[_Context, tuple[str, ...]], list[Segment]]
+
+
+def _pick(ctx: _Context, args) -> list[Segment]:
+    name = args[0]
+    o = ctx.snap.objects[name]
+    c = ctx.config
+    R = ctx.grasp_rotation(o)
+    top = _top(o)
+    depth = min(c.grasp_depth, 0.5 * (top - _bottom(o)))
+    x, y = o.position[:2]
+    grasp = np.array([x, y, top - depth])
+    return [
+        Segment(ctx.kp(grasp + [0, 0, depth + c.approach], R, True), linear=False),
+        Segment(ctx.kp(grasp, R, True), linear=True),
+        Segment(ctx.kp(grasp, R, False), linear=True, must_hold=name),
+        Segment(ctx.kp(grasp + [0, 0, c.lift], R, False), linear=True, must_hold=name),
+    ]
+
+
+def _release_over(ctx: _Context, name: str, xy, support_top: float, target: ObjectState | None,
+                  extra_drop: float = 0.0) -> list[Segment]:
+    c = ctx.config
+    held = ctx.snap.objects[name]
+    R = ctx.release_rotation(held, target)
+    z = support_top + ctx.hang(name) + c.release_gap + extra_drop
+    p = np.array([xy[0], xy[1], z])
+    return [
+        Segment(ctx.kp(p + [0, 0, c.approach], R, False), linear=False, must_hold=name),
+        Segment(ctx.kp(p, R, False), linear=True, must_hold=name),
+        Segment(ctx.kp(p, R, True), linear=True, must_release=True),
+        Segment(ctx.kp(p + [0, 0, c.approach], R, True), linear=True),
+    ]
+
+
+def _put_on(ctx: _Context, args) -> list[Segment]:
+    name, target = args
+    t = ctx.snap.objects[target]
+    return _release_over(ctx, name, t.position[:2], _top(t), t)
+
+
+def _put_in(ctx: _Context, args) -> list[Segment]:
+    name, container = args
+    t = ctx.snap.objects[container]
+    return _release_over(ctx, name, t.position[:2], _top(t), None, extra_drop=0.01)
+
+
+def _place(ctx: _Context, args) -> list[Segment]:
+    (name,) = args
+    held = ctx.snap.objects[name]
+    r = float(np.linalg.norm(held.half_extents[:2]))
+    others = [o for n, o in ctx.snap.objects.items() if n != name]
+    for _ in range(200):
+        xy = np.array([ctx.rng.uniform(0.35, 0.65), ctx.rng.uniform(-0.28, 0.28)])
+        if all(np.linalg.norm(xy - o.position[:2]) > r + np.linalg.norm(o.half_extents[:2]) + 0.03 for o in others):
+            return _release_over(ctx, name, xy, ctx.table, None)
+    raise MotionFailure("no_path", f"no free spot on the table to place {name}")
+
+
+def _lift(ctx: _Context, args) -> list[Segment]:
+    name, marker = args
+    m = ctx.snap.objects[marker]
+    z = max(float(ctx.ee[2, 3]), ctx.table + ctx.config.carry_height + ctx.hang(name))
+    return [Segment(ctx.kp([m.position[0], m.position[1], z], ctx.ee[:3, :3], False), linear=False, must_hold=name)]
+
+
+def _push(ctx: _Context, args) -> list[Segment]:
+    (name,) = args
+    b = ctx.snap.objects[name]
+    c = ctx.config
+    R = ctx.kin.top_down(0.0)
+    x, y = b.position[:2]
+    top = _top(b)
+    travel = ctx_button_travel(ctx, name)
+    press = np.array([x, y, top - travel - 0.004 + c.fingertip])
+    return [
+        Segment(ctx.kp([x, y, top + c.approach], R, False), linear=False),
+        Segment(ctx.kp(press, R, False), linear=True),
+        Segment(ctx.kp([x, y, top + c.approach], R, False), linear=True),
+    ]
+
+
+def ctx_button_travel(ctx: _Context, name: str) -> float:
+    """How far the cap still is above its pressed position."""
+    travel = float(ctx.scene.object(name).resolved_size[1])
+    return travel * (1.0 - float(ctx.snap.objects[name].joint or 0.0))
+
+
+def _slide_on(ctx: _Context, args) -> list[Segment]:
+    name, pad = args
+    o, t = ctx.snap.objects[name], ctx.snap.objects[pad]
+    c = ctx.config
+    d = t.position[:2] - o.position[:2]
+    dist = float(np.linalg.norm(d))
+    u = d / max(dist, 1e-9)
+    # extent of the object's footprint along u
+    Rxy = o.pose[:2, :2]
+    reach = float(np.abs(Rxy.T @ u) @ o.half_extents[:2])
+    finger_yaw = float(np.arctan2(u[1], u[0])) + np.pi / 2   # fingers side by side across the push
+    R = ctx.kin.top_down(finger_yaw, symmetry=np.pi)
+    z = ctx.table + 0.012 + c.fingertip
+    start = o.position[:2] - u * (reach + 0.035)
+    end = t.position[:2] - u * (reach + 0.012)
+    return [
+        Segment(ctx.kp([start[0], start[1], z + c.approach], R, False), linear=False),
+        Segment(ctx.kp([start[0], start[1], z], R, False), linear=True),
+        Segment(ctx.kp([end[0], end[1], z], R, False), linear=True),
+        Segment(ctx.kp([end[0], end[1], z + c.approach], R, False), linear=True),
+    ]
+
+
+GENERATORS: dict[str, Generator] = {
+    "pick": _pick, "pick-from": _pick, "place": _place, "put-on": _put_on, "put-in": _put_in,
+    "lift": _lift, "push": _push, "slide-on": _slide_on, "screw-in": _put_on,
+}
+"""Keypoint generator of each supported action. Missing (reported as `unsupported`): grasp,
+screw-in, open-drawer, turn-on, sweep, pour."""
+
+
+def supports(plan: list[Action]) -> list[Action]:
+    """The actions of `plan` that the expert cannot execute (empty: the expert accepts the plan)."""
+    return [a for a in plan if a.name not in GENERATORS]
+
+
+class Expert:
+    """Executes symbolic plans in `world` and records annotated observations (`record=True`)."""
+
+    def __init__(self, world, atoms: list[Atom] | None = None, config: ExpertConfig = ExpertConfig(),
+                 seed: int = 0, record: bool = True):
+        self.world = world
+        self.config = config
+        self.rng = np.random.default_rng([seed, 1])
+        self.motion = MotionPlanner(world, config.motion, seed=seed)
+        self.atoms = atoms
+        self.record = record and world.cameras is not None
+
+    def _observe(self, trace: Trace, action: int, keypoint: int | None, is_keypoint: bool) -> None:
+        if not self.record:
+            return
+        obs = self.world.observe()
+        state = state_vector(self.world.snapshot(), candidates=self.atoms)
+        trace.steps.append([obs, state, action, keypoint, is_keypoint])
+
+    def execute(self, plan: list[Action]) -> Trace:
+        """Run every action of `plan`; MotionFailure (with its cause) when one goes wrong."""
+        missing = supports(plan)
+        if missing:
+            raise MotionFailure("unsupported", f"the expert has no keypoints for {', '.join(map(str, missing))}")
+        trace = Trace()
+        self._observe(trace, 0, None, True)
+        for a, action in enumerate(plan):
+            ctx = _Context(self)
+            segments = GENERATORS[action.name](ctx, action.args)
+            for seg in segments:
+                k = len(trace.keypoints)
+                trace.keypoints.append(seg.keypoint)
+                trace.keypoint_actions.append(a)
+                self.motion.move_to_keypoint(seg.keypoint, seg.linear, samples=self.config.samples if self.record else 0,
+                                             on_sample=lambda a=a, k=k: self._observe(trace, a, k, False))
+                held = self.world.snapshot().held
+                if seg.must_hold is not None and seg.must_hold not in held:
+                    raise MotionFailure("slipped", f"{action}: {seg.must_hold} is not held at keypoint {k}")
+                if seg.must_release and held:
+                    raise MotionFailure("slipped", f"{action}: {', '.join(sorted(held))} still held after release")
+                self._observe(trace, a, None, True)
+        # resolve: a keypoint observation points at the keypoint after it
+        arrivals = 0
+        last = len(trace.keypoints) - 1
+        for step in trace.steps:
+            if step[3] is None:
+                nxt = min(arrivals, last)
+                step[3] = nxt
+                step[2] = trace.keypoint_actions[nxt]
+                arrivals += 1
+        trace.steps = [tuple(s) for s in trace.steps]
+        return trace

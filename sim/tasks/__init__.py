@@ -1,0 +1,13 @@
+"""The tabletop tasks: randomised scenes, PDDL goals, expert solutions and physics success checks.
+
+    from sim.tasks import get_task, TASKS
+    task = get_task("stack_blocks")
+    scene = task.scene(seed)              # a SceneSpec (poses, colours, distractors from the seed)
+    task.goal(scene)                      # [planner.Literal]
+    task.solution(scene)                  # the expert's symbolic solution [planner.Action]
+    task.success(world)                   # goal holds in sim.predicates.true_atoms(world.snapshot())
+"""
+from sim.tasks.base import Task, TaskError, plan_for
+from sim.tasks.library import TASKS, get_task, task_names
+
+__all__ = ["Task", "TaskError", "TASKS", "get_task", "task_names", "plan_for"]

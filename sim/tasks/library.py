@@ -1,0 +1,188 @@
+"""The eleven tabletop tasks (goals as in planner/domains/tabletop/<task>.pddl, names from the scene)."""
+from __future__ import annotations
+
+import numpy as np
+
+from planner import Action, Atom, Literal
+from sim.scene import ObjectSpec, Pose, SceneSpec
+from sim.tasks.base import Task, _with
+
+
+def A(name: str, *args: str) -> Action:
+    return Action(name, *args)
+
+
+def L(pred: str, *args: str, negated: bool = False) -> Literal:
+    return Literal(Atom(pred, *args), negated)
+
+
+class StackBlocks(Task):
+    name = "stack_blocks"
+    description = "stack block2 on block1 and block3 on block2"
+    kinds = ("block", "block", "block")
+    distractor_kinds = ("block", "cup")
+
+    def goal(self, scene):
+        return [L("on", "block2", "block1"), L("on", "block3", "block2")]
+
+    def solution(self, scene):
+        return [A("pick", "block2"), A("put-on", "block2", "block1"), A("pick", "block3"), A("put-on", "block3", "block2")]
+
+
+class PickAndLift(Task):
+    name = "pick_and_lift"
+    description = "pick block1 up and hold it above the target marker"
+    kinds = ("block", "marker")
+    distractor_kinds = ("block", "cup", "bowl")
+    max_distractors = 2
+
+    def goal(self, scene):
+        return [L("holding", "block1"), L("above", "block1", "marker1")]
+
+    def solution(self, scene):
+        return [A("pick", "block1"), A("lift", "block1", "marker1")]
+
+
+class SlideBlockToTarget(Task):
+    name = "slide_block_to_target"
+    description = "push block1 along the table onto the pad"
+    kinds = ("block", "pad")
+
+    def goal(self, scene):
+        return [L("on", "block1", "pad1")]
+
+    def solution(self, scene):
+        return [A("slide-on", "block1", "pad1")]
+
+
+class TurnTap(Task):
+    name = "turn_tap"
+    description = "grasp the tap's lever and turn it on"
+    kinds = ("tap",)
+
+    def goal(self, scene):
+        return [L("open", "tap1")]
+
+    def solution(self, scene):
+        return [A("grasp", "tap1"), A("turn-on", "tap1")]
+
+
+class SweepToDustpan(Task):
+    name = "sweep_to_dustpan"
+    description = "pick the broom up and sweep the debris into the dustpan"
+    kinds = ("broom", "debris", "dustpan")
+    max_distractors = 0
+
+    def goal(self, scene):
+        return [L("in", "debris1", "dustpan1")]
+
+    def solution(self, scene):
+        return [A("pick", "broom1"), A("sweep", "broom1", "debris1", "dustpan1")]
+
+
+class MeatOffGrill(Task):
+    name = "meat_off_grill"
+    description = "take the steak off the grill and put it on the table"
+    kinds = ("grill",)
+    distractor_kinds = ("block",)
+
+    def arrange(self, scene, seed):
+        rng = np.random.default_rng([seed, 11])
+        g = scene.object("grill1")
+        c, s = np.cos(g.pose.yaw), np.sin(g.pose.yaw)
+        height = g.resolved_size[2]
+        meats = []
+        for kind, name, offset in (("steak", "steak1", -0.07), ("chicken", "chicken1", 0.08)):
+            dx = offset + rng.uniform(-0.01, 0.01)
+            meats.append(ObjectSpec(kind, name, Pose(round(g.pose.x + c * dx, 4), round(g.pose.y + s * dx, 4), height,
+                                                    round(float(g.pose.yaw + rng.uniform(-0.3, 0.3)), 4))))
+        return SceneSpec(scene.objects + tuple(meats), scene.robot_q, scene.gripper, scene.table_height)
+
+    def goal(self, scene):
+        return [L("ground", "steak1"), L("on", "steak1", "grill1", negated=True)]
+
+    def solution(self, scene):
+        return [A("pick-from", "steak1", "grill1"), A("place", "steak1")]
+
+
+class StackWine(Task):
+    name = "stack_wine"
+    description = "put the bottle into the rack"
+    kinds = ("bottle", "rack")
+    max_distractors = 0
+
+    def goal(self, scene):
+        return [L("in", "bottle1", "rack1")]
+
+    def solution(self, scene):
+        return [A("pick", "bottle1"), A("put-in", "bottle1", "rack1")]
+
+
+class PushButtons(Task):
+    name = "push_buttons"
+    description = "press button1 and button3"
+    kinds = ("button", "button", "button")
+    max_distractors = 0
+
+    def goal(self, scene):
+        return [L("open", "button1"), L("open", "button3")]
+
+    def solution(self, scene):
+        return [A("push", "button1"), A("push", "button3")]
+
+
+class CloseJar(Task):
+    name = "close_jar"
+    description = "put the lid on jar1"
+    kinds = ("lid", "jar", "jar")
+    max_distractors = 0
+
+    def goal(self, scene):
+        return [L("on", "lid1", "jar1"), L("open", "jar1", negated=True)]
+
+    def solution(self, scene):
+        return [A("pick", "lid1"), A("screw-in", "lid1", "jar1")]
+
+
+class PourFromCupToCup(Task):
+    name = "pour_from_cup_to_cup"
+    description = "pour the particles of cup1 into cup2"
+    kinds = ("cup", "cup")
+
+    def arrange(self, scene, seed):
+        n = int(np.random.default_rng([seed, 13]).integers(3, 7))
+        return _with(_with(scene, "cup1", particles=n), "cup2", particles=0)
+
+    def goal(self, scene):
+        return [L("empty", "cup2", negated=True), L("empty", "cup1")]
+
+    def solution(self, scene):
+        return [A("pick", "cup1"), A("pour", "cup1", "cup2")]
+
+
+class OpenDrawer(Task):
+    name = "open_drawer"
+    description = "grasp the drawer's handle and pull it open"
+    kinds = ("drawer",)
+
+    def goal(self, scene):
+        return [L("open", "drawer1")]
+
+    def solution(self, scene):
+        return [A("grasp", "drawer1"), A("open-drawer", "drawer1")]
+
+
+TASKS: dict[str, Task] = {t.name: t() for t in (
+    StackBlocks, PickAndLift, SlideBlockToTarget, TurnTap, SweepToDustpan, MeatOffGrill, StackWine,
+    PushButtons, CloseJar, PourFromCupToCup, OpenDrawer)}
+
+
+def task_names() -> list[str]:
+    return list(TASKS)
+
+
+def get_task(name: str) -> Task:
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise KeyError(f"unknown task {name!r}; tasks: {', '.join(TASKS)}") from None

@@ -1,0 +1,122 @@
+"""Episode files: round trip of every field, atomic writes, clear errors for bad files."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.symbols import Action, Atom
+from sim.cameras import CameraImage, Observation
+from sim.dataset import DatasetError, EpisodeFile, EpisodeRecord, Step, episode_files, read_episode, write_episode
+from sim.keypoint import Keypoint, matrix_to_quaternion, quaternion_to_matrix
+from sim.predicates import all_ground_atoms
+
+CAMS = ("front", "wrist")
+
+
+def synthetic_record(seed: int = 0, steps: int = 5, size: int = 16) -> EpisodeRecord:
+    """An episode of random arrays (no physics): every field differs between steps."""
+    rng = np.random.default_rng(seed)
+    objects = {"block1": "block", "block2": "block", "marker1": "marker"}
+    atoms = all_ground_atoms(objects)
+    plan = [Action("pick", "block1"), Action("lift", "block1", "marker1")]
+    keypoints = [Keypoint.from_matrix(_pose(rng), bool(rng.integers(2))) for _ in range(4)]
+    out = []
+    for t in range(steps):
+        cams = {c: CameraImage(c, rng.integers(0, 256, (size, size, 3), dtype=np.uint8),
+                               (rng.integers(0, 3500, (size, size)) / 1000.0).astype(np.float32),
+                               rng.integers(0, 6, (size, size)).astype(np.int16),
+                               np.array([[20.0, 0, 8], [0, 20, 8], [0, 0, 1]]), _pose(rng)) for c in CAMS}
+        obs = Observation(cams, ("block1", "block2", "marker1", "table", "robot", "particle"), rng.normal(size=7),
+                          rng.normal(size=7), float(rng.uniform(0, 0.08)), _pose(rng), 0.1 * t)
+        out.append(Step(obs, action_index=min(t // 3, 1), keypoint_index=min(t, 3), is_keypoint=t % 2 == 0,
+                        state=rng.integers(0, 2, len(atoms)).astype(bool)))
+    refs = {n: rng.integers(0, 256, (8, 8, 3), dtype=np.uint8) for n in objects}
+    return EpisodeRecord("pick_and_lift", seed, objects, atoms, plan, keypoints, [0, 0, 1, 1], refs, out,
+                         scene={"objects": []}, attempt=1, failures=[{"seed": 7, "cause": "no_path"}])
+
+
+def _pose(rng) -> np.ndarray:
+    q = rng.normal(size=4)
+    X = np.eye(4)
+    X[:3, :3] = quaternion_to_matrix(q / np.linalg.norm(q))
+    X[:3, 3] = rng.normal(size=3)
+    return X
+
+
+def test_quaternion_round_trip():
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        X = _pose(rng)
+        assert np.allclose(quaternion_to_matrix(matrix_to_quaternion(X[:3, :3])), X[:3, :3], atol=1e-12)
+    with pytest.raises(ValueError, match="quaternion"):
+        Keypoint(np.zeros(3), np.array([2.0, 0, 0, 0]), True)
+
+
+def test_round_trip_every_field(tmp_path):
+    rec = synthetic_record()
+    path = write_episode(tmp_path / "pick_and_lift" / "ep.h5", rec)
+    assert [p.name for p in tmp_path.rglob("*")] == ["pick_and_lift", "ep.h5"]  # no temporary left
+    back = read_episode(path)
+    for key in ("task", "seed", "objects", "atoms", "plan", "keypoints", "keypoint_actions", "scene",
+                "success", "attempt", "failures"):
+        assert getattr(back, key) == getattr(rec, key), key
+    assert back.software["schema"] == "1" and "drake" in back.software
+    assert set(back.references) == set(rec.references)
+    for n in rec.references:
+        assert np.array_equal(back.references[n], rec.references[n])
+    assert len(back.steps) == len(rec.steps)
+    for a, b in zip(rec.steps, back.steps):
+        assert (a.action_index, a.keypoint_index, a.is_keypoint) == (b.action_index, b.keypoint_index, b.is_keypoint)
+        assert np.array_equal(a.state, b.state)
+        oa, ob = a.observation, b.observation
+        assert oa.instances == ob.instances and oa.time == ob.time and oa.gripper == ob.gripper
+        for key in ("q", "dq", "ee_pose"):
+            assert np.array_equal(getattr(oa, key), getattr(ob, key)), key
+        assert list(oa.cameras) == list(ob.cameras)
+        for c in CAMS:
+            ca, cb = oa.cameras[c], ob.cameras[c]
+            assert np.array_equal(ca.rgb, cb.rgb) and np.array_equal(ca.mask, cb.mask)
+            assert np.array_equal(ca.K, cb.K) and np.array_equal(ca.X_WC, cb.X_WC)
+            assert cb.depth.dtype == np.float32
+            assert np.abs(ca.depth - cb.depth).max() < 1e-6  # depth in whole millimetres is exact
+    with EpisodeFile(path) as ep:
+        assert ep.action(4) == Action("lift", "block1", "marker1")
+        assert ep.next_keypoint(4) == rec.keypoints[3]
+        assert ep.states().shape == (5, len(rec.atoms))
+        only = ep.observation(2, cameras=["wrist"])
+        assert list(only.cameras) == ["wrist"]
+        with pytest.raises(IndexError):
+            ep.step(5)
+    import h5py
+    with h5py.File(path) as f:   # standard tools see plain arrays
+        assert f["cameras/front/depth"].dtype == np.uint16
+        assert f["cameras/front/rgb"].compression == "gzip"
+        assert f["action/text"][0].decode() == "(pick block1)"
+        assert f["keypoint/position"].shape == (5, 3)
+    assert episode_files(tmp_path) == [path]
+
+
+def test_invalid_record_is_refused(tmp_path):
+    rec = synthetic_record()
+    rec.steps[0] = Step(rec.steps[0].observation, 5, 0, True, rec.steps[0].state)
+    with pytest.raises(ValueError, match="action_index"):
+        write_episode(tmp_path / "bad.h5", rec)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "not_episode", "missing"])
+def test_bad_files_give_clear_errors(tmp_path, damage):
+    path = write_episode(tmp_path / "ep.h5", synthetic_record(steps=3))
+    if damage == "truncate":
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    elif damage == "garbage":
+        path.write_bytes(b"not hdf5 at all" * 100)
+    elif damage == "not_episode":
+        import h5py
+        with h5py.File(path, "w") as f:
+            f.attrs["format"] = "something-else"
+    else:
+        path.unlink()
+    with pytest.raises(DatasetError, match=str(path).replace(".", r"\.")):
+        read_episode(path)
