@@ -23,6 +23,17 @@ from .symbols import Atom, Literal
 SUPPORTED_REQUIREMENTS = frozenset({
     ":strips", ":typing", ":negative-preconditions", ":equality", ":action-costs",
 })
+# Requirement flags of PDDL 1.2-3.1. A flag beyond the supported ones is accepted (IPC files often
+# declare :adl for plain STRIPS domains); the constructs it would allow are rejected where used.
+KNOWN_REQUIREMENTS = SUPPORTED_REQUIREMENTS | frozenset({
+    ":adl", ":disjunctive-preconditions", ":existential-preconditions", ":universal-preconditions",
+    ":quantified-preconditions", ":conditional-effects", ":fluents", ":numeric-fluents",
+    ":object-fluents", ":durative-actions", ":duration-inequalities", ":continuous-effects",
+    ":derived-predicates", ":timed-initial-literals", ":preferences", ":constraints",
+    ":domain-axioms", ":action-expansions", ":foreach-expansions", ":dag-expansions",
+    ":subgoal-through-axioms", ":safety-constraints", ":expression-evaluation", ":open-world",
+    ":true-negation", ":ucpop",
+})
 ROOT_TYPE = "object"
 
 
@@ -371,8 +382,8 @@ def parse_domain_text(text: str, file: str | None = None, strict: bool = False) 
         if key == ":requirements":
             for t in s[1:]:
                 req = r.name(t, "a requirement") if not (isinstance(t, Tok) and t.text.startswith(":")) else t.text
-                if req not in SUPPORTED_REQUIREMENTS:
-                    raise r.error(f"unsupported requirement '{req}' (supported: "
+                if req not in KNOWN_REQUIREMENTS:
+                    raise r.error(f"unknown requirement '{req}' (supported: "
                                   f"{' '.join(sorted(SUPPORTED_REQUIREMENTS))})", t)
                 requirements.add(req)
         elif key == ":types":

@@ -25,61 +25,71 @@ class Validation:
         return self.ok
 
 
+class NotApplicable(ValueError):
+    """An action cannot be applied in a state; the message says why."""
+
+
+def apply_action(domain: Domain, objects: dict[str, str], state: frozenset | set,
+                 action: Action) -> frozenset:
+    """The state after ``action`` (ground atoms as tuples), by the lifted PDDL semantics.
+
+    ``objects`` maps every object and constant to its type. Raises `NotApplicable` when the
+    action is unknown, mistyped or its precondition is false. The integration layer uses this
+    to predict an action's effects and to compare them with what is observed.
+    """
+    s = next((x for x in domain.schemas if x.name == action.name), None)
+    if s is None:
+        raise NotApplicable(f"no action '{action.name}' in domain '{domain.name}'")
+    if len(action.args) != len(s.parameters):
+        raise NotApplicable(f"'{s.name}' takes {len(s.parameters)} argument(s)")
+    binding = {}
+    for (var, typ), obj in zip(s.parameters, action.args):
+        if obj not in objects:
+            raise NotApplicable(f"unknown object '{obj}'")
+        if not domain.is_subtype(objects[obj], typ):
+            raise NotApplicable(f"'{obj}' is a {objects[obj]}, parameter {var} needs a {typ}")
+        binding[var] = obj
+
+    def g(atom):
+        return (atom[0],) + tuple(binding.get(t, t) for t in atom[1:])
+    pre = s.precondition
+    for a in pre.positive:
+        if g(a) not in state:
+            raise NotApplicable(f"precondition ({' '.join(g(a))}) is false")
+    for a in pre.negative:
+        if g(a) in state:
+            raise NotApplicable(f"precondition (not ({' '.join(g(a))})) is false")
+    for x, y in pre.equal:
+        if binding.get(x, x) != binding.get(y, y):
+            raise NotApplicable(f"precondition (= {x} {y}) is false")
+    for x, y in pre.unequal:
+        if binding.get(x, x) == binding.get(y, y):
+            raise NotApplicable(f"precondition (not (= {x} {y})) is false")
+    return frozenset((set(state) - {g(a) for a in s.delete}) | {g(a) for a in s.add})
+
+
 def validate(domain: Domain, problem: Problem, plan: list[Action]) -> Validation:
     objects = {**domain.constants, **problem.objects}
-    state = set(problem.init)
-    schemas = {s.name: s for s in domain.schemas}
-
-    def fail(k: int, msg: str) -> Validation:
-        return Validation(False, f"step {k + 1} {plan[k]}: {msg}", k, frozenset(state))
-
+    state = frozenset(problem.init)
     for k, action in enumerate(plan):
-        s = schemas.get(action.name)
-        if s is None:
-            return fail(k, f"no action '{action.name}' in domain '{domain.name}'")
-        if len(action.args) != len(s.parameters):
-            return fail(k, f"'{s.name}' takes {len(s.parameters)} argument(s)")
-        binding = {}
-        for (var, typ), obj in zip(s.parameters, action.args):
-            if obj not in objects:
-                return fail(k, f"unknown object '{obj}'")
-            if not domain.is_subtype(objects[obj], typ):
-                return fail(k, f"'{obj}' is a {objects[obj]}, parameter {var} needs a {typ}")
-            binding[var] = obj
-
-        def g(atom):
-            return (atom[0],) + tuple(binding.get(t, t) for t in atom[1:])
-        pre = s.precondition
-        for a in pre.positive:
-            if g(a) not in state:
-                return fail(k, f"precondition ({' '.join(g(a))}) is false")
-        for a in pre.negative:
-            if g(a) in state:
-                return fail(k, f"precondition (not ({' '.join(g(a))})) is false")
-        for x, y in pre.equal:
-            if binding.get(x, x) != binding.get(y, y):
-                return fail(k, f"precondition (= {x} {y}) is false")
-        for x, y in pre.unequal:
-            if binding.get(x, x) == binding.get(y, y):
-                return fail(k, f"precondition (not (= {x} {y})) is false")
-        adds = {g(a) for a in s.add}
-        state -= {g(a) for a in s.delete}
-        state |= adds
+        try:
+            state = apply_action(domain, objects, state, action)
+        except NotApplicable as e:
+            return Validation(False, f"step {k + 1} {action}: {e}", k, state)
     goal = problem.goal
-    final = frozenset(state)
     for a in goal.positive:
         if a not in state:
-            return Validation(False, f"goal ({' '.join(a)}) is false after the plan", None, final)
+            return Validation(False, f"goal ({' '.join(a)}) is false after the plan", None, state)
     for a in goal.negative:
         if a in state:
-            return Validation(False, f"goal (not ({' '.join(a)})) is false after the plan", None, final)
+            return Validation(False, f"goal (not ({' '.join(a)})) is false after the plan", None, state)
     for x, y in goal.equal:
         if x != y:
-            return Validation(False, f"goal (= {x} {y}) is false", None, final)
+            return Validation(False, f"goal (= {x} {y}) is false", None, state)
     for x, y in goal.unequal:
         if x == y:
-            return Validation(False, f"goal (not (= {x} {y})) is false", None, final)
-    return Validation(True, f"plan valid: {len(plan)} action(s)", None, final)
+            return Validation(False, f"goal (not (= {x} {y})) is false", None, state)
+    return Validation(True, f"plan valid: {len(plan)} action(s)", None, state)
 
 
 def read_plan(text: str, file: str | None = None) -> list[Action]:

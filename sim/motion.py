@@ -136,7 +136,8 @@ class MotionPlanner:
         plant.SetPositions(ctx, panda, np.concatenate([world.q(), [w, w]]))
         for name, joint in joints.items():
             a = world.scene.object(name).model().articulation
-            joint.set_position(ctx, a.denormalise(snap.objects[name].joint))
+            value = a.denormalise(snap.objects[name].joint)
+            (joint.set_translation if a.type == "prismatic" else joint.set_angle)(ctx, value)
         template = plant.GetPositions(ctx).copy()
         arm = np.array([plant.GetJointByName(f"panda_joint{i}", panda).position_start() for i in range(1, 8)])
         for name in snap.held:

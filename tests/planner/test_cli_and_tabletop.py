@@ -125,3 +125,17 @@ def test_validator_rejects_wrong_plans():
     assert "no action 'fly'" in validate(d, p, [Action("fly", "lid1")]).message
     assert "is a jar" in validate(d, p, [Action("pick", "jar1")]).message
     assert "unknown object" in validate(d, p, [Action("pick", "ghost")]).message
+
+
+def test_apply_action_predicts_effects_for_monitoring():
+    from planner import NotApplicable, apply_action
+    d = load_domain("tabletop")
+    p = parse_problem(Path(DOMAINS_DIR) / "tabletop" / "stack_blocks.pddl", d)
+    objects = {**d.constants, **p.objects}
+    s1 = apply_action(d, objects, p.init, Action("pick", "block2"))
+    assert ("holding", "block2") in s1 and ("free",) not in s1 and ("ground", "block2") not in s1
+    s2 = apply_action(d, objects, s1, Action("put-on", "block2", "block1"))
+    assert {("on", "block2", "block1"), ("free",), ("clear", "block2")} <= s2
+    assert ("clear", "block1") not in s2
+    with pytest.raises(NotApplicable, match=r"\(free\) is false"):
+        apply_action(d, objects, s1, Action("pick", "block3"))

@@ -83,7 +83,7 @@ def test_equality_is_pruned_and_untyped_parameters_ground(tmp_path):
     ("(define (domain d) (:predicates (p))\n (:action a :parameters (?x) :precondition () :effect (forall (?y) (p))))",
      ":2:", "forall"),
     ("(define (domain d) (:predicates (p))\n (:action a :parameters () :effect (when (p) (p))))", ":2:", "conditional"),
-    ("(define (domain d) (:requirements :strips :fluents))", ":1:", "unsupported requirement ':fluents'"),
+    ("(define (domain d) (:requirements :strips :typo))", ":1:", "':typo'"),
     ("(define (domain d) (:predicates (p ?x))\n\n (:action a :parameters () :effect (q)))", ":3:", "undeclared predicate 'q'"),
     ("(define (domain d) (:predicates (p ?x))\n (:action a :parameters (?x) :effect (p)))", ":2:", "takes 1 argument"),
     ("(define (domain d) (:predicates (p ?x))\n (:action a :parameters (?x) :effect (p ?y)))", ":2:", "unknown variable ?y"),
@@ -112,6 +112,12 @@ def test_bad_problems_are_rejected(problem, what):
     with pytest.raises(PDDLError, match="p.pddl") as e:
         parse_problem_text(problem, d, "p.pddl")
     assert what in str(e.value)
+
+
+def test_requirement_flags_beyond_strips_are_accepted_when_unused():
+    d = parse_domain_text("(define (domain d) (:requirements :adl :typing) (:predicates (p))"
+                          " (:action a :parameters () :precondition (and) :effect (p)))")
+    assert ":adl" in d.requirements
 
 
 def test_missing_file_gives_a_clear_error(tmp_path):

@@ -120,3 +120,58 @@ def test_bad_files_give_clear_errors(tmp_path, damage):
         path.unlink()
     with pytest.raises(DatasetError, match=str(path).replace(".", r"\.")):
         read_episode(path)
+
+
+# ----------------------------------------------------------------------------------------------
+# Generation: interrupted and resumed runs give the same dataset as an uninterrupted one
+
+GEN_ARGS = ["--tasks", "pick_and_lift", "--episodes", "3", "--size", "24", "--cameras", "front",
+            "--samples", "1", "--seed", "5", "--no-progress"]
+
+
+def _manifest_without_timing(root):
+    import json
+    m = json.loads((root / "manifest.json").read_text())
+    for e in m["episodes"].values():
+        e.pop("seconds", None)
+    return m["counts"], m["episodes"]
+
+
+def test_killed_generation_resumes_to_identical_files(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    from sim.generate import main
+
+    killed, full = tmp_path / "killed", tmp_path / "full"
+    proc = subprocess.Popen([sys.executable, "-m", "sim.generate", *GEN_ARGS, "--out", str(killed)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and proc.poll() is None and not list(killed.rglob("*_0000.h5")):
+            time.sleep(0.05)
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    done = episode_files(killed)
+    assert 1 <= len(done) < 3, "the run was not interrupted midway"
+    assert main([*GEN_ARGS, "--out", str(killed)]) == 0      # resume
+    assert main([*GEN_ARGS, "--out", str(full)]) == 0        # uninterrupted, same seeds
+    a, b = episode_files(killed), episode_files(full)
+    assert [p.relative_to(killed) for p in a] == [p.relative_to(full) for p in b] and len(a) == 3
+    assert not list(killed.rglob(".*.tmp"))
+    for x, y in zip(a, b):
+        assert x.read_bytes() == y.read_bytes(), x.name
+    assert _manifest_without_timing(killed) == _manifest_without_timing(full)
+    counts = _manifest_without_timing(full)[0]["train"]["pick_and_lift"]
+    assert counts["ok"] == 3 and counts["steps"] > 0
+    rec = read_episode(a[0])
+    assert rec.success and rec.task == "pick_and_lift" and rec.plan[0] == Action("pick", "block1")
+
+
+def test_episode_seeds_are_distinct_and_stable():
+    from sim.generate import episode_seed
+    seeds = {episode_seed(0, s, t, i, k) for s in ("train", "test") for t in ("a", "b") for i in range(20) for k in range(3)}
+    assert len(seeds) == 2 * 2 * 20 * 3
+    assert episode_seed(0, "train", "a", 0, 0) == episode_seed(0, "train", "a", 0, 0) < 2 ** 63
