@@ -162,7 +162,15 @@ def _put_on(ctx: _Context, args) -> list[Segment]:
 def _put_in(ctx: _Context, args) -> list[Segment]:
     name, container = args
     t = ctx.snap.objects[container]
-    return _release_over(ctx, name, t.position[:2], _top(t), None, extra_drop=0.01)
+    xy = t.position[:2]
+    spec = ctx.scene.object(container)
+    if spec.kind == "rack":  # two pockets side by side along the rack's y: aim at the nearer one
+        inner = spec.resolved_size[0]
+        axis = t.pose[:2, 1]
+        offset = (inner + 0.008) / 2 * axis
+        xy = min((xy + offset, xy - offset), key=lambda p: np.linalg.norm(p - ctx.ee[:2, 3]))
+    # release low inside the container, just above its floor
+    return _release_over(ctx, name, xy, _bottom(t) + 0.012, None)
 
 
 def _place(ctx: _Context, args) -> list[Segment]:
@@ -191,7 +199,7 @@ def _push(ctx: _Context, args) -> list[Segment]:
     R = ctx.kin.top_down(0.0)
     x, y = b.position[:2]
     top = _top(b)
-    travel = ctx_button_travel(ctx, name)
+    travel = _button_travel(ctx, name)
     press = np.array([x, y, top - travel - 0.004 + c.fingertip])
     return [
         Segment(ctx.kp([x, y, top + c.approach], R, False), linear=False),
@@ -200,7 +208,7 @@ def _push(ctx: _Context, args) -> list[Segment]:
     ]
 
 
-def ctx_button_travel(ctx: _Context, name: str) -> float:
+def _button_travel(ctx: _Context, name: str) -> float:
     """How far the cap still is above its pressed position."""
     travel = float(ctx.scene.object(name).resolved_size[1])
     return travel * (1.0 - float(ctx.snap.objects[name].joint or 0.0))
@@ -233,8 +241,8 @@ GENERATORS: dict[str, Generator] = {
     "pick": _pick, "pick-from": _pick, "place": _place, "put-on": _put_on, "put-in": _put_in,
     "lift": _lift, "push": _push, "slide-on": _slide_on, "screw-in": _put_on,
 }
-"""Keypoint generator of each supported action. Missing (reported as `unsupported`): grasp,
-screw-in, open-drawer, turn-on, sweep, pour."""
+"""Keypoint generator of each supported action (screw-in places the lid on the jar: no thread
+model). Missing, reported as `unsupported`: grasp, turn-on, open-drawer, sweep, pour."""
 
 
 def supports(plan: list[Action]) -> list[Action]:

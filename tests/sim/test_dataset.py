@@ -175,3 +175,50 @@ def test_episode_seeds_are_distinct_and_stable():
     seeds = {episode_seed(0, s, t, i, k) for s in ("train", "test") for t in ("a", "b") for i in range(20) for k in range(3)}
     assert len(seeds) == 2 * 2 * 20 * 3
     assert episode_seed(0, "train", "a", 0, 0) == episode_seed(0, "train", "a", 0, 0) < 2 ** 63
+
+
+# ----------------------------------------------------------------------------------------------
+# PyTorch datasets and statistics over written episodes
+
+def test_torch_datasets_and_stats(tmp_path):
+    import torch
+
+    from sim.stats import main as stats_main
+    from sim.torch_data import GroundingDataset, PolicyDataset, action_id, predicate_id
+
+    recs = [synthetic_record(seed=s, steps=4) for s in (1, 2)]
+    for i, r in enumerate(recs):
+        write_episode(tmp_path / "train" / r.task / f"{r.task}_{i:04d}.h5", r)
+    g = GroundingDataset(tmp_path, "train")
+    n_atoms = len(recs[0].atoms)
+    assert len(g) == 2 * 4 * n_atoms
+    # sample (episode 1, step 2, atom j) carries that atom's truth, predicate and argument views
+    j = next(k for k, a in enumerate(recs[1].atoms) if a.predicate == "on")
+    s = g[4 * n_atoms + 2 * n_atoms + j]
+    atom = recs[1].atoms[j]
+    assert s["predicate"].item() == predicate_id("on")
+    assert s["truth"].item() == float(recs[1].steps[2].state[j])
+    assert s["rgb"].shape == (2, 3, 16, 16) and s["depth"].shape == (2, 1, 16, 16)
+    assert torch.equal(s["arguments"][0], torch.from_numpy(recs[1].references[atom.args[0]]).permute(2, 0, 1).float() / 255)
+    assert s["argument_valid"].tolist() == [True, True]
+    free = g[recs[0].atoms.index(Atom("free"))]
+    assert free["argument_valid"].tolist() == [False, False] and free["arguments"].abs().sum() == 0
+    # balanced sampling at train time; the dataset itself keeps its natural base rate
+    pids, truths = g.labels()
+    assert len(truths) == len(g) and truths.mean() < 0.6
+    drawn = np.array(list(g.balanced_sampler(20000, seed=0)))
+    for p in np.unique(pids):
+        sel = pids[drawn] == p
+        if len(np.unique(truths[pids == p])) == 2:
+            assert abs(truths[drawn][sel].mean() - 0.5) < 0.1
+    p = PolicyDataset(tmp_path, "train")
+    assert len(p) == 8
+    s = p[7]
+    assert s["action"].item() == action_id("lift")
+    assert torch.allclose(s["position"], torch.from_numpy(recs[1].keypoints[3].position).float())
+    assert s["argument_valid"].tolist() == [True, True, False]
+    # stats
+    assert stats_main([str(tmp_path)]) == 0
+    text = (tmp_path / "stats" / "stats.md").read_text()
+    assert "| train/pick_and_lift | 2 | 8 |" in text and "| on |" in text
+    assert (tmp_path / "stats" / "example_pick_and_lift.png").stat().st_size > 1000

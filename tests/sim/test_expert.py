@@ -1,0 +1,72 @@
+"""The expert in physics: it solves tasks, annotates what it records, and classifies failures."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner import Action
+from sim.expert import Expert
+from sim.generate import GenerationConfig, make_episode
+from sim.keypoint import Keypoint
+from sim.motion import MotionFailure, MotionPlanner
+from sim.predicates import true_atoms
+from sim.scene import ObjectSpec, Pose, SceneSpec
+from sim.tasks import get_task, plan_for
+from sim.world import World, WorldConfig
+
+
+def test_pick_and_lift_episode_is_solved_and_annotated():
+    config = GenerationConfig(size=32, cameras=("front", "wrist"), samples=2)
+    rec = make_episode("pick_and_lift", 3, config)
+    task = get_task("pick_and_lift")
+    assert [str(a) for a in rec.plan] == ["(pick block1)", "(lift block1 marker1)"]
+    # the success check and the recorded symbolic state agree on the goal
+    final = {a for a, v in zip(rec.atoms, rec.steps[-1].state) if v}
+    assert all(g.holds(final) for g in task.goal(SceneSpec.from_dict(rec.scene)))
+    assert not all(g.holds({a for a, v in zip(rec.atoms, rec.steps[0].state) if v}) for g in task.goal(SceneSpec.from_dict(rec.scene)))
+    # one observation at the start and on arrival at each keypoint, `samples` on the way to each
+    flags = [s.is_keypoint for s in rec.steps]
+    assert flags[0] and sum(flags) == len(rec.keypoints) + 1
+    assert len(rec.steps) == (config.samples + 1) * len(rec.keypoints) + 1
+    kp = [s.keypoint_index for s in rec.steps]
+    assert kp[0] == 0 and kp == sorted(kp) and kp[-1] == len(rec.keypoints) - 1
+    assert [s.action_index for s in rec.steps] == [rec.keypoint_actions[k] for k in kp]
+    # the grasp: the gripper closes at the third keypoint of pick, open before
+    assert [k.gripper_open for k in rec.keypoints[:4]] == [True, True, False, False]
+    # intermediate observations lie between keypoints: the ee approaches the next keypoint
+    for s in rec.steps[1:]:
+        assert s.observation.cameras["front"].rgb.shape == (32, 32, 3)
+    arrivals = [s for s in rec.steps if s.is_keypoint][1:]
+    for k, s in enumerate(arrivals[:-1]):
+        target = rec.keypoints[k].position
+        assert np.linalg.norm(s.observation.ee_pose[:3, 3] - target) < 0.02, f"keypoint {k} not reached"
+    assert set(rec.references) == set(rec.objects)
+
+
+def test_stack_blocks_in_physics():
+    task = get_task("stack_blocks")
+    scene = task.scene(1)
+    world = World(scene, WorldConfig(cameras=None))
+    world.step(0.3)
+    plan = plan_for(task, scene, world.snapshot())
+    Expert(world, seed=1).execute(plan)
+    atoms = true_atoms(world.snapshot())
+    assert task.success(world)
+    assert {str(a) for a in atoms} >= {"(on block2 block1)", "(on block3 block2)", "(free)"}
+
+
+def test_failures_are_classified():
+    scene = SceneSpec(objects=(ObjectSpec("block", "block1", Pose(0.5, 0.0), "red"),))
+    world = World(scene, WorldConfig(cameras=None))
+    world.step(0.2)
+    motion = MotionPlanner(world)
+    down = motion.current_keypoint().quaternion
+    with pytest.raises(MotionFailure) as err:   # out of reach
+        motion.move_to_keypoint(Keypoint(np.array([1.5, 0.0, 0.3]), down, True))
+    assert err.value.cause == "ik_infeasible"
+    with pytest.raises(MotionFailure, match="collision") as err:   # inside the table
+        motion.move_to_keypoint(Keypoint(np.array([0.4, 0.2, -0.03]), down, True), linear=False)
+    assert err.value.cause == "ik_infeasible"
+    with pytest.raises(MotionFailure) as err:
+        Expert(world).execute([Action("pour", "block1", "block1")])
+    assert err.value.cause == "unsupported"
