@@ -62,6 +62,21 @@ class _Facts:
             self.index[(pred, i, v)].append(args)
 
 
+def _unify(terms: tuple[str, ...], args: tuple[str, ...], binding: dict[str, str]) -> dict[str, str] | None:
+    """The new variable bindings that make ``terms`` equal ``args`` under ``binding``, or None."""
+    new: dict[str, str] = {}
+    for t, v in zip(terms, args):
+        if t.startswith("?"):
+            b = binding.get(t) or new.get(t)
+            if b is None:
+                new[t] = v
+            elif b != v:
+                return None
+        elif t != v:
+            return None
+    return new
+
+
 def ground(domain: Domain, problem: Problem, check=None) -> Task:
     """Reachable ground operators and atoms of a problem, as a STRIPS `Task` over atom ids.
 
@@ -147,27 +162,13 @@ def ground(domain: Domain, problem: Problem, check=None) -> Task:
         else:
             cands = facts.lists.get(c.pred, ())
         for args in cands:
-            ok = True
-            new = {}
-            for t, v in zip(terms, args):
-                if t.startswith("?"):
-                    b = binding.get(t, new.get(t))
-                    if b is None:
-                        new[t] = v
-                    elif b != v:
-                        ok = False
-                        break
-                elif t != v:
-                    ok = False
-                    break
-            if ok:
-                if new:
-                    binding.update(new)
-                    extend(plan, k + 1, binding)
-                    for t in new:
-                        del binding[t]
-                else:
-                    extend(plan, k + 1, binding)
+            new = _unify(terms, args, binding)
+            if new is None:
+                continue
+            binding.update(new)
+            extend(plan, k + 1, binding)
+            for t in new:
+                del binding[t]
 
     def _free(plan: _Plan, j: int, binding: dict[str, str]) -> None:
         if j == len(plan.free_params):
@@ -190,17 +191,8 @@ def ground(domain: Domain, problem: Problem, check=None) -> Task:
         pred, args = atom[0], atom[1:]
         facts.add(pred, args)
         for plan in triggers.get(pred, ()):
-            binding: dict[str, str] = {}
-            ok = True
-            for t, v in zip(plan.trigger.terms, args):
-                if t.startswith("?"):
-                    if binding.setdefault(t, v) != v:
-                        ok = False
-                        break
-                elif t != v:
-                    ok = False
-                    break
-            if ok:
+            binding = _unify(plan.trigger.terms, args, {})
+            if binding is not None:
                 extend(plan, 0, binding)
 
     return _build_task(domain, problem, found, seen_atoms, static_true, fluent)

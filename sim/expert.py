@@ -96,6 +96,7 @@ class _Context:
         self.config = expert.config
         self.table = self.snap.table_height
         self.scene = expert.world.scene
+        self.world = expert.world
 
     def kp(self, p, R, gripper_open: bool) -> Keypoint:
         R = R.matrix() if isinstance(R, RotationMatrix) else np.asarray(R)
@@ -237,9 +238,101 @@ def _slide_on(ctx: _Context, args) -> list[Segment]:
     ]
 
 
+def _rz(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+# Where the gripper takes a handled fixture, in the frame of its moving link: (point, finger axis).
+def _tap_handle(spec) -> tuple[np.ndarray, np.ndarray]:
+    lever = spec.resolved_size[1]
+    return np.array([0.0, 0.75 * lever, 0.008]), np.array([1.0, 0.0, 0.0])   # across the lever
+
+
+def _drawer_handle(spec) -> tuple[np.ndarray, np.ndarray]:
+    depth, _, height = spec.resolved_size
+    zh = (height - 0.02) / 2                       # the bar's centre (sim.objects._drawer)
+    return np.array([-depth / 2 - 0.04, 0.0, zh + 0.012]), np.array([0.0, 1.0, 0.0])  # across the bar
+
+
+HANDLES = {"tap": ("lever", _tap_handle), "drawer": ("drawer", _drawer_handle)}
+"""Handled fixtures: moving link and grasp point / finger axis on it."""
+
+TURN_TARGET = 0.85      # normalised joint a turn-on / open-drawer drives to (open holds from 0.5)
+
+
+def _handle_grasp(ctx: _Context, name: str, extra_yaw: float = 0.0) -> tuple[np.ndarray, RotationMatrix]:
+    """(grasp point, hand rotation) on `name`'s handle; `extra_yaw` is a rotation about the
+    vertical still to come (turn-on): the hand yaw half-way through it is the one nearest home."""
+    spec = ctx.scene.object(name)
+    link, handle = HANDLES[spec.kind]
+    X = ctx.world.link_pose(name, link).GetAsMatrix4()
+    p_L, axis_L = handle(spec)
+    p = X[:3, :3] @ p_L + X[:3, 3]
+    axis = X[:3, :3] @ axis_L
+    yaw = float(np.arctan2(axis[1], axis[0]))
+    mid = ctx.kin.top_down(yaw + extra_yaw / 2, symmetry=np.pi).matrix()
+    return p, RotationMatrix(_rz(-extra_yaw / 2) @ mid)
+
+
+def _turn_angle(ctx: _Context, name: str) -> float:
+    a = ctx.scene.object(name).model().articulation
+    now = float(ctx.snap.objects[name].joint or 0.0)
+    return max(0.0, TURN_TARGET - now) * (a.open - a.closed)
+
+
+def _grasp(ctx: _Context, args) -> list[Segment]:
+    (name,) = args
+    c = ctx.config
+    spec = ctx.scene.object(name)
+    if spec.kind not in HANDLES:
+        raise MotionFailure("unsupported", f"grasp: {name} ({spec.kind}) has no handle")
+    turn = _turn_angle(ctx, name) if spec.kind == "tap" else 0.0
+    p, R = _handle_grasp(ctx, name, turn)
+    return [
+        Segment(ctx.kp(p + [0, 0, c.approach], R, True), linear=False),
+        Segment(ctx.kp(p, R, True), linear=True),
+        Segment(ctx.kp(p, R, False), linear=True, must_hold=name),
+    ]
+
+
+def _release_up(ctx: _Context, p, R) -> list[Segment]:
+    return [Segment(ctx.kp(p, R, True), linear=True, must_release=True),
+            Segment(ctx.kp(p + [0, 0, ctx.config.approach], R, True), linear=True)]
+
+
+def _turn_on(ctx: _Context, args) -> list[Segment]:
+    """Carry the grasp point around the tap's vertical axis in steps of at most 20 degrees."""
+    (name,) = args
+    turn = _turn_angle(ctx, name)
+    axis = ctx.world.link_pose(name, "lever").translation()
+    p0 = ctx.ee[:3, 3]
+    R0 = ctx.ee[:3, :3]
+    n = max(1, int(np.ceil(turn / np.radians(20))))
+    out = []
+    for k in range(1, n + 1):
+        Rz = _rz(turn * k / n)
+        out.append(Segment(ctx.kp(axis + Rz @ (p0 - axis), Rz @ R0, False), linear=True, must_hold=name))
+    return out + _release_up(ctx, axis + Rz @ (p0 - axis), Rz @ R0)
+
+
+def _open_drawer(ctx: _Context, args) -> list[Segment]:
+    """Pull the handle along the drawer's opening axis to TURN_TARGET of its travel, let go."""
+    (name,) = args
+    spec = ctx.scene.object(name)
+    a = spec.model().articulation
+    X = ctx.world.link_pose(name, a.child).GetAsMatrix4()
+    direction = X[:3, :3] @ np.asarray(a.axis)
+    pull = _turn_angle(ctx, name)
+    p = ctx.ee[:3, 3] + direction * pull
+    R = ctx.ee[:3, :3]
+    return [Segment(ctx.kp(p, R, False), linear=True, must_hold=name)] + _release_up(ctx, p, R)
+
+
 GENERATORS: dict[str, Generator] = {
     "pick": _pick, "pick-from": _pick, "place": _place, "put-on": _put_on, "put-in": _put_in,
     "lift": _lift, "push": _push, "slide-on": _slide_on, "screw-in": _put_on,
+    "grasp": _grasp, "turn-on": _turn_on, "open-drawer": _open_drawer,
 }
 """Keypoint generator of each supported action (screw-in places the lid on the jar: no thread
 model). Missing, reported as `unsupported`: grasp, turn-on, open-drawer, sweep, pour."""

@@ -360,6 +360,13 @@ class World:
         added = self._h.objects[name]
         return self.plant.EvalBodyPoseInWorld(self.plant_context, added.bodies[added.model.links[0].name])
 
+    def link_pose(self, name: str, link: str) -> RigidTransform:
+        """World pose of link `link` of object `name` (e.g. a tap's "lever", a drawer's "drawer")."""
+        added = self._h.objects[name]
+        if link not in added.bodies:
+            raise KeyError(f"object {name!r} has no link {link!r}; links: {', '.join(added.bodies)}")
+        return self.plant.EvalBodyPoseInWorld(self.plant_context, added.bodies[link])
+
     # --- commands and time -------------------------------------------------------------------
     @property
     def commanded(self) -> tuple[np.ndarray, float]:

@@ -70,19 +70,19 @@ class RelaxedTask:
                             stack.append(b)
         return reached
 
-    def explore(self, atoms, additive: bool, want_supporters: bool, op_cost=None):
+    def explore(self, atoms, additive: bool, want_supporters: bool):
         """Relaxed costs of atoms (h^add if additive else h^max) from the true atoms.
 
         Returns (cost per atom, supporter per atom or None). Costs of atoms not needed to settle
         the goals may be left at infinity or unsettled.
         """
-        if self.unit_cost and op_cost is None:
+        if self.unit_cost:
             return self._explore_unit(atoms, additive, want_supporters)
         cost = self._inf_atoms[:]
         acc = self._zero_ops[:]
         remaining = self.n_pre[:]
         supp = self._none_atoms[:] if want_supporters else None
-        opc = self.cost if op_cost is None else op_cost
+        opc = self.cost
         heap = []
         for a in atoms:
             cost[a] = 0
@@ -210,16 +210,19 @@ class VectorRelaxation:
         opc = self.op_cost.copy()
         if len(self.ach_atoms) == 0:
             return cost, opc
+        ach_atoms, ach_ops, starts = self.ach_atoms, self.ach_ops, self.ach_starts
         while True:
             if additive:
-                opc = self.pre_matrix @ cost + self.op_cost   # sum over preconditions
+                opc = self.pre_matrix @ cost   # sum over preconditions
+                opc += self.op_cost
             elif len(self.pre_ops):
-                opc[self.pre_ops] = np.maximum.reduceat(cost[self.pre_flat], self.pre_starts) + self.pre_op_cost
-            cur = cost[self.ach_atoms]
-            new = np.minimum(cur, np.minimum.reduceat(opc[self.ach_ops], self.ach_starts))
+                opc[self.pre_ops] = np.maximum.reduceat(cost.take(self.pre_flat), self.pre_starts) + self.pre_op_cost
+            cur = cost.take(ach_atoms)
+            new = np.minimum.reduceat(opc.take(ach_ops), starts)
+            np.minimum(new, cur, out=new)
             if np.array_equal(new, cur):
                 return cost, opc
-            cost[self.ach_atoms] = new
+            cost.put(ach_atoms, new)
 
     def supporters(self, cost, opc) -> list[int]:
         """For each atom the first cheapest achiever (-1 for atoms without one)."""
