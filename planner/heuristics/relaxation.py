@@ -238,34 +238,43 @@ class VectorRelaxation:
         return supp.tolist()
 
 
-class MaxHeuristic(Heuristic):
-    name = "hmax"
-    admissible = True
+class _RelaxationHeuristic(Heuristic):
+    """Shared set-up: the relaxed task, and numpy sweeps instead of the queue for large tasks."""
 
     def __init__(self, task: Task) -> None:
         super().__init__(task)
         self.relaxed = RelaxedTask(task)
+        self.vector = VectorRelaxation(self.relaxed) if len(task.operators) >= VECTOR_MIN_OPERATORS else None
+
+    def costs(self, atoms, additive: bool, want_supporters: bool):
+        """(cost per atom as a list, supporters or None): h^add or h^max values."""
+        if self.vector is None:
+            return self.relaxed.explore(atoms, additive, want_supporters)
+        cost, opc = self.vector.explore(atoms, additive)
+        supp = self.vector.supporters(cost, opc) if want_supporters else None
+        return cost.tolist(), supp
+
+
+class MaxHeuristic(_RelaxationHeuristic):
+    name = "hmax"
+    admissible = True
 
     def evaluate(self, state, atoms, applicable=None):
-        cost, _ = self.relaxed.explore(atoms, False, False)
+        cost, _ = self.costs(atoms, False, False)
         h = max((cost[g] for g in self.task.goal), default=0)
         return (None if h == INF else int(h)), []
 
 
-class AdditiveHeuristic(Heuristic):
+class AdditiveHeuristic(_RelaxationHeuristic):
     name = "hadd"
 
-    def __init__(self, task: Task) -> None:
-        super().__init__(task)
-        self.relaxed = RelaxedTask(task)
-
     def evaluate(self, state, atoms, applicable=None):
-        cost, _ = self.relaxed.explore(atoms, True, False)
+        cost, _ = self.costs(atoms, True, False)
         h = sum(cost[g] for g in self.task.goal)
         return (None if h == INF else int(h)), []
 
 
-class FFHeuristic(Heuristic):
+class FFHeuristic(_RelaxationHeuristic):
     """Cost of a relaxed plan read off the h^add best supporters (as Fast Downward's ``ff()``).
 
     Preferred operators: the relaxed plan's operators that are applicable in the state.
@@ -276,20 +285,11 @@ class FFHeuristic(Heuristic):
 
     def __init__(self, task: Task) -> None:
         super().__init__(task)
-        self.relaxed = RelaxedTask(task)
-        self.vector = VectorRelaxation(self.relaxed) if len(task.operators) >= VECTOR_MIN_OPERATORS else None
         self._marked = [False] * len(task.atoms)
 
     def evaluate(self, state, atoms, applicable=None):
         r = self.relaxed
-        if self.vector is not None:
-            cost_np, opc = self.vector.explore(atoms, True)
-            if np.isinf(cost_np[list(self.task.goal)]).any():
-                return None, []
-            supp = self.vector.supporters(cost_np, opc)
-            cost = cost_np.tolist()
-        else:
-            cost, supp = r.explore(atoms, True, True)
+        cost, supp = self.costs(atoms, True, True)
         for g in self.task.goal:
             if cost[g] == INF:
                 return None, []

@@ -119,3 +119,17 @@ def test_vectorised_relaxation_agrees_with_the_bucket_queue(instance):
         if not app:
             break
         s = task.operators[rng.choice(app)].apply(s)
+
+
+def test_large_task_uses_the_vectorised_heuristics_and_solves(instance, assert_valid):
+    from planner.heuristics.relaxation import VECTOR_MIN_OPERATORS
+    d, p = instance("blocksworld", 30, 4)
+    task = ground(d, p)
+    assert len(task.operators) >= VECTOR_MIN_OPERATORS
+    ff = make("ff", task)
+    assert ff.vector is not None
+    # the vectorised h^add equals the queue-based one on the initial state
+    atoms = bits(task.init)
+    assert make("hadd", task).evaluate(task.init, atoms)[0] == \
+        sum(ff.relaxed.explore(atoms, True, False)[0][g] for g in task.goal)
+    assert_valid(d, p, solve(d, p, SearchConfig("lazy_greedy", ("ff",)), time_limit=120))
