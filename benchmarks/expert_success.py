@@ -21,8 +21,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-DEFAULT_TASKS = ("stack_blocks", "pick_and_lift", "slide_block_to_target", "meat_off_grill", "stack_wine",
-                 "push_buttons", "close_jar")
+DEFAULT_TASKS = ("stack_blocks", "pick_and_lift", "slide_block_to_target", "turn_tap", "sweep_to_dustpan",
+                 "meat_off_grill", "stack_wine", "push_buttons", "close_jar", "pour_from_cup_to_cup", "open_drawer")
 
 
 def success_rate(task_name: str, seeds: list[int]) -> tuple[int, Counter, float]:

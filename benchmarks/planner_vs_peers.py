@@ -79,6 +79,7 @@ class Result:
     tool: str
     status: str  # solved, timeout, unsolvable, incomplete, memory limit, unsupported, error, ...
     wall_s: float
+    cpu_s: Optional[float] = None  # user + system time of the process and the children it waited for
     expanded: Optional[int] = None
     plan_length: Optional[int] = None
     valid: Optional[bool] = None
@@ -149,9 +150,16 @@ def _limit_memory(mb: int) -> Callable[[], None]:
     return apply
 
 
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def run_process(argv: list[str], cwd: Path, env: dict, limit_s: float,
-                memory_mb: int) -> tuple[Optional[int], float, str]:
-    """Run ``argv`` to completion or ``limit_s``; (exit code or None on timeout, wall, output)."""
+                memory_mb: int) -> tuple[Optional[int], float, float, str]:
+    """Run ``argv`` to completion or ``limit_s``: (exit code or None on timeout, wall seconds,
+    CPU seconds, output). CPU time is less disturbed than wall time by other load."""
+    cpu0 = _children_cpu()
     t0 = time.perf_counter()
     proc = subprocess.Popen(argv, cwd=cwd, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True,
@@ -163,7 +171,8 @@ def run_process(argv: list[str], cwd: Path, env: dict, limit_s: float,
         os.killpg(proc.pid, signal.SIGKILL)
         out, _ = proc.communicate()
         rc = None
-    return rc, time.perf_counter() - t0, out or ""
+    wall = time.perf_counter() - t0
+    return rc, wall, _children_cpu() - cpu0, out or ""
 
 
 def plan_steps(path: Path) -> list[str]:
@@ -192,14 +201,14 @@ def run_tool(tool: Tool, inst: Instance, limit_s: float, memory_mb: int,
                    PYTHONPATH=os.pathsep.join(filter(None, [str(REPO),
                                                             os.environ.get("PYTHONPATH")])))
         argv = tool.command(inst.domain, problem, plan, work)
-        rc, wall, out = run_process(argv, work, env, limit_s, memory_mb)
+        rc, wall, cpu, out = run_process(argv, work, env, limit_s, memory_mb)
         if tool.name.startswith("pyperplan"):
             plan = problem.with_name(problem.name + ".soln")
         m = re.findall(tool.expanded_pattern, out)
-        res = Result(inst, tool.name, "", wall, expanded=int(m[-1]) if m else None,
+        res = Result(inst, tool.name, "", wall, cpu, expanded=int(m[-1]) if m else None,
                      phases=parse_phases(out) if tool.name.startswith("ours") else {})
         if rc is None:
-            res.status, res.wall_s = "timeout", limit_s
+            res.status, res.wall_s, res.cpu_s = "timeout", limit_s, None
         elif rc == 0 and plan.is_file():
             res.status = "solved"
         elif tool.strips_only and re.search(r"SemanticError|ParseError|not supported", out):
@@ -424,6 +433,13 @@ def _capped(r: Optional[Result], limit: float) -> Optional[float]:
     return r.wall_s if r.status == "solved" and r.valid else limit
 
 
+def _cpu_ratio(pairs: list[tuple[Instance, Result, Result]]) -> str:
+    """Median CPU-time ratio a/b over pairs where both solved validly (robust to other load)."""
+    r = [a.cpu_s / b.cpu_s for _, a, b in pairs
+         if a.valid and b.valid and a.cpu_s and b.cpu_s]
+    return f"; CPU-time ratio median {_median(r):.2f}" if r else ""
+
+
 def summarize(results: list[Result], limit: float, api_times: dict, api_note: str) -> list[str]:
     by = {(r.instance.name, r.tool): r for r in results}
     insts = {r.instance.name: r.instance for r in results}
@@ -468,12 +484,12 @@ def summarize(results: list[Result], limit: float, api_times: dict, api_note: st
                          f"(target: solved in under 10 s)")
     for tool in ("ours-lama", "ours-lazy-ff"):
         if {tool, fd} <= tools:
-            ratio = [_capped(o, limit) / _capped(f, limit) for _, o, f in pairs(tool, fd,
-                                                                             bw(0, 20))]
+            ps = list(pairs(tool, fd, bw(0, 20)))
+            ratio = [_capped(o, limit) / _capped(f, limit) for _, o, f in ps]
             if ratio:
                 lines.append(f"- {tool} / FD lama-first wall time on blocksworld <= 20 blocks: "
                              f"median {_median(ratio):.2f}, worst {max(ratio):.2f} over "
-                             f"{len(ratio)} instances (target <= 3)")
+                             f"{len(ratio)} instances{_cpu_ratio(ps)} (target <= 3)")
     for tool in ("ours-lama", "ours-lazy-ff"):
         if {tool, fd} <= tools:
             tt = list(pairs(tool, fd, lambda i: i.family == "tabletop"))
@@ -481,8 +497,8 @@ def summarize(results: list[Result], limit: float, api_times: dict, api_note: st
             if ratio:
                 faster = sum(r < 1 for r in ratio)
                 lines.append(f"- Tabletop, {tool} vs FD lama-first wall time: faster on "
-                             f"{faster}/{len(ratio)} problems, median ratio {_median(ratio):.2f} "
-                             f"(target: faster on every problem)")
+                             f"{faster}/{len(ratio)} problems, median ratio {_median(ratio):.2f}"
+                             f"{_cpu_ratio(tt)} (target: faster on every problem)")
     tab = [by[n, "ours-lama"] for n, i in insts.items() if i.family == "tabletop"
            and (n, "ours-lama") in by]
     if tab:
@@ -557,11 +573,13 @@ def write_plot(results: list[Result], limit: float, path: Path) -> None:
 
 
 def write_markdown(results: list[Result], summary: list[str], args: argparse.Namespace,
-                   env_line: str, path: Path, plot_name: str, elapsed_s: float) -> None:
+                   env_line: str, env_loads: tuple, path: Path, plot_name: str, elapsed_s: float) -> None:
     lines = ["# Planner benchmark: ours vs pyperplan vs Fast Downward", "",
-             f"Written by `benchmarks/planner_vs_peers.py {' '.join(sys.argv[1:])}`".rstrip()
-             + f" on {datetime.date.today().isoformat()} ({elapsed_s / 60:.1f} min).",
-             f"{env_line}", "",
+             f"Written by `{' '.join(['benchmarks/planner_vs_peers.py', *sys.argv[1:]])}`"
+             f" on {datetime.date.today().isoformat()} ({elapsed_s / 60:.1f} min).",
+             f"{env_line}; load average (1 min) {env_loads[0]:.2f} at the start, "
+             f"{os.getloadavg()[0]:.2f} at the end (the machine is shared: compare the CPU "
+             f"column where wall times look disturbed).", "",
              f"Each run is one process, run one at a time, time limit {args.time_limit:.0f} s, "
              f"memory limit {args.memory_limit} MiB; wall time is measured around the whole "
              "process (start-up, parsing, translation/grounding and search). Expanded states are "
@@ -590,15 +608,16 @@ def write_markdown(results: list[Result], summary: list[str], args: argparse.Nam
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     lines += ["", "(n/m: solved n of m seeds; the median is over the solved ones)", "",
               "## All runs", "",
-              "| instance | tool | status | wall [s] | expanded | plan length | valid |",
-              "|---|---|---|---|---|---|---|"]
+              "| instance | tool | status | wall [s] | CPU [s] | expanded | plan length | valid |",
+              "|---|---|---|---|---|---|---|---|"]
     for r in results:
         valid = {True: "yes", False: "**NO**", None: "-"}[r.valid]
         status = r.status + (f": {r.message}" if r.message and r.status != "solved" else "")
         if r.valid is False:
             valid += f" ({r.message})"
         lines.append(f"| {r.instance.name} | {r.tool} | {status.replace('|', '/')} | "
-                     f"{_fmt_time(r)} | {'' if r.expanded is None else r.expanded} | "
+                     f"{_fmt_time(r)} | {'' if r.cpu_s is None else f'{r.cpu_s:.2f}'} | "
+                     f"{'' if r.expanded is None else r.expanded} | "
                      f"{'' if r.plan_length is None else r.plan_length} | "
                      f"{valid.replace('|', '/')} |")
     write_atomic(path, "\n".join(lines) + "\n")
@@ -613,9 +632,7 @@ def _environment() -> str:
                 break
     except OSError:
         pass
-    load = os.getloadavg()[0]
-    return (f"Machine: {cpu}, {os.cpu_count()} cores, load average {load:.2f} at the start; "
-            f"Python {platform.python_version()}.")
+    return f"Machine: {cpu}, {os.cpu_count()} cores; Python {platform.python_version()}"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -658,7 +675,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         parser.error("planner/__main__.py does not exist yet: pass --tools with the peers only")
     args.out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    env_line = _environment()
+    env_line, env_loads = _environment(), os.getloadavg()
     validators = Validators()
     if validators.project is None:
         print("planner.validate_files not importable: validating with the pddlpy simulation only")
@@ -705,7 +722,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     elapsed = time.perf_counter() - t_start
     if any(r.instance.family == "blocksworld" for r in results):
         write_plot(results, args.time_limit, args.out / "planner_benchmark.png")
-    write_markdown(results, summary, args, env_line, args.out / "planner_benchmark.md",
+    write_markdown(results, summary, args, env_line, env_loads, args.out / "planner_benchmark.md",
                    "planner_benchmark.png", elapsed)
     print("\n".join(summary))
     print(f"wrote {args.out / 'planner_benchmark.md'} and {args.out / 'planner_benchmark.png'}")

@@ -2,10 +2,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-import tempfile
 import time
 
 from .api import ALIASES, SEARCHES, Status, resolve_config, solve
@@ -27,6 +25,7 @@ exit codes: 0 solved, 11 unsolvable (proven), 12 search space exhausted (incompl
 
 
 def _write_atomic(path: str, text: str) -> None:
+    import tempfile
     d = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".plan-")
     with os.fdopen(fd, "w") as f:
@@ -85,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.plan_file:
             _write_atomic(args.plan_file, text)
     if args.json:
+        import json
         print(json.dumps({
             "status": result.status.name.lower(), "exit_code": result.status.exit_code,
             "plan": [str(a) for a in result.plan], "cost": result.cost,

@@ -109,6 +109,8 @@ class _Context:
     def grasp_rotation(self, o: ObjectState) -> RotationMatrix:
         hx, hy = o.half_extents[:2]
         yaw = _yaw(o)
+        if self.scene.object(o.name).kind == "lid":   # across the knob's short side (its local x)
+            return self.kin.top_down(yaw, symmetry=np.pi)
         if abs(hx - hy) < 0.005:
             return self.kin.top_down(yaw)
         return self.kin.top_down(yaw if hx < hy else yaw + np.pi / 2, symmetry=np.pi)  # across the narrow side
@@ -119,16 +121,113 @@ class _Context:
         return self.kin.top_down(_finger_yaw(self.ee[:3, :3]) + turn, symmetry=np.pi)
 
 
+LID_KNOB_GRASP_DEPTH = 0.010   # m below the lid knob's top (knob 22 mm high on the disc)
+CUP_GRASP_HEIGHT = 0.065       # m above a cup's bottom for the side grasp
+POUR_ANGLE = np.radians(120)   # wrist roll that pours a cup
+POUR_HEIGHT = 0.05             # m the tilted cup's mouth centre lies above the target's rim centre
+POUR_STEPS = 3                 # keypoints of the roll (more, slower steps splashed more: measured)
+POUR_CLEARANCE = 0.09          # m the cup is raised above its pouring position while upright
+
 Generator = Callable[[_Context, tuple[str, ...]], list[Segment]]
+
+
+def _axis_rotation(axis, angle: float) -> np.ndarray:
+    """Rotation by `angle` about the unit vector `axis` (Rodrigues)."""
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def _side_rotation(approach: np.ndarray, fingers: np.ndarray) -> np.ndarray:
+    """Hand rotation with its z along `approach` and its finger axis (y) along `fingers`."""
+    return np.column_stack([np.cross(fingers, approach), fingers, approach])
+
+
+def _reachable(ctx: _Context, p, R) -> bool:
+    return ctx.kin.solve(np.asarray(p, float), RotationMatrix(R), q_seed=ctx.world.q()) is not None
+
+
+def _side_pick(ctx: _Context, name: str) -> list[Segment]:
+    """Cups are taken from the side (hand horizontal, fingers on two opposite walls) so that the
+    mouth stays free for pouring: approach along the wall normal nearest the radial direction."""
+    o = ctx.snap.objects[name]
+    c = ctx.config
+    x, y = o.position[:2]
+    radial = np.arctan2(y, x)
+    grasp = np.array([x, y, _bottom(o) + CUP_GRASP_HEIGHT])
+    others = [v for n, v in ctx.snap.objects.items() if n != name]
+
+    def clear(a):  # the hand's way in (from 15 cm back) keeps clear of the other objects
+        for v in others:
+            d = v.position[:2] - grasp[:2]
+            t = np.clip(-(d @ a[:2]), 0.0, 0.15)
+            if np.linalg.norm(d + t * a[:2]) < np.linalg.norm(v.half_extents[:2]) + 0.06:
+                return False
+        return True
+
+    yaws = sorted((_yaw(o) + k * np.pi / 2 for k in range(4)), key=lambda w: abs(_wrap(w - radial, 2 * np.pi)))
+    options = []
+    for yaw in yaws[:2]:      # the two wall normals nearest the radial direction
+        a = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        f = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+        options += [(clear(a), _side_rotation(a, sgn * f)) for sgn in (1, -1)]
+    options.sort(key=lambda opt: not opt[0])
+    R = next((R for ok, R in options if _reachable(ctx, grasp, R) and _reachable(ctx, grasp - c.approach * R[:, 2], R)),
+             options[0][1])
+    a = R[:, 2]
+    return [
+        Segment(ctx.kp(grasp - c.approach * a, R, True), linear=False),
+        Segment(ctx.kp(grasp, R, True), linear=True),
+        Segment(ctx.kp(grasp, R, False), linear=True, must_hold=name),
+        Segment(ctx.kp(grasp + [0, 0, c.lift], R, False), linear=True, must_hold=name),
+    ]
+
+
+def _pour(ctx: _Context, args) -> list[Segment]:
+    """Hold the side-grasped cup beside the target cup, roll the wrist (about the hand's
+    horizontal z) in steps to POUR_ANGLE so the mouth's centre is over the target, wait, roll back."""
+    name, target = args
+    held, t = ctx.snap.objects[name], ctx.snap.objects[target]
+    R0 = ctx.ee[:3, :3]
+    a = R0[:, 2]
+    if abs(a[2]) > 0.3:
+        raise MotionFailure("unsupported", f"pour: {name} is not held from the side")
+    # the mouth's centre relative to the grasp frame, in world axes (the cup may sit off-centre)
+    mouth_offset = held.position + held.pose[:3, 2] * (_top(held) - held.position[2]) - ctx.ee[:3, 3]
+    best = None
+    for sign in (1, -1):
+        roll = _axis_rotation(a, sign * POUR_ANGLE)
+        G = np.array([*t.position[:2], _top(t) + POUR_HEIGHT]) - roll @ mouth_offset
+        tilted = roll @ R0
+        if _reachable(ctx, G, tilted):
+            best = (sign, G)
+            break
+    if best is None:
+        raise MotionFailure("ik_infeasible", f"pour: no wrist roll reaches over {target}")
+    sign, G = best
+    high = G + [0, 0, POUR_CLEARANCE]       # upright, the held cup's bottom clear of the target's rim
+    out = [Segment(ctx.kp(high, R0, False), linear=False, must_hold=name)]
+    n = POUR_STEPS
+    for k in range(1, n + 1):               # lower while rolling
+        out.append(Segment(ctx.kp(high + (G - high) * k / n, _axis_rotation(a, sign * POUR_ANGLE * k / n) @ R0,
+                                  False), linear=True, must_hold=name))
+    out.append(Segment(ctx.kp(G, _axis_rotation(a, sign * (POUR_ANGLE + 0.2)) @ R0, False), linear=True,
+                       must_hold=name))
+    out.append(Segment(ctx.kp(high, R0, False), linear=True, must_hold=name))
+    return out
 
 
 def _pick(ctx: _Context, args) -> list[Segment]:
     name = args[0]
+    if ctx.scene.object(name).kind == "cup":
+        return _side_pick(ctx, name)
     o = ctx.snap.objects[name]
     c = ctx.config
     R = ctx.grasp_rotation(o)
     top = _top(o)
     depth = min(c.grasp_depth, 0.5 * (top - _bottom(o)))
+    if ctx.scene.object(name).kind == "lid":      # on the knob, fingertips clear of the disc
+        depth = LID_KNOB_GRASP_DEPTH
     x, y = o.position[:2]
     grasp = np.array([x, y, top - depth])
     return [
@@ -332,10 +431,10 @@ def _open_drawer(ctx: _Context, args) -> list[Segment]:
 GENERATORS: dict[str, Generator] = {
     "pick": _pick, "pick-from": _pick, "place": _place, "put-on": _put_on, "put-in": _put_in,
     "lift": _lift, "push": _push, "slide-on": _slide_on, "screw-in": _put_on,
-    "grasp": _grasp, "turn-on": _turn_on, "open-drawer": _open_drawer,
+    "grasp": _grasp, "turn-on": _turn_on, "open-drawer": _open_drawer, "pour": _pour,
 }
 """Keypoint generator of each supported action (screw-in places the lid on the jar: no thread
-model). Missing, reported as `unsupported`: grasp, turn-on, open-drawer, sweep, pour."""
+model). Missing, reported as `unsupported`: sweep."""
 
 
 def supports(plan: list[Action]) -> list[Action]:

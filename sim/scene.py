@@ -301,13 +301,15 @@ DEFAULT_KINDS = ("block", "block", "block", "cup", "bowl")
 
 
 def random_scene(seed: int, kinds: Sequence[str] = DEFAULT_KINDS, *, colors: Sequence[str] | None = None,
-                 particles: tuple[int, int] = (0, 6), size_jitter: float = 0.15, max_tries: int = 2000) -> SceneSpec:
+                 particles: tuple[int, int] = (0, 6), size_jitter: float = 0.15, max_tries: int = 2000,
+                 reach: tuple[float, float] | None = None) -> SceneSpec:
     """A random non-overlapping scene with one object per entry of `kinds`.
 
     Names are kind (PDDL type for meat) + index: block1, block2, cup1, ... Colours are distinct
     palette names (for kinds without a natural colour) when enough are available; movable objects get a random yaw, fixtures face the
     robot within +-30 degrees; block sizes vary by +-`size_jitter`; cups get a random number of
-    particles in `particles` (inclusive).
+    particles in `particles` (inclusive). `reach` = (r_min, r_max): object centres also lie at a
+    horizontal distance in [r_min, r_max] from the robot's base (where the arm reaches top-down).
     """
     rng = np.random.default_rng(seed)
     palette = list(colors) if colors is not None else [c for c in lib.PALETTE if c not in ("white", "black", "gray")]
@@ -334,6 +336,8 @@ def random_scene(seed: int, kinds: Sequence[str] = DEFAULT_KINDS, *, colors: Seq
             x = rng.uniform(*WORKSPACE_X)
             y = rng.uniform(*WORKSPACE_Y)
             yaw = rng.uniform(-np.pi, np.pi) if s.kind_info.movable else rng.uniform(-np.pi / 6, np.pi / 6)
+            if reach is not None and not reach[0] <= np.hypot(x, y) <= reach[1]:
+                continue
             rect = _rectangle(lo, hi, x, y, yaw)
             on_table = np.all(rect[:, 0] >= TABLE_X[0]) and np.all(rect[:, 0] <= TABLE_X[1]) and np.all(np.abs(rect[:, 1]) <= TABLE_Y)
             if on_table and not any(_overlap(rect, other) for other in placed):

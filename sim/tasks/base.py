@@ -25,13 +25,16 @@ class Task:
     distractor_kinds: ClassVar[tuple[str, ...]] = ("block",)
     max_distractors: ClassVar[int] = 1
     description: ClassVar[str] = ""
+    reach: ClassVar[tuple[float, float]] = (0.35, 0.66)
+    """Object centres lie this far (m, horizontally) from the robot's base: where the expert's
+    top-down keypoints are inside the Panda's reach (`sim.scene.random_scene(reach=...)`)."""
 
     def scene(self, seed: int) -> SceneSpec:
         rng = np.random.default_rng([seed, 7])
         n = int(rng.integers(0, self.max_distractors + 1))
         extra = tuple(rng.choice(self.distractor_kinds, n)) if n else ()
         try:
-            scene = random_scene(seed, self.kinds + tuple(str(k) for k in extra))
+            scene = random_scene(seed, self.kinds + tuple(str(k) for k in extra), reach=self.reach)
         except Exception as err:
             raise TaskError(f"{self.name}(seed={seed}): {err}") from None
         return self.arrange(scene, seed)

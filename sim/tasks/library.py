@@ -5,7 +5,14 @@ import numpy as np
 
 from planner import Action, Atom, Literal
 from sim.scene import ObjectSpec, Pose, SceneSpec
-from sim.tasks.base import Task, _with
+from sim.tasks.base import Task, TaskError, _with
+
+
+def _segment_clear(start: Pose, end, other: Pose, clearance: float = 0.09) -> bool:
+    """Whether `other`'s centre is more than `clearance` from the segment start -> end."""
+    p, q, o = np.array([start.x, start.y]), np.asarray(end, float), np.array([other.x, other.y])
+    t = np.clip((o - p) @ (q - p) / max(1e-9, (q - p) @ (q - p)), 0.0, 1.0)
+    return bool(np.linalg.norm(p + t * (q - p) - o) > clearance)
 
 
 def A(name: str, *args: str) -> Action:
@@ -47,6 +54,28 @@ class SlideBlockToTarget(Task):
     name = "slide_block_to_target"
     description = "push block1 along the table onto the pad"
     kinds = ("block", "pad")
+    distance = (0.14, 0.24)   # m from the block's centre to the pad's: a long open-loop push drifts
+
+    def arrange(self, scene, seed):
+        """Move the pad to `distance` from block1 in a random direction (in reach, clear of the
+        other objects, the pusher's start behind the block in reach too)."""
+        rng = np.random.default_rng([seed, 17])
+        b = scene.object("block1").pose
+        for keep_distractors in (True, False):   # a distractor in every way is dropped
+            others = [o.pose for o in scene.objects if o.name not in ("block1", "pad1")] if keep_distractors else []
+            for _ in range(500):
+                a, d = rng.uniform(-np.pi, np.pi), rng.uniform(*self.distance)
+                x, y = b.x + d * np.cos(a), b.y + d * np.sin(a)
+                behind = np.hypot(b.x - 0.07 * np.cos(a), b.y - 0.07 * np.sin(a))
+                if (self.reach[0] <= np.hypot(x, y) <= self.reach[1] and behind <= self.reach[1] + 0.04
+                        and abs(y) <= 0.35
+                        and all(np.hypot(x - o.x, y - o.y) > 0.13 and _segment_clear(b, (x, y), o) for o in others)):
+                    pad = scene.object("pad1").pose
+                    if not keep_distractors:
+                        scene = SceneSpec(tuple(o for o in scene.objects if o.name in ("block1", "pad1")),
+                                          scene.robot_q, scene.gripper, scene.table_height)
+                    return _with(scene, "pad1", pose=Pose(round(float(x), 4), round(float(y), 4), pad.z, pad.yaw))
+        raise TaskError(f"{self.name}(seed={seed}): no place for the pad")
 
     def goal(self, scene):
         return [L("on", "block1", "pad1")]
@@ -148,6 +177,7 @@ class PourFromCupToCup(Task):
     name = "pour_from_cup_to_cup"
     description = "pour the particles of cup1 into cup2"
     kinds = ("cup", "cup")
+    reach = (0.45, 0.66)   # the side grasp and the wrist roll need room in front of the base
 
     def arrange(self, scene, seed):
         n = int(np.random.default_rng([seed, 13]).integers(3, 7))
@@ -164,6 +194,7 @@ class OpenDrawer(Task):
     name = "open_drawer"
     description = "grasp the drawer's handle and pull it open"
     kinds = ("drawer",)
+    reach = (0.55, 0.72)   # the handle is 15 cm in front of the cabinet and moves 15 cm closer
 
     def goal(self, scene):
         return [L("open", "drawer1")]

@@ -100,7 +100,8 @@ def test_same_input_same_plan(instance):
 
 
 def test_vectorised_relaxation_agrees_with_the_bucket_queue(instance):
-    from planner.heuristics.relaxation import INF, RelaxedTask, VectorRelaxation
+    from planner.heuristics.relaxation import INF, RelaxedTask
+    from planner.heuristics.vector import VectorRelaxation
     import random
     d, p = instance("logistics", 6, 2)
     task = ground(d, p)

@@ -68,5 +68,36 @@ def test_failures_are_classified():
         motion.move_to_keypoint(Keypoint(np.array([0.4, 0.2, -0.03]), down, True), linear=False)
     assert err.value.cause == "ik_infeasible"
     with pytest.raises(MotionFailure) as err:
-        Expert(world).execute([Action("pour", "block1", "block1")])
+        Expert(world).execute([Action("sweep", "block1", "block1", "block1")])
     assert err.value.cause == "unsupported"
+
+
+@pytest.mark.parametrize("name,seed", [("turn_tap", 2), ("open_drawer", 3)])
+def test_handled_fixtures_are_grasped_turned_and_released(name, seed):
+    task = get_task(name)
+    scene = task.scene(seed)
+    world = World(scene, WorldConfig(cameras=None))
+    world.step(0.3)
+    fixture = scene.objects[0].name
+    plan = plan_for(task, scene, world.snapshot())
+    assert [a.name for a in plan] == ["grasp", {"turn_tap": "turn-on", "open_drawer": "open-drawer"}[name]]
+    trace = Expert(world, seed=seed, record=False).execute(plan)
+    snap = world.snapshot()
+    assert task.success(world) and snap.held == frozenset()
+    assert snap.objects[fixture].joint > 0.75
+    # the gripper closes on the handle and opens after the turn / pull
+    assert [k.gripper_open for k in trace.keypoints] == [True, True] + [False] * (len(trace.keypoints) - 4) + [True, True]
+
+
+def test_lid_is_grasped_by_its_knob_across_the_short_side():
+    task = get_task("close_jar")
+    scene = task.scene(4)
+    world = World(scene, WorldConfig(cameras=None))
+    world.step(0.3)
+    Expert(world, seed=4, record=False).execute(plan_for(task, scene, world.snapshot())[:1])
+    snap = world.snapshot()
+    assert snap.held == frozenset({"lid1"})
+    lid = snap.objects["lid1"]
+    fingers = world.ee_pose().rotation().matrix()[:, 1]          # the finger axis
+    assert abs(fingers @ lid.pose[:3, 0]) > 0.95                  # along the knob's 2 cm side (local x)
+    assert world.gripper_opening() < 0.03

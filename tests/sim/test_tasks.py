@@ -1,6 +1,7 @@
 """Tasks: seeded scenes, goals over the scene's objects, expert solutions the planner agrees with."""
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from planner import load_domain, make_problem
@@ -12,8 +13,7 @@ from sim.world import World, WorldConfig
 
 # Actions the expert has no keypoint generator for yet (see docs/dataset.md): their tasks are
 # defined and planned, but not demonstrated.
-UNSUPPORTED = {"turn_tap": {"grasp", "turn-on"}, "open_drawer": {"grasp", "open-drawer"},
-               "sweep_to_dustpan": {"sweep"}, "pour_from_cup_to_cup": {"pour"}}
+UNSUPPORTED = {"sweep_to_dustpan": {"sweep"}}
 
 
 def test_the_eleven_tasks_cover_every_action_of_the_domain():
@@ -23,6 +23,23 @@ def test_the_eleven_tasks_cover_every_action_of_the_domain():
     assert used == actions
     with pytest.raises(KeyError, match="stack_blocks"):
         get_task("stack_block")
+
+
+@pytest.mark.parametrize("name", ["stack_wine", "open_drawer"])
+def test_task_scenes_stay_within_the_arms_reach(name):
+    task = get_task(name)
+    lo, hi = task.reach
+    for seed in range(20):
+        for o in task.scene(seed).objects:
+            assert lo <= np.hypot(o.pose.x, o.pose.y) <= hi, (seed, o.name)
+
+
+def test_slide_pad_is_placed_near_the_block():
+    task = get_task("slide_block_to_target")
+    for seed in range(20):
+        scene = task.scene(seed)
+        b, p = scene.object("block1").pose, scene.object("pad1").pose
+        assert task.distance[0] <= np.hypot(b.x - p.x, b.y - p.y) <= task.distance[1]
 
 
 @pytest.mark.parametrize("name", list(TASKS))
