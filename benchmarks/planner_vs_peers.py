@@ -437,7 +437,8 @@ def _cpu_ratio(pairs: list[tuple[Instance, Result, Result]]) -> str:
     """Median CPU-time ratio a/b over pairs where both solved validly (robust to other load)."""
     r = [a.cpu_s / b.cpu_s for _, a, b in pairs
          if a.valid and b.valid and a.cpu_s and b.cpu_s]
-    return f"; CPU-time ratio median {_median(r):.2f}" if r else ""
+    return (f"; by CPU time faster on {sum(x < 1 for x in r)}/{len(r)}, ratio median "
+            f"{_median(r):.2f}") if r else ""
 
 
 def summarize(results: list[Result], limit: float, api_times: dict, api_note: str) -> list[str]:
