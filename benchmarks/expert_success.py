@@ -68,7 +68,7 @@ def main() -> int:
              f"{f' --throughput {args.throughput}' if args.throughput else ''}` on {os.cpu_count()} CPUs "
              f"(shared machine). One attempt per seed, no retries.", "",
              "| task | success | rate | failures by cause | wall s per episode |", "|---|---|---|---|---|"]
-    for t in tasks:
+    for t in tasks if seeds else ():   # --seeds 0: throughput only
         ok, causes, wall = success_rate(t, seeds)
         row = f"| {t} | {ok}/{len(seeds)} | {ok / len(seeds):.0%} | {', '.join(f'{k} {v}' for k, v in causes.items()) or '-'} | {wall / len(seeds):.1f} |"
         print(row, flush=True)

@@ -4,7 +4,11 @@ For each action of the tabletop domain a keypoint generator computes end-effecto
 the objects' current poses (as RLBench's waypoints): pick = pre-grasp above, grasp, close, lift;
 put-on / put-in / place = above the target, descend, open, retreat; lift = carry above the marker;
 push = close, above the button, press, retreat; slide-on = close, behind the object, lower, push
-to the pad, retreat. `Expert.execute(plan)` runs a plan action by action (keypoints of an action
+to the pad, retreat; grasp = above a fixture's handle (tap lever, drawer bar), down, close;
+turn-on = carry the lever around the tap's axis, open, up; open-drawer = pull along the drawer's
+axis, open, up; pour = hold the side-grasped cup over the target, roll the wrist, roll back;
+sweep = turn the held broom's head along the dustpan's opening, lower it behind the debris, push.
+`Expert.execute(plan)` runs a plan action by action (keypoints of an action
 are computed when it starts), checks grasps (a lost object is `slipped`), and records annotated
 observations: the start, `samples` intermediate ones on the way to every keypoint and one on
 arrival at every keypoint.
@@ -88,7 +92,8 @@ def _wrap(a: float, period: float) -> float:
 class _Context:
     """What generators read: the snapshot, the kinematics, the current ee pose, an rng."""
 
-    def __init__(self, expert: "Expert"):
+    def __init__(self, expert: "Expert", next_action: Action | None = None):
+        self.next_action = next_action     # the plan's action after this one (None: the last)
         self.snap: WorldSnapshot = expert.world.snapshot()
         self.kin = expert.motion.kin
         self.ee = expert.world.ee_pose().GetAsMatrix4()
@@ -97,6 +102,7 @@ class _Context:
         self.table = self.snap.table_height
         self.scene = expert.world.scene
         self.world = expert.world
+        self.motion = expert.motion
 
     def kp(self, p, R, gripper_open: bool) -> Keypoint:
         R = R.matrix() if isinstance(R, RotationMatrix) else np.asarray(R)
@@ -109,8 +115,15 @@ class _Context:
     def grasp_rotation(self, o: ObjectState) -> RotationMatrix:
         hx, hy = o.half_extents[:2]
         yaw = _yaw(o)
-        if self.scene.object(o.name).kind == "lid":   # across the knob's short side (its local x)
+        kind = self.scene.object(o.name).kind
+        if kind == "lid":   # across the knob's short side (its local x)
             return self.kin.top_down(yaw, symmetry=np.pi)
+        nxt = self.next_action
+        if kind == "bottle" and nxt is not None and nxt.name == "put-in" and nxt.args[0] == o.name:
+            # round: fingers along the way to the container, so that the carry's acceleration
+            # pushes against the fingers instead of swinging the bottle about them (it hangs by the neck)
+            d = self.snap.objects[nxt.args[1]].position[:2] - o.position[:2]
+            return self.kin.top_down(float(np.arctan2(d[1], d[0])), symmetry=np.pi)
         if abs(hx - hy) < 0.005:
             return self.kin.top_down(yaw)
         return self.kin.top_down(yaw if hx < hy else yaw + np.pi / 2, symmetry=np.pi)  # across the narrow side
@@ -122,13 +135,23 @@ class _Context:
 
 
 LID_KNOB_GRASP_DEPTH = 0.010   # m below the lid knob's top (knob 22 mm high on the disc)
-CUP_GRASP_HEIGHT = 0.065       # m above a cup's bottom for the side grasp
+CUP_GRASP_HEIGHT = 0.065       # m above a cup's bottom for the side grasp (lower: the hand hits the table)
+SWEEP_HEAD_GAP = 0.001         # m between the broom head and the table (the dustpan's floor is 3 mm)
 POUR_ANGLE = np.radians(120)   # wrist roll that pours a cup
-POUR_HEIGHT = 0.05             # m the tilted cup's mouth centre lies above the target's rim centre
+POUR_END = POUR_ANGLE + 0.2    # the last roll, emptying it
+POUR_HEIGHT = 0.06             # m the tilted cup's mouth centre lies above the target's rim
+POUR_LEAD = 0.04               # m the mouth's centre stays short of the target's centre (measured:
+                               # the particles leave the lip at about 1 m/s and fly 5-8 cm on)
 POUR_STEPS = 3                 # keypoints of the roll (more, slower steps splashed more: measured)
 POUR_CLEARANCE = 0.09          # m the cup is raised above its pouring position while upright
 
 Generator = Callable[[_Context, tuple[str, ...]], list[Segment]]
+
+
+def _centre_of_mass(spec) -> np.ndarray:
+    """Centre of mass of a one-link object in its base frame."""
+    from sim.objects import _link_inertia
+    return np.asarray(_link_inertia(spec.model().links[0]).get_com())
 
 
 def _axis_rotation(axis, angle: float) -> np.ndarray:
@@ -172,8 +195,9 @@ def _side_pick(ctx: _Context, name: str) -> list[Segment]:
         f = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
         options += [(clear(a), _side_rotation(a, sgn * f)) for sgn in (1, -1)]
     options.sort(key=lambda opt: not opt[0])
-    R = next((R for ok, R in options if _reachable(ctx, grasp, R) and _reachable(ctx, grasp - c.approach * R[:, 2], R)),
-             options[0][1])
+    options = [R for _, R in options if _reachable(ctx, grasp, R)] or [options[0][1]]
+    free = ctx.motion.reachable([ctx.kp(grasp - c.approach * R[:, 2], R, True) for R in options])
+    R = next((R for R, ok in zip(options, free) if ok), options[0])
     a = R[:, 2]
     return [
         Segment(ctx.kp(grasp - c.approach * a, R, True), linear=False),
@@ -194,27 +218,56 @@ def _pour(ctx: _Context, args) -> list[Segment]:
         raise MotionFailure("unsupported", f"pour: {name} is not held from the side")
     # the mouth's centre relative to the grasp frame, in world axes (the cup may sit off-centre)
     mouth_offset = held.position + held.pose[:3, 2] * (_top(held) - held.position[2]) - ctx.ee[:3, 3]
-    best = None
-    for sign in (1, -1):
+    def poses(sign):  # (position, rotation) of the grasp frame at roll fraction s in [0, 1]
         roll = _axis_rotation(a, sign * POUR_ANGLE)
-        G = np.array([*t.position[:2], _top(t) + POUR_HEIGHT]) - roll @ mouth_offset
-        tilted = roll @ R0
-        if _reachable(ctx, G, tilted):
-            best = (sign, G)
-            break
-    if best is None:
-        raise MotionFailure("ik_infeasible", f"pour: no wrist roll reaches over {target}")
-    sign, G = best
-    high = G + [0, 0, POUR_CLEARANCE]       # upright, the held cup's bottom clear of the target's rim
-    out = [Segment(ctx.kp(high, R0, False), linear=False, must_hold=name)]
+        side = (roll @ [0, 0, 1.0])[:2]
+        side /= np.linalg.norm(side)           # where the mouth points: particles fly on that way
+        G = np.array([*(t.position[:2] - POUR_LEAD * side), _top(t) + POUR_HEIGHT]) - roll @ mouth_offset
+        high = G + [0, 0, POUR_CLEARANCE]      # upright, the held cup's bottom clear of the target's rim
+        return lambda s: (high + (G - high) * min(s, 1.0), _axis_rotation(a, sign * POUR_ANGLE * s) @ R0)
+
+    def feasible(at):  # IK along the roll, every 10 degrees, each seeded by the last
+        q = ctx.kin.solve(at(0.0)[0], RotationMatrix(R0), q_seed=ctx.world.q())
+        if q is None:
+            return False
+        ladder = [(p, RotationMatrix(R)) for p, R in map(at, np.linspace(0, POUR_END / POUR_ANGLE, 15)[1:])]
+        path = ctx.kin.path(q, ladder)
+        return path is not None and np.abs(np.diff([q] + path, axis=0)).max() < ctx.config.motion.max_joint_jump
+
+    at = next((poses(sign) for sign in (1, -1) if feasible(poses(sign))), None)
+    if at is None:
+        raise MotionFailure("ik_infeasible", f"pour: no wrist roll over {target} is reachable")
     n = POUR_STEPS
-    for k in range(1, n + 1):               # lower while rolling
-        out.append(Segment(ctx.kp(high + (G - high) * k / n, _axis_rotation(a, sign * POUR_ANGLE * k / n) @ R0,
-                                  False), linear=True, must_hold=name))
-    out.append(Segment(ctx.kp(G, _axis_rotation(a, sign * (POUR_ANGLE + 0.2)) @ R0, False), linear=True,
-                       must_hold=name))
-    out.append(Segment(ctx.kp(high, R0, False), linear=True, must_hold=name))
+    fractions = [0.0] + [k / n for k in range(1, n + 1)] + [POUR_END / POUR_ANGLE, 0.0]
+    out = [Segment(ctx.kp(*at(s), False), linear=k > 0, must_hold=name) for k, s in enumerate(fractions)]
     return out
+
+
+def _sweep(ctx: _Context, args) -> list[Segment]:
+    """Turn the held broom's head to face along the dustpan's opening axis, lower it behind the
+    debris (head just above the table), push through to the dustpan's middle, lift."""
+    broom, debris, pan = args
+    b, d, p = ctx.snap.objects[broom], ctx.snap.objects[debris], ctx.snap.objects[pan]
+    c = ctx.config
+    u = p.pose[:2, 0] / np.linalg.norm(p.pose[:2, 0])            # into the opening (the pan's +x)
+    turn = _wrap(np.arctan2(u[1], u[0]) - _yaw(b), 2 * np.pi)     # the head is the broom's +x end
+    Rz = _rz(turn)
+    length = ctx.scene.object(broom).resolved_size[0]
+    head = b.position + b.pose[:3, 0] * (length / 2 - 0.02)      # the head's centre (sim.objects._broom)
+    offset = Rz @ (head - ctx.ee[:3, 3])                          # grasp frame -> head, after the turn
+    offset[2] = 0.0
+    z = ctx.ee[2, 3] + (ctx.table + SWEEP_HEAD_GAP) - _bottom(b)  # head bottom this high above the table
+    R = Rz @ ctx.ee[:3, :3]
+    behind = d.position[:2] - u * (float(np.abs(d.pose[:2, :2].T @ u) @ d.half_extents[:2]) + 0.02 + 0.03)
+    end = p.position[:2] + u * 0.01
+    start = np.array([*behind, z]) - offset
+    finish = np.array([*end, z]) - offset
+    return [
+        Segment(ctx.kp(start + [0, 0, c.approach], R, False), linear=False, must_hold=broom),
+        Segment(ctx.kp(start, R, False), linear=True, must_hold=broom),
+        Segment(ctx.kp(finish, R, False), linear=True, must_hold=broom),
+        Segment(ctx.kp(finish + [0, 0, c.approach], R, False), linear=True, must_hold=broom),
+    ]
 
 
 def _pick(ctx: _Context, args) -> list[Segment]:
@@ -229,6 +282,8 @@ def _pick(ctx: _Context, args) -> list[Segment]:
     if ctx.scene.object(name).kind == "lid":      # on the knob, fingertips clear of the disc
         depth = LID_KNOB_GRASP_DEPTH
     x, y = o.position[:2]
+    if ctx.scene.object(name).kind == "broom":   # at the centre of mass: the held broom stays level
+        x, y = ctx.world.link_pose(name, "body").multiply(_centre_of_mass(ctx.scene.object(name)))[:2]
     grasp = np.array([x, y, top - depth])
     return [
         Segment(ctx.kp(grasp + [0, 0, depth + c.approach], R, True), linear=False),
@@ -431,10 +486,10 @@ def _open_drawer(ctx: _Context, args) -> list[Segment]:
 GENERATORS: dict[str, Generator] = {
     "pick": _pick, "pick-from": _pick, "place": _place, "put-on": _put_on, "put-in": _put_in,
     "lift": _lift, "push": _push, "slide-on": _slide_on, "screw-in": _put_on,
-    "grasp": _grasp, "turn-on": _turn_on, "open-drawer": _open_drawer, "pour": _pour,
+    "grasp": _grasp, "turn-on": _turn_on, "open-drawer": _open_drawer, "pour": _pour, "sweep": _sweep,
 }
-"""Keypoint generator of each supported action (screw-in places the lid on the jar: no thread
-model). Missing, reported as `unsupported`: sweep."""
+"""Keypoint generator of every action of the tabletop domain (screw-in places the lid on the jar:
+no thread model); an action without one fails as `unsupported`."""
 
 
 def supports(plan: list[Action]) -> list[Action]:
@@ -469,7 +524,7 @@ class Expert:
         trace = Trace()
         self._observe(trace, 0, None, True)
         for a, action in enumerate(plan):
-            ctx = _Context(self)
+            ctx = _Context(self, plan[a + 1] if a + 1 < len(plan) else None)
             segments = GENERATORS[action.name](ctx, action.args)
             for seg in segments:
                 k = len(trace.keypoints)

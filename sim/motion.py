@@ -13,7 +13,8 @@ Two kinds of motion reach a keypoint:
   `pydrake.planning.SceneGraphCollisionChecker` over a model of the Panda and every object at its
   current pose (a held object rides on the hand as its bounding box), then random shortcutting;
 - *linear* (approach, contact and retreat moves, short): the grasp frame follows a straight line
-  (positions interpolated, rotations slerped) by IK every `linear_step` metres seeded by the last
+  (positions interpolated, rotations slerped) by IK every `linear_step` metres (and every
+  `linear_angle_step` radians of hand rotation) seeded by the last
   solution; not collision-checked (these moves touch what they manipulate).
 
 Time parameterisation: every segment lasts as long as its largest joint displacement needs at
@@ -55,6 +56,7 @@ class MotionConfig:
     max_joint_speed: float = 1.2       # rad/s for transit moves
     linear_speed: float = 0.12         # m/s of the grasp frame on linear moves
     linear_step: float = 0.015         # m between IK solutions on linear moves
+    linear_angle_step: float = 0.1     # rad of hand rotation between IK solutions on linear moves
     linear_threshold: float = 0.16     # m: `move_to_keypoint(linear=None)` moves shorter than this linearly
     min_segment: float = 0.25          # s
     max_segment_rad: float = 0.12      # densify paths so the tracked cubic stays near the checked line
@@ -70,7 +72,7 @@ class MotionConfig:
     settle: float = 0.15               # s after each keypoint
 
     def __post_init__(self):
-        for k in ("max_joint_speed", "linear_speed", "linear_step", "min_segment", "max_segment_rad", "edge_step",
+        for k in ("max_joint_speed", "linear_speed", "linear_step", "linear_angle_step", "min_segment", "max_segment_rad", "edge_step",
                   "rrt_step", "gripper_time"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"MotionConfig.{k} must be > 0, got {getattr(self, k)}")
@@ -166,6 +168,24 @@ class MotionPlanner:
             raise MotionFailure("ik_infeasible", f"every IK solution for {np.round(keypoint.position, 3)} is in collision")
         raise MotionFailure("ik_infeasible", f"no IK solution for {np.round(keypoint.position, 3)}")
 
+    def reachable(self, keypoints: list[Keypoint]) -> list[bool]:
+        """Whether each keypoint has a collision-free IK solution in the world as it is now."""
+        checker, template, arm = self._checker()
+
+        def free(q):
+            x = template.copy()
+            x[arm] = q
+            return checker.CheckConfigCollisionFree(x)
+
+        out = []
+        for kp in keypoints:
+            try:
+                self.solve_ik(kp, self.world.q(), q_nominal=self.world.q(), free=free)
+                out.append(True)
+            except MotionFailure:
+                out.append(False)
+        return out
+
     def plan_transit(self, keypoint: Keypoint) -> list[np.ndarray]:
         """Collision-free joint path (list of (7,)) from the current configuration to `keypoint`."""
         checker, template, arm = self._checker()
@@ -259,7 +279,9 @@ class MotionPlanner:
         X0 = self.world.ee_pose().GetAsMatrix4()
         p0, p1 = X0[:3, 3], keypoint.position
         R0, R1 = RotationMatrix(X0[:3, :3]), RotationMatrix(quaternion_to_matrix(keypoint.quaternion))
-        n = max(1, int(np.ceil(np.linalg.norm(p1 - p0) / self.config.linear_step)))
+        turn = R0.InvertAndCompose(R1).ToAngleAxis().angle()
+        n = max(1, int(np.ceil(np.linalg.norm(p1 - p0) / self.config.linear_step)),
+                int(np.ceil(turn / self.config.linear_angle_step)))
         q = self.world.q()
         out = [q]
         for s in np.linspace(0, 1, n + 1)[1:]:

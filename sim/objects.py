@@ -389,7 +389,7 @@ def _dustpan(size) -> ObjectModel:
 
 def _debris(size) -> ObjectModel:
     sx, sy, sz = size
-    return ObjectModel((Link("body", (_box(size, (0, 0, sz / 2)),), 0.01),))
+    return ObjectModel((Link("body", (_box(size, (0, 0, sz / 2)),), 0.04),))  # 10 g was blown away by a broom push
 
 
 KINDS: dict[str, Kind] = {k.name: k for k in [

@@ -102,6 +102,35 @@ class SweepToDustpan(Task):
     kinds = ("broom", "debris", "dustpan")
     max_distractors = 0
 
+    def arrange(self, scene, seed):
+        """The dustpan to one side, its opening towards the table's middle (the sweep runs along
+        y, so the hand behind the broom stays in reach), the debris in front of the opening,
+        the broom elsewhere with its head roughly along the sweep."""
+        rng = np.random.default_rng([seed, 19])
+        side = float(rng.choice([-1.0, 1.0]))
+        pan = Pose(round(float(rng.uniform(0.45, 0.58)), 4), round(side * float(rng.uniform(0.22, 0.29)), 4), 0.0,
+                   round(side * np.pi / 2 + float(rng.uniform(-0.25, 0.25)), 4))
+        u = np.array([np.cos(pan.yaw), np.sin(pan.yaw)])          # the sweep: into the opening
+        n = np.array([-u[1], u[0]])
+        depth = scene.object("dustpan1").resolved_size[0]
+        d = np.array([pan.x, pan.y]) - u * (depth / 2 + rng.uniform(0.06, 0.09)) + n * rng.uniform(-0.02, 0.02)
+        debris = Pose(round(float(d[0]), 4), round(float(d[1]), 4), 0.0, round(float(rng.uniform(-np.pi, np.pi)), 4))
+        start = d - u * 0.25                                      # where the hand starts the sweep
+        for _ in range(1000):
+            x, y = rng.uniform(0.3, 0.66), rng.uniform(-0.32, 0.32)
+            p = np.array([x, y])
+            if (self.reach[0] <= np.hypot(x, y) <= self.reach[1] and np.linalg.norm(p - d) > 0.25
+                    and np.linalg.norm(p - [pan.x, pan.y]) > 0.3
+                    and _segment_clear(Pose(*start), [pan.x, pan.y], Pose(x, y), clearance=0.2)):
+                yaw = float(np.arctan2(u[1], u[0]) + rng.uniform(-0.4, 0.4))
+                broom = Pose(round(float(x), 4), round(float(y), 4), 0.0, round(yaw, 4))
+                break
+        else:
+            raise TaskError(f"{self.name}(seed={seed}): no place for the broom")
+        for name, pose in (("dustpan1", pan), ("debris1", debris), ("broom1", broom)):
+            scene = _with(scene, name, pose=pose)
+        return scene
+
     def goal(self, scene):
         return [L("in", "debris1", "dustpan1")]
 

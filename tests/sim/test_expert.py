@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner import Action
+from planner import Action, Atom
 from sim.expert import Expert
 from sim.generate import GenerationConfig, make_episode
 from sim.keypoint import Keypoint
@@ -68,7 +68,7 @@ def test_failures_are_classified():
         motion.move_to_keypoint(Keypoint(np.array([0.4, 0.2, -0.03]), down, True), linear=False)
     assert err.value.cause == "ik_infeasible"
     with pytest.raises(MotionFailure) as err:
-        Expert(world).execute([Action("sweep", "block1", "block1", "block1")])
+        Expert(world).execute([Action("juggle", "block1")])
     assert err.value.cause == "unsupported"
 
 
@@ -101,3 +101,31 @@ def test_lid_is_grasped_by_its_knob_across_the_short_side():
     fingers = world.ee_pose().rotation().matrix()[:, 1]          # the finger axis
     assert abs(fingers @ lid.pose[:3, 0]) > 0.95                  # along the knob's 2 cm side (local x)
     assert world.gripper_opening() < 0.03
+
+
+def test_broom_sweeps_the_debris_into_the_dustpan():
+    task = get_task("sweep_to_dustpan")
+    scene = task.scene(4)
+    world = World(scene, WorldConfig(cameras=None))
+    world.step(0.3)
+    before = true_atoms(world.snapshot())
+    assert Atom("ground", "debris1") in before and Atom("in", "debris1", "dustpan1") not in before
+    Expert(world, seed=4, record=False).execute(plan_for(task, scene, world.snapshot()))
+    snap = world.snapshot()
+    assert task.success(world) and snap.held == frozenset({"broom1"})
+    broom = snap.objects["broom1"]
+    assert abs(broom.pose[2, 0]) < 0.1      # held at its centre of mass: the broom stays level
+
+
+def test_pouring_moves_the_particles_into_the_other_cup():
+    task = get_task("pour_from_cup_to_cup")
+    scene = task.scene(3)
+    n = scene.object("cup1").particles
+    world = World(scene, WorldConfig(cameras=None))
+    world.step(0.3)
+    assert world.snapshot().objects["cup1"].particles == n > 0
+    Expert(world, seed=3, record=False).execute(plan_for(task, scene, world.snapshot()))
+    snap = world.snapshot()
+    assert task.success(world)
+    assert snap.objects["cup1"].particles == 0 and snap.objects["cup2"].particles >= n // 2
+    assert snap.held == frozenset({"cup1"}) and snap.objects["cup1"].pose[2, 2] > 0.95   # upright again

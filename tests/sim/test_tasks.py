@@ -11,9 +11,8 @@ from sim.predicates import true_atoms
 from sim.tasks import TASKS, get_task, plan_for
 from sim.world import World, WorldConfig
 
-# Actions the expert has no keypoint generator for yet (see docs/dataset.md): their tasks are
-# defined and planned, but not demonstrated.
-UNSUPPORTED = {"sweep_to_dustpan": {"sweep"}}
+# Actions the expert has no keypoint generator for (see docs/dataset.md): none left.
+UNSUPPORTED: dict[str, set[str]] = {}
 
 
 def test_the_eleven_tasks_cover_every_action_of_the_domain():
