@@ -36,7 +36,7 @@ class GenerationConfig:
 
     size: int = 128                     # camera resolution (square)
     cameras: tuple[str, ...] = ("front", "left_shoulder", "right_shoulder", "wrist")
-    samples: int = 3                    # intermediate observations per keypoint
+    samples: int = 8                    # intermediate observations per keypoint (about 80 a demonstration, as the thesis)
     reference_size: int = 32            # canonical view size
     settle: float = 0.3                 # s of physics before the first observation
     max_attempts: int = 5
