@@ -129,3 +129,22 @@ def test_pouring_moves_the_particles_into_the_other_cup():
     assert task.success(world)
     assert snap.objects["cup1"].particles == 0 and snap.objects["cup2"].particles >= n // 2
     assert snap.held == frozenset({"cup1"}) and snap.objects["cup1"].pose[2, 2] > 0.95   # upright again
+
+
+@pytest.mark.parametrize("seed", [1000, 1001])
+@pytest.mark.parametrize("name", ["stack_blocks", "pick_and_lift", "slide_block_to_target", "turn_tap",
+                                  "sweep_to_dustpan", "meat_off_grill", "stack_wine", "push_buttons",
+                                  "close_jar", "pour_from_cup_to_cup", "open_drawer"])
+def test_every_task_is_solved_by_the_planned_expert_in_physics(name, seed):
+    """The planner's plan from the grounded start state, executed by the expert in physics,
+    makes the task's goal atoms true in the symbolic state computed from the simulator."""
+    task = get_task(name)
+    scene = task.scene(seed)
+    world = World(scene, WorldConfig(cameras=None))
+    world.step(0.3)
+    goal = task.goal(scene)
+    start = true_atoms(world.snapshot())
+    assert not all(g.holds(start) for g in goal)
+    Expert(world, seed=seed).execute(plan_for(task, scene, world.snapshot()))
+    assert all(g.holds(true_atoms(world.snapshot())) for g in goal)
+    assert task.success(world)
