@@ -64,7 +64,7 @@ class Task:
     init: int
     goal: tuple[int, ...]
     operators: list[Operator]
-    unit_cost: bool = True
+    unit_cost: bool = field(default=True, init=False)   # every operator costs 1
     _by_key: list[list[int]] = field(default_factory=list, repr=False)
     _always: list[int] = field(default_factory=list, repr=False)
 

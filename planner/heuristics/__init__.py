@@ -28,7 +28,6 @@ HEURISTICS: dict[str, type[Heuristic]] = {
     "lmcut": LMCut,
     "landmark": LandmarkCount,
 }
-ADMISSIBLE = frozenset({"blind", "hmax", "lmcut"})
 
 
 def make(name: str, task: Task) -> Heuristic:
@@ -38,4 +37,4 @@ def make(name: str, task: Task) -> Heuristic:
         raise ValueError(f"unknown heuristic '{name}' (choose from {', '.join(HEURISTICS)})") from None
 
 
-__all__ = ["Heuristic", "HEURISTICS", "ADMISSIBLE", "make"]
+__all__ = ["Heuristic", "HEURISTICS", "make"]

@@ -38,7 +38,7 @@ class RelaxedTask:
         self._inf_atoms = [INF] * n
         self._zero_ops = [0] * len(ops)
         self._none_atoms = [-1] * n
-        self.unit_cost = all(c == 1 for c in self.cost)
+        self.unit_cost = task.unit_cost
         self._goal_flags = [False] * n
         for g in self.goal:
             self._goal_flags[g] = True
