@@ -1,7 +1,7 @@
 """PDDL domains and problems: a typed, lifted representation and its reader.
 
-Reading uses pddlpy's ANTLR lexer (PDDL 3.1 tokens: names, variables, numbers, keywords; comments
-dropped) and builds the structure here, keeping each token's line and column so every error names
+Reading scans pddlpy's token set (PDDL 3.1 names, variables, numbers, keywords; comments dropped;
+see `tokens`) and builds the structure here, keeping each token's line and column so every error names
 the file, the line and the construct. pddlpy's full grammar check (its ANTLR parser) runs with
 ``strict=True``; it is off by default because it costs about 0.1 s a file on this machine, and
 because pddlpy's own object model is lossy (negated goals come back positive, ``(not (= ..))``
@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+import re
 from functools import lru_cache
-from typing import Iterable, Mapping, Sequence
+from typing import Iterable, Iterator, Mapping, Sequence
 
 from .symbols import Atom, Literal
 
@@ -169,37 +170,18 @@ class _Reader:
 
     # -- tokens to nested lists --------------------------------------------------------------
     def sexpr(self) -> SList:
-        from antlr4 import CommonTokenStream, InputStream
-        from antlr4.error.ErrorListener import ErrorListener
-        pddlLexer = _pddlpy_lexer()
-
-        reader = self
-
-        class _Raise(ErrorListener):
-            def syntaxError(self, recognizer, symbol, line, column, msg, e):
-                raise PDDLError(f"lexical error: {msg}", reader.file, line, column)
-
-        lexer = pddlLexer(InputStream(self.text))
-        lexer.removeErrorListeners()
-        lexer.addErrorListener(_Raise())
-        stream = CommonTokenStream(lexer)
-        stream.fill()
         stack: list[SList] = []
         top: SList | None = None
-        for t in stream.tokens:
-            if t.type == -1:  # EOF
-                break
-            if t.channel != 0:
-                continue
-            if t.text == "(":
+        for text, line, col in tokens(self.text, self.file):
+            if text == "(":
                 lst = SList()
-                lst.line, lst.col = t.line, t.column
+                lst.line, lst.col = line, col
                 if stack:
                     stack[-1].append(lst)
                 stack.append(lst)
-            elif t.text == ")":
+            elif text == ")":
                 if not stack:
-                    raise PDDLError("unbalanced ')'", self.file, t.line, t.column)
+                    raise PDDLError("unbalanced ')'", self.file, line, col)
                 done = stack.pop()
                 if not stack:
                     if top is not None:
@@ -207,8 +189,8 @@ class _Reader:
                     top = done
             else:
                 if not stack:
-                    raise PDDLError(f"text outside (define ...): {t.text!r}", self.file, t.line, t.column)
-                stack[-1].append(Tok(t.text.lower(), t.line, t.column))
+                    raise PDDLError(f"text outside (define ...): {text!r}", self.file, line, col)
+                stack[-1].append(Tok(text.lower(), line, col))
         if stack:
             raise self.error("unbalanced '(': this list is never closed", stack[-1])
         if top is None:
@@ -329,27 +311,32 @@ class _Reader:
                              f"given {len(args)} in {where}", at)
 
 
-@lru_cache(maxsize=1)
-def _pddlpy_lexer():
-    """pddlpy's generated ANTLR lexer class.
+# PDDL tokens as pddlpy's ANTLR lexer (pddl.g4) defines them: parentheses; names and keywords
+# (a letter, then letters, digits, '-' and '_'), '?'-variables, ':'-keywords, numbers and the
+# comparison/arithmetic symbols; whitespace and ';' comments are dropped. ANTLR's Python runtime
+# takes about 50 us a token (75 ms a process for the tabletop files, seconds for large IPC
+# problems), so tokens are scanned here with one regular expression;
+# tests/planner/test_pddl.py checks the stream against pddlpy's lexer on every shipped file.
+_SCAN = re.compile(r"(?P<space>[ \t\r\n]+)|(?P<comment>;[^\n]*)"
+                   r"|(?P<token>[()]|[?:]?[a-zA-Z][a-zA-Z0-9_-]*|[0-9]+(?:\.[0-9]+)?|[<>]=|[-=*+/<>])"
+                   r"|(?P<bad>.)", re.DOTALL)
 
-    Loaded from its module file so that pddlpy's package ``__init__`` (its object model and the
-    ANTLR parser, about 25 ms of imports) is only imported when the full grammar check runs.
-    """
-    import importlib.util
-    import sys
-    if "pddlpy.pddlLexer" in sys.modules:
-        return sys.modules["pddlpy.pddlLexer"].pddlLexer
-    spec = importlib.util.find_spec("pddlpy")
-    if spec is not None and spec.submodule_search_locations:
-        path = os.path.join(list(spec.submodule_search_locations)[0], "pddlLexer.py")
-        lex_spec = importlib.util.spec_from_file_location("_tampil_pddlpy_lexer", path)
-        if lex_spec is not None and lex_spec.loader is not None:
-            module = importlib.util.module_from_spec(lex_spec)
-            lex_spec.loader.exec_module(module)
-            return module.pddlLexer
-    from pddlpy.pddlLexer import pddlLexer  # pragma: no cover - unusual installs
-    return pddlLexer
+
+def tokens(text: str, file: str | None = None) -> Iterator[tuple[str, int, int]]:
+    """(text, line, column) of every PDDL token; line 1-based, column 0-based as ANTLR's."""
+    line, line_start = 1, 0
+    for m in _SCAN.finditer(text):
+        kind = m.lastgroup
+        if kind == "token":
+            yield m.group(), line, m.start() - line_start
+        elif kind == "bad":
+            raise PDDLError(f"lexical error: unexpected character {m.group()!r}", file, line,
+                            m.start() - line_start)
+        else:
+            nl = m.group().count("\n")
+            if nl:
+                line += nl
+                line_start = m.start() + m.group().rindex("\n") + 1
 
 
 def _sections(r: _Reader, top: SList, kind: str) -> tuple[str, list[SList]]:

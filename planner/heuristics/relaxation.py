@@ -7,7 +7,8 @@ stops as soon as every goal atom's cost is final.
 """
 from __future__ import annotations
 
-from heapq import heappop, heappush
+from heapq import heapify, heappop, heappush
+from time import perf_counter
 
 from ..task import Task
 from .base import Heuristic
@@ -42,6 +43,7 @@ class RelaxedTask:
         self._goal_flags = [False] * n
         for g in self.goal:
             self._goal_flags[g] = True
+        self._n_goals = sum(self._goal_flags)
 
     def reachable(self, atoms, excluded_ops=frozenset()) -> list[bool]:
         """Atoms reachable in the relaxation from ``atoms`` without the excluded operators."""
@@ -81,10 +83,10 @@ class RelaxedTask:
         remaining = self.n_pre[:]
         supp = self._none_atoms[:] if want_supporters else None
         opc = self.cost
-        heap = []
+        heap = [(0, a) for a in atoms]
+        heapify(heap)
         for a in atoms:
             cost[a] = 0
-            heap.append((0, a))
         add_of, pre_of = self.add, self.pre_of
         for o in self.no_pre:
             c = opc[o]
@@ -94,15 +96,13 @@ class RelaxedTask:
                     if supp is not None:
                         supp[b] = o
                     heappush(heap, (c, b))
-        goals_left = 0
-        is_goal = set(self.goal)
-        for g in is_goal:
-            goals_left += 1
+        is_goal = self._goal_flags
+        goals_left = self._n_goals
         while heap:
             c, a = heappop(heap)
             if c > cost[a]:
                 continue
-            if a in is_goal:
+            if is_goal[a]:
                 goals_left -= 1
                 if goals_left == 0:
                     break
@@ -139,7 +139,7 @@ class RelaxedTask:
                     cost[b] = 1
                     supp[b] = o
                     buckets[1].append(b)
-        goals_left = len(self.goal)
+        goals_left = self._n_goals
         is_goal = self._goal_flags
         for c, bucket in enumerate(buckets):   # buckets grows while we walk it
             for a in bucket:
@@ -169,27 +169,40 @@ class RelaxedTask:
         return cost, supp
 
 
-VECTOR_MIN_OPERATORS = 1500   # from here on, numpy's sweeps beat the Python bucket queue
+COMPILE_AFTER_S = 0.3   # heuristic time after which the numba kernels take over
 
 
 class _RelaxationHeuristic(Heuristic):
-    """Shared set-up: the relaxed task, and numpy sweeps instead of the queue for large tasks."""
+    """Shared set-up: the relaxed task, evaluated in Python until it pays to compile.
 
-    def __init__(self, task: Task) -> None:
+    The first `COMPILE_AFTER_S` seconds of evaluation run the Python exploration; after that
+    the numba kernels of `compiled` take over (numba's import and cache load cost about 0.5 s,
+    more than a small task's whole search). The kernels compute exactly what the Python code
+    computes, so the switch changes the speed, never the search. ``compiled``: True to use the
+    kernels from the start, False never (None: switch by time as above).
+    """
+
+    def __init__(self, task: Task, compiled: bool | None = None) -> None:
         super().__init__(task)
         self.relaxed = RelaxedTask(task)
-        self.vector = None
-        if len(task.operators) >= VECTOR_MIN_OPERATORS:
-            from .vector import VectorRelaxation  # numpy is imported only for large tasks
-            self.vector = VectorRelaxation(self.relaxed)
+        self.kernels = None
+        self._python_s = 0.0
+        self._auto = compiled is None
+        if compiled:
+            self._compile()
 
-    def costs(self, atoms, additive: bool, want_supporters: bool):
-        """(cost per atom as a list, supporters or None): h^add or h^max values."""
-        if self.vector is None:
-            return self.relaxed.explore(atoms, additive, want_supporters)
-        cost, opc = self.vector.explore(atoms, additive)
-        supp = self.vector.supporters(cost, opc) if want_supporters else None
-        return cost.tolist(), supp
+    def _compile(self) -> None:
+        self._auto = False
+        try:
+            from .compiled import Kernels
+        except ImportError:   # numba missing: stay in Python
+            return
+        self.kernels = Kernels(self.relaxed)
+
+    def _timed(self, t0: float) -> None:
+        self._python_s += perf_counter() - t0
+        if self._python_s > COMPILE_AFTER_S:
+            self._compile()
 
 
 class MaxHeuristic(_RelaxationHeuristic):
@@ -197,8 +210,13 @@ class MaxHeuristic(_RelaxationHeuristic):
     admissible = True
 
     def evaluate(self, state, atoms, applicable=None):
-        cost, _ = self.costs(atoms, False, False)
+        if self.kernels is not None:
+            return self.kernels.value(atoms, False), []
+        t0 = perf_counter()
+        cost, _ = self.relaxed.explore(atoms, False, False)
         h = max((cost[g] for g in self.task.goal), default=0)
+        if self._auto:
+            self._timed(t0)
         return (None if h == INF else int(h)), []
 
 
@@ -206,8 +224,13 @@ class AdditiveHeuristic(_RelaxationHeuristic):
     name = "hadd"
 
     def evaluate(self, state, atoms, applicable=None):
-        cost, _ = self.costs(atoms, True, False)
+        if self.kernels is not None:
+            return self.kernels.value(atoms, True), []
+        t0 = perf_counter()
+        cost, _ = self.relaxed.explore(atoms, True, False)
         h = sum(cost[g] for g in self.task.goal)
+        if self._auto:
+            self._timed(t0)
         return (None if h == INF else int(h)), []
 
 
@@ -220,13 +243,22 @@ class FFHeuristic(_RelaxationHeuristic):
     name = "ff"
     has_preferred = True
 
-    def __init__(self, task: Task) -> None:
-        super().__init__(task)
+    def __init__(self, task: Task, compiled: bool | None = None) -> None:
+        super().__init__(task, compiled)
         self._marked = [False] * len(task.atoms)
 
     def evaluate(self, state, atoms, applicable=None):
+        if self.kernels is not None:
+            return self.kernels.ff(atoms, applicable)
+        t0 = perf_counter()
+        result = self._evaluate(atoms, applicable)
+        if self._auto:
+            self._timed(t0)
+        return result
+
+    def _evaluate(self, atoms, applicable):
         r = self.relaxed
-        cost, supp = self.costs(atoms, True, True)
+        cost, supp = r.explore(atoms, True, True)
         for g in self.task.goal:
             if cost[g] == INF:
                 return None, []

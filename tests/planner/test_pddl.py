@@ -6,7 +6,8 @@ import pytest
 
 from planner import Atom, PDDLError, load_domain, make_problem, parse_domain, parse_problem, solve
 from planner.ipc.generate import GENERATORS, domain_path
-from planner.pddl import check_syntax, parse_domain_text, parse_problem_text
+from planner.ipc.generate import generate
+from planner.pddl import check_syntax, parse_domain_text, parse_problem_text, tokens
 
 from planner.pddl import DOMAINS_DIR
 
@@ -135,6 +136,43 @@ def test_strict_mode_runs_pddlpys_grammar():
     check_syntax((TABLETOP / "tabletop.pddl").read_text(), "domain")
     for p in TABLETOP_PROBLEMS:
         check_syntax(p.read_text(), "problem")
+
+
+def _antlr_tokens(text):
+    """pddlpy's own lexer: (text, line, column) of the default-channel tokens."""
+    from antlr4 import CommonTokenStream, InputStream
+    from pddlpy.pddlLexer import pddlLexer
+    stream = CommonTokenStream(pddlLexer(InputStream(text)))
+    stream.fill()
+    return [(t.text, t.line, t.column) for t in stream.tokens if t.type != -1 and t.channel == 0]
+
+
+def _shipped_pddl_texts():
+    texts = [(TABLETOP / "tabletop.pddl").read_text()] + [p.read_text() for p in TABLETOP_PROBLEMS]
+    for name in GENERATORS:
+        texts.append(domain_path(name).read_text())
+        texts += [generate(name, size, seed) for size, seed in ((3, 1), (8, 2))]
+    return texts
+
+
+def test_tokens_are_pddlpys_lexer_tokens_on_every_shipped_file():
+    texts = _shipped_pddl_texts()
+    texts.append(texts[0].upper())   # keywords and names in capitals
+    texts.append("; a comment\n(define (domain d)\t; trailing\r\n (:functions (f) - number)"
+                 " (:action a :parameters (?x-1 ?y_2) :precondition (and (>= (f) -1.5) (<= (f) 2)))))")
+    for text in texts:
+        assert list(tokens(text)) == _antlr_tokens(text)
+
+
+@pytest.mark.parametrize("text, line, bad", [("(define (domain d)\n (p ?x#y))", 2, "#"),
+                                             ("(define (domain d) (:predicates (p ?1)))", 1, "?"),
+                                             ("(define (domain d)\n\n (p 1.))", 3, ".")])
+def test_characters_outside_pddl_are_a_lexical_error_at_their_position(text, line, bad):
+    with pytest.raises(PDDLError, match="lexical error") as e:
+        list(tokens(text, "x.pddl"))
+    assert (e.value.line, e.value.col) == (line, text.splitlines()[line - 1].index(bad))
+    with pytest.raises(Exception):   # pddlpy's lexer rejects them too
+        check_syntax(text, "domain")
 
 
 def test_make_problem_checks_its_input():
