@@ -356,6 +356,135 @@ class Kernels:
         return int(h), pref.tolist()
 
 
+
+@njit(cache=True, nogil=True)
+def _lmcut(atoms, start, goal_atom, n_pre, pre_of_start, pre_of, add_start, add, ach_start, ach,
+           base_cost):
+    """LM-cut of the state with these true atoms (-1: dead end): `lmcut.LMCut.evaluate`."""
+    n = ach_start.shape[0] - 1
+    m = base_cost.shape[0]
+    opc = base_cost.copy()
+    cost = np.empty(n, np.int64)
+    acc = np.empty(m, np.int64)
+    pcf = np.empty(m, np.int64)
+    remaining = np.empty(m, np.int64)
+    cap = atoms.shape[0] + add.shape[0] + 2
+    hc = np.empty(cap, np.int64)
+    ha = np.empty(cap, np.int64)
+    zone = np.empty(n, np.bool_)
+    seen = np.empty(n, np.bool_)
+    stack = np.empty(n + 1, np.int64)
+    in_cut = np.zeros(m, np.bool_)
+    cut = np.empty(m, np.int64)
+    h = 0
+    while True:
+        # h^max under the current costs, with each operator's last-settled precondition
+        cost[:] = INF
+        acc[:] = 0
+        pcf[:] = -1
+        remaining[:] = n_pre
+        size = 0
+        for a in atoms:
+            cost[a] = 0
+            size = _heap_push(hc, ha, size, 0, a)
+        cost[start] = 0
+        size = _heap_push(hc, ha, size, 0, start)
+        while size > 0:
+            c = hc[0]
+            a = ha[0]
+            size = _heap_pop(hc, ha, size)
+            if c > cost[a]:
+                continue
+            for k in range(pre_of_start[a], pre_of_start[a + 1]):
+                o = pre_of[k]
+                remaining[o] -= 1
+                if c >= acc[o]:
+                    acc[o] = c
+                    pcf[o] = a
+                if remaining[o] == 0:
+                    nc = c + opc[o]
+                    for j in range(add_start[o], add_start[o + 1]):
+                        b = add[j]
+                        if nc < cost[b]:
+                            cost[b] = nc
+                            size = _heap_push(hc, ha, size, nc, b)
+        if cost[goal_atom] >= INF:
+            return -1 if h == 0 else h
+        if cost[goal_atom] == 0:
+            return h
+        # goal zone: backwards from the goal along zero-cost operators' precondition choices
+        zone[:] = False
+        zone[goal_atom] = True
+        top = 0
+        stack[top] = goal_atom
+        top += 1
+        while top > 0:
+            top -= 1
+            a = stack[top]
+            for k in range(ach_start[a], ach_start[a + 1]):
+                o = ach[k]
+                if remaining[o] == 0 and opc[o] == 0:
+                    p = pcf[o]
+                    if not zone[p]:
+                        zone[p] = True
+                        stack[top] = p
+                        top += 1
+        # forward from the state without entering the zone; the cut leads into it
+        seen[:] = False
+        top = 0
+        for a in atoms:
+            seen[a] = True
+            stack[top] = a
+            top += 1
+        seen[start] = True
+        stack[top] = start
+        top += 1
+        n_cut = 0
+        while top > 0:
+            top -= 1
+            a = stack[top]
+            for k in range(pre_of_start[a], pre_of_start[a + 1]):
+                o = pre_of[k]
+                if pcf[o] != a or remaining[o] != 0:
+                    continue
+                for j in range(add_start[o], add_start[o + 1]):
+                    b = add[j]
+                    if zone[b]:
+                        if not in_cut[o]:
+                            in_cut[o] = True
+                            cut[n_cut] = o
+                            n_cut += 1
+                    elif not seen[b]:
+                        seen[b] = True
+                        stack[top] = b
+                        top += 1
+        least = INF
+        for i in range(n_cut):
+            if opc[cut[i]] < least:
+                least = opc[cut[i]]
+        h += least
+        for i in range(n_cut):
+            opc[cut[i]] -= least
+            in_cut[cut[i]] = False
+
+
+class LMCutKernels:
+    """The compiled counterpart of `lmcut.LMCut`'s evaluation (same artificial START/GOAL)."""
+
+    def __init__(self, lmcut) -> None:
+        self.start, self.goal_atom = lmcut.START, lmcut.GOAL
+        self.n_pre = np.array([len(p) for p in lmcut.pre], np.int64)
+        self.pre_of_start, self.pre_of = _csr(lmcut.pre_of)
+        self.add_start, self.add = _csr(lmcut.add)
+        self.ach_start, self.ach = _csr(lmcut.achievers)
+        self.base_cost = np.array(lmcut.base_cost, np.int64)
+
+    def value(self, atoms) -> int | None:
+        h = _lmcut(np.asarray(atoms, np.int64), self.start, self.goal_atom, self.n_pre,
+                   self.pre_of_start, self.pre_of, self.add_start, self.add, self.ach_start,
+                   self.ach, self.base_cost)
+        return None if h < 0 else int(h)
+
 def warm() -> None:
     """Compile every kernel into numba's on-disk cache (`./tampil setup` runs this once)."""
     from ..grounding import ground
@@ -371,6 +500,8 @@ def warm() -> None:
         k.explore(atoms, additive)
         k.value(atoms, additive)
     k.ff(atoms, task.applicable(task.init))
+    from .lmcut import LMCut
+    LMCutKernels(LMCut(task)).value(atoms)
 
 
 if __name__ == "__main__":

@@ -8,19 +8,20 @@ The cheapest cut operator's cost is added to h and subtracted from every cut ope
 """
 from __future__ import annotations
 
-from heapq import heappop, heappush
+from heapq import heapify, heappop, heappush
+from time import perf_counter
 
 from ..task import Task
-from .base import Heuristic
+from .base import CompiledAfterWarmUp
 from .relaxation import INF
 
 
-class LMCut(Heuristic):
+class LMCut(CompiledAfterWarmUp):
     name = "lmcut"
     admissible = True
 
-    def __init__(self, task: Task) -> None:
-        super().__init__(task)
+    def __init__(self, task: Task, compiled: bool | None = None) -> None:
+        super().__init__(task, compiled)
         n, ops = len(task.atoms), task.operators
         # two artificial atoms: START (precondition of operators without one) and GOAL,
         # and one artificial goal operator (pre: the goals, add: GOAL, cost 0)
@@ -37,6 +38,12 @@ class LMCut(Heuristic):
                 self.pre_of[p].append(o)
             for a in self.add[o]:
                 self.achievers[a].append(o)
+        if compiled:
+            self._compile()
+
+    def _kernels(self):
+        from .compiled import LMCutKernels
+        return LMCutKernels(self)
 
     def _hmax(self, atoms, opc):
         cost = [INF] * self.n
@@ -45,6 +52,7 @@ class LMCut(Heuristic):
         remaining = [len(p) for p in self.pre]
         heap = [(0, a) for a in atoms]
         heap.append((0, self.START))
+        heapify(heap)
         for _, a in heap:
             cost[a] = 0
         pre_of, add = self.pre_of, self.add
@@ -66,15 +74,23 @@ class LMCut(Heuristic):
         return cost, pcf, remaining
 
     def evaluate(self, state, atoms, applicable=None):
+        if self.kernels is not None:
+            return self.kernels.value(atoms), []
+        t0 = perf_counter()
+        h = self._value(atoms)
+        self._timed(t0)
+        return h, []
+
+    def _value(self, atoms):
         opc = self.base_cost[:]
         h = 0
         start_atoms = list(atoms)
         while True:
             cost, pcf, remaining = self._hmax(start_atoms, opc)
             if cost[self.GOAL] == INF:
-                return (None if h == 0 else h), []
+                return None if h == 0 else h
             if cost[self.GOAL] == 0:
-                return h, []
+                return h
             # goal zone: backwards from GOAL along zero-cost operators' precondition choices
             zone = [False] * self.n
             zone[self.GOAL] = True

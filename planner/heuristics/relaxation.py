@@ -11,7 +11,7 @@ from heapq import heapify, heappop, heappush
 from time import perf_counter
 
 from ..task import Task
-from .base import Heuristic
+from .base import CompiledAfterWarmUp
 
 INF = float("inf")
 
@@ -169,40 +169,18 @@ class RelaxedTask:
         return cost, supp
 
 
-COMPILE_AFTER_S = 0.3   # heuristic time after which the numba kernels take over
-
-
-class _RelaxationHeuristic(Heuristic):
-    """Shared set-up: the relaxed task, evaluated in Python until it pays to compile.
-
-    The first `COMPILE_AFTER_S` seconds of evaluation run the Python exploration; after that
-    the numba kernels of `compiled` take over (numba's import and cache load cost about 0.5 s,
-    more than a small task's whole search). The kernels compute exactly what the Python code
-    computes, so the switch changes the speed, never the search. ``compiled``: True to use the
-    kernels from the start, False never (None: switch by time as above).
-    """
+class _RelaxationHeuristic(CompiledAfterWarmUp):
+    """Shared set-up: the relaxed task; `compiled.Kernels` once it pays (see the base class)."""
 
     def __init__(self, task: Task, compiled: bool | None = None) -> None:
-        super().__init__(task)
+        super().__init__(task, compiled)
         self.relaxed = RelaxedTask(task)
-        self.kernels = None
-        self._python_s = 0.0
-        self._auto = compiled is None
         if compiled:
             self._compile()
 
-    def _compile(self) -> None:
-        self._auto = False
-        try:
-            from .compiled import Kernels
-        except ImportError:   # numba missing: stay in Python
-            return
-        self.kernels = Kernels(self.relaxed)
-
-    def _timed(self, t0: float) -> None:
-        self._python_s += perf_counter() - t0
-        if self._python_s > COMPILE_AFTER_S:
-            self._compile()
+    def _kernels(self):
+        from .compiled import Kernels
+        return Kernels(self.relaxed)
 
 
 class MaxHeuristic(_RelaxationHeuristic):
@@ -215,8 +193,7 @@ class MaxHeuristic(_RelaxationHeuristic):
         t0 = perf_counter()
         cost, _ = self.relaxed.explore(atoms, False, False)
         h = max((cost[g] for g in self.task.goal), default=0)
-        if self._auto:
-            self._timed(t0)
+        self._timed(t0)
         return (None if h == INF else int(h)), []
 
 
@@ -229,8 +206,7 @@ class AdditiveHeuristic(_RelaxationHeuristic):
         t0 = perf_counter()
         cost, _ = self.relaxed.explore(atoms, True, False)
         h = sum(cost[g] for g in self.task.goal)
-        if self._auto:
-            self._timed(t0)
+        self._timed(t0)
         return (None if h == INF else int(h)), []
 
 
@@ -252,8 +228,7 @@ class FFHeuristic(_RelaxationHeuristic):
             return self.kernels.ff(atoms, applicable)
         t0 = perf_counter()
         result = self._evaluate(atoms, applicable)
-        if self._auto:
-            self._timed(t0)
+        self._timed(t0)
         return result
 
     def _evaluate(self, atoms, applicable):

@@ -5,8 +5,9 @@ import pytest
 
 from planner import SearchConfig, solve
 from planner.grounding import ground
-from planner.heuristics import relaxation
+from planner.heuristics import base
 from planner.heuristics.compiled import INF as KERNEL_INF, Kernels
+from planner.heuristics.lmcut import LMCut
 from planner.heuristics.relaxation import INF, FFHeuristic, RelaxedTask
 from planner.search import lazy_greedy_search
 from planner.task import bits
@@ -58,6 +59,19 @@ def test_kernels_agree_with_the_python_exploration(instance, name, size, seed, c
         assert kernels.ff(atoms, app) == python_ff.evaluate(s, atoms, app)
 
 
+@pytest.mark.parametrize("name, size, seed", INSTANCES)
+@pytest.mark.parametrize("costs", ["unit", "random"])
+def test_lmcut_kernel_agrees_with_the_python_lmcut(instance, name, size, seed, costs):
+    rng = random.Random(seed)
+    task = ground(*instance(name, size, seed))
+    if costs == "random":
+        _with_random_costs(task, rng)
+    python, compiled = LMCut(task, compiled=False), LMCut(task, compiled=True)
+    assert compiled.kernels is not None and python.kernels is None
+    for s in _walk(task, rng, steps=12):
+        assert compiled.evaluate(s, bits(s)) == python.evaluate(s, bits(s))
+
+
 def test_too_few_cost_buckets_are_grown_and_the_result_is_unchanged(instance):
     task = ground(*instance("blocksworld", 10, 3))
     kernels = Kernels(RelaxedTask(task))
@@ -89,7 +103,7 @@ def test_switching_to_the_kernels_mid_search_changes_nothing(instance, monkeypat
     runs = {}
     for mode in ("python", "compiled", "switch"):
         if mode == "switch":
-            monkeypatch.setattr(relaxation, "COMPILE_AFTER_S", 0.02)
+            monkeypatch.setattr(base, "COMPILE_AFTER_S", 0.02)
             h = FFHeuristic(task)
         else:
             h = FFHeuristic(task, compiled=mode == "compiled")
