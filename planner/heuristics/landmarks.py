@@ -65,16 +65,19 @@ class LandmarkCount(Heuristic):
         self.lm_mask = 0
         for p in lm:
             self.lm_mask |= 1 << p
-        self.parent_mask = {p: sum(1 << q for q in qs) for p, qs in self.graph.parents.items()}
-        # for "required again": a reached false landmark q is needed if it is greedy-necessary
-        # before some landmark that is not reached yet
-        self.children_mask: dict[int, int] = {}
+        n = len(task.atoms)
+        # per atom id: the landmarks ordered before it, and those it is ordered before
+        # ("required again": a reached false landmark q is needed if it is greedy-necessary
+        # before some landmark that is not reached yet)
+        self.parent_mask = [0] * n
+        self.children_mask = [0] * n
         for p, qs in self.graph.parents.items():
             for q in qs:
-                self.children_mask[q] = self.children_mask.get(q, 0) | (1 << p)
+                self.parent_mask[p] |= 1 << q
+                self.children_mask[q] |= 1 << p
         self.goal_mask = task.goal_mask
         self.reached: dict[int, int] = {}
-        self.add_masks = [op.add_mask for op in task.operators]
+        self.lm_adds = [op.add_mask & self.lm_mask for op in task.operators]
 
     def _progress(self, reached_before: int, state: int) -> int:
         new = state & self.lm_mask & ~reached_before
@@ -83,7 +86,7 @@ class LandmarkCount(Heuristic):
             low = new & -new
             p = low.bit_length() - 1
             new ^= low
-            pm = self.parent_mask.get(p, 0)
+            pm = self.parent_mask[p]
             if pm & reached_before == pm:
                 reached |= low
         return reached
@@ -106,22 +109,24 @@ class LandmarkCount(Heuristic):
         false_reached = r & ~state
         needed = false_reached & self.goal_mask
         rest = false_reached & ~needed
+        children = self.children_mask
         while rest:
             low = rest & -rest
             rest ^= low
-            if self.children_mask.get(low.bit_length() - 1, 0) & unreached:
+            if children[low.bit_length() - 1] & unreached:
                 needed |= low
         h = unreached.bit_count() + needed.bit_count()
         preferred = []
         if applicable is not None and h:
-            nxt = 0
-            u = unreached
-            while u:
-                low = u & -u
-                u ^= low
-                pm = self.parent_mask.get(low.bit_length() - 1, 0)
-                if pm & r == pm:
-                    nxt |= low
-            am = self.add_masks
-            preferred = [o for o in applicable if am[o] & nxt]
+            # operators achieving a "next" landmark: not reached, every predecessor reached
+            parents, lm_adds = self.parent_mask, self.lm_adds
+            for o in applicable:
+                cand = lm_adds[o] & unreached
+                while cand:
+                    low = cand & -cand
+                    cand ^= low
+                    pm = parents[low.bit_length() - 1]
+                    if pm & r == pm:
+                        preferred.append(o)
+                        break
         return h, preferred
