@@ -107,11 +107,6 @@ def _explore_unit(atoms, additive, goal_flags, n_goals, n_pre, pre_of_start, pre
 
 
 @njit(cache=True, nogil=True)
-def _less(hc, ha, i, j):
-    return hc[i] < hc[j] or (hc[i] == hc[j] and ha[i] < ha[j])
-
-
-@njit(cache=True, nogil=True)
 def _explore_heap(atoms, additive, goal_flags, n_goals, op_cost, n_pre, pre_of_start, pre_of,
                   add_start, add, no_pre, cost, supp):
     """Dijkstra over (cost, atom) keys (any non-negative costs): `RelaxedTask.explore`."""
@@ -164,41 +159,46 @@ def _explore_heap(atoms, additive, goal_flags, n_goals, op_cost, n_pre, pre_of_s
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _heap_push(hc, ha, size, c, a):
-    i = size
-    hc[i] = c
-    ha[i] = a
-    while i > 0:
-        p = (i - 1) >> 1
-        if _less(hc, ha, i, p):
-            hc[i], hc[p] = hc[p], hc[i]
-            ha[i], ha[p] = ha[p], ha[i]
-            i = p
+    """Push (c, a) on the binary heap of (cost, atom) pairs held in ``hc``/``ha``; new size."""
+    j = size
+    while j > 0:
+        p = (j - 1) >> 1
+        pc = hc[p]
+        if c < pc or (c == pc and a < ha[p]):
+            hc[j] = pc
+            ha[j] = ha[p]
+            j = p
         else:
             break
+    hc[j] = c
+    ha[j] = a
     return size + 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _heap_pop(hc, ha, size):
+    """Drop the smallest pair (read it from ``hc[0]``, ``ha[0]`` first); new size."""
     size -= 1
-    hc[0] = hc[size]
-    ha[0] = ha[size]
-    i = 0
+    c = hc[size]
+    a = ha[size]
+    j = 0
     while True:
-        left = 2 * i + 1
-        if left >= size:
+        child = 2 * j + 1
+        if child >= size:
             break
-        j = left
-        if left + 1 < size and _less(hc, ha, left + 1, left):
-            j = left + 1
-        if _less(hc, ha, j, i):
-            hc[i], hc[j] = hc[j], hc[i]
-            ha[i], ha[j] = ha[j], ha[i]
-            i = j
+        right = child + 1
+        if right < size and (hc[right] < hc[child] or (hc[right] == hc[child] and ha[right] < ha[child])):
+            child = right
+        if hc[child] < c or (hc[child] == c and ha[child] < a):
+            hc[j] = hc[child]
+            ha[j] = ha[child]
+            j = child
         else:
             break
+    hc[j] = c
+    ha[j] = a
     return size
 
 
