@@ -75,6 +75,12 @@ def main(argv: list[str] | None = None) -> int:
         parse_time = time.perf_counter() - t
     except PDDLError as e:
         print(f"error: {e}", file=sys.stderr)
+        if args.json:
+            import json
+            print(json.dumps({"status": Status.BAD_INPUT.name.lower(),
+                              "exit_code": Status.BAD_INPUT.exit_code, "plan": [], "cost": None,
+                              "times": {"total": time.perf_counter() - t_start},
+                              "message": str(e)}))
         return Status.BAD_INPUT.exit_code
     result = solve(domain, problem, config, time_limit=args.time_limit,
                    memory_limit_mb=args.memory_limit)

@@ -1,4 +1,5 @@
 """The command line (output format, exit codes) and the tabletop domain's task problems."""
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -45,6 +46,10 @@ def test_cli_exit_codes(tmp_path):
     out = run(domain_path("blocksworld"), bad)
     assert out.returncode == 31 and "bad.pddl:1:" in out.stderr and "takes 2 argument" in out.stderr
     assert "Traceback" not in out.stderr
+    out = run(domain_path("blocksworld"), bad, "--json")   # --json: one object whatever happens
+    reply = json.loads(out.stdout)
+    assert out.returncode == reply["exit_code"] == 31 and reply["status"] == "bad_input"
+    assert "takes 2 argument" in reply["message"]
     unsolvable = tmp_path / "u.pddl"
     unsolvable.write_text("(define (problem p) (:domain blocksworld) (:objects a b - block)"
                           " (:init (ontable a) (ontable b) (clear a) (clear b) (handempty))"
