@@ -7,8 +7,10 @@ negatively, a complement atom ``(not p)`` is maintained by every operator touchi
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from time import perf_counter
 
 from .symbols import Action
+from .warmup import WarmUp
 
 
 @dataclass(eq=False)
@@ -59,7 +61,7 @@ def bits(state: int) -> list[int]:
 
 
 @dataclass(eq=False)
-class Task:
+class Task(WarmUp):
     atoms: list[str]                 # id -> printable name, e.g. "(on a b)" or "(not (open j))"
     init: int
     goal: tuple[int, ...]
@@ -72,6 +74,7 @@ class Task:
         self.goal_mask = _mask(self.goal)
         self.unit_cost = all(op.cost == 1 for op in self.operators)
         self._build_successor_index()
+        self._init_warmup(None)   # the successor generator moves to numba once it pays
 
     def _build_successor_index(self) -> None:
         # Each operator is filed under one of its preconditions, the one needed by the fewest
@@ -90,14 +93,24 @@ class Task:
                 self._always.append(i)
 
     def applicable(self, state: int, true_atoms: list[int] | None = None) -> list[int]:
+        """Ids of the operators applicable in ``state`` (``true_atoms``: its bits, if known)."""
+        atoms = true_atoms if true_atoms is not None else bits(state)
+        if self.kernels is not None:
+            return self.kernels.applicable(atoms)
+        t0 = perf_counter()
         ops = self.operators
         out = list(self._always)
-        for a in (true_atoms if true_atoms is not None else bits(state)):
+        for a in atoms:
             for i in self._by_key[a]:
                 m = ops[i].pre_mask
                 if state & m == m:
                     out.append(i)
+        self._timed(t0)
         return out
+
+    def _kernels(self):
+        from .kernels import SuccessorKernel
+        return SuccessorKernel(self)
 
     def is_goal(self, state: int) -> bool:
         return state & self.goal_mask == self.goal_mask

@@ -12,16 +12,18 @@ from heapq import heapify, heappop, heappush
 from time import perf_counter
 
 from ..task import Task
-from .base import CompiledAfterWarmUp
+from ..warmup import WarmUp
+from .base import Heuristic
 from .relaxation import INF
 
 
-class LMCut(CompiledAfterWarmUp):
+class LMCut(WarmUp, Heuristic):
     name = "lmcut"
     admissible = True
 
     def __init__(self, task: Task, compiled: bool | None = None) -> None:
-        super().__init__(task, compiled)
+        super().__init__(task)
+        self._init_warmup(compiled)
         n, ops = len(task.atoms), task.operators
         # two artificial atoms: START (precondition of operators without one) and GOAL,
         # and one artificial goal operator (pre: the goals, add: GOAL, cost 0)
@@ -42,7 +44,7 @@ class LMCut(CompiledAfterWarmUp):
             self._compile()
 
     def _kernels(self):
-        from .compiled import LMCutKernels
+        from ..kernels import LMCutKernels
         return LMCutKernels(self)
 
     def _hmax(self, atoms, opc):

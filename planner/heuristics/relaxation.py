@@ -11,7 +11,8 @@ from heapq import heapify, heappop, heappush
 from time import perf_counter
 
 from ..task import Task
-from .base import CompiledAfterWarmUp
+from ..warmup import WarmUp
+from .base import Heuristic
 
 INF = float("inf")
 
@@ -169,17 +170,18 @@ class RelaxedTask:
         return cost, supp
 
 
-class _RelaxationHeuristic(CompiledAfterWarmUp):
-    """Shared set-up: the relaxed task; `compiled.Kernels` once it pays (see the base class)."""
+class _RelaxationHeuristic(WarmUp, Heuristic):
+    """Shared set-up: the relaxed task; `kernels.Kernels` once it pays (`planner.warmup`)."""
 
     def __init__(self, task: Task, compiled: bool | None = None) -> None:
-        super().__init__(task, compiled)
+        super().__init__(task)
+        self._init_warmup(compiled)
         self.relaxed = RelaxedTask(task)
         if compiled:
             self._compile()
 
     def _kernels(self):
-        from .compiled import Kernels
+        from ..kernels import Kernels
         return Kernels(self.relaxed)
 
 

@@ -5,8 +5,8 @@ import pytest
 
 from planner import SearchConfig, solve
 from planner.grounding import ground
-from planner.heuristics import base
-from planner.heuristics.compiled import INF as KERNEL_INF, Kernels
+from planner import warmup
+from planner.kernels import INF as KERNEL_INF, Kernels, SuccessorKernel
 from planner.heuristics.lmcut import LMCut
 from planner.heuristics.relaxation import INF, FFHeuristic, RelaxedTask
 from planner.search import lazy_greedy_search
@@ -72,6 +72,15 @@ def test_lmcut_kernel_agrees_with_the_python_lmcut(instance, name, size, seed, c
         assert compiled.evaluate(s, bits(s)) == python.evaluate(s, bits(s))
 
 
+@pytest.mark.parametrize("name, size, seed", INSTANCES)
+def test_successor_kernel_agrees_with_the_python_successor_generator(instance, name, size, seed):
+    task = ground(*instance(name, size, seed))
+    kernel = SuccessorKernel(task)
+    assert task.kernels is None   # a fresh task generates successors in Python
+    for s in _walk(task, random.Random(seed)):
+        assert kernel.applicable(bits(s)) == task.applicable(s)
+
+
 def test_too_few_cost_buckets_are_grown_and_the_result_is_unchanged(instance):
     task = ground(*instance("blocksworld", 10, 3))
     kernels = Kernels(RelaxedTask(task))
@@ -103,7 +112,7 @@ def test_switching_to_the_kernels_mid_search_changes_nothing(instance, monkeypat
     runs = {}
     for mode in ("python", "compiled", "switch"):
         if mode == "switch":
-            monkeypatch.setattr(base, "COMPILE_AFTER_S", 0.02)
+            monkeypatch.setattr(warmup, "COMPILE_AFTER_S", 0.02)
             h = FFHeuristic(task)
         else:
             h = FFHeuristic(task, compiled=mode == "compiled")

@@ -1,13 +1,15 @@
-"""The relaxed exploration and the FF relaxed plan, compiled with numba (large tasks).
+"""The planner's hot loops compiled with numba: successor generation, the relaxed exploration
+(h^max / h^add), the FF relaxed plan and LM-cut.
 
-These kernels replicate `relaxation.RelaxedTask.explore` and `FFHeuristic`'s plan extraction
-step for step: the same queue discipline (FIFO buckets for unit costs, a (cost, atom) heap
-otherwise), the same supporters, the same stack order. A heuristic may therefore switch from the
-Python code to these kernels in the middle of a search without changing what the search does
-(`tests/planner/test_compiled.py` checks the agreement). Importing numba and loading the cached
-machine code costs about half a second, which is why small tasks never import this module.
+Each kernel replicates its Python original step for step (`Task.applicable`,
+`relaxation.RelaxedTask.explore` with the same queue discipline: FIFO buckets for unit costs, a
+(cost, atom) heap otherwise; `FFHeuristic`'s extraction order; `lmcut.LMCut`), so code may switch
+from Python to a kernel in the middle of a search without changing what the search does
+(`planner.warmup`; `tests/planner/test_compiled.py` checks the agreement). Importing numba and
+loading the cached machine code costs about half a second, which is why small tasks never import
+this module. `./tampil setup` fills numba's on-disk cache (`python -m planner.kernels`).
 
-Costs are int64 with `INF` for unreached atoms; every array is built once by `Kernels`.
+Costs are int64 with `INF` for unreached atoms; the arrays are built once per task.
 """
 from __future__ import annotations
 
@@ -485,12 +487,54 @@ class LMCutKernels:
                    self.ach, self.base_cost)
         return None if h < 0 else int(h)
 
+
+@njit(cache=True, nogil=True)
+def _applicable(atoms, always, key_start, key_ops, pre_start, pre, truth, out):
+    """`Task.applicable`: operators filed under a true atom whose preconditions all hold."""
+    for a in atoms:
+        truth[a] = True
+    k = 0
+    for o in always:
+        out[k] = o
+        k += 1
+    for a in atoms:
+        for i in range(key_start[a], key_start[a + 1]):
+            o = key_ops[i]
+            ok = True
+            for j in range(pre_start[o], pre_start[o + 1]):
+                if not truth[pre[j]]:
+                    ok = False
+                    break
+            if ok:
+                out[k] = o
+                k += 1
+    for a in atoms:
+        truth[a] = False
+    return k
+
+
+class SuccessorKernel:
+    """The compiled counterpart of `Task.applicable` (same index, same order)."""
+
+    def __init__(self, task) -> None:
+        self.always = np.array(task._always, np.int64)
+        self.key_start, self.key_ops = _csr(task._by_key)
+        self.pre_start, self.pre = _csr([op.pre for op in task.operators])
+        self.truth = np.zeros(len(task.atoms), np.bool_)
+        self.out = np.empty(len(task.operators), np.int64)
+
+    def applicable(self, atoms) -> list[int]:
+        k = _applicable(np.asarray(atoms, np.int64), self.always, self.key_start, self.key_ops,
+                        self.pre_start, self.pre, self.truth, self.out)
+        return self.out[:k].tolist()
+
 def warm() -> None:
     """Compile every kernel into numba's on-disk cache (`./tampil setup` runs this once)."""
-    from ..grounding import ground
-    from ..pddl import parse_domain_text, parse_problem_text
-    from ..task import bits
-    from .relaxation import RelaxedTask
+    from .grounding import ground
+    from .heuristics.lmcut import LMCut
+    from .heuristics.relaxation import RelaxedTask
+    from .pddl import parse_domain_text, parse_problem_text
+    from .task import bits
     d = parse_domain_text("(define (domain warm) (:predicates (p) (q))"
                           " (:action a :parameters () :precondition (p) :effect (q)))")
     task = ground(d, parse_problem_text("(define (problem w) (:domain warm) (:init (p)) (:goal (q)))", d))
@@ -500,7 +544,6 @@ def warm() -> None:
         k.explore(atoms, additive)
         k.value(atoms, additive)
     k.ff(atoms, task.applicable(task.init))
-    from .lmcut import LMCut
     LMCutKernels(LMCut(task)).value(atoms)
 
 
