@@ -13,7 +13,9 @@ from .pddl import PDDLError, parse_domain, parse_problem
 EPILOG = """\
 aliases:
 """ + "\n".join(f"  {name:<12} {c.search} [{', '.join(c.heuristics)}]"
-                + (" preferred" if c.preferred else "") for name, c in ALIASES.items()) + """
+                + (" preferred" if c.preferred else "")
+                + (f" (from {', '.join(c.preferred_from)})" if c.preferred and c.preferred_from else "")
+                for name, c in ALIASES.items()) + """
 
 heuristics: blind, goalcount, hmax, hadd, ff (preferred operators), lmcut (admissible),
   landmark (LAMA landmark count, preferred operators); lazy_greedy alternates over several

@@ -23,6 +23,8 @@ class SearchConfig:
     preferred: bool = True
     boost: int = 1000
     weight: float = 5.0
+    preferred_from: tuple[str, ...] | None = None   # heuristics whose preferred operators count
+                                                     # (None: every one that has them)
 
     def __post_init__(self) -> None:
         if self.search not in SEARCHES:
@@ -36,10 +38,13 @@ class SearchConfig:
             raise ValueError(f"search '{self.search}' takes exactly one heuristic")
         if self.weight < 1:
             raise ValueError("weight must be >= 1")
+        if self.preferred_from is not None and not set(self.preferred_from) <= set(self.heuristics):
+            raise ValueError(f"preferred_from {self.preferred_from} names a heuristic not in {self.heuristics}")
 
 
 ALIASES: dict[str, SearchConfig] = {
-    "lama-first": SearchConfig("lazy_greedy", ("ff", "landmark"), True),
+    # as Fast Downward's lama-first: preferred operators from h^FF only (landmark_sum(pref=false))
+    "lama-first": SearchConfig("lazy_greedy", ("ff", "landmark"), True, preferred_from=("ff",)),
     "lazy-ff": SearchConfig("lazy_greedy", ("ff",), True),
     "eager-ff": SearchConfig("eager_greedy", ("ff",), False),
     "optimal": SearchConfig("astar", ("lmcut",), False),
@@ -111,9 +116,10 @@ def resolve_config(alias: str | None = None, search: str | None = None,
     hs = base.heuristics
     if heuristic is not None:
         hs = tuple(x.strip() for x in heuristic.split(",")) if isinstance(heuristic, str) else tuple(heuristic)
+    pref_from = base.preferred_from if hs == base.heuristics else None
     return SearchConfig(search or base.search, hs, base.preferred if preferred is None else preferred,
                         base.boost if boost is None else boost,
-                        base.weight if weight is None else weight)
+                        base.weight if weight is None else weight, pref_from)
 
 
 def solve(domain: Domain, problem: Problem, config: SearchConfig | None = None, *,
@@ -142,7 +148,9 @@ def solve(domain: Domain, problem: Problem, config: SearchConfig | None = None, 
     times["heuristic_setup"] = time.perf_counter() - t
     try:
         if config.search == "lazy_greedy":
-            ops, stats = lazy_greedy_search(task, hs, config.preferred, config.boost, limits)
+            preferring = None if config.preferred_from is None else \
+                [h for h, name in zip(hs, config.heuristics) if name in config.preferred_from]
+            ops, stats = lazy_greedy_search(task, hs, config.preferred, config.boost, limits, preferring)
         else:
             kind = {"eager_greedy": "greedy", "astar": "astar", "wastar": "wastar"}[config.search]
             ops, stats = eager_search(task, hs[0], kind, config.weight, limits)

@@ -4,7 +4,8 @@ Lazy search is Fast Downward's ``lazy_greedy``: successors are queued with their
 heuristic value and evaluated only when taken from the open list (deferred evaluation); with
 preferred operators each heuristic gets a second queue for the successors its preferred
 operators lead to, the queues alternate, and a preferred queue is boosted whenever a heuristic
-reaches a new best value. ``lama-first`` is lazy greedy over [ff, landmark] with both preferred.
+reaches a new best value. ``lama-first`` is lazy greedy over [ff, landmark] with ff's preferred
+operators (as Fast Downward's, whose landmark_sum has pref=false there).
 """
 from __future__ import annotations
 
@@ -88,12 +89,15 @@ def _extract(parents: dict, state: int) -> list[int]:
     return plan
 
 
-def _evaluate(heuristics: list[Heuristic], state: int, atoms: list[int], applicable, stats):
+def _evaluate(heuristics: list[Heuristic], state: int, atoms: list[int], applicable, stats,
+              preferring=None):
+    """(values or None for a dead end, preferred operators of the heuristics in ``preferring``)."""
     stats.evaluated += 1
     values = []
     preferred: set[int] = set()
     for h in heuristics:
-        v, pref = h.evaluate(state, atoms, applicable)
+        wants = applicable is not None and (preferring is None or h in preferring)
+        v, pref = h.evaluate(state, atoms, applicable if wants else None)
         if v is None:
             return None, preferred
         values.append(v)
@@ -175,14 +179,18 @@ def eager_search(task: Task, heuristic: Heuristic, kind: str = "astar", weight: 
 
 @_without_gc
 def lazy_greedy_search(task: Task, heuristics: list[Heuristic], preferred: bool = True,
-                       boost: int = 1000, limits: Limits | None = None
+                       boost: int = 1000, limits: Limits | None = None,
+                       preferring: list[Heuristic] | None = None
                        ) -> tuple[list[int] | None, SearchStats]:
-    """Greedy best-first search with deferred evaluation, alternating over the heuristics' queues."""
+    """Greedy best-first search with deferred evaluation, alternating over the heuristics' queues.
+
+    ``preferring``: the heuristics whose preferred operators are used (default: all of them).
+    """
     limits = limits or Limits()
     stats = SearchStats()
     t0 = time.perf_counter()
     ops = task.operators
-    use_pref = preferred and any(h.has_preferred for h in heuristics)
+    use_pref = preferred and any(h.has_preferred for h in (heuristics if preferring is None else preferring))
     n_h = len(heuristics)
     # queues: one regular per heuristic, then one preferred per heuristic
     queues: list[list] = [[] for _ in range(n_h * (2 if use_pref else 1))]
@@ -221,7 +229,8 @@ def lazy_greedy_search(task: Task, heuristics: list[Heuristic], preferred: bool 
                 return _extract(closed, s), stats
             atoms = bits(s)
             applicable = task.applicable(s, atoms)
-            values, pref = _evaluate(heuristics, s, atoms, applicable if use_pref else None, stats)
+            values, pref = _evaluate(heuristics, s, atoms, applicable if use_pref else None, stats,
+                                     preferring)
             if values is None:
                 stats.dead_ends += 1
                 continue

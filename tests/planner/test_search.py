@@ -97,3 +97,28 @@ def test_every_heuristic_is_zero_at_a_goal_state_and_registered():
 def test_same_input_same_plan(instance):
     d, p = instance("blocksworld", 15, 11)
     assert [str(a) for a in solve(d, p).plan] == [str(a) for a in solve(d, p).plan]
+
+
+def test_lama_first_takes_preferred_operators_from_ff_only_as_fast_downward(instance):
+    from planner.heuristics.landmarks import LandmarkCount
+    from planner.heuristics.relaxation import FFHeuristic
+    from planner.search import lazy_greedy_search
+    d, p = instance("logistics", 4, 3)
+    task = ground(d, p)
+    asked = {"ff": 0, "landmark": 0}
+
+    def spy(h, name):
+        real = h.evaluate
+
+        def evaluate(state, atoms, applicable=None):
+            asked[name] += applicable is not None
+            return real(state, atoms, applicable)
+        h.evaluate = evaluate
+        return h
+    ff, lm = spy(FFHeuristic(task), "ff"), spy(LandmarkCount(task), "landmark")
+    plan, _ = lazy_greedy_search(task, [ff, lm], preferring=[ff])
+    assert plan and asked["ff"] > 0 and asked["landmark"] == 0
+    from planner import ALIASES
+    assert ALIASES["lama-first"].preferred_from == ("ff",)
+    with pytest.raises(ValueError, match="preferred_from"):
+        SearchConfig("lazy_greedy", ("ff",), True, preferred_from=("landmark",))
