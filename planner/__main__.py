@@ -123,4 +123,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # skip the interpreter's teardown: freeing a large search's millions of objects one by one
+    # takes seconds and changes nothing for a process that is about to end
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

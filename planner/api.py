@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 from . import heuristics as H
 from .grounding import Unsolvable, ground
-from .pddl import Domain, Problem, parse_domain, parse_problem
+from .pddl import Domain, PDDLError, Problem, parse_domain, parse_problem
 from .search import Limits, LimitReached, SearchStats, eager_search, lazy_greedy_search
 from .symbols import Action
 
@@ -25,6 +25,8 @@ class SearchConfig:
     weight: float = 5.0
     preferred_from: tuple[str, ...] | None = None   # heuristics whose preferred operators count
                                                      # (None: every one that has them)
+    unit_costs: bool = False   # search and heuristics count steps, not costs (Fast Downward's
+                               # cost_type=one); the reported cost is the plan's real cost
 
     def __post_init__(self) -> None:
         if self.search not in SEARCHES:
@@ -44,7 +46,8 @@ class SearchConfig:
 
 ALIASES: dict[str, SearchConfig] = {
     # as Fast Downward's lama-first: preferred operators from h^FF only (landmark_sum(pref=false))
-    "lama-first": SearchConfig("lazy_greedy", ("ff", "landmark"), True, preferred_from=("ff",)),
+    "lama-first": SearchConfig("lazy_greedy", ("ff", "landmark"), True, preferred_from=("ff",),
+                               unit_costs=True),
     "lazy-ff": SearchConfig("lazy_greedy", ("ff",), True),
     "eager-ff": SearchConfig("eager_greedy", ("ff",), False),
     "optimal": SearchConfig("astar", ("lmcut",), False),
@@ -119,7 +122,7 @@ def resolve_config(alias: str | None = None, search: str | None = None,
     pref_from = base.preferred_from if hs == base.heuristics else None
     return SearchConfig(search or base.search, hs, base.preferred if preferred is None else preferred,
                         base.boost if boost is None else boost,
-                        base.weight if weight is None else weight, pref_from)
+                        base.weight if weight is None else weight, pref_from, base.unit_costs)
 
 
 def solve(domain: Domain, problem: Problem, config: SearchConfig | None = None, *,
@@ -141,8 +144,13 @@ def solve(domain: Domain, problem: Problem, config: SearchConfig | None = None, 
         return PlanResult(status, times=times, message=f"{e.kind} limit reached while grounding")
     except MemoryError:
         return PlanResult(Status.MEMORY_LIMIT, times=times, message="out of memory while grounding")
+    except PDDLError as e:   # e.g. an action cost whose function value is missing
+        return PlanResult(Status.BAD_INPUT, times=times, message=str(e))
     times["ground"] = time.perf_counter() - t
     size = {"atoms": len(task.atoms), "operators": len(task.operators)}
+    real = task
+    if config.unit_costs and not task.unit_cost:
+        task = task.with_unit_costs()
     t = time.perf_counter()
     hs = [H.make(name, task) for name in config.heuristics]
     times["heuristic_setup"] = time.perf_counter() - t
@@ -165,8 +173,8 @@ def solve(domain: Domain, problem: Problem, config: SearchConfig | None = None, 
     if ops is None:
         return PlanResult(Status.UNSOLVABLE, stats=stats, times=times, task_size=size,
                           message="search space exhausted: no plan exists")
-    plan = [task.operators[o].action() for o in ops]
-    cost = sum(task.operators[o].cost for o in ops)
+    plan = [real.operators[o].action() for o in ops]
+    cost = sum(real.operators[o].cost for o in ops)
     return PlanResult(Status.SOLVED, plan, cost, stats, times, size)
 
 

@@ -271,7 +271,8 @@ def _build_task(domain: Domain, problem: Problem, found, reachable, static_true,
         del_all = tuple(sorted(dele | del_c))
         if not add_all and not del_all:
             continue  # changes nothing
-        ops.append(Operator(s.name, args, pre_all, add_all, del_all, s.cost))
+        cost = problem.action_cost(s, dict(zip((p for p, _ in s.parameters), args)))
+        ops.append(Operator(s.name, args, pre_all, add_all, del_all, cost))
 
     init = 0
     for a in problem.init:

@@ -7,8 +7,10 @@ the file, the line and the construct. pddlpy's full grammar check (its ANTLR par
 because pddlpy's own object model is lossy (negated goals come back positive, ``(not (= ..))``
 vanishes; see ``shared/notes/planner.md``), so nothing here reads that model.
 
-Supported: ``:strips :typing :negative-preconditions :equality :action-costs`` (constant costs);
-constants; conjunctive preconditions and goals of literals and (in)equalities. Anything else
+Supported: ``:strips :typing :negative-preconditions :equality :action-costs`` (costs that are
+constants or static functions of the parameters, ``(increase (total-cost) (road-length ?a ?b))``;
+with ``(:metric minimize (total-cost))`` an action without a cost effect costs 0, without a
+metric every action costs 1, as in Fast Downward); constants; conjunctive preconditions and goals of literals and (in)equalities. Anything else
 (``or``, ``forall``, ``when``, numeric fluents, durative actions, ...) is rejected by name.
 """
 from __future__ import annotations
@@ -73,7 +75,9 @@ class Schema:
     precondition: Condition
     add: tuple[tuple[str, ...], ...]
     delete: tuple[tuple[str, ...], ...]
-    cost: int = 1
+    # the (increase (total-cost) X) effects: constants and (function term ...) lookups, summed;
+    # () when there is none (cost 0 under a total-cost metric, 1 without one)
+    cost: tuple[int | tuple[str, ...], ...] = ()
     line: int | None = None
 
 
@@ -86,6 +90,8 @@ class Domain:
     predicates: dict[str, tuple[str, ...]]         # name -> parameter types
     schemas: list[Schema]
     file: str | None = None
+    functions: dict[str, tuple[str, ...]] = field(default_factory=dict)   # static numeric
+                                                   # functions used for action costs -> types
 
     def schema(self, name: str) -> Schema:
         for s in self.schemas:
@@ -118,6 +124,25 @@ class Problem:
     goal: Condition                                # ground conjunction
     file: str | None = None
     metric: bool = False                           # (:metric minimize (total-cost)) given
+    numeric: dict[tuple[str, ...], int] = field(default_factory=dict)   # (= (f a b) 5) in :init
+
+    def action_cost(self, schema: Schema, binding: Mapping[str, str]) -> int:
+        """What one application of ``schema`` (variables bound by ``binding``) adds to the
+        metric: its increase effects under ``(:metric minimize (total-cost))``, else 1 (every
+        action costs the same when nothing is minimised, as in Fast Downward)."""
+        if not self.metric:
+            return 1
+        total = 0
+        for part in schema.cost:
+            if isinstance(part, int):
+                total += part
+                continue
+            key = (part[0],) + tuple(binding.get(t, t) for t in part[1:])
+            if key not in self.numeric:
+                raise PDDLError(f"action '{schema.name}' costs ({' '.join(key)}), which has no "
+                                f"value in :init", self.file)
+            total += self.numeric[key]
+        return total
 
     def goal_literals(self) -> tuple[Literal, ...]:
         return tuple(Literal(Atom(a[0], *a[1:])) for a in self.goal.positive) + \
@@ -134,10 +159,12 @@ class Problem:
         goal = [fmt(a) for a in self.goal.positive] + [f"(not {fmt(a)})" for a in self.goal.negative]
         goal += [f"(= {a} {b})" for a, b in self.goal.equal]
         goal += [f"(not (= {a} {b}))" for a, b in self.goal.unequal]
-        init = "\n    ".join(fmt(a) for a in sorted(self.init))
+        init = "\n    ".join([fmt(a) for a in sorted(self.init)]
+                                + [f"(= {fmt(k)} {v})" for k, v in sorted(self.numeric.items())])
+        metric = "\n  (:metric minimize (total-cost))" if self.metric else ""
         return (f"(define (problem {self.name}) (:domain {self.domain_name})\n"
                 f"  (:objects {objects})\n  (:init\n    {init})\n"
-                f"  (:goal (and {' '.join(goal)})))\n")
+                f"  (:goal (and {' '.join(goal)})){metric})\n")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -363,6 +390,7 @@ def parse_domain_text(text: str, file: str | None = None, strict: bool = False) 
     types: dict[str, str] = {}
     constants: dict[str, str] = {}
     predicates: dict[str, tuple[str, ...]] = {}
+    functions: dict[str, tuple[str, ...]] = {}
     raw_actions: list[SList] = []
     for s in secs:
         key = s[0].text
@@ -392,12 +420,21 @@ def parse_domain_text(text: str, file: str | None = None, strict: bool = False) 
                     raise r.error(f"predicate '{pname}' declared twice", p)
                 predicates[pname] = tuple(t for _, t in r.typed_list(p[1:], True, f"predicate '{pname}'"))
         elif key == ":functions":
-            for f in s[1:]:
-                if isinstance(f, SList) and f and isinstance(f[0], Tok) and f[0].text == "total-cost":
+            items = s[1:]
+            for k, f in enumerate(items):
+                if isinstance(f, Tok) and f.text == "-":
+                    nxt = items[k + 1] if k + 1 < len(items) else None
+                    if not (isinstance(nxt, Tok) and nxt.text == "number"):
+                        raise r.error("unsupported construct: object fluents (only '- number' "
+                                      "functions are supported)", nxt if isinstance(nxt, (Tok, SList)) else f)
                     continue
-                if isinstance(f, Tok) and f.text in ("-", "number"):
+                if isinstance(f, Tok) and f.text == "number":
                     continue
-                raise r.error("unsupported construct: numeric fluents (only (total-cost) is supported)", f)
+                if not isinstance(f, SList) or not f:
+                    raise r.error("expected (function ?x - type ...) in :functions", f if isinstance(f, (Tok, SList)) else s)
+                fname = r.name(f[0], "a function name")
+                if fname != "total-cost":
+                    functions[fname] = tuple(t for _, t in r.typed_list(f[1:], True, f"function '{fname}'"))
         elif key == ":action":
             raw_actions.append(s)
         elif key in (":durative-action", ":derived", ":constraints"):
@@ -427,15 +464,22 @@ def parse_domain_text(text: str, file: str | None = None, strict: bool = False) 
     for c, t in constants.items():
         if t not in known_types:
             raise PDDLError(f"constant '{c}' has unknown type '{t}'", file)
-    schemas = [_parse_action(r, a, predicates, constants, check_type, requirements) for a in raw_actions]
+    for f, ts in functions.items():
+        for t in ts:
+            if t not in known_types:
+                raise PDDLError(f"function '{f}' uses unknown type '{t}'", file)
+    schemas = [_parse_action(r, a, predicates, constants, check_type, requirements, functions)
+               for a in raw_actions]
     names = [s.name for s in schemas]
     for s, a in zip(schemas, raw_actions):
         if names.count(s.name) > 1:
             raise r.error(f"action '{s.name}' defined twice", a)
-    return Domain(name, frozenset(requirements), types, constants, predicates, schemas, file)
+    return Domain(name, frozenset(requirements), types, constants, predicates, schemas, file,
+                  functions)
 
 
-def _parse_action(r: _Reader, s: SList, predicates, constants, check_type, requirements) -> Schema:
+def _parse_action(r: _Reader, s: SList, predicates, constants, check_type, requirements,
+                  functions) -> Schema:
     if len(s) < 2:
         raise r.error("expected (:action NAME ...)", s)
     name = r.name(s[1], "an action name")
@@ -475,11 +519,10 @@ def _parse_action(r: _Reader, s: SList, predicates, constants, check_type, requi
     pre = r.condition(fields.get(":precondition", SList()), predicates, term, f"{where} precondition")
     if (pre.equal or pre.unequal) and ":equality" not in requirements and requirements:
         pass  # accepted: many IPC files use '=' without declaring :equality
-    add, dele, cost = [], [], 1
+    add, dele, cost = [], [], []
     eff = fields.get(":effect", SList())
 
     def effect(node) -> None:
-        nonlocal cost
         if not isinstance(node, SList):
             raise r.error(f"expected an effect in {where}, found {r.show(node)}", node)
         if not node:
@@ -489,19 +532,30 @@ def _parse_action(r: _Reader, s: SList, predicates, constants, check_type, requi
             for c in node[1:]:
                 effect(c)
             return
-        if h == "increase" and len(node) == 3 and isinstance(node[1], SList) and node[1] \
+        if h == "increase" and len(node) >= 2 and isinstance(node[1], SList) and node[1] \
                 and r.head(node[1]) == "total-cost":
+            if len(node) != 3:
+                raise r.error("expected (increase (total-cost) X), X a non-negative integer or "
+                              "(function arg ...)", node)
             v = node[2]
-            if not isinstance(v, Tok):
-                raise r.error("unsupported construct: action cost given by a function; only constant "
-                              "costs are supported", v)
+            if isinstance(v, SList):   # a static function of the parameters, e.g. (road-length ?a ?b)
+                fname = r.head(v)
+                if fname not in functions:
+                    raise r.error(f"action cost uses '({fname} ...)', which is not a declared "
+                                  f"function (numeric expressions are not supported)", v)
+                args = tuple(term(t, f"{where} cost") for t in v[1:])
+                if len(args) != len(functions[fname]):
+                    raise r.error(f"function '{fname}' takes {len(functions[fname])} argument(s), "
+                                  f"given {len(args)} in {where}", v)
+                cost.append((fname,) + args)
+                return
             try:
                 cost_val = float(v.text)
             except ValueError:
                 raise r.error(f"action cost must be a number, found {v.text!r}", v) from None
             if cost_val < 0 or cost_val != int(cost_val):
                 raise r.error("action cost must be a non-negative integer", v)
-            cost = int(cost_val)
+            cost.append(int(cost_val))
             return
         negated = h == "not"
         a = node
@@ -520,7 +574,7 @@ def _parse_action(r: _Reader, s: SList, predicates, constants, check_type, requi
 
     effect(eff)
     return Schema(name, tuple(params), pre, tuple(dict.fromkeys(add)), tuple(dict.fromkeys(dele)),
-                  cost, s.line)
+                  tuple(cost), s.line)
 
 
 def parse_problem_text(text: str, domain: Domain, file: str | None = None, strict: bool = False) -> Problem:
@@ -578,6 +632,7 @@ def parse_problem_text(text: str, domain: Domain, file: str | None = None, stric
         return t.text
 
     init: set[tuple[str, ...]] = set()
+    numeric: dict[tuple[str, ...], int] = {}
     for a in (init_raw[1:] if init_raw is not None else []):
         if not isinstance(a, SList) or not a:
             raise r.error("expected a ground atom in :init", a if isinstance(a, (Tok, SList)) else init_raw)
@@ -585,7 +640,25 @@ def parse_problem_text(text: str, domain: Domain, file: str | None = None, stric
         if h == "=":
             if len(a) == 3 and isinstance(a[1], SList) and a[1] and r.head(a[1]) == "total-cost":
                 continue  # (= (total-cost) 0)
-            raise r.error("unsupported construct: numeric fluents in :init", a)
+            if not (len(a) == 3 and isinstance(a[1], SList) and a[1] and isinstance(a[2], Tok)):
+                raise r.error("expected (= (function object ...) number) in :init", a)
+            fname = r.head(a[1])
+            if fname not in domain.functions:
+                raise r.error(f"unsupported construct: numeric fluent '{fname}' in :init "
+                              f"(not a declared function)", a)
+            args = tuple(term(t, ":init") for t in a[1][1:])
+            if len(args) != len(domain.functions[fname]):
+                raise r.error(f"function '{fname}' takes {len(domain.functions[fname])} "
+                              f"argument(s), given {len(args)} in :init", a)
+            try:
+                value = float(a[2].text)
+            except ValueError:
+                raise r.error(f"expected a number for ({fname} ...), found {a[2].text!r}", a[2]) from None
+            if value < 0 or value != int(value):
+                raise r.error(f"({fname} {' '.join(args)}) = {a[2].text}: action costs must be "
+                              f"non-negative integers", a[2])
+            numeric[(fname,) + args] = int(value)
+            continue
         if h == "not":
             continue  # closed world: a negative initial fact is implied
         if h == "and" or (h == "at" and "at" not in domain.predicates):
@@ -594,7 +667,8 @@ def parse_problem_text(text: str, domain: Domain, file: str | None = None, stric
         r.check_atom(h, args, domain.predicates, a, ":init")
         init.add((h,) + args)
     goal = r.condition(goal_raw, domain.predicates, term, ":goal")
-    prob = Problem(name, dom_name or domain.name, objects, frozenset(init), goal, file, metric)
+    prob = Problem(name, dom_name or domain.name, objects, frozenset(init), goal, file, metric,
+                   numeric)
     check_types(domain, prob)
     return prob
 

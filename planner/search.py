@@ -14,6 +14,7 @@ import gc
 import itertools
 import resource
 import time
+from array import array
 from dataclasses import dataclass, field
 from heapq import heappop, heappush
 
@@ -185,6 +186,9 @@ def lazy_greedy_search(task: Task, heuristics: list[Heuristic], preferred: bool 
     """Greedy best-first search with deferred evaluation, alternating over the heuristics' queues.
 
     ``preferring``: the heuristics whose preferred operators are used (default: all of them).
+    A queue entry is one int, ``h << 40 | k``, where k numbers the successor (parent state in
+    ``parent_of[k]``, operator in ``op_of[k]``): ordered by h, then first come first served, and
+    about a third of the memory of a tuple entry (large branching factors fill the queues fast).
     """
     limits = limits or Limits()
     stats = SearchStats()
@@ -193,66 +197,68 @@ def lazy_greedy_search(task: Task, heuristics: list[Heuristic], preferred: bool 
     use_pref = preferred and any(h.has_preferred for h in (heuristics if preferring is None else preferring))
     n_h = len(heuristics)
     # queues: one regular per heuristic, then one preferred per heuristic
-    queues: list[list] = [[] for _ in range(n_h * (2 if use_pref else 1))]
+    queues: list[list[int]] = [[] for _ in range(n_h * (2 if use_pref else 1))]
     priority = [0] * len(queues)
-    tie = itertools.count()
     best = [None] * n_h
     closed: dict[int, tuple[int, int] | None] = {}
     path_dep = [h for h in heuristics if h.path_dependent]
+    parent_of: list[int] = []
+    op_of = array("l")
+    mask = (1 << 40) - 1
 
-    # the initial state as a pseudo-entry (parent None)
-    pending: list[tuple[int | None, int | None]] = [(None, None)]
+    parent, o = None, None   # the initial state first
     try:
         while True:
-            if pending:
-                parent, o = pending.pop()
-            else:
-                qi = -1
-                for i, q in enumerate(queues):
-                    if q and (qi < 0 or priority[i] < priority[qi]):
-                        qi = i
-                if qi < 0:
-                    return None, stats
-                priority[qi] += 1
-                _, _, parent, o = heappop(queues[qi])
             if parent is None:
                 s = task.init
             else:
                 op = ops[o]
                 s = (parent & op.keep_mask) | op.add_mask
-            if s in closed:
-                continue
-            closed[s] = None if parent is None else (parent, o)
-            for h in path_dep:
-                h.notify(parent, o, s)
-            if task.is_goal(s):
-                return _extract(closed, s), stats
-            atoms = bits(s)
-            applicable = task.applicable(s, atoms)
-            values, pref = _evaluate(heuristics, s, atoms, applicable if use_pref else None, stats,
-                                     preferring)
-            if values is None:
-                stats.dead_ends += 1
-                continue
-            stats.expanded += 1
-            limits.check()
-            improved = False
-            for i, v in enumerate(values):
-                if best[i] is None or v < best[i]:
-                    best[i] = v
-                    improved = True
-            if improved and use_pref and stats.expanded > 1:
-                for i in range(n_h, 2 * n_h):
-                    priority[i] -= boost
-            stats.generated += len(applicable)
-            # preferred successors first within equal keys (FD's successor order)
-            order = sorted(applicable, key=lambda x: x not in pref) if pref else applicable
-            for x in order:
-                t = next(tie)
-                for i, v in enumerate(values):
-                    heappush(queues[i], (v, t, s, x))
-                    if use_pref and x in pref:
-                        heappush(queues[n_h + i], (v, t, s, x))
+            if s not in closed:
+                closed[s] = None if parent is None else (parent, o)
+                for h in path_dep:
+                    h.notify(parent, o, s)
+                if task.is_goal(s):
+                    return _extract(closed, s), stats
+                atoms = bits(s)
+                applicable = task.applicable(s, atoms)
+                values, pref = _evaluate(heuristics, s, atoms, applicable if use_pref else None,
+                                         stats, preferring)
+                limits.check()
+                if values is None:
+                    stats.dead_ends += 1
+                else:
+                    stats.expanded += 1
+                    improved = False
+                    for i, v in enumerate(values):
+                        if best[i] is None or v < best[i]:
+                            best[i] = v
+                            improved = True
+                    if improved and use_pref and stats.expanded > 1:
+                        for i in range(n_h, 2 * n_h):
+                            priority[i] -= boost
+                    stats.generated += len(applicable)
+                    # preferred successors first within equal keys (FD's successor order)
+                    order = sorted(applicable, key=lambda x: x not in pref) if pref else applicable
+                    keys = [v << 40 for v in values]
+                    k = len(op_of)
+                    op_of.extend(order)
+                    parent_of.extend([s] * len(order))
+                    for x in order:
+                        for i in range(n_h):
+                            heappush(queues[i], keys[i] | k)
+                            if use_pref and x in pref:
+                                heappush(queues[n_h + i], keys[i] | k)
+                        k += 1
+            qi = -1
+            for i, q in enumerate(queues):
+                if q and (qi < 0 or priority[i] < priority[qi]):
+                    qi = i
+            if qi < 0:
+                return None, stats
+            priority[qi] += 1
+            k = heappop(queues[qi]) & mask
+            parent, o = parent_of[k], op_of[k]
     except LimitReached as e:
         e.stats = stats
         raise

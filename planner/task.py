@@ -112,6 +112,11 @@ class Task(WarmUp):
         from .kernels import SuccessorKernel
         return SuccessorKernel(self)
 
+    def with_unit_costs(self) -> "Task":
+        """The same task with every operator costing 1 (operator ids unchanged)."""
+        ops = [Operator(op.schema, op.args, op.pre, op.add, op.delete, 1) for op in self.operators]
+        return Task(self.atoms, self.init, self.goal, ops)
+
     def is_goal(self, state: int) -> bool:
         return state & self.goal_mask == self.goal_mask
 

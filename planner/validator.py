@@ -20,6 +20,7 @@ class Validation:
     message: str
     failed_step: int | None = None            # 0-based index of the failing action
     final_state: frozenset = frozenset()
+    cost: int | None = None                   # the plan's metric value (its length without a metric)
 
     def __bool__(self) -> bool:
         return self.ok
@@ -71,11 +72,16 @@ def apply_action(domain: Domain, objects: dict[str, str], state: frozenset | set
 def validate(domain: Domain, problem: Problem, plan: list[Action]) -> Validation:
     objects = {**domain.constants, **problem.objects}
     state = frozenset(problem.init)
+    cost = 0
     for k, action in enumerate(plan):
         try:
             state = apply_action(domain, objects, state, action)
+            s = domain.schema(action.name)
+            cost += problem.action_cost(s, dict(zip((p for p, _ in s.parameters), action.args)))
         except NotApplicable as e:
             return Validation(False, f"step {k + 1} {action}: {e}", k, state)
+        except PDDLError as e:
+            return Validation(False, f"step {k + 1} {action}: {e.message}", k, state)
     goal = problem.goal
     for a in goal.positive:
         if a not in state:
@@ -89,7 +95,7 @@ def validate(domain: Domain, problem: Problem, plan: list[Action]) -> Validation
     for x, y in goal.unequal:
         if x == y:
             return Validation(False, f"goal (not (= {x} {y})) is false", None, state)
-    return Validation(True, f"plan valid: {len(plan)} action(s)", None, state)
+    return Validation(True, f"plan valid: {len(plan)} action(s), cost {cost}", None, state, cost)
 
 
 def read_plan(text: str, file: str | None = None) -> list[Action]:
