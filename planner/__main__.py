@@ -126,6 +126,8 @@ if __name__ == "__main__":
     code = main()
     # skip the interpreter's teardown: freeing a large search's millions of objects one by one
     # takes seconds and changes nothing for a process that is about to end
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    if sys.getprofile() is None and sys.gettrace() is None:   # (profilers report at exit)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)

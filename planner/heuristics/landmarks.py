@@ -3,7 +3,9 @@
 Landmarks (atoms every plan makes true at some point) are found by back-chaining from the goals
 (the core of Richter, Helmert and Westphal's method): the first achievers of a landmark ``p`` are
 its achievers that are relaxed-reachable without ever making ``p`` true; the preconditions all of
-them share are landmarks too, ordered greedy-necessarily before ``p``.
+them share are landmarks too, ordered greedy-necessarily before ``p``. Where the first achievers
+share no precondition but each needs an atom of one predicate (some truck at the depot), the
+disjunction of those atoms (at most four) is a landmark as well, as in Fast Downward's lm_rhw.
 
 The heuristic (path-dependent, as in LAMA) keeps for each state the set of landmarks reached on
 the path to it; a landmark is reached when it is true and all landmarks ordered before it were
@@ -18,34 +20,86 @@ from .base import Heuristic
 from .relaxation import RelaxedTask
 
 
+MAX_DISJUNCTION = 4   # as Fast Downward's RHW landmarks
+
+
+def _predicate(name: str) -> str:
+    """'(on a b)' -> 'on'; the complement '(not (on a b))' -> 'not on'."""
+    if name.startswith("(not ("):
+        return "not " + name[6:].split(" ", 1)[0].rstrip(")")
+    return name[1:].split(" ", 1)[0].rstrip(")")
+
+
 class LandmarkGraph:
+    """Landmarks with greedy-necessary orders.
+
+    An atomic landmark is identified by its atom id; a disjunctive one (one of up to
+    `MAX_DISJUNCTION` atoms of the same predicate, e.g. "some truck is at l") by a virtual id
+    ``n_atoms + j`` with its atoms in ``disjunctive[j]``.
+    """
+
     def __init__(self, task: Task) -> None:
         relaxed = RelaxedTask(task)
+        n = len(task.atoms)
         init_atoms = bits(task.init)
         init_set = set(init_atoms)
+        predicate = [_predicate(a) for a in task.atoms]
+        self.n_atoms = n
+        self.disjunctive: list[frozenset[int]] = []
+        disj_id: dict[frozenset[int], int] = {}
+        in_disjunction: set[int] = set()
         self.landmarks: list[int] = []
         self.parents: dict[int, set[int]] = {}   # landmark -> landmarks greedy-necessary before it
         queue = list(task.goal)
         found = set(queue)
+
+        def atoms_of(lm: int):
+            return (lm,) if lm < n else tuple(self.disjunctive[lm - n])
+
         while queue:
             p = queue.pop()
             self.landmarks.append(p)
             self.parents.setdefault(p, set())
-            if p in init_set:
+            atoms = atoms_of(p)
+            if any(a in init_set for a in atoms):
                 continue
-            achievers = relaxed.achievers[p]
+            achievers = sorted({o for a in atoms for o in relaxed.achievers[a]})
             reach = relaxed.reachable(init_atoms, excluded_ops=frozenset(achievers))
             first = [o for o in achievers if all(reach[q] for q in relaxed.pre[o])]
             if not first:
                 continue
-            shared = set(relaxed.pre[first[0]])
-            for o in first[1:]:
-                shared &= set(relaxed.pre[o])
-                if not shared:
-                    break
-            for q in shared:
-                if q == p:
+            pres = [set(relaxed.pre[o]) for o in first]
+            shared = set.intersection(*pres)
+            for q in sorted(shared):
+                if q in atoms:
                     continue
+                self.parents[p].add(q)
+                if q not in found:
+                    found.add(q)
+                    queue.append(q)
+            # one atom of each first achiever's precondition, all of one predicate: a disjunction
+            groups: dict[str, set[int]] = {}
+            for k, pre in enumerate(pres):
+                by_pred: dict[str, set[int]] = {}
+                for q in pre - shared:
+                    by_pred.setdefault(predicate[q], set()).add(q)
+                if k == 0:
+                    groups = by_pred
+                else:
+                    groups = {name: qs | by_pred[name] for name, qs in groups.items() if name in by_pred}
+                if not groups:
+                    break
+            for name in sorted(groups):
+                d = frozenset(groups[name])
+                if not 2 <= len(d) <= MAX_DISJUNCTION or d & init_set or d & found:
+                    continue   # too weak, already true, or implied by an atomic landmark
+                if d not in disj_id:
+                    if d & in_disjunction:
+                        continue   # overlaps another disjunction
+                    disj_id[d] = n + len(self.disjunctive)
+                    self.disjunctive.append(d)
+                    in_disjunction |= d
+                q = disj_id[d]
                 self.parents[p].add(q)
                 if q not in found:
                     found.add(q)
@@ -65,7 +119,11 @@ class LandmarkCount(Heuristic):
         self.lm_mask = 0
         for p in lm:
             self.lm_mask |= 1 << p
-        n = len(task.atoms)
+        n = len(task.atoms) + len(self.graph.disjunctive)
+        # a disjunctive landmark j is bit n_atoms + j of an "extended" state: set when one of
+        # its atoms is true
+        self.disj = [(1 << (self.graph.n_atoms + j), sum(1 << a for a in d))
+                     for j, d in enumerate(self.graph.disjunctive)]
         # per atom id: the landmarks ordered before it, and those it is ordered before
         # ("required again": a reached false landmark q is needed if it is greedy-necessary
         # before some landmark that is not reached yet)
@@ -77,10 +135,17 @@ class LandmarkCount(Heuristic):
                 self.children_mask[q] |= 1 << p
         self.goal_mask = task.goal_mask
         self.reached: dict[int, int] = {}
-        self.lm_adds = [op.add_mask & self.lm_mask for op in task.operators]
+        self.lm_adds = [self._extend(op.add_mask) & self.lm_mask for op in task.operators]
+
+    def _extend(self, state: int) -> int:
+        """The state with the bits of its true disjunctive landmarks set."""
+        for bit, atoms in self.disj:
+            if state & atoms:
+                state |= bit
+        return state
 
     def _progress(self, reached_before: int, state: int) -> int:
-        new = state & self.lm_mask & ~reached_before
+        new = self._extend(state) & self.lm_mask & ~reached_before
         reached = reached_before
         while new:
             low = new & -new
@@ -94,7 +159,7 @@ class LandmarkCount(Heuristic):
     def notify(self, parent, op, child):
         if parent is None:
             # initial state: every true landmark counts as reached
-            r = child & self.lm_mask
+            r = self._extend(child) & self.lm_mask
         else:
             r = self._progress(self.reached.get(parent, 0), child)
         old = self.reached.get(child)
@@ -106,7 +171,7 @@ class LandmarkCount(Heuristic):
             self.notify(None, None, state)
             r = self.reached[state]
         unreached = self.lm_mask & ~r
-        false_reached = r & ~state
+        false_reached = r & ~self._extend(state)
         needed = false_reached & self.goal_mask
         rest = false_reached & ~needed
         children = self.children_mask
