@@ -186,6 +186,8 @@ def lazy_greedy_search(task: Task, heuristics: list[Heuristic], preferred: bool 
     """Greedy best-first search with deferred evaluation, alternating over the heuristics' queues.
 
     ``preferring``: the heuristics whose preferred operators are used (default: all of them).
+    Unlike Fast Downward, successors are goal-tested when generated: a goal one step away ends
+    the search at once (shorter plans for the robot, never more work).
     A queue entry is one int, ``h << 40 | k``, where k numbers the successor (parent state in
     ``parent_of[k]``, operator in ``op_of[k]``): ordered by h, then first come first served, and
     about a third of the memory of a tuple entry (large branching factors fill the queues fast).
@@ -204,6 +206,7 @@ def lazy_greedy_search(task: Task, heuristics: list[Heuristic], preferred: bool 
     path_dep = [h for h in heuristics if h.path_dependent]
     parent_of: list[int] = []
     op_of = array("l")
+    finishes = [bool(op.add_mask & task.goal_mask) for op in ops]
     mask = (1 << 40) - 1
 
     parent, o = None, None   # the initial state first
@@ -238,6 +241,14 @@ def lazy_greedy_search(task: Task, heuristics: list[Heuristic], preferred: bool 
                         for i in range(n_h, 2 * n_h):
                             priority[i] -= boost
                     stats.generated += len(applicable)
+                    # a successor that is a goal ends the search now, not when it is dequeued
+                    # (only operators adding a goal atom can complete the goal)
+                    for x in applicable:
+                        if finishes[x]:
+                            t = (s & ops[x].keep_mask) | ops[x].add_mask
+                            if task.is_goal(t) and t not in closed:
+                                closed[t] = (s, x)
+                                return _extract(closed, t), stats
                     # preferred successors first within equal keys (FD's successor order)
                     order = sorted(applicable, key=lambda x: x not in pref) if pref else applicable
                     keys = [v << 40 for v in values]

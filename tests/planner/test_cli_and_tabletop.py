@@ -99,6 +99,26 @@ def test_tabletop_plans_use_the_expected_skills():
         assert [a.name for a in r.plan] == skills, task
 
 
+@pytest.mark.parametrize("problem", PROBLEMS, ids=lambda p: p.stem)
+def test_the_default_planner_finds_shortest_plans_on_the_tabletop_problems(problem):
+    # the robot executes every step: a satisficing plan with a detour costs seconds of motion
+    d = load_domain("tabletop")
+    p = parse_problem(problem, d)
+    assert len(solve(d, p).plan) == len(solve(d, p, alias="optimal").plan)
+
+
+def test_a_goal_one_step_away_ends_lazy_search_at_once():
+    # after (pick block1) the relaxed plan prefers (put-on ...), which undoes holding; lift
+    # reaches the goal directly and the lazy search takes it when generating successors
+    d = load_domain("tabletop")
+    p = make_problem(d, {"block1": "block", "marker1": "marker"},
+                     [Atom("free"), Atom("ground", "block1"), Atom("ground", "marker1"),
+                      Atom("clear", "block1"), Atom("clear", "marker1")],
+                     [Atom("holding", "block1"), Atom("above", "block1", "marker1")])
+    for alias in ("lama-first", "lazy-ff"):
+        assert [str(a) for a in solve(d, p, alias=alias).plan] == ["(pick block1)", "(lift block1 marker1)"]
+
+
 def test_stack_five_in_a_given_order_is_solved_optimally():
     d = load_domain("tabletop")
     p = parse_problem(Path(DOMAINS_DIR) / "tabletop" / "compose_stack_five.pddl", d)
