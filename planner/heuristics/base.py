@@ -28,4 +28,3 @@ class Heuristic:
 
     def notify(self, parent: int | None, op: int | None, child: int) -> None:
         """A transition parent --op--> child was followed (parent None: the initial state)."""
-
