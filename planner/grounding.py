@@ -93,6 +93,8 @@ def ground(domain: Domain, problem: Problem, check=None) -> Task:
                 break
             cur = domain.types.get(cur, "object")
     type_sets = {t: frozenset(v) for t, v in of_type.items()}
+    for u, members in domain.unions.items():   # (either a b): the objects of a or of b
+        type_sets[u] = frozenset().union(*(type_sets.get(m, frozenset()) for m in members))
     fluent = domain.fluent_predicates()
 
     # join plans: for each predicate, the (schema, trigger index) pairs it can trigger

@@ -10,7 +10,8 @@ vanishes; see ``shared/notes/planner.md``), so nothing here reads that model.
 Supported: ``:strips :typing :negative-preconditions :equality :action-costs`` (costs that are
 constants or static functions of the parameters, ``(increase (total-cost) (road-length ?a ?b))``;
 with ``(:metric minimize (total-cost))`` an action without a cost effect costs 0, without a
-metric every action costs 1, as in Fast Downward); constants; conjunctive preconditions and goals of literals and (in)equalities. Anything else
+metric every action costs 1, as in Fast Downward); ``(either a b)`` types of parameters and
+predicate arguments; constants; conjunctive preconditions and goals of literals and (in)equalities. Anything else
 (``or``, ``forall``, ``when``, numeric fluents, durative actions, ...) is rejected by name.
 """
 from __future__ import annotations
@@ -92,6 +93,7 @@ class Domain:
     file: str | None = None
     functions: dict[str, tuple[str, ...]] = field(default_factory=dict)   # static numeric
                                                    # functions used for action costs -> types
+    unions: dict[str, tuple[str, ...]] = field(default_factory=dict)  # "(either a b)" -> (a, b)
 
     def schema(self, name: str) -> Schema:
         for s in self.schemas:
@@ -100,6 +102,8 @@ class Domain:
         raise KeyError(name)
 
     def is_subtype(self, sub: str, sup: str) -> bool:
+        if sup in self.unions:
+            return any(self.is_subtype(sub, m) for m in self.unions[sup])
         seen = set()
         while sub not in seen:
             if sub == sup:
@@ -189,6 +193,7 @@ class _Reader:
     def __init__(self, text: str, file: str | None) -> None:
         self.file = file
         self.text = text
+        self.unions: dict[str, tuple[str, ...]] = {}   # the (either ...) types met so far
 
     def error(self, message: str, at: "Tok | SList | None" = None) -> PDDLError:
         if at is None:
@@ -255,12 +260,16 @@ class _Reader:
                     raise self.error(f"'-' without a type in {what}", x)
                 t = items[i + 1]
                 if isinstance(t, SList):
-                    if t and isinstance(t[0], Tok) and t[0].text == "either":
-                        raise self.error("unsupported construct '(either ...)' types", t)
-                    raise self.error(f"expected a type name in {what}", t)
+                    if not (t and isinstance(t[0], Tok) and t[0].text == "either" and len(t) > 1):
+                        raise self.error(f"expected a type name or (either type ...) in {what}", t)
+                    members = tuple(sorted({self.name(m, "a type name") for m in t[1:]}))
+                    typ = "(either " + " ".join(members) + ")"
+                    self.unions[typ] = members
+                else:
+                    typ = self.name(t, "a type name")
                 if not pending:
-                    raise self.error(f"'- {t.text}' with nothing before it in {what}", x)
-                out.extend((p, self.name(t, "a type name")) for p in pending)
+                    raise self.error(f"'- {typ}' with nothing before it in {what}", x)
+                out.extend((p, typ) for p in pending)
                 pending = []
                 i += 2
                 continue
@@ -405,9 +414,14 @@ def parse_domain_text(text: str, file: str | None = None, strict: bool = False) 
             for tok, parent in r.typed_list(s[1:], False, ":types"):
                 if tok.text == ROOT_TYPE:
                     continue
-                if tok.text in types and types[tok.text] != parent:
-                    raise r.error(f"type '{tok.text}' declared twice with different parents", tok)
-                types[tok.text] = parent
+                if parent in r.unions:
+                    raise r.error(f"type '{tok.text}' declared under an (either ...) type", tok)
+                old = types.get(tok.text)
+                if old is not None and old != parent and ROOT_TYPE not in (old, parent):
+                    raise r.error(f"type '{tok.text}' declared under both '{old}' and '{parent}' "
+                                  f"(multiple inheritance is not supported)", tok)
+                if old is None or old == ROOT_TYPE:   # 'x - object' and 'x - y': x is a y
+                    types[tok.text] = parent
         elif key == ":constants":
             for tok, typ in r.typed_list(s[1:], False, ":constants"):
                 constants[tok.text] = typ
@@ -454,20 +468,27 @@ def parse_domain_text(text: str, file: str | None = None, strict: bool = False) 
     known_types = set(types) | {ROOT_TYPE}
 
     def check_type(t: str, at) -> None:
-        if t not in known_types:
-            raise r.error(f"unknown type '{t}'", at)
+        for m in r.unions.get(t, (t,)):
+            if m not in known_types:
+                raise r.error(f"unknown type '{m}'", at)
+
+    def unknown(t: str) -> str | None:
+        """The undeclared type in ``t`` (a type or an (either ...) of types), if any."""
+        return next((m for m in r.unions.get(t, (t,)) if m not in known_types), None)
 
     for p, ts in predicates.items():
         for t in ts:
-            if t not in known_types:
-                raise PDDLError(f"predicate '{p}' uses unknown type '{t}'", file)
+            if unknown(t):
+                raise PDDLError(f"predicate '{p}' uses unknown type '{unknown(t)}'", file)
     for c, t in constants.items():
+        if t in r.unions:
+            raise PDDLError(f"constant '{c}' has an (either ...) type; give it one type", file)
         if t not in known_types:
             raise PDDLError(f"constant '{c}' has unknown type '{t}'", file)
     for f, ts in functions.items():
         for t in ts:
-            if t not in known_types:
-                raise PDDLError(f"function '{f}' uses unknown type '{t}'", file)
+            if unknown(t):
+                raise PDDLError(f"function '{f}' uses unknown type '{unknown(t)}'", file)
     schemas = [_parse_action(r, a, predicates, constants, check_type, requirements, functions)
                for a in raw_actions]
     names = [s.name for s in schemas]
@@ -475,7 +496,7 @@ def parse_domain_text(text: str, file: str | None = None, strict: bool = False) 
         if names.count(s.name) > 1:
             raise r.error(f"action '{s.name}' defined twice", a)
     return Domain(name, frozenset(requirements), types, constants, predicates, schemas, file,
-                  functions)
+                  functions, dict(r.unions))
 
 
 def _parse_action(r: _Reader, s: SList, predicates, constants, check_type, requirements,
@@ -597,6 +618,8 @@ def parse_problem_text(text: str, domain: Domain, file: str | None = None, stric
                               f"'{domain.name}'", s)
         elif key == ":objects":
             for tok, typ in r.typed_list(s[1:], False, ":objects"):
+                if typ.startswith("(either"):
+                    raise r.error(f"object '{tok.text}' has an (either ...) type; give it one type", tok)
                 if typ != ROOT_TYPE and typ not in domain.types:
                     raise r.error(f"object '{tok.text}' has unknown type '{typ}'", tok)
                 if tok.text in domain.constants and domain.constants[tok.text] != typ:

@@ -195,3 +195,47 @@ def test_problem_to_pddl_round_trips():
     p = parse_problem(TABLETOP / "tabletop" / "close_jar.pddl", d)
     again = parse_problem_text(p.to_pddl(), d)
     assert again.init == p.init and again.goal == p.goal and again.objects == p.objects
+
+
+STORE = """(define (domain store)
+  (:requirements :strips :typing)
+  (:types hoist surface place area - object
+          storearea transitarea - area
+          area crate - surface)
+  (:predicates (in ?x - (either storearea crate) ?p - place) (at ?h - hoist ?a - area)
+               (clear ?s - surface))
+  (:action tag :parameters (?x - (either storearea crate) ?p - place ?h - hoist ?a - area)
+    :precondition (and (at ?h ?a) (clear ?x)) :effect (in ?x ?p)))
+"""
+
+
+def test_either_types_and_a_type_moved_from_object_to_a_subtype():
+    d = parse_domain_text(STORE, "store.pddl")
+    # 'area - object' then 'area - surface': area is a surface
+    assert d.is_subtype("storearea", "surface") and d.is_subtype("area", "surface")
+    u = "(either crate storearea)"
+    assert d.predicates["in"] == (u, "place") and d.unions[u] == ("crate", "storearea")
+    assert d.is_subtype("crate", u) and d.is_subtype("storearea", u)
+    assert not d.is_subtype("transitarea", u) and not d.is_subtype("hoist", u)
+    p = parse_problem_text("(define (problem q) (:domain store) (:objects c1 - crate s1 - storearea"
+                           " t1 - transitarea h - hoist p - place)"
+                           " (:init (at h s1) (clear c1) (clear s1) (clear t1)) (:goal (in c1 p)))", d)
+    from planner.grounding import ground
+    tagged = {op.args[0] for op in ground(d, p).operators}
+    assert tagged == {"c1", "s1"}   # the transit area is not in the union
+    r = solve(d, p)
+    assert r.solved and [str(a) for a in r.plan] == ["(tag c1 p h s1)"]
+    with pytest.raises(PDDLError, match="unknown object|is a transitarea"):
+        parse_problem_text("(define (problem q) (:domain store) (:objects t1 - transitarea p - place)"
+                           " (:init (in t1 p)) (:goal (in t1 p)))", d)
+
+
+@pytest.mark.parametrize("text, what", [
+    (STORE.replace("area crate - surface", "area crate - surface area - place"), "multiple inheritance"),
+    (STORE.replace("(either storearea crate)", "(either storearea lorry)", 1), "unknown type 'lorry'"),
+    (STORE.replace("(either storearea crate)", "(either)", 1), "expected a type name or (either"),
+])
+def test_unsupported_or_wrong_typing_is_named(text, what):
+    with pytest.raises(PDDLError) as e:
+        parse_domain_text(text, "store.pddl")
+    assert what in str(e.value) and str(e.value).startswith("store.pddl")
