@@ -36,13 +36,19 @@ def _with_random_costs(task, rng):
     return task
 
 
-@pytest.mark.parametrize("name, size, seed", INSTANCES)
-@pytest.mark.parametrize("costs", ["unit", "random"])
-def test_kernels_agree_with_the_python_exploration(instance, name, size, seed, costs):
+def _task(instance, name, size, seed, costs):
+    """The grounded instance (with random costs if asked) and the seeded generator for its walk."""
     rng = random.Random(seed)
     task = ground(*instance(name, size, seed))
     if costs == "random":
         _with_random_costs(task, rng)
+    return task, rng
+
+
+@pytest.mark.parametrize("name, size, seed", INSTANCES)
+@pytest.mark.parametrize("costs", ["unit", "random"])
+def test_kernels_agree_with_the_python_exploration(instance, name, size, seed, costs):
+    task, rng = _task(instance, name, size, seed, costs)
     relaxed = RelaxedTask(task)
     kernels = Kernels(relaxed)
     python_ff = FFHeuristic(task, compiled=False)
@@ -62,10 +68,7 @@ def test_kernels_agree_with_the_python_exploration(instance, name, size, seed, c
 @pytest.mark.parametrize("name, size, seed", INSTANCES)
 @pytest.mark.parametrize("costs", ["unit", "random"])
 def test_lmcut_kernel_agrees_with_the_python_lmcut(instance, name, size, seed, costs):
-    rng = random.Random(seed)
-    task = ground(*instance(name, size, seed))
-    if costs == "random":
-        _with_random_costs(task, rng)
+    task, rng = _task(instance, name, size, seed, costs)
     python, compiled = LMCut(task, compiled=False), LMCut(task, compiled=True)
     assert compiled.kernels is not None and python.kernels is None
     for s in _walk(task, rng, steps=12):
