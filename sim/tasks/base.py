@@ -11,6 +11,11 @@ from sim.scene import ObjectSpec, SceneSpec, random_scene
 from sim.snapshot import WorldSnapshot
 
 
+SETTLE = 0.3
+"""Seconds of physics before the first observation: a scene file's stacked objects come to rest
+(grounded at time 0, a block stacked in a file touches neither its support nor the table)."""
+
+
 class TaskError(RuntimeError):
     """A task cannot be set up or planned (the message says which task and seed)."""
 
@@ -71,6 +76,19 @@ def plan_for(task: Task, scene: SceneSpec, snapshot: WorldSnapshot, time_limit: 
     if not result.solved:
         raise TaskError(f"{task.name}: no plan ({result.status.name.lower()}: {result.message})")
     return result.plan
+
+
+def settled_world(scene: SceneSpec, settle: float = SETTLE, cameras=None):
+    """A camera-less `World` of `scene` after `settle` s of physics (stacks come to rest, contacts form)."""
+    from sim.world import World, WorldConfig
+    world = World(scene, WorldConfig(cameras=cameras))
+    world.step(settle)
+    return world
+
+
+def nominal_plan(task: Task, scene: SceneSpec) -> list[Action]:
+    """The planner's plan from `scene`'s start state once it has settled in physics."""
+    return plan_for(task, scene, settled_world(scene).snapshot())
 
 
 def _with(scene: SceneSpec, name: str, **changes) -> SceneSpec:

@@ -238,11 +238,19 @@ TASKS: dict[str, Task] = {t.name: t() for t in (
 
 
 def task_names() -> list[str]:
+    """The eleven tasks."""
     return list(TASKS)
 
 
+def composition_names() -> list[str]:
+    from sim.tasks.compositions import COMPOSITIONS
+    return list(COMPOSITIONS)
+
+
 def get_task(name: str) -> Task:
-    try:
-        return TASKS[name]
-    except KeyError:
-        raise KeyError(f"unknown task {name!r}; tasks: {', '.join(TASKS)}") from None
+    """One of the eleven tasks or a composition, by name."""
+    from sim.tasks.compositions import COMPOSITIONS
+    found = TASKS.get(name) or COMPOSITIONS.get(name)
+    if found is None:
+        raise KeyError(f"unknown task {name!r}; tasks: {', '.join(TASKS)}; compositions: {', '.join(COMPOSITIONS)}")
+    return found
