@@ -1,69 +1,109 @@
-"""python -m integration.run_task: the main job.
+"""python -m integration.run_task: ground, plan, act, monitor and replan one task in physics.
 
-Today it builds the chosen tabletop task's planning problem through the planner's Python API
-(objects, true atoms, goal), plans it and prints each step. Later issues put observation
-(learned grounding) in front and execution (learned skills in Drake) behind the same loop.
+    python -m integration.run_task                                  # the default task, oracle + expert
+    python -m integration.run_task --task compose_stack_four --seed 3 --out out/ep
+    python -m integration.run_task --kinds block,block,bowl --goal "(and (in block1 bowl1) (in block2 bowl1))"
+    python -m integration.run_task --scene my_scene.yaml --goal "(on block2 block1)" --record out/ep.html
+
+Exit codes: 0 the goal holds (per the grounding and the simulator), 1 the episode failed (the
+reason is printed), 2 bad input (unknown task or kind, a goal that does not parse or names an
+unknown object, a bad scene file, a learned mode without its checkpoint).
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
-import time
 from pathlib import Path
 
-from planner import Atom, Literal, PDDLError, load_domain, make_problem, parse_problem, solve
-from planner.api import ALIASES
-from planner.pddl import DOMAINS_DIR
-
-TASKS_DIR = Path(DOMAINS_DIR) / "tabletop"
-DEFAULT_TASK = "stack_blocks"
+DEFAULT_TASK = "stack_blocks"   # four actions: pick, put-on, pick, put-on
 
 
-def task_names() -> list[str]:
-    return sorted(p.stem for p in TASKS_DIR.glob("*.pddl"))
+def parse_disturb(text: str | None) -> int | None:
+    """`after=K` -> K."""
+    if text is None:
+        return None
+    key, _, value = text.partition("=")
+    if key != "after" or not value.isdigit() or int(value) < 1:
+        raise ValueError(f"--disturb: expected after=K with K >= 1, got {text!r}")
+    return int(value)
 
 
-def task_state(name: str) -> tuple[dict[str, str], list[Atom], list[Literal]]:
-    """Objects, true atoms and goal of a tabletop task (from its reference problem)."""
-    domain = load_domain("tabletop")
-    problem = parse_problem(TASKS_DIR / f"{name}.pddl", domain)
-    init = sorted(Atom(a[0], *a[1:]) for a in problem.init)
-    return dict(problem.objects), init, list(problem.goal_literals())
+def build_parser() -> argparse.ArgumentParser:
+    from sim.tasks import composition_names, task_names
+    ap = argparse.ArgumentParser(
+        prog="python -m integration.run_task", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Ground, plan, act, monitor and replan one tabletop task in Drake physics.",
+        epilog=f"tasks: {', '.join(task_names())}\ncompositions: {', '.join(composition_names())}\n\n"
+               "exit codes: 0 success, 1 failed episode, 2 bad input")
+    what = ap.add_argument_group("what to run (default: --task %s)" % DEFAULT_TASK)
+    what.add_argument("--task", help="a task or composition by name")
+    what.add_argument("--kinds", help="comma-separated object kinds of a seeded random scene (with --goal)")
+    what.add_argument("--goal", help='goal over the scene\'s objects, e.g. "(and (on block2 block1) (open button1))"')
+    what.add_argument("--scene", help="a scene file (YAML or JSON, sim.scene.SceneSpec) with --goal or --task")
+    what.add_argument("--seed", type=int, default=0, help="scene and execution seed (default 0)")
+    how = ap.add_argument_group("how")
+    how.add_argument("--grounding", default="oracle", help="oracle (the simulator's state) or learned")
+    how.add_argument("--policy", default="expert", help="expert (motion-planning expert) or learned")
+    how.add_argument("--replans", type=int, default=3, help="replanning budget (default 3)")
+    how.add_argument("--disturb", metavar="after=K", help="after the K-th successful action, move a random "
+                     "movable object to a free spot (or drop what is held)")
+    out = ap.add_argument_group("output")
+    out.add_argument("--out", help="directory for log.jsonl and storyboard.png")
+    out.add_argument("--record", help="write a self-contained Meshcat HTML recording here")
+    out.add_argument("--viewer", action="store_true", help="show the episode live in Meshcat (prints the URL)")
+    out.add_argument("--json", action="store_true", help="print one JSON object (the episode's result) instead of text")
+    out.add_argument("-v", "--verbose", action="store_true", help="let Drake's informational log lines through")
+    return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m integration.run_task",
-                                 description="Ground, plan and (in later issues) act on a tabletop task.")
-    ap.add_argument("--task", default=DEFAULT_TASK, choices=task_names(),
-                    help=f"tabletop task (default {DEFAULT_TASK})")
-    ap.add_argument("--alias", default="lama-first", choices=sorted(ALIASES),
-                    help="planner configuration (default lama-first)")
-    ap.add_argument("--time-limit", type=float, default=30.0, help="planning time limit in seconds")
-    args = ap.parse_args(argv)
+    args = build_parser().parse_args(argv)
+    from integration.artifacts import Printer
+    from integration.episode import BadInput, EpisodeSpec, quiet_drake, run_episode
+    from integration.loop import LoopConfig
 
-    domain = load_domain("tabletop")
-    objects, init, goal = task_state(args.task)
-    print(f"task: {args.task}")
-    print(f"objects: {', '.join(f'{o} - {t}' for o, t in objects.items())}")
-    print(f"state: {len(init)} true atoms: {' '.join(map(str, init))}")
-    print(f"goal: {' '.join(map(str, goal))}")
-    t = time.perf_counter()
-    try:
-        problem = make_problem(domain, objects, init, goal, name=args.task)
-    except PDDLError as e:
-        print(f"failure: bad task state: {e}", file=sys.stderr)
+    if not args.verbose:
+        quiet_drake()
+
+    def bad(message: str) -> int:
+        if args.json:
+            print(json.dumps({"error": message, "exit": 2}))
+        else:
+            print(f"error: {message}", file=sys.stderr)
         return 2
-    result = solve(domain, problem, alias=args.alias, time_limit=args.time_limit)
-    elapsed = time.perf_counter() - t
-    if not result.solved:
-        print(f"failure: no plan ({result.status.name.lower()}: {result.message})")
-        return 1
-    print(f"plan ({len(result.plan)} actions, {elapsed * 1000:.1f} ms, "
-          f"{result.stats.expanded} states expanded):")
-    for i, action in enumerate(result.plan, 1):
-        print(f"  {i}. {action}")
-    print("success: plan found (execution arrives with the policy issue)")
-    return 0
+
+    try:
+        disturb = parse_disturb(args.disturb)
+        config = LoopConfig(replans=args.replans, disturb_after=disturb, seed=args.seed)
+    except ValueError as err:
+        return bad(str(err))
+    kinds = tuple(k.strip() for k in args.kinds.split(",") if k.strip()) if args.kinds else None
+    task = args.task if (args.task or kinds or args.scene) else DEFAULT_TASK
+    spec = EpisodeSpec(task=task, kinds=kinds, goal=args.goal, scene_file=args.scene, seed=args.seed,
+                       grounding=args.grounding, policy=args.policy)
+    meshcat = None
+    try:
+        if args.viewer:
+            from sim.viewer import start_meshcat
+            meshcat = start_meshcat()
+        listeners = () if args.json else (Printer(sys.stdout),)
+        result = run_episode(spec, config, out=args.out, record=args.record, meshcat=meshcat, listeners=listeners)
+    except BadInput as err:
+        return bad(str(err))
+    if args.json:
+        print(json.dumps(result.to_dict()))
+    elif args.out:
+        print(f"wrote {Path(args.out) / 'log.jsonl'} and {Path(args.out) / 'storyboard.png'}"
+              + (f" and {args.record}" if args.record else ""), file=sys.stderr)
+    elif args.record:
+        print(f"wrote {args.record}", file=sys.stderr)
+    if args.viewer:
+        try:
+            input("viewer: press Enter to exit ")
+        except EOFError:
+            pass
+    return 0 if result.success else 1
 
 
 if __name__ == "__main__":

@@ -92,8 +92,9 @@ def _wrap(a: float, period: float) -> float:
 class _Context:
     """What generators read: the snapshot, the kinematics, the current ee pose, an rng."""
 
-    def __init__(self, expert: "Expert", next_action: Action | None = None):
-        self.next_action = next_action     # the plan's action after this one (None: the last)
+    def __init__(self, expert: "Expert", rest: list[Action] = ()):
+        self.rest = list(rest)             # the plan's actions after this one
+        self.next_action = self.rest[0] if self.rest else None
         self.snap: WorldSnapshot = expert.world.snapshot()
         self.kin = expert.motion.kin
         self.ee = expert.world.ee_pose().GetAsMatrix4()
@@ -294,10 +295,10 @@ def _pick(ctx: _Context, args) -> list[Segment]:
 
 
 def _release_over(ctx: _Context, name: str, xy, support_top: float, target: ObjectState | None,
-                  extra_drop: float = 0.0) -> list[Segment]:
+                  extra_drop: float = 0.0, R=None) -> list[Segment]:
     c = ctx.config
     held = ctx.snap.objects[name]
-    R = ctx.release_rotation(held, target)
+    R = ctx.release_rotation(held, target) if R is None else R
     z = support_top + ctx.hang(name) + c.release_gap + extra_drop
     p = np.array([xy[0], xy[1], z])
     return [
@@ -314,18 +315,89 @@ def _put_on(ctx: _Context, args) -> list[Segment]:
     return _release_over(ctx, name, t.position[:2], _top(t), t)
 
 
+ROUND_CONTAINERS = ("bowl", "jar", "cup")   # inner wall: a circle 1 cm inside the outer radius
+HAND_HALF_DEPTH = 0.04   # m from the finger plane to the hand's faces (a drawer's cabinet front stays clear)
+SPOT_GRID = 0.006        # m between candidate release spots inside a container
+
+
+def _footprint(R: np.ndarray, half: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Half extents along the horizontal unit `axes` (3, 2) of a box with rotation R and `half`."""
+    return np.abs(axes.T @ R) @ half
+
+
+def _free_spot(ctx: _Context, name: str, container: str, R_held: np.ndarray) -> tuple[np.ndarray, float]:
+    """Where in `container`'s interior the held `name` (rotated to R_held) is released: (world
+    xy of its centre, the interior's floor height). Candidates on a grid in the interior keep
+    its footprint inside the walls (and, in a drawer, in front of the cabinet, with room for the
+    hand); the best keeps most room to the objects already inside (to the walls when empty); an
+    empty container that the plan fills again later takes the spot that leaves most room for a
+    second object like this one."""
+    spec = ctx.scene.object(container)
+    it = spec.model().interior
+    X = ctx.world.link_pose(container, it.link).GetAsMatrix4()
+    axes = np.column_stack([X[:3, 0], X[:3, 1]])
+    centre = X[:3, :3] @ np.asarray(it.center) + X[:3, 3]
+    floor = float(centre[2] - it.half[2])
+    hx, hy = it.half[:2]
+    a = _footprint(R_held, ctx.snap.objects[name].half_extents, axes)
+    u, v = np.meshgrid(np.arange(-hx, hx + 1e-9, SPOT_GRID), np.arange(-hy, hy + 1e-9, SPOT_GRID))
+    uv = np.column_stack([u.ravel(), v.ravel()])
+    if spec.kind in ROUND_CONTAINERS:   # every footprint corner inside the inner circle
+        corners = np.abs(uv) + a
+        wall = spec.resolved_size[0] - 0.01 - np.linalg.norm(corners, axis=1)
+    else:
+        wall = np.min([hx, hy] - (np.abs(uv) + a), axis=1)
+    if spec.kind == "drawer":            # clear of the cabinet's front, the hand too
+        C = ctx.world.link_pose(container, "cabinet").GetAsMatrix4()
+        front = -spec.resolved_size[0] / 2
+        x_cab = (C[:3, :3].T @ ((centre - C[:3, 3])[:, None] + axes @ uv.T))[0]
+        wall = np.minimum(wall, front - (x_cab + max(a[0], HAND_HALF_DEPTH)))
+    inside = []
+    for n, o in ctx.snap.objects.items():
+        d = axes.T @ (o.position - centre)
+        if n not in (name, container) and np.all(np.abs(d) <= [hx + 0.01, hy + 0.01]) and \
+                abs(o.position[2] - centre[2]) < it.half[2] + 0.05:
+            inside.append((d, _footprint(o.pose[:3, :3], o.half_extents, axes)))
+    if inside:
+        gaps = np.min([np.max(np.abs(uv - d) - (a + b), axis=1) for d, b in inside], axis=0)
+        score = np.minimum(gaps, wall + 0.01)
+    else:
+        later = any(act.name == "put-in" and act.args[1] == container for act in ctx.rest)
+        score = wall.copy()
+        if later:   # room for one more like it: max over q of min(gap(p, q), wall(q))
+            gap = np.max(np.abs(uv[:, None] - uv[None]) - 2 * a, axis=2)
+            room = np.max(np.minimum(gap, wall[None]), axis=1)
+            score = np.minimum(wall + 0.01, room)
+    score = score - 1e-3 * np.linalg.norm(centre[:2] + (axes[:2] @ uv.T).T, axis=1)   # nearer the base
+    best = int(np.argmax(score))
+    if wall[best] < -0.005:
+        raise MotionFailure("ik_infeasible", f"put-in: {name} does not fit into {container}'s open interior")
+    return centre[:2] + axes[:2] @ uv[best], floor
+
+
 def _put_in(ctx: _Context, args) -> list[Segment]:
+    """Release the held object low in a free spot of the container's interior (`_free_spot`),
+    turned to the container's axes (in a drawer: fingers along the cabinet's front)."""
     name, container = args
     t = ctx.snap.objects[container]
-    xy = t.position[:2]
     spec = ctx.scene.object(container)
     if spec.kind == "rack":  # two pockets side by side along the rack's y: aim at the nearer one
+        xy = t.position[:2]
         inner = spec.resolved_size[0]
         axis = t.pose[:2, 1]
         offset = (inner + 0.008) / 2 * axis
         xy = min((xy + offset, xy - offset), key=lambda p: np.linalg.norm(p - ctx.ee[:2, 3]))
-    # release low inside the container, just above its floor
-    return _release_over(ctx, name, xy, _bottom(t) + 0.012, None)
+        return _release_over(ctx, name, xy, _bottom(t) + 0.012, None)
+    held = ctx.snap.objects[name]
+    if spec.kind == "drawer":
+        y = ctx.world.link_pose(container, "cabinet").rotation().matrix()[:2, 1]
+        R = ctx.kin.top_down(float(np.arctan2(y[1], y[0])), symmetry=np.pi).matrix()
+    else:
+        R = ctx.release_rotation(held, t).matrix()
+    turn = R @ ctx.ee[:3, :3].T
+    xy, floor = _free_spot(ctx, name, container, turn @ held.pose[:3, :3])
+    grasp_xy = xy - (turn @ (held.position - ctx.ee[:3, 3]))[:2]   # the held centre lands on the spot
+    return _release_over(ctx, name, grasp_xy, floor, None, R=R)
 
 
 def _place(ctx: _Context, args) -> list[Segment]:
@@ -516,15 +588,16 @@ class Expert:
         state = state_vector(self.world.snapshot(), candidates=self.atoms)
         trace.steps.append([obs, state, action, keypoint, is_keypoint])
 
-    def execute(self, plan: list[Action]) -> Trace:
-        """Run every action of `plan`; MotionFailure (with its cause) when one goes wrong."""
+    def execute(self, plan: list[Action], then: Action | None = None) -> Trace:
+        """Run every action of `plan`; MotionFailure (with its cause) when one goes wrong. `then`
+        is the action that will follow the plan (a plan executed one action at a time)."""
         missing = supports(plan)
         if missing:
             raise MotionFailure("unsupported", f"the expert has no keypoints for {', '.join(map(str, missing))}")
         trace = Trace()
         self._observe(trace, 0, None, True)
         for a, action in enumerate(plan):
-            ctx = _Context(self, plan[a + 1] if a + 1 < len(plan) else None)
+            ctx = _Context(self, plan[a + 1:] + ([then] if then is not None else []))
             segments = GENERATORS[action.name](ctx, action.args)
             for seg in segments:
                 k = len(trace.keypoints)

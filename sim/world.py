@@ -413,6 +413,18 @@ class World:
             raise ValueError(f"duration must be >= 0, got {duration}")
         self.simulator.AdvanceTo(self.time + duration)
 
+    def place_object(self, name: str, x: float, y: float, yaw: float) -> None:
+        """Put a movable object's base (bottom centre) at (x, y) on the table with yaw `yaw`, at
+        rest: a disturbance from outside the robot (tests, the benchmark). Time does not advance."""
+        added = self._h.objects[name]
+        if not self.scene.object(name).kind_info.movable:
+            raise ValueError(f"place_object: {name} is a fixture (welded to the table)")
+        from pydrake.multibody.math import SpatialVelocity
+        body = added.bodies[added.model.links[0].name]
+        X = RigidTransform(RollPitchYaw(0, 0, yaw), [x, y, self.scene.table_height + 1e-4])
+        self.plant.SetFreeBodyPose(self.plant_context, body, X)
+        self.plant.SetFreeBodySpatialVelocity(body, SpatialVelocity.Zero(), self.plant_context)
+
     # --- state -------------------------------------------------------------------------------
     def snapshot(self) -> WorldSnapshot:
         """The symbolic-state view of the plant: poses, boxes, joints, particles, contacts."""

@@ -1,0 +1,212 @@
+"""One episode from a name: task (or composition, or kinds + goal, or scene file), seed, modes ->
+a settled world, the grounder and the executor, the loop, and what it leaves on disk.
+
+Shared by `python -m integration.run_task` and `python -m integration.benchmark`, so both run
+exactly the same episode for the same (task, seed, modes).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from planner import Literal, PDDLError, load_domain
+from planner.pddl import parse_problem_text
+from sim.scene import SceneError, SceneSpec
+
+from integration.interfaces import ExpertExecutor, Grounder, OracleGrounder, SkillExecutor
+from integration.loop import Episode, EpisodeResult, LoopConfig
+
+GROUNDING_CHECKPOINT = Path(__file__).resolve().parents[1] / "grounding" / "checkpoints" / "grounder.safetensors"
+POLICY_CHECKPOINT = Path(__file__).resolve().parents[1] / "policy" / "checkpoints" / "policy.safetensors"
+GROUNDINGS = ("oracle", "learned")
+POLICIES = ("expert", "learned")
+
+
+class BadInput(ValueError):
+    """A task, kind, goal, scene file or mode that cannot be used (exit 2); the message names it."""
+
+
+def quiet_drake() -> None:
+    """Keep Drake's informational log lines ("Allocating contexts ...") off the terminal."""
+    logging.getLogger("drake").setLevel(logging.WARNING)
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    task: str | None = None              # a task or composition name
+    kinds: tuple[str, ...] | None = None  # with goal: a seeded random scene of these kinds
+    goal: str | None = None              # "(and ...)" over the scene's object names
+    scene_file: str | None = None        # a SceneSpec YAML/JSON file (with task or goal)
+    seed: int = 0
+    grounding: str = "oracle"
+    policy: str = "expert"
+
+
+def parse_goal(text: str, objects: dict[str, str]) -> list[Literal]:
+    """Goal literals from "(and ...)" (or one literal) over `objects`; BadInput names the problem."""
+    domain = load_domain("tabletop")
+    body = text.strip()
+    if not body.startswith("("):
+        raise BadInput(f"--goal: expected a PDDL condition such as \"(and (on block2 block1))\", got {text!r}")
+    objs = " ".join(f"{n} - {t}" for n, t in objects.items())
+    head = f"(define (problem goal) (:domain tabletop) (:objects {objs}) (:init) (:goal "
+    try:
+        return list(parse_problem_text(head + body + "))", domain, file="--goal").goal_literals())
+    except PDDLError as err:
+        at = f" at column {err.col - len(head) + 1}" if err.col is not None and err.col >= len(head) else ""
+        raise BadInput(f"--goal {text!r}{at}: {err.message} (objects: {', '.join(objects)})") from None
+
+
+def resolve(spec: EpisodeSpec):
+    """(task object, scene) for `spec`; BadInput for anything unknown or malformed."""
+    from sim import objects as lib
+    from sim.tasks import TaskError
+    from sim.tasks.compositions import GoalTask
+    try:
+        if spec.scene_file is not None:
+            try:
+                scene = SceneSpec.load(spec.scene_file)
+            except FileNotFoundError:
+                raise BadInput(f"--scene {spec.scene_file}: no such file") from None
+            except SceneError as err:
+                raise BadInput(f"--scene: {err}") from None
+            objects = {o.name: o.pddl_type for o in scene.objects}
+            if spec.goal is not None:
+                task = GoalTask(tuple(o.kind for o in scene.objects), parse_goal(spec.goal, objects),
+                                name=Path(spec.scene_file).stem)
+            elif spec.task is not None:
+                task = _task(spec.task)
+                named = {x for g in task.goal(scene) for x in g.atom.args} - set(objects)
+                if named:
+                    raise BadInput(f"--scene {spec.scene_file}: task {spec.task}'s goal names "
+                                   f"{', '.join(sorted(named))}, not in the scene")
+            else:
+                raise BadInput("--scene needs --goal (or --task for the goal)")
+            return task, scene
+        if spec.kinds is not None:
+            if spec.goal is None:
+                raise BadInput("--kinds needs --goal")
+            for k in spec.kinds:
+                if k not in lib.KINDS:
+                    raise BadInput(f"--kinds: unknown kind {k!r}; kinds: {', '.join(lib.KINDS)}")
+            task = GoalTask(tuple(spec.kinds), [])
+            scene = task.scene(spec.seed)
+            task = GoalTask(tuple(spec.kinds), parse_goal(spec.goal, task.objects(scene)))
+            return task, scene
+        if spec.goal is not None:
+            raise BadInput("--goal needs --kinds or --scene (a task brings its own goal)")
+        task = _task(spec.task)
+        return task, task.scene(spec.seed)
+    except TaskError as err:
+        raise BadInput(str(err)) from None
+
+
+def _task(name):
+    from sim.tasks import get_task
+    try:
+        return get_task(name)
+    except KeyError as err:
+        raise BadInput(f"--task: {err.args[0]}") from None
+
+
+def checkpoint(mode: str) -> Path:
+    """The committed checkpoint of a learned mode ("grounding" or "policy"); BadInput, naming
+    the path and what makes it, when it is missing (a learned mode never falls back)."""
+    path, make = {"grounding": (GROUNDING_CHECKPOINT, "python -m grounding.train"),
+                  "policy": (POLICY_CHECKPOINT, "python -m policy.train")}[mode]
+    if not path.is_file():
+        other = "oracle" if mode == "grounding" else "expert"
+        raise BadInput(f"--{mode} learned: no checkpoint at {path.relative_to(path.parents[2])} "
+                       f"(not trained yet: {make}); use --{mode} {other}")
+    return path
+
+
+def make_grounder(name: str, world) -> Grounder:
+    if name == "oracle":
+        return OracleGrounder(world)
+    import grounding  # the grounding package provides load_grounder(checkpoint) -> Grounder
+    return grounding.load_grounder(checkpoint("grounding"))
+
+
+def make_executor(name: str, seed: int) -> SkillExecutor:
+    if name == "expert":
+        return ExpertExecutor(seed)
+    import policy  # the policy package provides load_executor(checkpoint) -> SkillExecutor
+    return policy.load_executor(checkpoint("policy"))
+
+
+def check_modes(spec: EpisodeSpec) -> None:
+    """BadInput now, before any world is built, for an unknown mode or a missing checkpoint."""
+    if spec.grounding not in GROUNDINGS:
+        raise BadInput(f"--grounding {spec.grounding!r}: choose from {', '.join(GROUNDINGS)}")
+    if spec.policy not in POLICIES:
+        raise BadInput(f"--policy {spec.policy!r}: choose from {', '.join(POLICIES)}")
+    if spec.grounding == "learned":
+        checkpoint("grounding")
+    if spec.policy == "learned":
+        checkpoint("policy")
+
+
+def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str | Path | None = None,
+                record: str | Path | None = None, meshcat=None,
+                listeners: tuple[Callable[[dict], None], ...] = ()) -> EpisodeResult:
+    """Build, settle, run and score one episode. `out`: write log.jsonl and storyboard.png there;
+    `record`: a Meshcat HTML recording; `meshcat`: a live viewer."""
+    from sim.cameras import DEFAULT_CAMERAS, CameraConfig
+    from sim.tasks import SETTLE
+    from sim.world import World, WorldConfig
+    from integration.artifacts import EventLog, Storyboard
+
+    t0 = time.perf_counter()
+    check_modes(spec)
+    task, scene = resolve(spec)
+    grounder_needs_images = spec.grounding == "learned"
+    if grounder_needs_images:
+        cameras = CameraConfig()
+    elif out is not None:
+        cameras = CameraConfig(width=192, height=192, cameras=tuple(c for c in DEFAULT_CAMERAS if c.name == "front"))
+    else:
+        cameras = None
+    if record is not None and meshcat is None:
+        from pydrake.geometry import Meshcat, MeshcatParams
+        meshcat = Meshcat(MeshcatParams())
+    world = World(scene, WorldConfig(cameras=cameras), meshcat=meshcat)
+    if meshcat is not None:
+        frame_table(meshcat)
+        if record is not None:
+            from sim.viewer import start_recording
+            start_recording(world)
+    world.step(SETTLE)
+    references = {}
+    if grounder_needs_images or spec.policy == "learned":
+        from sim.references import canonical_views
+        references = dict(canonical_views(scene, seed=spec.seed))
+    sinks = list(listeners)
+    log = story = None
+    if out is not None:
+        log = EventLog(Path(out) / "log.jsonl")
+        story = Storyboard(world)
+        sinks += [log, story]
+    episode = Episode(world, task.name, task.goal(scene), task.objects(scene), make_grounder(spec.grounding, world),
+                      make_executor(spec.policy, spec.seed), config, references, spec.seed,
+                      on_event=lambda e: [s(e) for s in sinks])
+    episode.result.wall_seconds = time.perf_counter() - t0   # building and settling
+    try:
+        result = episode.run()
+    finally:
+        if log is not None:
+            log.close()
+        if story is not None:
+            story.save(Path(out) / "storyboard.png", f"{task.name} seed {spec.seed}: {spec.grounding} + {spec.policy}")
+        if record is not None:
+            from sim.viewer import save_recording
+            save_recording(world, record)
+    return result
+
+
+def frame_table(meshcat) -> None:
+    """Point Meshcat's camera at the table from the front-left, robot in view."""
+    meshcat.SetCameraPose([1.4, 0.9, 0.9], [0.45, 0.0, 0.05])

@@ -1,0 +1,95 @@
+"""The two interfaces the ground-plan-act-monitor loop depends on, and the oracle/expert ones.
+
+`grounding/` and `policy/` implement these Protocols without importing `integration/`: a
+*grounder* turns an observation, the scene's objects and their reference images into the
+probability of every candidate atom; a *skill executor* runs one ground action in the world and
+says how it went. The implementations here are the privileged ones used for measurement:
+
+- `OracleGrounder(world)`: the simulator's own symbolic state (`sim.predicates.true_atoms`),
+  probabilities 0 or 1; it reads the world, not the observation.
+- `ExpertExecutor()`: the motion-planning expert (`sim.expert.Expert`) executing one action.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+from planner import Action, Atom
+from sim.cameras import Observation
+
+
+@runtime_checkable
+class Grounder(Protocol):
+    """Observation + objects + reference images -> probability of every candidate atom."""
+
+    name: str
+    needs_observation: bool
+    """Whether `ground` reads the observation (the loop renders the cameras only then)."""
+
+    def ground(self, observation: Observation | None, objects: Mapping[str, str],
+               references: Mapping[str, np.ndarray]) -> dict[Atom, float]:
+        """Probability that each atom of `sim.predicates.all_ground_atoms(objects)` holds."""
+        ...
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How one action's execution went, by the executor's own account (the loop then checks the
+    action's effects in the grounded state: `completed` does not mean the effects hold)."""
+
+    completed: bool
+    cause: str | None = None      # a `sim.motion.FAILURE_CAUSES` name when not completed
+    message: str = ""
+    keypoints: int = 0            # keypoints moved to
+    sim_seconds: float = 0.0      # simulated time the action took
+
+
+@runtime_checkable
+class SkillExecutor(Protocol):
+    """World + ground action -> outcome with a cause."""
+
+    name: str
+
+    def execute(self, world, action: Action, upcoming: Sequence[Action] = ()) -> Outcome:
+        """Run `action` in `world` (advancing physics); `upcoming` are the plan's later actions
+        (symbolic context an executor may use, e.g. how to grasp for what comes next)."""
+        ...
+
+
+class OracleGrounder:
+    """The simulator's symbolic state: privileged, for measurement (probabilities 0 or 1)."""
+
+    name = "oracle"
+    needs_observation = False
+
+    def __init__(self, world):
+        self.world = world
+
+    def ground(self, observation, objects, references) -> dict[Atom, float]:
+        from sim.predicates import all_ground_atoms, true_atoms
+        true = true_atoms(self.world.snapshot())
+        return {a: float(a in true) for a in all_ground_atoms(objects)}
+
+
+class ExpertExecutor:
+    """The motion-planning expert executing one action (keypoints from the objects' true poses)."""
+
+    name = "expert"
+
+    def __init__(self, seed: int = 0):
+        self.seed = seed
+        self._expert = None
+
+    def execute(self, world, action: Action, upcoming: Sequence[Action] = ()) -> Outcome:
+        from sim.expert import Expert
+        from sim.motion import MotionFailure
+        if self._expert is None or self._expert.world is not world:
+            self._expert = Expert(world, seed=self.seed, record=False)
+        t0 = world.time
+        try:
+            trace = self._expert.execute([action], then=upcoming[0] if upcoming else None)
+        except MotionFailure as err:
+            return Outcome(False, err.cause, str(err), sim_seconds=world.time - t0)
+        return Outcome(True, None, "", len(trace.keypoints), world.time - t0)

@@ -1,0 +1,291 @@
+"""Ground, plan, act, monitor, replan: one episode of a task in the physics world.
+
+    observe -> ground every candidate atom -> plan (tabletop domain, objects, grounded state, goal)
+    -> execute the plan's next action -> observe and ground again -> monitor:
+       the goal holds (per the grounding)                     -> stop
+       the action's effects hold and the rest of the plan is
+       still valid from the observed state                    -> go on with the plan
+       otherwise                                              -> replan from the observed state
+                                                                 (at most `replans` times)
+
+The grounder and the skill executor are the Protocols of `integration.interfaces`; the loop
+knows nothing else about them. At the end the simulator's own symbolic state (`true_atoms`)
+scores the episode: a goal the grounding believes reached but the simulator does not is a
+*false success*. Everything the loop does is an event (a dict) handed to `on_event`: the
+terminal printer, the JSON-lines log and the storyboard are listeners.
+
+Plans are optimal (A* with LM-cut, admissible) when that finishes within `optimal_time_limit`
+(milliseconds on tabletop problems: docs/integration_benchmark.md), else lama-first's.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from planner import Action, Atom, Literal, Status, load_domain, make_problem, solve
+from planner.validator import NotApplicable, apply_action
+from sim.snapshot import free_spot
+
+from integration.interfaces import Grounder, Outcome, SkillExecutor
+
+Event = dict
+Listener = Callable[[Event], None]
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    replans: int = 3                    # replanning budget of an episode
+    threshold: float = 0.5              # an atom holds when its probability is at least this
+    optimal_time_limit: float = 2.0     # s for A* LM-cut; past it, lama-first plans
+    fallback_time_limit: float = 30.0   # s for lama-first
+    disturb_after: int | None = None    # disturb the world right after the K-th successful action
+    disturb_settle: float = 0.6         # s of physics after a disturbance
+    seed: int = 0                       # the disturbance's random choices
+
+    def __post_init__(self):
+        if self.replans < 0:
+            raise ValueError(f"replans must be >= 0, got {self.replans}")
+        if not 0.0 < self.threshold < 1.0:
+            raise ValueError(f"threshold must be in (0, 1), got {self.threshold}")
+        if self.disturb_after is not None and self.disturb_after < 1:
+            raise ValueError(f"disturb after=K needs K >= 1, got {self.disturb_after}")
+
+
+@dataclass
+class EpisodeResult:
+    task: str
+    seed: int
+    success: bool = False            # the goal holds per the grounding and per the simulator
+    believed: bool = False           # the grounding believes the goal holds at the end
+    achieved: bool = False           # the simulator's symbolic state satisfies the goal at the end
+    false_success: bool = False      # believed and not achieved
+    reason: str = ""                 # why it failed (empty on success)
+    cause: str | None = None         # a short failure class: no_plan, replans_exhausted, ...
+    steps_done: int = 0              # plan steps whose effects were observed to hold
+    actions: int = 0                 # actions executed (attempts)
+    replans: int = 0
+    plans: list[list[str]] = field(default_factory=list)
+    disturbed: bool = False
+    seconds: dict[str, float] = field(default_factory=lambda: {"ground": 0.0, "plan": 0.0, "monitor": 0.0,
+                                                               "execute": 0.0})
+    sim_seconds: float = 0.0         # simulated time of the episode (physics)
+    wall_seconds: float = 0.0        # the whole episode, world building included
+
+    @property
+    def overhead(self) -> float:
+        """(grounding + planning + monitoring) / execution wall time."""
+        s = self.seconds
+        return (s["ground"] + s["plan"] + s["monitor"]) / max(s["execute"], 1e-9)
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "overhead": self.overhead}
+
+
+def as_tuples(atoms) -> frozenset[tuple]:
+    return frozenset((a.name, *a.args) for a in atoms)
+
+
+def holds(goal: Sequence[Literal], atoms: frozenset[Atom]) -> bool:
+    return all(g.holds(atoms) for g in goal)
+
+
+class Episode:
+    """One episode: `run()` returns an `EpisodeResult`. `world` is a settled `sim.world.World`
+    of `scene`; `references` are the objects' reference images (for learned grounders)."""
+
+    def __init__(self, world, task_name: str, goal: Sequence[Literal], objects: Mapping[str, str],
+                 grounder: Grounder, executor: SkillExecutor, config: LoopConfig = LoopConfig(),
+                 references: Mapping[str, np.ndarray] | None = None, seed: int = 0,
+                 on_event: Listener | None = None):
+        self.world = world
+        self.goal = list(goal)
+        self.objects = dict(objects)
+        self.grounder, self.executor = grounder, executor
+        self.config = config
+        self.references = dict(references or {})
+        self.domain = load_domain("tabletop")
+        self.rng = np.random.default_rng([config.seed, seed, 29])
+        self.result = EpisodeResult(task_name, seed)
+        self._listeners = [on_event] if on_event else []
+        self._state: frozenset[Atom] | None = None
+        self._observations = 0
+
+    # --- events --------------------------------------------------------------------------------
+    def emit(self, event: str, **data) -> None:
+        e = {"event": event, "sim_time": round(float(self.world.time), 3), **data}
+        for listener in self._listeners:
+            listener(e)
+
+    # --- the parts -----------------------------------------------------------------------------
+    def ground(self) -> frozenset[Atom]:
+        t = time.perf_counter()
+        obs = self.world.observe() if self.grounder.needs_observation else None
+        probs = self.grounder.ground(obs, self.objects, self.references)
+        state = frozenset(a for a, p in probs.items() if p >= self.config.threshold)
+        seconds = time.perf_counter() - t
+        self.result.seconds["ground"] += seconds
+        before = self._state
+        self.emit("grounding", index=self._observations, seconds=round(seconds, 5),
+                  probabilities={str(a): round(float(p), 4) for a, p in sorted(probs.items())},
+                  true=sorted(map(str, state)),
+                  added=None if before is None else sorted(map(str, state - before)),
+                  removed=None if before is None else sorted(map(str, before - state)))
+        self._observations += 1
+        self._state = state
+        return state
+
+    def plan(self, state: frozenset[Atom]) -> list[Action] | None:
+        t = time.perf_counter()
+        problem = make_problem(self.domain, self.objects, state, self.goal, name=self.result.task)
+        planner = "optimal"
+        result = solve(self.domain, problem, alias="optimal", time_limit=self.config.optimal_time_limit)
+        if result.status in (Status.TIME_LIMIT, Status.MEMORY_LIMIT):
+            planner = "lama-first"
+            result = solve(self.domain, problem, alias="lama-first", time_limit=self.config.fallback_time_limit)
+        seconds = time.perf_counter() - t
+        self.result.seconds["plan"] += seconds
+        plan = list(result.plan) if result.solved else None
+        self.emit("plan", planner=planner, status=result.status.name.lower(), seconds=round(seconds, 5),
+                  plan=None if plan is None else [str(a) for a in plan], message=result.message or "")
+        if plan is not None:
+            self.result.plans.append([str(a) for a in plan])
+        return plan
+
+    def _predict(self, state: frozenset[Atom], plan: Sequence[Action]) -> frozenset[tuple] | None:
+        """The state after `plan` from `state` (tuples), or None when some step is not applicable."""
+        s = as_tuples(state)
+        try:
+            for a in plan:
+                s = apply_action(self.domain, self.objects, s, a)
+        except NotApplicable:
+            return None
+        return s
+
+    def _reaches_goal(self, state: frozenset[Atom], plan: Sequence[Action]) -> bool:
+        end = self._predict(state, plan)
+        if end is None:
+            return False
+        atoms = frozenset(Atom(t[0], *t[1:]) for t in end)
+        return holds(self.goal, atoms)
+
+    def monitor(self, before: frozenset[Atom], action: Action | None, after: frozenset[Atom],
+                rest: Sequence[Action]) -> tuple[bool, bool]:
+        """(effects hold, go on): whether `action`'s effects hold in the observed state `after`
+        (None: no action, e.g. after a disturbance) and whether `rest` still reaches the goal."""
+        t = time.perf_counter()
+        b, a = as_tuples(before), as_tuples(after)
+        expected = b if action is None else self._predict(before, [action])
+        if expected is None:   # cannot happen for a plan made from `before`; reported, not assumed
+            missing, unexpected, effects = [], [], False
+        else:
+            missing, unexpected = sorted((expected - b) - a), sorted((b - expected) & a)
+            effects = not missing and not unexpected
+        valid = effects and self._reaches_goal(after, rest)
+        drift = sorted(map(str, after ^ frozenset(Atom(x[0], *x[1:]) for x in (expected or b))))
+        seconds = time.perf_counter() - t
+        self.result.seconds["monitor"] += seconds
+        self.emit("monitor", action=None if action is None else str(action), effects_hold=effects,
+                  missing=["(" + " ".join(x) + ")" for x in missing],
+                  unexpected=["(" + " ".join(x) + ")" for x in unexpected],
+                  plan_valid=valid, drift=drift, seconds=round(seconds, 5))
+        return effects, valid
+
+    def disturb(self) -> None:
+        """Drop what is held, else move a random clear movable object (named by the goal or the
+        plan when possible) to a free spot on the table in the robot's reach."""
+        world = self.world
+        snap = world.snapshot()
+        if snap.held:
+            what = f"dropped {', '.join(sorted(snap.held))}"
+            world.set_gripper(0.08, duration=0.5)
+        else:
+            from sim.predicates import true_atoms
+            atoms = true_atoms(snap)
+            movable = [o.name for o in world.scene.objects if o.kind_info.movable and Atom("clear", o.name) in atoms]
+            named = {x for g in self.goal for x in g.atom.args}
+            pool = [n for n in movable if n in named] or movable
+            if not pool:
+                self.emit("disturbance", what="nothing to disturb (no movable object)")
+                self.result.disturbed = True
+                return
+            name = str(self.rng.choice(sorted(pool)))
+            o = snap.objects[name]
+            xy = free_spot(snap, float(np.linalg.norm(o.half_extents[:2])), self.rng, exclude=(name,))
+            if xy is None:
+                self.emit("disturbance", what=f"no free spot for {name}")
+                self.result.disturbed = True
+                return
+            yaw = float(self.rng.uniform(-np.pi, np.pi))
+            world.place_object(name, xy[0], xy[1], yaw)
+            what = f"moved {name} to ({xy[0]:.3f}, {xy[1]:.3f})"
+        world.step(self.config.disturb_settle)
+        self.result.disturbed = True
+        self.emit("disturbance", what=what)
+
+    # --- the loop ------------------------------------------------------------------------------
+    def run(self) -> EpisodeResult:
+        r, c = self.result, self.config
+        t_start, sim_start = time.perf_counter(), self.world.time
+        self.emit("start", task=r.task, seed=r.seed, objects=self.objects, goal=[str(g) for g in self.goal],
+                  grounder=self.grounder.name, executor=self.executor.name, config=asdict(c))
+        state = self.ground()
+        plan: list[Action] | None = None
+        try:
+            while True:
+                if holds(self.goal, state):
+                    r.believed = True
+                    break
+                if plan is None:
+                    plan = self.plan(state)
+                    if plan is None:
+                        r.reason, r.cause = "no plan from the grounded state", "no_plan"
+                        break
+                action, rest = plan[0], plan[1:]
+                self.emit("action", step=r.actions + 1, action=str(action), remaining=[str(a) for a in rest])
+                t = time.perf_counter()
+                outcome: Outcome = self.executor.execute(self.world, action, tuple(rest))
+                seconds = time.perf_counter() - t
+                r.seconds["execute"] += seconds
+                r.actions += 1
+                self.emit("outcome", step=r.actions, action=str(action), completed=outcome.completed,
+                          cause=outcome.cause, message=outcome.message, keypoints=outcome.keypoints,
+                          seconds=round(seconds, 3), sim_seconds=round(outcome.sim_seconds, 3))
+                after = self.ground()
+                effects, go_on = self.monitor(state, action, after, rest)
+                r.steps_done += effects
+                if effects and r.steps_done == c.disturb_after and not r.disturbed:
+                    self.disturb()
+                    state, after = after, self.ground()
+                    _, go_on = self.monitor(state, None, after, rest)
+                state = after
+                if holds(self.goal, state):
+                    r.believed = True
+                    break
+                if go_on:
+                    plan = rest
+                    continue
+                why = (f"{action} failed ({outcome.cause}: {outcome.message})" if not outcome.completed
+                       else f"{action}: the observed state is not what the plan expected")
+                if r.replans >= c.replans:
+                    r.reason = f"replanning budget ({c.replans}) spent; last: {why}"
+                    r.cause = "replans_exhausted"
+                    break
+                r.replans += 1
+                self.emit("replan", count=r.replans, budget=c.replans, reason=why)
+                plan = None
+        finally:
+            from sim.predicates import true_atoms
+            truth = true_atoms(self.world.snapshot())
+            r.achieved = holds(self.goal, truth)
+            r.false_success = r.believed and not r.achieved
+            r.success = r.believed and r.achieved
+            if r.false_success:
+                missing = [str(g) for g in self.goal if not g.holds(truth)]
+                r.reason, r.cause = f"false success: the simulator says {' '.join(missing)} does not hold", "false_success"
+            r.sim_seconds = self.world.time - sim_start
+            r.wall_seconds += time.perf_counter() - t_start
+            self.emit("end", **{k: v for k, v in r.to_dict().items() if k != "plans"})
+        return r
