@@ -1,25 +1,102 @@
-"""The main job: `python -m integration.run_task` plans the default task and every other one."""
+"""The main job, `python -m integration.run_task`: episodes in physics, what they leave, exit codes."""
+import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from integration.run_task import DEFAULT_TASK, main, task_names
+from integration.artifacts import read_log
+from integration.run_task import DEFAULT_TASK, main
 
 REPO = Path(__file__).resolve().parents[2]
 
 
+def run(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "integration.run_task", *args], capture_output=True, text=True,
+                          cwd=REPO, timeout=timeout)
+
+
 def test_default_run_as_a_fresh_user_would():
-    out = subprocess.run([sys.executable, "-m", "integration.run_task"], capture_output=True,
-                         text=True, cwd=REPO, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert f"task: {DEFAULT_TASK}" in out.stdout
-    steps = [l for l in out.stdout.splitlines() if l.strip()[:2].rstrip(".").isdigit()]
-    assert len(steps) >= 2 and "success" in out.stdout.splitlines()[-1]
+    out = run()
+    assert out.returncode == 0, out.stdout + out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0].startswith(f"task: {DEFAULT_TASK}")
+    steps = [l for l in lines if l.split(".")[0].isdigit()]
+    assert len(steps) >= 4                                  # a default task of at least four actions
+    assert any(l.strip().startswith("plan (") for l in lines)
+    assert lines[-1].startswith("success:")
+    assert "Allocating contexts" not in out.stdout + out.stderr   # quiet by default
 
 
-@pytest.mark.parametrize("task", task_names())
-def test_every_task_plans(task, capsys):
-    assert main(["--task", task]) == 0
-    assert "plan (" in capsys.readouterr().out
+def test_episode_leaves_log_and_storyboard(tmp_path, capsys):
+    assert main(["--task", "turn_tap", "--seed", "1", "--out", str(tmp_path)]) == 0
+    events = read_log(tmp_path / "log.jsonl")
+    kinds = [e["event"] for e in events]
+    assert kinds[0] == "start" and kinds[-1] == "end"
+    assert kinds.count("action") == 2 and kinds.count("outcome") == 2
+    groundings = [e for e in events if e["event"] == "grounding"]
+    assert len(groundings) == 3
+    assert all(set(g["probabilities"].values()) <= {0.0, 1.0} for g in groundings)   # the oracle's
+    assert "(open tap1)" in groundings[-1]["true"] and "(open tap1)" not in groundings[0]["true"]
+    plan = next(e for e in events if e["event"] == "plan")
+    assert plan["plan"] == ["(grasp tap1)", "(turn-on tap1)"] and plan["planner"] == "optimal"
+    assert events[-1]["success"] and not events[-1]["false_success"]
+    from PIL import Image
+    with Image.open(tmp_path / "storyboard.png") as im:
+        assert im.size[0] > 300 and im.size[1] > 100
+
+
+def test_disturbance_is_noticed_and_the_replanned_episode_succeeds(tmp_path, capsys):
+    code = main(["--task", "pick_and_lift", "--seed", "3", "--disturb", "after=1", "--out", str(tmp_path), "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert code == 0 and result["success"], result
+    events = read_log(tmp_path / "log.jsonl")
+    kinds = [e["event"] for e in events]
+    d = kinds.index("disturbance")
+    assert "dropped block1" in events[d]["what"]
+    assert "replan" in kinds[d:]
+    assert result["replans"] == 1 and result["actions"] == 3   # pick, (dropped) pick again, lift
+
+
+def test_unreachable_goal_is_a_clear_no_plan_failure(capsys):
+    code = main(["--kinds", "block,block", "--goal", "(and (on block1 block2) (on block2 block1))"])
+    out = capsys.readouterr().out
+    assert code == 1
+    assert out.splitlines()[-1].startswith("failure: no plan")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--kinds", "block,blok", "--goal", "(on block1 block2)"], "unknown kind 'blok'"),
+    (["--kinds", "block,block", "--goal", "(on block1 block3)"], "unknown object 'block3'"),
+    (["--kinds", "block,block", "--goal", "(and (on block1 block2) (onn block1 block2))"], "undeclared predicate 'onn'"),
+    (["--kinds", "block,block", "--goal", "on block1 block2"], "expected a PDDL condition"),
+    (["--task", "stack_blokcs"], "unknown task 'stack_blokcs'"),
+    (["--scene", "no/such/scene.yaml", "--goal", "(free)"], "no such file"),
+    (["--disturb", "before=2"], "after=K"),
+    (["--grounding", "learned"], "no checkpoint at grounding/checkpoints/"),
+    (["--policy", "learned"], "no checkpoint at policy/checkpoints/"),
+])
+def test_bad_input_exits_2_with_a_message(args, message):
+    out = run(*args, timeout=120)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert message in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_scene_file_settles_before_the_first_observation(tmp_path, capsys):
+    """A block stacked in a scene file rests on its support once physics has run: the goal
+    already holds, no action is needed (grounded at time 0 it would be neither on nor ground)."""
+    from sim.scene import ObjectSpec, Pose, SceneSpec
+    scene = SceneSpec((ObjectSpec("block", "block1", Pose(0.5, 0.0)),
+                       ObjectSpec("block", "block2", Pose(0.5, 0.0, 0.052, 0.3))))
+    scene.save(tmp_path / "scene.yaml")
+    code = main(["--scene", str(tmp_path / "scene.yaml"), "--goal", "(and (on block2 block1) (ground block1))", "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert code == 0 and result["success"] and result["actions"] == 0
+
+
+def test_bad_scene_file_names_the_field(tmp_path):
+    (tmp_path / "bad.yaml").write_text("objects:\n  - {kind: block, name: block1, pose: [0.5]}\n")
+    out = run("--scene", str(tmp_path / "bad.yaml"), "--goal", "(free)", timeout=120)
+    assert out.returncode == 2 and "objects[0].pose" in out.stderr and "Traceback" not in out.stderr

@@ -1,0 +1,301 @@
+"""python -m integration.benchmark: success of chained plans, per task and mode.
+
+    python -m integration.benchmark --tasks all --episodes 20 --grounding oracle --policy expert --out out/bench
+    python -m integration.benchmark --tasks all --episodes 20 --replans 0 --out out/bench        # no replanning
+    python -m integration.benchmark --tasks all --episodes 20 --disturb after=1 --out out/bench  # disturbed
+
+Every run of one mode (grounding + policy + replanning budget + disturbance) writes one JSON file
+an episode under OUT/episodes/<mode>/<task>/<seed>.json (atomically), so a rerun skips finished
+episodes and runs of other modes into the same OUT add columns to the same report. After each
+run, OUT/results.json, OUT/results.md and OUT/*.png are rebuilt from every episode file present:
+per task and mode the success rate with its 95% Wilson interval, success after k actions (the
+share of episodes that completed at least k plan steps, as CALVIN reports chains), replans used,
+false successes, wall seconds an episode and the loop's overhead (grounding + planning +
+monitoring over execution time).
+
+Seeds: episode i of every task and mode has seed SEED_BASE + i (paired across modes), disjoint
+from the dataset's (`sim.generate` derives 63-bit seeds by SHA-256; checked at start for the
+default dataset).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import sys
+import time
+import traceback
+from dataclasses import asdict
+from pathlib import Path
+
+SEED_BASE = 2_000_000
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95% Wilson score interval of k successes in n trials."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    d = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / d
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mode_name(grounding: str, policy: str, replans: int, disturb: int | None) -> str:
+    return f"{grounding}+{policy}_replans{replans}" + (f"_disturb{disturb}" if disturb else "")
+
+
+def select_tasks(text: str) -> list[str]:
+    from sim.tasks import composition_names, get_task, task_names
+    if text == "all":
+        return task_names() + composition_names()
+    if text == "tasks":
+        return task_names()
+    if text == "compositions":
+        return composition_names()
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    for n in names:
+        get_task(n)   # KeyError names the unknown one
+    return names
+
+
+def dataset_seeds(episodes: int = 100, test_episodes: int = 10, attempts: int = 3, base: int = 0) -> set[int]:
+    """Seeds the default dataset command can use (every task, split, index and attempt)."""
+    from sim.generate import episode_seed
+    from sim.tasks import task_names
+    out = set()
+    for task in task_names():
+        for split, n in (("train", episodes), ("test", test_episodes)):
+            for i in range(n):
+                out.update(episode_seed(base, split, task, i, a) for a in range(attempts))
+    return out
+
+
+def _run_job(job: dict) -> dict:
+    """One episode in a worker process; never raises (an error is a failed episode)."""
+    from integration.episode import EpisodeSpec, quiet_drake, run_episode
+    from integration.loop import LoopConfig
+    quiet_drake()
+    t = time.perf_counter()
+    spec = EpisodeSpec(task=job["task"], seed=job["seed"], grounding=job["grounding"], policy=job["policy"])
+    config = LoopConfig(replans=job["replans"], disturb_after=job["disturb"], seed=job["seed"])
+    try:
+        result = run_episode(spec, config, out=job.get("logs")).to_dict()
+    except Exception as err:  # counted as a failure with its traceback, the run goes on
+        result = {"task": job["task"], "seed": job["seed"], "success": False, "false_success": False,
+                  "cause": "error", "reason": f"{type(err).__name__}: {err}", "steps_done": 0, "actions": 0,
+                  "replans": 0, "wall_seconds": time.perf_counter() - t, "overhead": None,
+                  "traceback": traceback.format_exc()[-2000:]}
+    result["mode"] = job["mode"]
+    from sim.scene import atomic_write_text
+    atomic_write_text(Path(job["path"]), json.dumps(result, default=float))
+    return result
+
+
+def load_episodes(out: Path) -> dict[str, dict[str, list[dict]]]:
+    """mode -> task -> episode results, from every file under OUT/episodes."""
+    found: dict[str, dict[str, list[dict]]] = {}
+    for path in sorted((out / "episodes").glob("*/*/*.json")):
+        try:
+            r = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            continue
+        found.setdefault(path.parts[-3], {}).setdefault(path.parts[-2], []).append(r)
+    return found
+
+
+def summarise(episodes: list[dict]) -> dict:
+    n = len(episodes)
+    k = sum(bool(e["success"]) for e in episodes)
+    lo, hi = wilson(k, n)
+    longest = max((e.get("steps_done", 0) for e in episodes), default=0)
+    after = [sum(e.get("steps_done", 0) >= j for e in episodes) / n for j in range(1, longest + 1)] if n else []
+    secs = [e.get("seconds") for e in episodes if e.get("seconds")]
+    loop = sum(s["ground"] + s["plan"] + s["monitor"] for s in secs)
+    execute = sum(s["execute"] for s in secs)
+    causes: dict[str, int] = {}
+    for e in episodes:
+        if not e["success"]:
+            causes[e.get("cause") or "unknown"] = causes.get(e.get("cause") or "unknown", 0) + 1
+    return {"episodes": n, "successes": k, "rate": k / n if n else 0.0, "wilson95": [lo, hi],
+            "success_after_k": after, "replans_mean": sum(e.get("replans", 0) for e in episodes) / max(n, 1),
+            "replans_max": max((e.get("replans", 0) for e in episodes), default=0),
+            "false_successes": sum(bool(e.get("false_success")) for e in episodes),
+            "wall_seconds_mean": sum(e.get("wall_seconds", 0.0) for e in episodes) / max(n, 1),
+            "overhead": loop / execute if execute else None, "failures": causes,
+            "seeds_failed": sorted(e["seed"] for e in episodes if not e["success"])}
+
+
+def report(out: Path) -> dict:
+    """Rebuild results.json, results.md and the plots from the episode files."""
+    from sim.scene import atomic_write_text
+    from sim.tasks import composition_names, task_names
+    data = load_episodes(out)
+    order = [t for t in task_names() + composition_names()]
+    results = {mode: {task: summarise(eps) for task, eps in sorted(tasks.items(), key=lambda kv: _rank(kv[0], order))}
+               for mode, tasks in sorted(data.items())}
+    atomic_write_text(out / "results.json", json.dumps(results, indent=1))
+    atomic_write_text(out / "results.md", markdown(results, order))
+    if results:
+        plot(results, order, out)
+    return results
+
+
+def _rank(task: str, order: list[str]) -> tuple:
+    return (order.index(task) if task in order else len(order), task)
+
+
+def markdown(results: dict, order: list[str]) -> str:
+    lines = ["# Chained-plan benchmark", "",
+             "`python -m integration.benchmark` (see its --help); success = the goal holds per the grounding "
+             "and per the simulator's symbolic state. Interval: 95% Wilson. after k: share of episodes that "
+             "completed at least k plan steps. overhead: (grounding + planning + monitoring) / execution wall time.", ""]
+    modes = list(results)
+    tasks = sorted({t for m in modes for t in results[m]}, key=lambda t: _rank(t, order))
+    lines += ["## Success rate per task and mode", "",
+              "| task | " + " | ".join(modes) + " |", "|---|" + "---|" * len(modes)]
+    for t in tasks:
+        cells = []
+        for m in modes:
+            s = results[m].get(t)
+            cells.append("-" if s is None else
+                         f"{s['successes']}/{s['episodes']} ({s['rate']:.0%}, {s['wilson95'][0]:.0%}-{s['wilson95'][1]:.0%})")
+        lines.append(f"| {t} | " + " | ".join(cells) + " |")
+    for m in modes:
+        lines += ["", f"## {m}", "",
+                  "| task | success | 95% interval | success after k = 1, 2, ... | replans mean / max | false successes "
+                  "| wall s / episode | overhead | failures (cause: count) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for t in tasks:
+            s = results[m].get(t)
+            if s is None:
+                continue
+            after = " ".join(f"{x:.2f}" for x in s["success_after_k"]) or "-"
+            ov = "-" if s["overhead"] is None else f"{s['overhead']:.2%}"
+            fails = ", ".join(f"{k}: {v}" for k, v in sorted(s["failures"].items())) or "-"
+            lines.append(f"| {t} | {s['successes']}/{s['episodes']} | {s['wilson95'][0]:.2f}-{s['wilson95'][1]:.2f} | "
+                         f"{after} | {s['replans_mean']:.2f} / {s['replans_max']} | {s['false_successes']} | "
+                         f"{s['wall_seconds_mean']:.1f} | {ov} | {fails} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(results: dict, order: list[str], out: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from integration.artifacts import save_figure
+    modes = list(results)
+    tasks = sorted({t for m in modes for t in results[m]}, key=lambda t: _rank(t, order))
+    fig, ax = plt.subplots(figsize=(max(8, 0.55 * len(tasks) * max(1, len(modes)) ** 0.5 + 3), 4.5))
+    width = 0.8 / len(modes)
+    for i, m in enumerate(modes):
+        xs, ys, err = [], [], [[], []]
+        for j, t in enumerate(tasks):
+            s = results[m].get(t)
+            if s is None:
+                continue
+            xs.append(j + (i - (len(modes) - 1) / 2) * width)
+            ys.append(s["rate"])
+            err[0].append(s["rate"] - s["wilson95"][0])
+            err[1].append(s["wilson95"][1] - s["rate"])
+        ax.bar(xs, ys, width, yerr=err, capsize=2, label=m)
+    ax.set_xticks(range(len(tasks)))
+    ax.set_xticklabels(tasks, rotation=60, ha="right", fontsize=7)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate (95% Wilson interval)")
+    ax.axhline(0.95, color="gray", lw=0.6, ls="--")
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    save_figure(fig, out / "success.png")
+
+    fig, axes = plt.subplots(1, len(modes), figsize=(4.5 * len(modes), 3.6), squeeze=False)
+    for ax, m in zip(axes[0], modes):
+        for t in tasks:
+            s = results[m].get(t)
+            if s is None or len(s["success_after_k"]) < 3:
+                continue
+            k = np.arange(1, len(s["success_after_k"]) + 1)
+            ax.plot(k, s["success_after_k"], marker=".", label=t)
+        ax.set_title(m, fontsize=8)
+        ax.set_xlabel("k (plan steps completed)")
+        ax.set_ylabel("share of episodes")
+        ax.set_ylim(0, 1.05)
+        if ax.get_lines():
+            ax.legend(fontsize=6)
+    fig.tight_layout()
+    save_figure(fig, out / "success_after_k.png")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m integration.benchmark", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=__doc__.split("\n\n", 1)[1])
+    ap.add_argument("--tasks", default="all", help="all | tasks | compositions | comma-separated names")
+    ap.add_argument("--episodes", type=int, default=20, help="episodes per task (default 20)")
+    ap.add_argument("--grounding", default="oracle")
+    ap.add_argument("--policy", default="expert")
+    ap.add_argument("--replans", type=int, default=3)
+    ap.add_argument("--disturb", metavar="after=K")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--logs", action="store_true", help="also keep each episode's log.jsonl and storyboard.png")
+    ap.add_argument("--report-only", action="store_true", help="rebuild the report from the episode files")
+    args = ap.parse_args(argv)
+    from integration.episode import BadInput, EpisodeSpec, check_modes, quiet_drake
+    from integration.run_task import parse_disturb
+    quiet_drake()
+    out = Path(args.out)
+    if args.report_only:
+        report(out)
+        print(f"wrote {out / 'results.md'}")
+        return 0
+    try:
+        tasks = select_tasks(args.tasks)
+        disturb = parse_disturb(args.disturb)
+        check_modes(EpisodeSpec(grounding=args.grounding, policy=args.policy))
+    except (KeyError, ValueError, BadInput) as err:
+        print(f"error: {err.args[0] if err.args else err}", file=sys.stderr)
+        return 2
+    seeds = [SEED_BASE + i for i in range(args.episodes)]
+    clash = set(seeds) & dataset_seeds()
+    if clash:
+        print(f"error: benchmark seeds {sorted(clash)[:5]} are dataset seeds", file=sys.stderr)
+        return 2
+    mode = mode_name(args.grounding, args.policy, args.replans, disturb)
+    jobs = []
+    for task in tasks:
+        for seed in seeds:
+            path = out / "episodes" / mode / task / f"{seed}.json"
+            if path.is_file():
+                continue
+            jobs.append({"task": task, "seed": seed, "grounding": args.grounding, "policy": args.policy,
+                         "replans": args.replans, "disturb": disturb, "mode": mode, "path": str(path),
+                         "logs": str(out / "logs" / mode / task / str(seed)) if args.logs else None})
+    done = len(tasks) * len(seeds) - len(jobs)
+    print(f"{mode}: {len(jobs)} episodes to run ({done} already done), {args.workers} workers", flush=True)
+    from tqdm import tqdm
+    if jobs:
+        if args.workers > 1:
+            with mp.get_context("spawn").Pool(args.workers, maxtasksperchild=10) as pool:
+                for r in tqdm(pool.imap_unordered(_run_job, jobs), total=len(jobs), desc=mode):
+                    if not r["success"]:
+                        tqdm.write(f"  {r['task']} seed {r['seed']}: {r.get('cause')}: {r.get('reason', '')[:160]}")
+        else:
+            for job in tqdm(jobs, desc=mode):
+                r = _run_job(job)
+                if not r["success"]:
+                    tqdm.write(f"  {r['task']} seed {r['seed']}: {r.get('cause')}: {r.get('reason', '')[:160]}")
+    results = report(out)
+    for task, s in results.get(mode, {}).items():
+        print(f"{task:28s} {s['successes']:3d}/{s['episodes']:<3d} {s['rate']:6.1%}  "
+              f"[{s['wilson95'][0]:.2f}, {s['wilson95'][1]:.2f}]  replans {s['replans_mean']:.2f}  "
+              f"false successes {s['false_successes']}")
+    print(f"wrote {out / 'results.md'}, {out / 'results.json'}, {out / 'success.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
