@@ -241,7 +241,10 @@ class Episode:
                 if plan is None:
                     plan = self.plan(state)
                     if plan is None:
-                        r.reason, r.cause = "no plan from the grounded state", "no_plan"
+                        unmet = " ".join(str(g) for g in self.goal if not g.holds(state))
+                        r.reason = (f"no plan from the grounded state{f' after {r.actions} actions' if r.actions else ''}"
+                                    f" to {unmet}")
+                        r.cause = "no_plan"
                         break
                 action, rest = plan[0], plan[1:]
                 self.emit("action", step=r.actions + 1, action=str(action), remaining=[str(a) for a in rest])

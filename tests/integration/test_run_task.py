@@ -100,3 +100,14 @@ def test_bad_scene_file_names_the_field(tmp_path):
     (tmp_path / "bad.yaml").write_text("objects:\n  - {kind: block, name: block1, pose: [0.5]}\n")
     out = run("--scene", str(tmp_path / "bad.yaml"), "--goal", "(free)", timeout=120)
     assert out.returncode == 2 and "objects[0].pose" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_record_writes_a_meshcat_page_framed_on_the_table(tmp_path, capsys):
+    import base64
+    import re
+    assert main(["--task", "turn_tap", "--record", str(tmp_path / "ep.html")]) == 0
+    html = (tmp_path / "ep.html").read_text()
+    assert html.startswith("<!DOCTYPE html>") or "<html" in html[:500]
+    commands = [base64.b64decode(m) for m in re.findall(r'base64,([A-Za-z0-9+/=]{20,})"', html)]
+    assert any(b"/Cameras/default/rotated/<object>" in c and b"position" in c for c in commands)
+    assert any(b"set_target" in c for c in commands) and any(b"set_animation" in c for c in commands)
