@@ -30,6 +30,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 SEED_BASE = 2_000_000
+REPORT_FILES = ("results.md", "results.json", "success.png", "success_after_k.png")
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -243,6 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--logs", action="store_true", help="also keep each episode's log.jsonl and storyboard.png")
     ap.add_argument("--report-only", action="store_true", help="rebuild the report from the episode files")
+    ap.add_argument("--publish", metavar="DIR", help="also copy the report (results.md/.json, PNGs) into DIR, "
+                    "e.g. docs/integration_benchmark")
     args = ap.parse_args(argv)
     from integration.episode import BadInput, EpisodeSpec, check_modes, quiet_drake
     from integration.run_task import parse_disturb
@@ -251,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.report_only:
         report(out)
         print(f"wrote {out / 'results.md'}")
+        publish(out, args.publish)
         return 0
     try:
         tasks = select_tasks(args.tasks)
@@ -294,7 +298,26 @@ def main(argv: list[str] | None = None) -> int:
               f"[{s['wilson95'][0]:.2f}, {s['wilson95'][1]:.2f}]  replans {s['replans_mean']:.2f}  "
               f"false successes {s['false_successes']}")
     print(f"wrote {out / 'results.md'}, {out / 'results.json'}, {out / 'success.png'}")
+    publish(out, args.publish)
     return 0
+
+
+def publish(out: Path, dest: str | None) -> None:
+    """Copy the report files of OUT into `dest` (each atomically)."""
+    if dest is None:
+        return
+    import os
+    import shutil
+    import tempfile
+    Path(dest).mkdir(parents=True, exist_ok=True)
+    for name in REPORT_FILES:
+        if (out / name).is_file():
+            fd, tmp = tempfile.mkstemp(dir=dest, prefix=f".{name}.")
+            os.close(fd)
+            shutil.copyfile(out / name, tmp)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, Path(dest) / name)
+    print(f"published the report in {dest}")
 
 
 if __name__ == "__main__":

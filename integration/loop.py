@@ -194,33 +194,38 @@ class Episode:
         return effects, valid
 
     def disturb(self) -> None:
-        """Drop what is held, else move a random clear movable object (named by the goal or the
-        plan when possible) to a free spot on the table in the robot's reach."""
+        """Take what is held out of the hand, else pick a random clear movable object (one the goal
+        names when there is one), and set it down upright at a free spot on the table in the
+        robot's reach, contents and all. (A plain drop from the carrying height flips lids and
+        spills cups: the goal becomes unreachable, which tests physics, not the monitor.)"""
         world = self.world
         snap = world.snapshot()
+        movable = {o.name for o in world.scene.objects if o.kind_info.movable}
+        held = sorted(snap.held & movable)
         if snap.held:
-            what = f"dropped {', '.join(sorted(snap.held))}"
-            world.set_gripper(0.08, duration=0.5)
+            world.set_arm_command(None, 0.08)          # the hand opens: nothing is held any more
+        if held:
+            name, verb = held[0], "took"
         else:
             from sim.predicates import true_atoms
             atoms = true_atoms(snap)
-            movable = [o.name for o in world.scene.objects if o.kind_info.movable and Atom("clear", o.name) in atoms]
+            clear = [n for n in sorted(movable) if Atom("clear", n) in atoms]
             named = {x for g in self.goal for x in g.atom.args}
-            pool = [n for n in movable if n in named] or movable
+            pool = [n for n in clear if n in named] or clear
             if not pool:
-                self.emit("disturbance", what="nothing to disturb (no movable object)")
+                what = f"released {', '.join(sorted(snap.held))}" if snap.held else "nothing to move"
+                world.step(self.config.disturb_settle)
                 self.result.disturbed = True
+                self.emit("disturbance", what=what)
                 return
-            name = str(self.rng.choice(sorted(pool)))
-            o = snap.objects[name]
-            xy = free_spot(snap, float(np.linalg.norm(o.half_extents[:2])), self.rng, exclude=(name,))
-            if xy is None:
-                self.emit("disturbance", what=f"no free spot for {name}")
-                self.result.disturbed = True
-                return
-            yaw = float(self.rng.uniform(-np.pi, np.pi))
-            world.place_object(name, xy[0], xy[1], yaw)
-            what = f"moved {name} to ({xy[0]:.3f}, {xy[1]:.3f})"
+            name, verb = str(self.rng.choice(pool)), "moved"
+        o = snap.objects[name]
+        xy = free_spot(snap, float(np.linalg.norm(o.half_extents[:2])), self.rng, exclude=(name,))
+        if xy is None:
+            what = f"no free spot for {name}"
+        else:
+            world.place_object(name, xy[0], xy[1], float(self.rng.uniform(-np.pi, np.pi)))
+            what = f"{verb} {name}{' from the hand' if verb == 'took' else ''} to ({xy[0]:.3f}, {xy[1]:.3f})"
         world.step(self.config.disturb_settle)
         self.result.disturbed = True
         self.emit("disturbance", what=what)

@@ -414,16 +414,28 @@ class World:
         self.simulator.AdvanceTo(self.time + duration)
 
     def place_object(self, name: str, x: float, y: float, yaw: float) -> None:
-        """Put a movable object's base (bottom centre) at (x, y) on the table with yaw `yaw`, at
-        rest: a disturbance from outside the robot (tests, the benchmark). Time does not advance."""
-        added = self._h.objects[name]
+        """Put a movable object's base (bottom centre) upright at (x, y) on the table with yaw
+        `yaw`, at rest, carrying the particles inside it along: a disturbance from outside the
+        robot (tests, the benchmark). Time does not advance."""
         if not self.scene.object(name).kind_info.movable:
             raise ValueError(f"place_object: {name} is a fixture (welded to the table)")
         from pydrake.multibody.math import SpatialVelocity
+        plant, ctx = self.plant, self.plant_context
+        added = self._h.objects[name]
         body = added.bodies[added.model.links[0].name]
-        X = RigidTransform(RollPitchYaw(0, 0, yaw), [x, y, self.scene.table_height + 1e-4])
-        self.plant.SetFreeBodyPose(self.plant_context, body, X)
-        self.plant.SetFreeBodySpatialVelocity(body, SpatialVelocity.Zero(), self.plant_context)
+        X_old = plant.EvalBodyPoseInWorld(ctx, body)
+        X_new = RigidTransform(RollPitchYaw(0, 0, yaw), [x, y, self.scene.table_height + 1e-4])
+        interior = added.model.interior
+        inside = []
+        if interior is not None:
+            X_LW = plant.EvalBodyPoseInWorld(ctx, added.bodies[interior.link]).inverse()
+            for p in self._h.particles:
+                p_L = X_LW @ plant.EvalBodyPoseInWorld(ctx, p).translation()
+                if np.all(np.abs(p_L - interior.center) <= interior.half):
+                    inside.append((p, X_old.inverse() @ plant.EvalBodyPoseInWorld(ctx, p)))
+        for b, X in [(body, X_new)] + [(p, X_new @ X_OP) for p, X_OP in inside]:
+            plant.SetFreeBodyPose(ctx, b, X)
+            plant.SetFreeBodySpatialVelocity(b, SpatialVelocity.Zero(), ctx)
 
     # --- state -------------------------------------------------------------------------------
     def snapshot(self) -> WorldSnapshot:

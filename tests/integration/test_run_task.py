@@ -54,7 +54,7 @@ def test_disturbance_is_noticed_and_the_replanned_episode_succeeds(tmp_path, cap
     events = read_log(tmp_path / "log.jsonl")
     kinds = [e["event"] for e in events]
     d = kinds.index("disturbance")
-    assert "dropped block1" in events[d]["what"]
+    assert "took block1 from the hand" in events[d]["what"]
     assert "replan" in kinds[d:]
     assert result["replans"] == 1 and result["actions"] == 3   # pick, (dropped) pick again, lift
 

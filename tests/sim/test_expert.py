@@ -148,3 +148,32 @@ def test_every_task_is_solved_by_the_planned_expert_in_physics(name, seed):
     Expert(world, seed=seed).execute(plan_for(task, scene, world.snapshot()))
     assert all(g.holds(true_atoms(world.snapshot())) for g in goal)
     assert task.success(world)
+
+
+def test_a_second_block_goes_into_a_bowl_that_holds_one():
+    """put-in picks a free spot of the interior: the second block lands beside the first, not on it."""
+    task = get_task("compose_bowl_two_blocks")
+    scene = task.scene(1001)
+    world = World(scene, WorldConfig(cameras=None))
+    world.step(0.3)
+    plan = plan_for(task, scene, world.snapshot())
+    assert [a.name for a in plan] == ["pick", "put-in", "pick", "put-in"]
+    Expert(world, seed=1001, record=False).execute(plan)
+    atoms = {str(a) for a in true_atoms(world.snapshot())}
+    assert {"(in block1 bowl1)", "(in block2 bowl1)", "(free)"} <= atoms
+    assert not any(a.startswith("(on block") for a in atoms)
+
+
+def test_a_tower_of_four_stands():
+    task = get_task("compose_stack_four")
+    scene = task.scene(1001)
+    world = World(scene, WorldConfig(cameras=None))
+    world.step(0.3)
+    Expert(world, seed=1001, record=False).execute(plan_for(task, scene, world.snapshot()))
+    world.step(1.0)    # it still stands a second later
+    snap = world.snapshot()
+    assert task.success(world)
+    for name in ("block1", "block2", "block3", "block4"):
+        assert snap.objects[name].pose[2, 2] > 0.99      # upright
+    xy = np.array([snap.objects[f"block{i}"].position[:2] for i in range(1, 5)])
+    assert np.linalg.norm(xy - xy[0], axis=1).max() < 0.02
