@@ -435,7 +435,7 @@ class World:
                     inside.append((p, X_old.inverse() @ plant.EvalBodyPoseInWorld(ctx, p)))
         for b, X in [(body, X_new)] + [(p, X_new @ X_OP) for p, X_OP in inside]:
             plant.SetFreeBodyPose(ctx, b, X)
-            plant.SetFreeBodySpatialVelocity(b, SpatialVelocity.Zero(), ctx)
+            plant.SetFreeBodySpatialVelocity(ctx, b, SpatialVelocity.Zero())
 
     # --- state -------------------------------------------------------------------------------
     def snapshot(self) -> WorldSnapshot:
