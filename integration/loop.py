@@ -198,34 +198,25 @@ class Episode:
         names when there is one), and set it down upright at a free spot on the table in the
         robot's reach, contents and all. (A plain drop from the carrying height flips lids and
         spills cups: the goal becomes unreachable, which tests physics, not the monitor.)"""
+        from sim.predicates import true_atoms
         world = self.world
         snap = world.snapshot()
-        movable = {o.name for o in world.scene.objects if o.kind_info.movable}
-        held = sorted(snap.held & movable)
+        movable = sorted(o.name for o in world.scene.objects if o.kind_info.movable)
+        held = [n for n in movable if n in snap.held]
+        clear = [n for n in movable if Atom("clear", n) in true_atoms(snap)]
+        named = [n for n in clear if any(n in g.atom.args for g in self.goal)]
         if snap.held:
             world.set_arm_command(None, 0.08)          # the hand opens: nothing is held any more
-        if held:
-            name, verb = held[0], "took"
-        else:
-            from sim.predicates import true_atoms
-            atoms = true_atoms(snap)
-            clear = [n for n in sorted(movable) if Atom("clear", n) in atoms]
-            named = {x for g in self.goal for x in g.atom.args}
-            pool = [n for n in clear if n in named] or clear
-            if not pool:
-                what = f"released {', '.join(sorted(snap.held))}" if snap.held else "nothing to move"
-                world.step(self.config.disturb_settle)
-                self.result.disturbed = True
-                self.emit("disturbance", what=what)
-                return
-            name, verb = str(self.rng.choice(pool)), "moved"
-        o = snap.objects[name]
-        xy = free_spot(snap, float(np.linalg.norm(o.half_extents[:2])), self.rng, exclude=(name,))
-        if xy is None:
-            what = f"no free spot for {name}"
-        else:
-            world.place_object(name, xy[0], xy[1], float(self.rng.uniform(-np.pi, np.pi)))
-            what = f"{verb} {name}{' from the hand' if verb == 'took' else ''} to ({xy[0]:.3f}, {xy[1]:.3f})"
+        name = held[0] if held else (str(self.rng.choice(named or clear)) if clear else None)
+        what = f"released {', '.join(sorted(snap.held))}" if snap.held and not held else "nothing to move"
+        if name is not None:
+            o = snap.objects[name]
+            xy = free_spot(snap, float(np.linalg.norm(o.half_extents[:2])), self.rng, exclude=(name,))
+            if xy is None:
+                what = f"no free spot for {name}"
+            else:
+                world.place_object(name, xy[0], xy[1], float(self.rng.uniform(-np.pi, np.pi)))
+                what = f"{'took' if held else 'moved'} {name}{' from the hand' if held else ''} to ({xy[0]:.3f}, {xy[1]:.3f})"
         world.step(self.config.disturb_settle)
         self.result.disturbed = True
         self.emit("disturbance", what=what)
