@@ -424,7 +424,9 @@ class World:
         added = self._h.objects[name]
         body = added.bodies[added.model.links[0].name]
         X_old = plant.EvalBodyPoseInWorld(ctx, body)
-        X_new = RigidTransform(RollPitchYaw(0, 0, yaw), [x, y, self.scene.table_height + 1e-4])
+        # touching the table, as a scene starts: a gap of even 0.1 mm made the thin compliant lid
+        # chatter and flip within a second at 10 ms steps (measured)
+        X_new = RigidTransform(RollPitchYaw(0, 0, yaw), [x, y, self.scene.table_height])
         interior = added.model.interior
         inside = []
         if interior is not None:
