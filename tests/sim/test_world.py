@@ -180,3 +180,27 @@ def test_show_cli_writes_images_and_scene(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("objects: 3\n")
     assert main(["--scene", str(bad), "--out", str(tmp_path)]) == 2
+
+
+def test_place_object_sets_a_cup_down_upright_with_its_particles():
+    """The benchmark's disturbance: a cup moved elsewhere keeps its contents and stands still;
+    a thin lid set down stays flat (a gap under it used to make it chatter and flip)."""
+    from sim.predicates import true_atoms
+    from planner import Atom
+    scene = SceneSpec((ObjectSpec("cup", "cup1", Pose(0.45, -0.15), particles=5),
+                       ObjectSpec("lid", "lid1", Pose(0.55, 0.2))))
+    world = World(scene, WorldConfig(cameras=None))
+    world.step(0.3)
+    assert world.snapshot().objects["cup1"].particles == 5
+    world.place_object("cup1", 0.5, 0.1, 1.0)
+    world.place_object("lid1", 0.4, -0.2, 0.3)
+    world.step(1.0)
+    snap = world.snapshot()
+    cup, lid = snap.objects["cup1"], snap.objects["lid1"]
+    assert np.allclose(cup.position[:2], [0.5, 0.1], atol=0.01) and cup.particles == 5
+    assert np.allclose(lid.position[:2], [0.4, -0.2], atol=0.01) and lid.pose[2, 2] > 0.99
+    atoms = true_atoms(snap)
+    assert {Atom("ground", "cup1"), Atom("ground", "lid1")} <= atoms
+    with pytest.raises(ValueError, match="fixture"):
+        World(SceneSpec((ObjectSpec("pad", "pad1", Pose(0.5, 0.0)),)), WorldConfig(cameras=None)).place_object(
+            "pad1", 0.4, 0.0, 0.0)
