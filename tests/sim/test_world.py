@@ -187,18 +187,18 @@ def test_place_object_sets_a_cup_down_upright_with_its_particles():
     a thin lid set down stays flat (a gap under it used to make it chatter and flip)."""
     from sim.predicates import true_atoms
     from planner import Atom
-    scene = SceneSpec((ObjectSpec("cup", "cup1", Pose(0.45, -0.15), particles=5),
+    scene = SceneSpec((ObjectSpec("cup", "cup1", Pose(0.4, -0.15), particles=5),
                        ObjectSpec("lid", "lid1", Pose(0.55, 0.2))))
     world = World(scene, WorldConfig(cameras=None))
     world.step(0.3)
     assert world.snapshot().objects["cup1"].particles == 5
-    world.place_object("cup1", 0.5, 0.1, 1.0)
-    world.place_object("lid1", 0.4, -0.2, 0.3)
+    world.place_object("cup1", 0.5, -0.25, 1.0)
+    world.place_object("lid1", 0.45, 0.1, 0.0)
     world.step(1.0)
     snap = world.snapshot()
     cup, lid = snap.objects["cup1"], snap.objects["lid1"]
-    assert np.allclose(cup.position[:2], [0.5, 0.1], atol=0.01) and cup.particles == 5
-    assert np.allclose(lid.position[:2], [0.4, -0.2], atol=0.01) and lid.pose[2, 2] > 0.99
+    assert np.allclose(cup.position[:2], [0.5, -0.25], atol=0.01) and cup.particles == 5
+    assert np.allclose(lid.position[:2], [0.45, 0.1], atol=0.01) and lid.pose[2, 2] > 0.99
     atoms = true_atoms(snap)
     assert {Atom("ground", "cup1"), Atom("ground", "lid1")} <= atoms
     with pytest.raises(ValueError, match="fixture"):
