@@ -120,7 +120,10 @@ def summarise(episodes: list[dict]) -> dict:
     for e in episodes:
         if not e["success"]:
             causes[e.get("cause") or "unknown"] = causes.get(e.get("cause") or "unknown", 0) + 1
+    first = sum(bool(e["success"]) and e.get("replans", 0) == 0 for e in episodes)
     return {"episodes": n, "successes": k, "rate": k / n if n else 0.0, "wilson95": [lo, hi],
+            "first_try": first, "first_try_rate": first / n if n else 0.0,
+            "first_try_wilson95": list(wilson(first, n)),
             "success_after_k": after, "replans_mean": sum(e.get("replans", 0) for e in episodes) / max(n, 1),
             "replans_max": max((e.get("replans", 0) for e in episodes), default=0),
             "false_successes": sum(bool(e.get("false_success")) for e in episodes),
@@ -152,7 +155,11 @@ def markdown(results: dict, order: list[str]) -> str:
     lines = ["# Chained-plan benchmark", "",
              "`python -m integration.benchmark` (see its --help); success = the goal holds per the grounding "
              "and per the simulator's symbolic state. Interval: 95% Wilson. after k: share of episodes that "
-             "completed at least k plan steps. overhead: (grounding + planning + monitoring) / execution wall time.", ""]
+             "completed at least k plan steps. overhead: (grounding + planning + monitoring) / execution wall time. "
+             "first try: succeeded without a replan; episodes are deterministic in (task, seed, modes), so an "
+             "episode with a budget runs exactly as it would with `--replans 0` up to its first replan, and "
+             "first try is the success of `--replans 0` on the same seeds (tests/integration checks the "
+             "equivalence; run `--replans 0` to measure it directly).", ""]
     modes = list(results)
     tasks = sorted({t for m in modes for t in results[m]}, key=lambda t: _rank(t, order))
     lines += ["## Success rate per task and mode", "",
@@ -166,9 +173,9 @@ def markdown(results: dict, order: list[str]) -> str:
         lines.append(f"| {t} | " + " | ".join(cells) + " |")
     for m in modes:
         lines += ["", f"## {m}", "",
-                  "| task | success | 95% interval | success after k = 1, 2, ... | replans mean / max | false successes "
-                  "| wall s / episode | overhead | failures (cause: count) |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| task | success | 95% interval | first try (no replan) | success after k = 1, 2, ... "
+                  "| replans mean / max | false successes | wall s / episode | overhead | failures (cause: count) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for t in tasks:
             s = results[m].get(t)
             if s is None:
@@ -177,7 +184,7 @@ def markdown(results: dict, order: list[str]) -> str:
             ov = "-" if s["overhead"] is None else f"{s['overhead']:.2%}"
             fails = ", ".join(f"{k}: {v}" for k, v in sorted(s["failures"].items())) or "-"
             lines.append(f"| {t} | {s['successes']}/{s['episodes']} | {s['wilson95'][0]:.2f}-{s['wilson95'][1]:.2f} | "
-                         f"{after} | {s['replans_mean']:.2f} / {s['replans_max']} | {s['false_successes']} | "
+                         f"{s['first_try']}/{s['episodes']} | {after} | {s['replans_mean']:.2f} / {s['replans_max']} | {s['false_successes']} | "
                          f"{s['wall_seconds_mean']:.1f} | {ov} | {fails} |")
     return "\n".join(lines) + "\n"
 

@@ -142,3 +142,15 @@ def test_benchmark_resumes_without_rerunning_done_episodes(tmp_path, capsys):
     assert benchmark(args[:3] + ["3"] + args[4:]) == 0          # one more episode: only it runs
     assert len(list((tmp_path / "episodes").rglob("*.json"))) == 3
     assert (tmp_path / "results.md").read_text().count("turn_tap") >= 2 and (tmp_path / "success.png").is_file()
+
+
+def test_episodes_are_deterministic_and_replans_zero_is_the_first_try():
+    """The benchmark's "first try" column rests on this: the same (task, seed, modes) runs the
+    same episode, and a budget changes nothing before the first replan."""
+    from integration.episode import run_episode
+    spec = EpisodeSpec(task="stack_blocks", seed=2)
+    a = run_episode(spec, LoopConfig(replans=3, disturb_after=1, seed=2))
+    b = run_episode(spec, LoopConfig(replans=3, disturb_after=1, seed=2))
+    c = run_episode(spec, LoopConfig(replans=0, disturb_after=1, seed=2))
+    assert a.success and a.replans == 1 and a.sim_seconds == b.sim_seconds and a.plans == b.plans
+    assert not c.success and c.cause == "replans_exhausted" and c.plans == a.plans[:1]
