@@ -2,7 +2,9 @@
 
 For each action of the tabletop domain a keypoint generator computes end-effector keypoints from
 the objects' current poses (as RLBench's waypoints): pick = pre-grasp above, grasp, close, lift;
-put-on / put-in / place = above the target, descend, open, retreat; lift = carry above the marker;
+put-on / put-in / place = above the target, descend, open, retreat (the held object's centre over
+the target; put-in: a free spot of the interior away from what is inside, as low as the hand fits;
+a side-grasped cup keeps its side grasp and backs out along the hand's axis); lift = carry above the marker;
 push = close, above the button, press, retreat; slide-on = close, behind the object, lower, push
 to the pad, retreat; grasp = above a fixture's handle (tap lever, drawer bar), down, close;
 turn-on = carry the lever around the tap's axis, open, up; open-drawer = pull along the drawer's
@@ -130,7 +132,14 @@ class _Context:
         return self.kin.top_down(yaw if hx < hy else yaw + np.pi / 2, symmetry=np.pi)  # across the narrow side
 
     def release_rotation(self, held: ObjectState, target: ObjectState | None) -> RotationMatrix:
-        """Keep the hand's orientation, turned so the held object's yaw matches the target's (mod 90 deg)."""
+        """Keep the hand's orientation, turned so the held object's yaw matches the target's (mod 90 deg);
+        a side grasp (the hand not pointing down: a round cup) turns about the vertical so that the
+        hand points away from the robot's base towards the target, as the side pick chose."""
+        if self.ee[2, 2] > -0.7:
+            a = self.ee[:2, 2]
+            radial = 0.0 if target is None else float(np.arctan2(target.position[1], target.position[0]))
+            turn = 0.0 if target is None else _wrap(radial - float(np.arctan2(a[1], a[0])), 2 * np.pi)
+            return RotationMatrix(_rz(turn) @ self.ee[:3, :3])
         turn = 0.0 if target is None else _wrap(_yaw(target) - _yaw(held), np.pi / 2)
         return self.kin.top_down(_finger_yaw(self.ee[:3, :3]) + turn, symmetry=np.pi)
 
@@ -296,16 +305,22 @@ def _pick(ctx: _Context, args) -> list[Segment]:
 
 def _release_over(ctx: _Context, name: str, xy, support_top: float, target: ObjectState | None,
                   extra_drop: float = 0.0, R=None) -> list[Segment]:
+    """Carry the held object's centre over `xy`, its bottom `release_gap` (+ `extra_drop`) above
+    `support_top`, down, open, up; the hand turned by `release_rotation` unless `R` is given."""
     c = ctx.config
     held = ctx.snap.objects[name]
     R = ctx.release_rotation(held, target) if R is None else R
+    R = R.matrix() if isinstance(R, RotationMatrix) else R
+    xy = np.asarray(xy) - (R @ ctx.ee[:3, :3].T @ (held.position - ctx.ee[:3, 3]))[:2]   # the held centre over xy
     z = support_top + ctx.hang(name) + c.release_gap + extra_drop
     p = np.array([xy[0], xy[1], z])
+    side = R[2, 2] > -0.7     # a side grasp backs out along the hand's axis, as it came in
+    back = p - c.approach * R[:, 2] + [0, 0, 0.02] if side else p + [0, 0, c.approach]
     return [
         Segment(ctx.kp(p + [0, 0, c.approach], R, False), linear=False, must_hold=name),
         Segment(ctx.kp(p, R, False), linear=True, must_hold=name),
         Segment(ctx.kp(p, R, True), linear=True, must_release=True),
-        Segment(ctx.kp(p + [0, 0, c.approach], R, True), linear=True),
+        Segment(ctx.kp(back, R, True), linear=True),
     ]
 
 
@@ -318,11 +333,21 @@ def _put_on(ctx: _Context, args) -> list[Segment]:
 ROUND_CONTAINERS = ("bowl", "jar", "cup")   # inner wall: a circle 1 cm inside the outer radius
 HAND_HALF_DEPTH = 0.04   # m from the finger plane to the hand's faces (a drawer's cabinet front stays clear)
 SPOT_GRID = 0.006        # m between candidate release spots inside a container
+PUT_IN_MAX_DROP = 0.08   # m above the interior's floor that put-in may let go at, where the hand does not fit lower
 
 
 def _footprint(R: np.ndarray, half: np.ndarray, axes: np.ndarray) -> np.ndarray:
     """Half extents along the horizontal unit `axes` (3, 2) of a box with rotation R and `half`."""
     return np.abs(axes.T @ R) @ half
+
+
+def _inside(ctx: _Context, container: str, exclude: str) -> list[str]:
+    """Objects (other than `exclude`) whose centre lies in `container`'s interior box, grown by 1 cm."""
+    it = ctx.scene.object(container).model().interior
+    X = ctx.world.link_pose(container, it.link).GetAsMatrix4()
+    grown = np.asarray(it.half) + [0.01, 0.01, 0.05]
+    return [n for n, o in ctx.snap.objects.items() if n not in (exclude, container)
+            and np.all(np.abs(X[:3, :3].T @ (o.position - X[:3, 3]) - it.center) <= grown)]
 
 
 def _free_spot(ctx: _Context, name: str, container: str, R_held: np.ndarray) -> tuple[np.ndarray, float]:
@@ -331,11 +356,15 @@ def _free_spot(ctx: _Context, name: str, container: str, R_held: np.ndarray) -> 
     its footprint inside the walls (and, in a drawer, in front of the cabinet, with room for the
     hand); the best keeps most room to the objects already inside (to the walls when empty); an
     empty container that the plan fills again later takes the spot that leaves most room for a
-    second object like this one."""
+    second object like this one. A round container's axes are those of the first object inside."""
     spec = ctx.scene.object(container)
     it = spec.model().interior
     X = ctx.world.link_pose(container, it.link).GetAsMatrix4()
     axes = np.column_stack([X[:3, 0], X[:3, 1]])
+    inside = [ctx.snap.objects[n] for n in _inside(ctx, container, name)]
+    if inside and spec.kind in ROUND_CONTAINERS:
+        yaw = _yaw(inside[0])
+        axes = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)], [0.0, 0.0]])
     centre = X[:3, :3] @ np.asarray(it.center) + X[:3, 3]
     floor = float(centre[2] - it.half[2])
     hx, hy = it.half[:2]
@@ -352,14 +381,9 @@ def _free_spot(ctx: _Context, name: str, container: str, R_held: np.ndarray) -> 
         front = -spec.resolved_size[0] / 2
         x_cab = (C[:3, :3].T @ ((centre - C[:3, 3])[:, None] + axes @ uv.T))[0]
         wall = np.minimum(wall, front - (x_cab + max(a[0], HAND_HALF_DEPTH)))
-    inside = []
-    for n, o in ctx.snap.objects.items():
-        d = axes.T @ (o.position - centre)
-        if n not in (name, container) and np.all(np.abs(d) <= [hx + 0.01, hy + 0.01]) and \
-                abs(o.position[2] - centre[2]) < it.half[2] + 0.05:
-            inside.append((d, _footprint(o.pose[:3, :3], o.half_extents, axes)))
     if inside:
-        gaps = np.min([np.max(np.abs(uv - d) - (a + b), axis=1) for d, b in inside], axis=0)
+        gaps = np.min([np.max(np.abs(uv - axes.T @ (o.position - centre)) - (a + _footprint(o.pose[:3, :3], o.half_extents, axes)),
+                              axis=1) for o in inside], axis=0)
         score = np.minimum(gaps, wall + 0.01)
     else:
         later = any(act.name == "put-in" and act.args[1] == container for act in ctx.rest)
@@ -368,7 +392,8 @@ def _free_spot(ctx: _Context, name: str, container: str, R_held: np.ndarray) -> 
             gap = np.max(np.abs(uv[:, None] - uv[None]) - 2 * a, axis=2)
             room = np.max(np.minimum(gap, wall[None]), axis=1)
             score = np.minimum(wall + 0.01, room)
-    score = score - 1e-3 * np.linalg.norm(centre[:2] + (axes[:2] @ uv.T).T, axis=1)   # nearer the base
+    # ties: nearer the interior's centre, then nearer the robot's base
+    score = score - 1e-2 * np.linalg.norm(uv, axis=1) - 1e-3 * np.linalg.norm(centre[:2] + (axes[:2] @ uv.T).T, axis=1)
     best = int(np.argmax(score))
     if wall[best] < -0.005:
         raise MotionFailure("ik_infeasible", f"put-in: {name} does not fit into {container}'s open interior")
@@ -392,12 +417,23 @@ def _put_in(ctx: _Context, args) -> list[Segment]:
     if spec.kind == "drawer":
         y = ctx.world.link_pose(container, "cabinet").rotation().matrix()[:2, 1]
         R = ctx.kin.top_down(float(np.arctan2(y[1], y[0])), symmetry=np.pi).matrix()
-    else:
-        R = ctx.release_rotation(held, t).matrix()
+    else:   # yaw as the container's (a round one: as the first object inside)
+        inside = _inside(ctx, container, name) if spec.kind in ROUND_CONTAINERS else []
+        R = ctx.release_rotation(held, ctx.snap.objects[inside[0]] if inside else t).matrix()
     turn = R @ ctx.ee[:3, :3].T
     xy, floor = _free_spot(ctx, name, container, turn @ held.pose[:3, :3])
-    grasp_xy = xy - (turn @ (held.position - ctx.ee[:3, 3]))[:2]   # the held centre lands on the spot
-    return _release_over(ctx, name, grasp_xy, floor, None, R=R)
+    off = xy - t.position[:2]
+    if spec.kind != "drawer" and abs(held.half_extents[0] - held.half_extents[1]) < 0.005 and np.linalg.norm(off) > 0.01:
+        # square: fingers across the way to the wall (they open towards neither the wall nor a neighbour)
+        R = min((R, _rz(np.pi / 2) @ R), key=lambda M: abs(M[:2, 1] @ off))
+        turn = R @ ctx.ee[:3, :3].T
+    grasp_xy = xy - (turn @ (held.position - ctx.ee[:3, 3]))[:2]   # where the hand lets go (as _release_over)
+    # as low as the hand fits (a tray narrower than the hand: it lets go above the walls)
+    z = floor + ctx.hang(name) + ctx.config.release_gap
+    drops = np.arange(0.0, PUT_IN_MAX_DROP + 1e-9, 0.01)
+    free = ctx.motion.reachable([ctx.kp([*grasp_xy, z + d], R, False) for d in drops])
+    drop = next((d for d, ok in zip(drops, free) if ok), 0.0)
+    return _release_over(ctx, name, xy, floor, None, extra_drop=drop, R=R)
 
 
 def _place(ctx: _Context, args) -> list[Segment]:

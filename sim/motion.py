@@ -15,7 +15,8 @@ Two kinds of motion reach a keypoint:
 - *linear* (approach, contact and retreat moves, short): the grasp frame follows a straight line
   (positions interpolated, rotations slerped) by IK every `linear_step` metres (and every
   `linear_angle_step` radians of hand rotation) seeded by the last
-  solution; not collision-checked (these moves touch what they manipulate).
+  solution (a step that finds no solution near the last or jumps to another IK branch is retried
+  in eight sub-steps); not collision-checked (these moves touch what they manipulate).
 
 Time parameterisation: every segment lasts as long as its largest joint displacement needs at
 `max_joint_speed` (with a 1.5x factor for acceleration, at least `min_segment` s); the path is
@@ -284,13 +285,26 @@ class MotionPlanner:
                 int(np.ceil(turn / self.config.linear_angle_step)))
         q = self.world.q()
         out = [q]
-        for s in np.linspace(0, 1, n + 1)[1:]:
+
+        def at(s, seed):
             R = RotationMatrix(R0.ToQuaternion().slerp(s, R1.ToQuaternion()))
-            nxt = self.kin.solve(p0 + s * (p1 - p0), R, q_seed=q, q_nominal=q)
-            if nxt is None:
-                raise MotionFailure("ik_infeasible", f"no IK solution along the line to {np.round(p1, 3)}")
-            if np.abs(nxt - q).max() > self.config.max_joint_jump:
-                raise MotionFailure("ik_infeasible", f"the line to {np.round(p1, 3)} needs a joint jump")
+            return self.kin.solve(p0 + s * (p1 - p0), R, q_seed=seed, q_nominal=seed)
+
+        fractions = np.linspace(0, 1, n + 1)
+        for s_prev, s in zip(fractions[:-1], fractions[1:]):
+            nxt = at(s, q)
+            if nxt is None or np.abs(nxt - q).max() > self.config.max_joint_jump:
+                # no solution near the last one, or a jump to another IK branch: follow the step in
+                # finer sub-steps, each seeded by the last
+                for f in np.linspace(s_prev, s, 9)[1:]:
+                    nxt = at(f, q)
+                    if nxt is None:
+                        raise MotionFailure("ik_infeasible", f"no IK solution along the line to {np.round(p1, 3)}")
+                    if np.abs(nxt - q).max() > self.config.max_joint_jump / 4:
+                        raise MotionFailure("ik_infeasible", f"the line to {np.round(p1, 3)} needs a joint jump")
+                    out.append(nxt)
+                    q = nxt
+                continue
             out.append(nxt)
             q = nxt
         return out

@@ -16,7 +16,7 @@ import numpy as np
 from planner import Literal
 from sim.scene import ObjectSpec, Pose, SceneSpec
 from sim.tasks.base import Task, TaskError, _with
-from sim.tasks.library import L, MeatOffGrill
+from sim.tasks.library import L, MeatOffGrill, _segment_clear
 
 
 class Composition(Task):
@@ -116,6 +116,26 @@ class ComposeSlideThenJar(Composition):
     name = "compose_slide_then_jar"
     description = "slide block1 onto the pad, then close the jar with the lid"
     kinds = ("block", "pad", "lid", "jar")
+    distance = (0.14, 0.24)   # m from block1's centre to the pad's, as in slide_block_to_target
+    clearance = 0.17          # m from the push's line to another object's centre: the hand is 20 cm across it
+
+    def arrange(self, scene, seed):
+        """The pad at `distance` from block1 (as slide_block_to_target places it) where the pushing
+        hand's way, from behind the block to the pad, passes clear of the lid and the jar."""
+        rng = np.random.default_rng([seed, 17])
+        b = scene.object("block1").pose
+        others = [o.pose for o in scene.objects if o.name not in ("block1", "pad1")]
+        for _ in range(500):
+            a, d = rng.uniform(-np.pi, np.pi), rng.uniform(*self.distance)
+            u = np.array([np.cos(a), np.sin(a)])
+            x, y = b.x + d * u[0], b.y + d * u[1]
+            behind = Pose(b.x - 0.07 * u[0], b.y - 0.07 * u[1])
+            if (self.reach[0] <= np.hypot(x, y) <= self.reach[1] and np.hypot(behind.x, behind.y) <= self.reach[1] + 0.04
+                    and abs(y) <= 0.35 and all(np.hypot(x - o.x, y - o.y) > 0.13
+                                               and _segment_clear(behind, (x, y), o, self.clearance) for o in others)):
+                pad = scene.object("pad1").pose
+                return _with(scene, "pad1", pose=Pose(round(float(x), 4), round(float(y), 4), pad.z, pad.yaw))
+        raise TaskError(f"{self.name}(seed={seed}): no place for the pad")
 
     def goal(self, scene):
         return [L("on", "block1", "pad1"), L("on", "lid1", "jar1"), L("open", "jar1", negated=True)]
@@ -126,6 +146,18 @@ class ComposeDrawerThenPut(Composition):
     description = "open the drawer, then put the block into it"
     kinds = ("drawer", "block")
     reach = (0.45, 0.72)
+    drawer_size = (0.22, 0.30, 0.14)
+    """Wider than the default (0.24): its tray (25.6 cm inside) takes the Panda's hand (20 cm
+    across the fingers), so a block is let go just above the floor instead of dropped from above
+    the side walls (it bounces and tumbles)."""
+
+    def arrange(self, scene, seed):
+        from sim.scene import _overlap, _rectangle, footprint
+        scene = _with(scene, "drawer1", size=self.drawer_size)
+        rects = [_rectangle(*footprint(o), o.pose.x, o.pose.y, o.pose.yaw) for o in scene.objects]
+        if any(_overlap(rects[0], r) for r in rects[1:]):
+            raise TaskError(f"{self.name}(seed={seed}): the wide drawer overlaps another object")
+        return scene
 
     def goal(self, scene):
         return [L("open", "drawer1"), L("in", "block1", "drawer1")]
