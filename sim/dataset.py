@@ -29,6 +29,9 @@ frame per chunk, gzip + shuffle)::
     /keypoint/gripper_open  (T,)         bool
     /keypoint/is_keypoint   (T,)         bool  this observation was taken at a keypoint
     /state/atoms            (T, A)       bool  truth of each candidate atom
+    /objects/pose           (T, N, 4, 4) float64 world pose of each object's bounding-box centre
+    /objects/half_extents   (T, N, 3)    float64 half sizes of each object's box (schema 2; for
+                                         supervision and scoring only, never a model input)
     /keypoints/position     (K, 3), /keypoints/quaternion (K, 4), /keypoints/gripper_open (K,),
     /keypoints/action_index (K,)         the expert's keypoints in order, and their action
 """
@@ -50,7 +53,10 @@ from sim.cameras import CameraImage, Observation
 from sim.keypoint import Keypoint
 
 FORMAT = "tampil-episode"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READABLE_SCHEMAS = (1, 2)
+"""Schema 1 files (no /objects) still read: their steps have `poses` None, and
+`EpisodeFile.object_poses` says to regenerate."""
 _IMAGE = dict(compression="gzip", compression_opts=4, shuffle=True)
 
 
@@ -67,6 +73,8 @@ class Step:
     keypoint_index: int        # index into EpisodeRecord.keypoints of the next keypoint
     is_keypoint: bool          # the observation was taken on arrival at a keypoint (or at the start)
     state: np.ndarray          # (A,) bool truth of EpisodeRecord.atoms
+    poses: np.ndarray | None = None         # (N, 4, 4) world pose of each object's box centre (objects order)
+    half_extents: np.ndarray | None = None  # (N, 3) half sizes of each object's box
 
 
 @dataclass
@@ -133,6 +141,10 @@ def _check_record(r: EpisodeRecord) -> None:
             raise ValueError(f"step {i}: keypoint_index {s.keypoint_index} outside {len(r.keypoints)} keypoints")
         if np.shape(s.state) != (len(r.atoms),):
             raise ValueError(f"step {i}: state has shape {np.shape(s.state)}, expected ({len(r.atoms)},)")
+        n = len(r.objects)
+        if s.poses is None or np.shape(s.poses) != (n, 4, 4) or np.shape(s.half_extents) != (n, 3):
+            raise ValueError(f"step {i}: schema {SCHEMA_VERSION} needs poses (N, 4, 4) and half_extents (N, 3) "
+                             f"of the {n} objects")
     missing = [n for n in r.objects if n not in r.references]
     if missing:
         raise ValueError(f"no canonical view of {missing}")
@@ -228,6 +240,9 @@ def _write(f: h5py.File, r: EpisodeRecord) -> None:
     put("keypoints/action_index", np.array(r.keypoint_actions, dtype=np.int32))
     state = np.stack([np.asarray(s.state, dtype=bool) for s in steps])
     f.create_dataset("state/atoms", data=state, track_times=False, chunks=True, **_IMAGE)
+    put("objects/pose", np.stack([np.asarray(s.poses, np.float64).reshape(len(names), 4, 4) for s in steps]))
+    put("objects/half_extents", np.stack([np.asarray(s.half_extents, np.float64).reshape(len(names), 3)
+                                          for s in steps]))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -272,8 +287,10 @@ class EpisodeFile:
         if self._attr("format") != FORMAT:
             raise DatasetError(f"{self.path}: not a {FORMAT} file (format={self._attr('format')!r})")
         version = int(self._attr("schema_version"))
-        if version != SCHEMA_VERSION:
-            raise DatasetError(f"{self.path}: schema_version {version}, this code reads {SCHEMA_VERSION}")
+        if version not in READABLE_SCHEMAS:
+            raise DatasetError(f"{self.path}: schema_version {version}, this code reads "
+                               f"{', '.join(map(str, READABLE_SCHEMAS))}")
+        self.schema_version = version
         self.task = str(self._attr("task"))
         self.seed = int(self._attr("seed"))
         self.attempt = int(self._attr("attempt"))
@@ -350,10 +367,20 @@ class EpisodeFile:
         """(T, A) bool: the whole symbolic trajectory."""
         return self._data("state/atoms").astype(bool)
 
+    def object_poses(self, i: int | slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """(poses (N, 4, 4), half extents (N, 3)) of every object at step i (a slice: (T', ...)):
+        supervision and scoring only. DatasetError for schema-1 files, which do not store them."""
+        if self.schema_version < 2:
+            raise DatasetError(f"{self.path}: schema 1 episode has no object poses; regenerate the dataset "
+                               "with this version (python -m sim.generate ...)")
+        index = self._check(i) if isinstance(i, (int, np.integer)) else i
+        return self._data("objects/pose", index), self._data("objects/half_extents", index)
+
     def step(self, i: int, cameras: Sequence[str] | None = None) -> Step:
         i = self._check(i)
+        poses, half = self.object_poses(i) if self.schema_version >= 2 else (None, None)
         return Step(self.observation(i, cameras), int(self.action_index[i]), int(self.keypoint_index[i]),
-                    bool(self.is_keypoint[i]), self.state(i))
+                    bool(self.is_keypoint[i]), self.state(i), poses, half)
 
     def action(self, i: int) -> Action:
         return self.plan[self.action_index[self._check(i)]]

@@ -87,7 +87,7 @@ def make_episode(task_name: str, seed: int, config: GenerationConfig = Generatio
     if not task.success(world):
         raise MotionFailure("success_false", f"{task_name}(seed={seed}): the goal does not hold after the plan")
     refs = canonical_views(scene, config.reference_size, seed)
-    steps = [Step(obs, a, k, isk, state) for obs, state, a, k, isk in trace.steps]
+    steps = [Step(obs, a, k, isk, state, poses, half) for obs, state, a, k, isk, poses, half in trace.steps]
     return EpisodeRecord(task_name, seed, objects, atoms, plan, trace.keypoints, trace.keypoint_actions,
                          {n: refs[n] for n in objects}, steps, scene=scene.to_dict())
 

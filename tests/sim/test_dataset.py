@@ -29,7 +29,8 @@ def synthetic_record(seed: int = 0, steps: int = 5, size: int = 16) -> EpisodeRe
         obs = Observation(cams, ("block1", "block2", "marker1", "table", "robot", "particle"), rng.normal(size=7),
                           rng.normal(size=7), float(rng.uniform(0, 0.08)), _pose(rng), 0.1 * t)
         out.append(Step(obs, action_index=min(t // 3, 1), keypoint_index=min(t, 3), is_keypoint=t % 2 == 0,
-                        state=rng.integers(0, 2, len(atoms)).astype(bool)))
+                        state=rng.integers(0, 2, len(atoms)).astype(bool),
+                        poses=np.stack([_pose(rng) for _ in objects]), half_extents=rng.uniform(0.01, 0.1, (3, 3))))
     refs = {n: rng.integers(0, 256, (8, 8, 3), dtype=np.uint8) for n in objects}
     return EpisodeRecord("pick_and_lift", seed, objects, atoms, plan, keypoints, [0, 0, 1, 1], refs, out,
                          scene={"objects": []}, attempt=1, failures=[{"seed": 7, "cause": "no_path"}])
@@ -60,7 +61,7 @@ def test_round_trip_every_field(tmp_path):
     for key in ("task", "seed", "objects", "atoms", "plan", "keypoints", "keypoint_actions", "scene",
                 "success", "attempt", "failures"):
         assert getattr(back, key) == getattr(rec, key), key
-    assert back.software["schema"] == "1" and "drake" in back.software
+    assert back.software["schema"] == "2" and "drake" in back.software
     assert set(back.references) == set(rec.references)
     for n in rec.references:
         assert np.array_equal(back.references[n], rec.references[n])
@@ -68,6 +69,7 @@ def test_round_trip_every_field(tmp_path):
     for a, b in zip(rec.steps, back.steps):
         assert (a.action_index, a.keypoint_index, a.is_keypoint) == (b.action_index, b.keypoint_index, b.is_keypoint)
         assert np.array_equal(a.state, b.state)
+        assert np.array_equal(a.poses, b.poses) and np.array_equal(a.half_extents, b.half_extents)
         oa, ob = a.observation, b.observation
         assert oa.instances == ob.instances and oa.time == ob.time and oa.gripper == ob.gripper
         for key in ("q", "dq", "ee_pose"):
@@ -98,10 +100,32 @@ def test_round_trip_every_field(tmp_path):
 
 def test_invalid_record_is_refused(tmp_path):
     rec = synthetic_record()
-    rec.steps[0] = Step(rec.steps[0].observation, 5, 0, True, rec.steps[0].state)
+    s0 = rec.steps[0]
+    rec.steps[0] = Step(s0.observation, 5, 0, True, s0.state, s0.poses, s0.half_extents)
     with pytest.raises(ValueError, match="action_index"):
         write_episode(tmp_path / "bad.h5", rec)
+    rec.steps[0] = Step(s0.observation, 0, 0, True, s0.state)     # schema 2 needs the objects' poses
+    with pytest.raises(ValueError, match="poses"):
+        write_episode(tmp_path / "bad.h5", rec)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_schema_1_files_still_read_without_poses(tmp_path):
+    """A file written before schema 2 (no /objects group, schema_version 1) reads; asking for
+    its poses is a clear error naming the file."""
+    import h5py
+    path = write_episode(tmp_path / "ep.h5", synthetic_record(steps=3))
+    with h5py.File(path, "r+") as f:
+        del f["objects"]
+        f.attrs["schema_version"] = 1
+    with EpisodeFile(path) as ep:
+        assert ep.step(1).poses is None and ep.step(1).state.shape == (len(ep.atoms),)
+        with pytest.raises(DatasetError, match=r"ep\.h5: schema 1 episode has no object poses"):
+            ep.object_poses(1)
+    with h5py.File(path, "r+") as f:
+        f.attrs["schema_version"] = 7
+    with pytest.raises(DatasetError, match="schema_version 7"):
+        EpisodeFile(path)
 
 
 @pytest.mark.parametrize("damage", ["truncate", "garbage", "not_episode", "missing"])
@@ -168,6 +192,17 @@ def test_killed_generation_resumes_to_identical_files(tmp_path):
     assert counts["ok"] == 3 and counts["steps"] > 0
     rec = read_episode(a[0])
     assert rec.success and rec.task == "pick_and_lift" and rec.plan[0] == Action("pick", "block1")
+    # schema 2: every object's pose and box at every step; the lifted block rises with the hand
+    from sim.scene import SceneSpec
+    scene = SceneSpec.from_dict(rec.scene)
+    names = list(rec.objects)
+    first, last = rec.steps[0], rec.steps[-1]
+    for k, o in enumerate(scene.objects):
+        assert np.allclose(first.poses[k][:2, 3], [o.pose.x, o.pose.y], atol=0.01), o.name
+        assert np.all(first.half_extents[k] > 0)
+    b1 = names.index("block1")
+    assert last.poses[b1][2, 3] - first.poses[b1][2, 3] > 0.1
+    assert np.linalg.norm(last.poses[b1][:3, 3] - last.observation.ee_pose[:3, 3]) < 0.05
 
 
 def test_episode_seeds_are_distinct_and_stable():
