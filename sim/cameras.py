@@ -12,7 +12,7 @@ Rendering uses Drake's VTK engine (EGL, headless, no display needed) with added 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.geometry import (
@@ -26,6 +26,7 @@ from pydrake.geometry import (
     RenderEngineVtkParams,
     SceneGraph,
 )
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, DiagramBuilder
@@ -48,6 +49,16 @@ class CameraSpec:
 
     def X_PC(self) -> RigidTransform:
         return look_at(self.eye, self.target, self.up)
+
+    def jittered(self, angle: float, rng: np.random.Generator) -> "CameraSpec":
+        """The same camera turned about its eye by `angle` radians in a random direction (the
+        viewing axis tilts by exactly `angle`): an evaluation split of unseen viewpoints."""
+        eye, target = np.asarray(self.eye, float), np.asarray(self.target, float)
+        d = target - eye
+        axis = np.cross(d, rng.normal(size=3))
+        axis /= np.linalg.norm(axis)
+        R = RotationMatrix(AngleAxis(angle, axis)).matrix()
+        return replace(self, target=tuple(float(v) for v in eye + R @ d))
 
 
 DEFAULT_CAMERAS = (

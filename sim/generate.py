@@ -12,6 +12,12 @@ header records the seed, attempt and earlier failures, so the manifest is rebuil
 leftover temporary files are removed. ``OUT/manifest.json`` (rewritten atomically after every
 episode) records versions, the configuration, seeds, per-episode outcomes and counts by task
 and cause.
+
+Harder evaluation splits (unseen colours, more objects, jittered cameras) come from the same
+command with `--colors heldout --extra-distractors 1 --camera-jitter 5` and another `--seed`:
+
+    python -m sim.generate --tasks all --episodes 0 --test-episodes 10 --seed 1 \
+        --colors heldout --extra-distractors 1 --camera-jitter 5 --out data/hard
 """
 from __future__ import annotations
 
@@ -23,6 +29,8 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+import numpy as np
 
 from sim.dataset import DatasetError, EpisodeFile, EpisodeRecord, Step, software_versions, write_episode
 from sim.motion import FAILURE_CAUSES, MotionFailure
@@ -40,6 +48,10 @@ class GenerationConfig:
     reference_size: int = 32            # canonical view size
     settle: float = 0.3                 # s of physics before the first observation
     max_attempts: int = 5
+    # harder evaluation splits (the defaults change nothing):
+    colors: str = "train"               # "heldout": only colours no training scene has (sim.scene.HELDOUT_COLORS)
+    extra_distractors: int = 0          # > 0: this many distractors beyond any training scene's
+    camera_jitter: float = 0.0          # degrees: every camera turned by this angle, a random direction per episode
 
     def __post_init__(self):
         from sim.cameras import DEFAULT_CAMERAS
@@ -50,6 +62,13 @@ class GenerationConfig:
                 raise ValueError(f"cameras: unknown camera {c!r}; known: {', '.join(known)}")
         if self.size < 8 or self.samples < 0 or self.max_attempts < 1 or self.reference_size < 4:
             raise ValueError(f"invalid generation config {self}")
+        if not 0.0 <= self.camera_jitter <= 45.0:
+            raise ValueError(f"camera_jitter must be in [0, 45] degrees, got {self.camera_jitter}")
+        self.variation()   # checks colors and extra_distractors
+
+    def variation(self):
+        from sim.tasks import SceneVariation
+        return SceneVariation(self.colors, self.extra_distractors)
 
 
 def episode_seed(base: int, split: str, task: str, index: int, attempt: int) -> int:
@@ -70,11 +89,14 @@ def make_episode(task_name: str, seed: int, config: GenerationConfig = Generatio
 
     task = get_task(task_name)
     try:
-        scene = task.scene(seed)
+        scene = task.scene(seed, config.variation())
     except TaskError as err:
         raise MotionFailure("error", str(err)) from None
-    cams = CameraConfig(width=config.size, height=config.size,
-                        cameras=tuple(c for c in DEFAULT_CAMERAS if c.name in config.cameras))
+    specs = tuple(c for c in DEFAULT_CAMERAS if c.name in config.cameras)
+    if config.camera_jitter:
+        rng = np.random.default_rng([seed, 41])
+        specs = tuple(c.jittered(np.radians(config.camera_jitter), rng) for c in specs)
+    cams = CameraConfig(width=config.size, height=config.size, cameras=specs)
     world = World(scene, WorldConfig(cameras=cams))
     world.step(config.settle)
     objects = task.objects(scene)
@@ -231,6 +253,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cameras", default=",".join(GenerationConfig.cameras), help="comma-separated camera names")
     ap.add_argument("--samples", type=int, default=GenerationConfig.samples,
                     help="intermediate observations per keypoint")
+    hard = ap.add_argument_group("harder evaluation splits (defaults: the training distribution)")
+    hard.add_argument("--colors", default="train", choices=("train", "heldout"),
+                      help="heldout: only colours that training scenes never use")
+    hard.add_argument("--extra-distractors", type=int, default=0, metavar="N",
+                      help="N distractors beyond the most any training scene of the task has")
+    hard.add_argument("--camera-jitter", type=float, default=0.0, metavar="DEG",
+                      help="turn every camera by DEG degrees in a random direction (per episode)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     tasks = task_names() if args.tasks == "all" else [t.strip() for t in args.tasks.split(",") if t.strip()]
@@ -241,7 +270,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--episodes/--test-episodes must be >= 0 and --workers >= 1")
     try:
         config = GenerationConfig(size=args.size, cameras=tuple(c for c in args.cameras.split(",") if c),
-                                  samples=args.samples, max_attempts=args.max_attempts)
+                                  samples=args.samples, max_attempts=args.max_attempts, colors=args.colors,
+                                  extra_distractors=args.extra_distractors, camera_jitter=args.camera_jitter)
     except ValueError as err:
         ap.error(str(err))
     try:

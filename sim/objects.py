@@ -62,6 +62,16 @@ PALETTE: dict[str, RGBA] = {
     "olive": (0.50, 0.55, 0.12, 1.0),
     "navy": (0.08, 0.12, 0.45, 1.0),
     "teal": (0.05, 0.50, 0.50, 1.0),
+    # held out: random scenes use them only when asked (`sim.scene.HELDOUT_COLORS`), so that an
+    # evaluation split can show colours no training scene had
+    "lime": (0.60, 0.92, 0.15, 1.0),
+    "salmon": (0.98, 0.55, 0.45, 1.0),
+    "lavender": (0.72, 0.62, 0.95, 1.0),
+    "gold": (0.85, 0.68, 0.20, 1.0),
+    "maroon": (0.45, 0.05, 0.18, 1.0),
+    "sky": (0.50, 0.78, 0.98, 1.0),
+    "mint": (0.62, 0.95, 0.78, 1.0),
+    "plum": (0.40, 0.15, 0.40, 1.0),
 }
 """Named colours a scene may use (or any RGB(A) list in [0, 1])."""
 

@@ -28,6 +28,10 @@ WORKSPACE_Y = (-0.35, 0.35)
 TABLE_X = (0.15, 0.90)       # where random scenes keep whole footprints
 TABLE_Y = 0.45
 RESERVED_NAMES = ("table", "gripper", "robot", "particle", "background")
+HELDOUT_COLORS = ("lime", "salmon", "lavender", "gold", "maroon", "sky", "mint", "plum")
+TRAIN_COLORS = tuple(c for c in lib.PALETTE if c not in ("white", "black", "gray") + HELDOUT_COLORS)
+"""The colours random scenes draw from by default (training); HELDOUT_COLORS are never drawn
+unless asked for (`random_scene(colors=HELDOUT_COLORS)`: an evaluation split of unseen colours)."""
 _NAME = re.compile(r"^[a-z][a-z0-9_-]*$")
 
 
@@ -312,7 +316,7 @@ def random_scene(seed: int, kinds: Sequence[str] = DEFAULT_KINDS, *, colors: Seq
     horizontal distance in [r_min, r_max] from the robot's base (where the arm reaches top-down).
     """
     rng = np.random.default_rng(seed)
-    palette = list(colors) if colors is not None else [c for c in lib.PALETTE if c not in ("white", "black", "gray")]
+    palette = list(colors) if colors is not None else list(TRAIN_COLORS)
     order = rng.permutation(len(palette))
     counts: dict[str, int] = {}
     # Place the largest objects first: rejection sampling succeeds more often.

@@ -7,8 +7,8 @@
     task.solution(scene)                  # the expert's symbolic solution [planner.Action]
     task.success(world)                   # goal holds in sim.predicates.true_atoms(world.snapshot())
 """
-from sim.tasks.base import SETTLE, Task, TaskError, nominal_plan, plan_for, settled_world
+from sim.tasks.base import SETTLE, SceneVariation, Task, TaskError, nominal_plan, plan_for, settled_world
 from sim.tasks.library import TASKS, composition_names, get_task, task_names
 
 __all__ = ["Task", "TaskError", "TASKS", "get_task", "task_names", "composition_names", "plan_for",
-           "nominal_plan", "settled_world", "SETTLE"]
+           "nominal_plan", "settled_world", "SETTLE", "SceneVariation"]

@@ -1,19 +1,34 @@
 """`Task`: the base class of every tabletop task."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar, Sequence
 
 import numpy as np
 
 from planner import Action, Literal, load_domain, make_problem, solve
 from sim.predicates import true_atoms
-from sim.scene import ObjectSpec, SceneSpec, random_scene
+from sim.scene import HELDOUT_COLORS, ObjectSpec, SceneSpec, random_scene
 from sim.snapshot import WorldSnapshot
 
 
 SETTLE = 0.3
 """Seconds of physics before the first observation: a scene file's stacked objects come to rest
 (grounded at time 0, a block stacked in a file touches neither its support nor the table)."""
+
+
+@dataclass(frozen=True)
+class SceneVariation:
+    """How an evaluation split departs from the scenes training sees (the defaults: not at all)."""
+
+    colors: str = "train"          # "train": sim.scene.TRAIN_COLORS; "heldout": HELDOUT_COLORS only
+    extra_distractors: int = 0     # > 0: exactly max_distractors + this many distractors
+
+    def __post_init__(self):
+        if self.colors not in ("train", "heldout"):
+            raise ValueError(f"colors must be 'train' or 'heldout', got {self.colors!r}")
+        if self.extra_distractors < 0:
+            raise ValueError(f"extra_distractors must be >= 0, got {self.extra_distractors}")
 
 
 class TaskError(RuntimeError):
@@ -34,12 +49,15 @@ class Task:
     """Object centres lie this far (m, horizontally) from the robot's base: where the expert's
     top-down keypoints are inside the Panda's reach (`sim.scene.random_scene(reach=...)`)."""
 
-    def scene(self, seed: int) -> SceneSpec:
+    def scene(self, seed: int, variation: SceneVariation = SceneVariation()) -> SceneSpec:
         rng = np.random.default_rng([seed, 7])
         n = int(rng.integers(0, self.max_distractors + 1))
+        if variation.extra_distractors:
+            n = self.max_distractors + variation.extra_distractors
         extra = tuple(rng.choice(self.distractor_kinds, n)) if n else ()
+        colors = HELDOUT_COLORS if variation.colors == "heldout" else None
         try:
-            scene = random_scene(seed, self.kinds + tuple(str(k) for k in extra), reach=self.reach)
+            scene = random_scene(seed, self.kinds + tuple(str(k) for k in extra), reach=self.reach, colors=colors)
         except Exception as err:
             raise TaskError(f"{self.name}(seed={seed}): {err}") from None
         return self.arrange(scene, seed)

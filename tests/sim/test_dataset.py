@@ -257,3 +257,26 @@ def test_torch_datasets_and_stats(tmp_path):
     text = (tmp_path / "stats" / "stats.md").read_text()
     assert "| train/pick_and_lift | 2 | 8 |" in text and "| on |" in text
     assert (tmp_path / "stats" / "example_pick_and_lift.png").stat().st_size > 1000
+
+
+def test_harder_split_generation(tmp_path):
+    """--colors heldout --extra-distractors 1 --camera-jitter 5: unseen colours, one more object,
+    cameras turned 5 degrees; recorded in the manifest's config."""
+    import json
+
+    from sim.cameras import DEFAULT_CAMERAS
+    from sim.generate import main
+    from sim.scene import HELDOUT_COLORS, SceneSpec
+    args = ["--tasks", "pick_and_lift", "--episodes", "1", "--samples", "0", "--size", "32", "--no-progress",
+            "--colors", "heldout", "--extra-distractors", "1", "--camera-jitter", "5", "--out", str(tmp_path)]
+    assert main(args) == 0
+    rec = read_episode(episode_files(tmp_path)[0])
+    scene = SceneSpec.from_dict(rec.scene)
+    assert len(scene.objects) == 2 + 2 + 1          # block, marker, up to 2 distractors in training, 1 more
+    assert all(o.color in HELDOUT_COLORS for o in scene.objects if o.kind_info.colorful)
+    front = next(c for c in DEFAULT_CAMERAS if c.name == "front")
+    z_default = front.X_PC().rotation().matrix()[:, 2]
+    z = rec.steps[0].observation.cameras["front"].X_WC[:3, 2]
+    assert np.degrees(np.arccos(np.clip(z @ z_default, -1, 1))) == pytest.approx(5.0, abs=1e-6)
+    config = json.loads((tmp_path / "manifest.json").read_text())["config"]
+    assert (config["colors"], config["extra_distractors"], config["camera_jitter"]) == ("heldout", 1, 5.0)

@@ -61,3 +61,42 @@ def test_scene_goal_solution_and_plan(name):
     assert validate(domain, problem, plan).ok
     missing = {a.name for a in supports(plan)}
     assert missing == UNSUPPORTED.get(name, set()), f"expert cannot execute {missing} of {plan}"
+
+
+def test_training_palette_is_unchanged_and_held_out_colours_are_new():
+    from sim.scene import HELDOUT_COLORS, TRAIN_COLORS
+    assert TRAIN_COLORS == ("red", "green", "blue", "yellow", "orange", "purple", "cyan", "magenta", "brown", "pink",
+                            "olive", "navy", "teal")
+    assert not set(HELDOUT_COLORS) & set(TRAIN_COLORS)
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_harder_scene_variations(name):
+    """Held-out colours only, and one distractor more than any training scene of the task; the
+    default variation is the training scene itself."""
+    from sim.scene import HELDOUT_COLORS, TRAIN_COLORS
+    from sim.tasks import SceneVariation
+    task = get_task(name)
+    for seed in range(3):
+        train = task.scene(seed)
+        assert train == task.scene(seed, SceneVariation())
+        colourful = [o for o in train.objects if o.kind_info.colorful]
+        assert all(o.color in TRAIN_COLORS for o in colourful)
+        hard = task.scene(seed, SceneVariation(colors="heldout", extra_distractors=1))
+        assert all(o.color in HELDOUT_COLORS for o in hard.objects if o.kind_info.colorful)
+        assert len(hard.objects) >= len(task.kinds) + task.max_distractors + (name != "slide_block_to_target")
+    with pytest.raises(ValueError, match="colors"):
+        SceneVariation(colors="neon")
+
+
+def test_camera_jitter_turns_each_camera_by_the_angle():
+    from sim.cameras import DEFAULT_CAMERAS
+    from sim.generate import GenerationConfig
+    rng = np.random.default_rng(0)
+    for cam in DEFAULT_CAMERAS:
+        j = cam.jittered(np.radians(5.0), rng)
+        a, b = np.subtract(cam.target, cam.eye), np.subtract(j.target, j.eye)
+        assert np.degrees(np.arccos(a @ b / np.linalg.norm(a) / np.linalg.norm(b))) == pytest.approx(5.0)
+        assert j.eye == cam.eye and j.parent == cam.parent
+    with pytest.raises(ValueError, match="camera_jitter"):
+        GenerationConfig(camera_jitter=90.0)
