@@ -92,4 +92,7 @@ class ExpertExecutor:
             trace = self._expert.execute([action], then=upcoming[0] if upcoming else None)
         except MotionFailure as err:
             return Outcome(False, err.cause, str(err), sim_seconds=world.time - t0)
+        except (ValueError, KeyError, RuntimeError) as err:   # e.g. an action that a wrong grounding
+            # planned (a pick of what is already held): a failed action, not a crashed episode
+            return Outcome(False, "error", f"{type(err).__name__}: {err}", sim_seconds=world.time - t0)
         return Outcome(True, None, "", len(trace.keypoints), world.time - t0)

@@ -2,6 +2,7 @@
 compositions as tasks, and the benchmark's resumption."""
 import json
 
+import numpy as np
 import pytest
 
 from integration.benchmark import main as benchmark, summarise, wilson
@@ -154,3 +155,29 @@ def test_episodes_are_deterministic_and_replans_zero_is_the_first_try():
     c = run_episode(spec, LoopConfig(replans=0, disturb_after=1, seed=2))
     assert a.success and a.replans == 1 and a.sim_seconds == b.sim_seconds and a.plans == b.plans
     assert not c.success and c.cause == "replans_exhausted" and c.plans == a.plans[:1]
+
+
+class Noisy(OracleGrounder):
+    """The simulator's state with every atom's truth flipped with probability `p`: a grounding
+    that is sometimes wrong, as a learned one will be."""
+
+    name = "noisy"
+
+    def __init__(self, world, p=0.03, seed=0):
+        super().__init__(world)
+        self.p, self.rng = p, np.random.default_rng(seed)
+
+    def ground(self, observation, objects, references):
+        probs = super().ground(observation, objects, references)
+        return {a: (1.0 - v) if self.rng.random() < self.p else v for a, v in probs.items()}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_wrong_grounding_never_crashes_the_loop(seed):
+    """Whatever a grounding believes, the episode ends with a result and a reason (it may fail,
+    and a false belief in the goal is reported as a false success)."""
+    ep, events = _episode("stack_blocks", seed, grounder=lambda w: Noisy(w, seed=seed))
+    r = ep.run()
+    assert events[-1]["event"] == "end"
+    assert r.success or r.reason
+    assert r.false_success == (r.believed and not r.achieved)
