@@ -141,7 +141,8 @@ def report(out: Path) -> dict:
     results = {mode: {task: summarise(eps) for task, eps in sorted(tasks.items(), key=lambda kv: _rank(kv[0], order))}
                for mode, tasks in sorted(data.items())}
     atomic_write_text(out / "results.json", json.dumps(results, indent=1))
-    atomic_write_text(out / "results.md", markdown(results, order))
+    commands = {p.parent.name: p.read_text().strip() for p in (out / "episodes").glob("*/command.txt")}
+    atomic_write_text(out / "results.md", markdown(results, order, commands))
     if results:
         plot(results, order, out)
     return results
@@ -151,7 +152,7 @@ def _rank(task: str, order: list[str]) -> tuple:
     return (order.index(task) if task in order else len(order), task)
 
 
-def markdown(results: dict, order: list[str]) -> str:
+def markdown(results: dict, order: list[str], commands: dict[str, str] | None = None) -> str:
     lines = ["# Chained-plan benchmark", "",
              "`python -m integration.benchmark` (see its --help); success = the goal holds per the grounding "
              "and per the simulator's symbolic state. Interval: 95% Wilson. after k: share of episodes that "
@@ -162,6 +163,9 @@ def markdown(results: dict, order: list[str]) -> str:
              "equivalence; run `--replans 0` to measure it directly).", ""]
     modes = list(results)
     tasks = sorted({t for m in modes for t in results[m]}, key=lambda t: _rank(t, order))
+    if commands:
+        lines += ["Made by (the last run of each mode; a rerun skips finished episodes):", "", "```"]
+        lines += [commands[m] for m in modes if m in commands] + ["```", ""]
     lines += ["## Success rate per task and mode", "",
               "| task | " + " | ".join(modes) + " |", "|---|" + "---|" * len(modes)]
     for t in tasks:
@@ -276,6 +280,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: benchmark seeds {sorted(clash)[:5]} are dataset seeds", file=sys.stderr)
         return 2
     mode = mode_name(args.grounding, args.policy, args.replans, disturb)
+    from sim.scene import atomic_write_text
+    command = "python -m integration.benchmark " + " ".join(
+        a for a in (argv if argv is not None else sys.argv[1:]) if a != "--report-only")
+    atomic_write_text(out / "episodes" / mode / "command.txt", command + "\n")
     jobs = []
     for task in tasks:
         for seed in seeds:
