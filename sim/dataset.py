@@ -327,6 +327,11 @@ class EpisodeFile:
         except (OSError, ValueError) as err:
             raise DatasetError(f"{self.path}: cannot read {key!r} (truncated or corrupt?): {err}") from None
 
+    def array(self, key: str) -> np.ndarray:
+        """One stored array whole, by its path in the layout ("cameras/front/rgb", "robot/q", ...):
+        bulk reads for caches (one decompression pass per episode)."""
+        return self._data(key)
+
     def __len__(self) -> int:
         return self.num_steps
 
