@@ -11,13 +11,13 @@ says how it went. The implementations here are the privileged ones used for meas
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Mapping, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
 from planner import Action, Atom
 from sim.cameras import Observation
+from sim.skill import Outcome
 
 
 @runtime_checkable
@@ -34,27 +34,17 @@ class Grounder(Protocol):
         ...
 
 
-@dataclass(frozen=True)
-class Outcome:
-    """How one action's execution went, by the executor's own account (the loop then checks the
-    action's effects in the grounded state: `completed` does not mean the effects hold)."""
-
-    completed: bool
-    cause: str | None = None      # a `sim.motion.FAILURE_CAUSES` name when not completed
-    message: str = ""
-    keypoints: int = 0            # keypoints moved to
-    sim_seconds: float = 0.0      # simulated time the action took
-
-
 @runtime_checkable
 class SkillExecutor(Protocol):
-    """World + ground action -> outcome with a cause."""
+    """World + ground action -> `sim.skill.Outcome` (with a cause when it did not complete)."""
 
     name: str
 
-    def execute(self, world, action: Action, upcoming: Sequence[Action] = ()) -> Outcome:
+    def execute(self, world, action: Action, upcoming: Sequence[Action] = (),
+                references: Mapping[str, np.ndarray] | None = None) -> Outcome:
         """Run `action` in `world` (advancing physics); `upcoming` are the plan's later actions
-        (symbolic context an executor may use, e.g. how to grasp for what comes next)."""
+        (symbolic context an executor may use, e.g. how to grasp for what comes next);
+        `references` the objects' reference images (what a learned policy conditions on)."""
         ...
 
 
@@ -82,7 +72,7 @@ class ExpertExecutor:
         self.seed = seed
         self._expert = None
 
-    def execute(self, world, action: Action, upcoming: Sequence[Action] = ()) -> Outcome:
+    def execute(self, world, action: Action, upcoming: Sequence[Action] = (), references=None) -> Outcome:
         from sim.expert import Expert
         from sim.motion import MotionFailure
         if self._expert is None or self._expert.world is not world:

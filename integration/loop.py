@@ -245,7 +245,7 @@ class Episode:
                 action, rest = plan[0], plan[1:]
                 self.emit("action", step=r.actions + 1, action=str(action), remaining=[str(a) for a in rest])
                 t = time.perf_counter()
-                outcome: Outcome = self.executor.execute(self.world, action, tuple(rest))
+                outcome: Outcome = self.executor.execute(self.world, action, tuple(rest), self.references)
                 seconds = time.perf_counter() - t
                 r.seconds["execute"] += seconds
                 r.actions += 1

@@ -18,7 +18,7 @@ class DoNothing:
 
     name = "do-nothing"
 
-    def execute(self, world, action, upcoming=()):
+    def execute(self, world, action, upcoming=(), references=None):
         world.step(0.1)
         return Outcome(True, None, "", 0, 0.1)
 

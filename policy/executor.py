@@ -1,0 +1,105 @@
+"""Closed-loop execution of one symbolic action by a keypoint policy.
+
+    executor = PolicyExecutor(policy)                 # any KeypointPolicy
+    outcome = executor.execute(world, Action("pick", "block1"), references=refs)
+
+Each round: observe, ask the policy for the next end-effector keypoint and whether the action is
+done; stop when it says done, else move there with the simulator's motion planner
+(`sim.motion.MotionPlanner.move_to_keypoint`: IK, a collision-free path, physics) and go on. An
+unreachable keypoint ends the action as a failure with the motion planner's cause, never a
+crash; a policy that never says done stops after a keypoint budget (`budget_factor` times the
+expert's keypoint count for that action) with cause `keypoint_budget`.
+
+`PolicyExecutor` implements the loop's skill-executor interface (`integration.interfaces`)
+without importing it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+from planner import Action
+from sim.cameras import Observation
+from sim.keypoint import Keypoint
+from sim.skill import KEYPOINT_BUDGET, Outcome
+
+EXPERT_KEYPOINTS: dict[str, int] = {
+    "pick": 4, "pick-from": 4, "place": 4, "put-on": 4, "put-in": 4, "screw-in": 4, "lift": 1, "push": 3,
+    "slide-on": 4, "grasp": 3, "turn-on": 7, "open-drawer": 3, "pour": 6, "sweep": 4,
+}
+"""The most keypoints the expert (`sim.expert`) uses for each action (turn-on: its turn in steps of
+at most 20 degrees, then release and up); tests/policy checks it against the expert's traces."""
+
+
+@dataclass(frozen=True)
+class Prediction:
+    keypoint: Keypoint      # where the end effector goes next (grasp frame, gripper open/closed)
+    done: float             # probability that the action is complete now (no move needed)
+
+
+@runtime_checkable
+class KeypointPolicy(Protocol):
+    """Observation + action + its arguments' reference images + progress -> next keypoint."""
+
+    needs_observation: bool
+
+    def predict(self, observation: Observation | None, action: Action,
+                references: Mapping[str, np.ndarray], step: int) -> Prediction:
+        """The next keypoint of `action` after `step` keypoints of it were reached."""
+        ...
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    budget_factor: float = 2.0       # keypoint budget: this times EXPERT_KEYPOINTS[action]
+    done_threshold: float = 0.5
+
+    def __post_init__(self):
+        if self.budget_factor < 1.0:
+            raise ValueError(f"budget_factor must be >= 1, got {self.budget_factor}")
+        if not 0.0 < self.done_threshold < 1.0:
+            raise ValueError(f"done_threshold must be in (0, 1), got {self.done_threshold}")
+
+
+class PolicyExecutor:
+    """A keypoint policy executing one action in closed loop (see the module doc)."""
+
+    name = "learned"
+
+    def __init__(self, policy: KeypointPolicy, config: ExecutorConfig = ExecutorConfig(), seed: int = 0):
+        self.policy = policy
+        self.config = config
+        self.seed = seed
+        self._motion = None
+
+    def budget(self, action: Action) -> int:
+        return math.ceil(self.config.budget_factor * EXPERT_KEYPOINTS.get(action.name, 4))
+
+    def execute(self, world, action: Action, upcoming: Sequence[Action] = (),
+                references: Mapping[str, np.ndarray] | None = None) -> Outcome:
+        from sim.motion import MotionFailure, MotionPlanner
+        if self._motion is None or self._motion.world is not world:
+            self._motion = MotionPlanner(world, seed=self.seed)
+        refs = {name: references[name] for name in action.args} if references else {}
+        budget = self.budget(action)
+        t0 = world.time
+        for step in range(budget + 1):
+            obs = world.observe() if self.policy.needs_observation else None
+            try:
+                pred = self.policy.predict(obs, action, refs, step)
+            except (ValueError, RuntimeError) as err:
+                return Outcome(False, "error", f"{action}: the policy failed at keypoint {step}: {err}", step,
+                               world.time - t0)
+            if pred.done >= self.config.done_threshold:
+                return Outcome(True, None, "", step, world.time - t0)
+            if step == budget:
+                break
+            try:
+                self._motion.move_to_keypoint(pred.keypoint)
+            except MotionFailure as err:
+                return Outcome(False, err.cause, f"{action}: keypoint {step}: {err}", step, world.time - t0)
+        return Outcome(False, KEYPOINT_BUDGET, f"{action}: not done after {budget} keypoints", budget,
+                       world.time - t0)

@@ -1,0 +1,98 @@
+"""Closed-loop execution by a keypoint policy, with scripted policies (no learning needed)."""
+import numpy as np
+import pytest
+
+from planner import Action, Atom
+from policy.executor import EXPERT_KEYPOINTS, ExecutorConfig, KeypointPolicy, PolicyExecutor, Prediction
+from sim.cameras import CameraConfig
+from sim.keypoint import Keypoint, matrix_to_quaternion
+from sim.predicates import true_atoms
+from sim.scene import ObjectSpec, Pose, SceneSpec
+from sim.skill import KEYPOINT_BUDGET
+from sim.tasks import settled_world
+
+
+class Scripted:
+    """Plays a fixed list of keypoints, then says done."""
+
+    needs_observation = True
+
+    def __init__(self, keypoints):
+        self.keypoints = keypoints
+        self.seen = []
+
+    def predict(self, observation, action, references, step):
+        self.seen.append((observation is not None, sorted(references), step))
+        if step >= len(self.keypoints):
+            return Prediction(self.keypoints[-1], 1.0)
+        return Prediction(self.keypoints[step], 0.0)
+
+
+def _world():
+    return settled_world(SceneSpec((ObjectSpec("block", "block1", Pose(0.5, 0.05, 0.0, 0.3)),
+                                    ObjectSpec("block", "block2", Pose(0.45, -0.2)))),
+                         cameras=CameraConfig(width=32, height=32))
+
+
+def _top_down_pick(world, name):
+    from sim.kinematics import PandaKinematics
+    o = world.snapshot().objects[name]
+    yaw = float(np.arctan2(o.pose[1, 0], o.pose[0, 0]))
+    R = PandaKinematics(world.urdf, world.scene.table_height).top_down(yaw).matrix()
+    q = matrix_to_quaternion(R)
+    grasp = o.position + [0, 0, o.half_extents[2] - 0.025]
+    return [Keypoint(grasp + [0, 0, 0.12], q, True), Keypoint(grasp, q, True), Keypoint(grasp, q, False),
+            Keypoint(grasp + [0, 0, 0.15], q, False)]
+
+
+def test_a_scripted_policy_completes_a_pick_in_physics():
+    world = _world()
+    policy = Scripted(_top_down_pick(world, "block1"))
+    refs = {"block1": np.zeros((8, 8, 3), np.uint8), "block2": np.ones((8, 8, 3), np.uint8)}
+    outcome = PolicyExecutor(policy).execute(world, Action("pick", "block1"), references=refs)
+    assert outcome.completed and outcome.keypoints == 4 and outcome.sim_seconds > 1.0
+    assert Atom("holding", "block1") in true_atoms(world.snapshot())
+    assert policy.seen[0] == (True, ["block1"], 0)      # observed, only the action's arguments' references
+    assert isinstance(policy, KeypointPolicy)
+
+
+def test_an_unreachable_keypoint_is_a_failure_with_its_cause():
+    world = _world()
+    far = _top_down_pick(world, "block1")[:1]
+    far = [Keypoint(np.array([1.6, 0.0, 0.3]), far[0].quaternion, True)]
+    outcome = PolicyExecutor(Scripted(far)).execute(world, Action("pick", "block1"))
+    assert not outcome.completed and outcome.cause == "ik_infeasible" and "keypoint 0" in outcome.message
+
+
+def test_a_policy_that_never_says_done_stops_at_the_budget():
+    world = _world()
+
+    class Hover:
+        needs_observation = False
+
+        def predict(self, observation, action, references, step):
+            X = world.ee_pose().GetAsMatrix4()
+            X[2, 3] += 0.02 if step % 2 else -0.02
+            return Prediction(Keypoint.from_matrix(X, True), 0.0)
+
+    executor = PolicyExecutor(Hover(), ExecutorConfig(budget_factor=2.0))
+    outcome = executor.execute(world, Action("push", "block1"))
+    assert not outcome.completed and outcome.cause == KEYPOINT_BUDGET
+    assert outcome.keypoints == 2 * EXPERT_KEYPOINTS["push"] == executor.budget(Action("push", "block1"))
+
+
+@pytest.mark.parametrize("task", ["stack_blocks", "turn_tap", "pour_from_cup_to_cup", "sweep_to_dustpan",
+                                  "open_drawer", "pick_and_lift", "push_buttons", "slide_block_to_target",
+                                  "close_jar", "meat_off_grill", "stack_wine"])
+def test_budget_table_covers_the_experts_keypoints(task):
+    from collections import Counter
+
+    from sim.expert import Expert
+    from sim.tasks import get_task, plan_for
+    t = get_task(task)
+    scene = t.scene(1000)
+    world = settled_world(scene)
+    plan = plan_for(t, scene, world.snapshot())
+    trace = Expert(world, seed=1000, record=False).execute(plan)
+    for a, n in Counter(trace.keypoint_actions).items():
+        assert n <= EXPERT_KEYPOINTS[plan[a].name], (plan[a], n)
