@@ -1,0 +1,84 @@
+"""Encoders shared by the grounders (and, later, the policy): pixels, references, robot state,
+and the lift that locates each referenced object in 3D.
+
+- `PixelStem`: per camera, a small convolutional stem over RGB (+ depth + lifted xyz) at S
+  pixels -> a feature map at S/4 (the keys of `locate`) and patch tokens at S/`patch`.
+- `ReferenceEncoder`: a reference image -> one token.
+- `fourier(x)`: sin/cos features of world coordinates (positions the transformer can compare).
+- `locate(queries, keys, xyz, valid)`: each object's attention over every camera's pixels,
+  a soft segmentation; the attention-weighted mean of the pixels' world points is where the
+  object is (sub-pixel, metric, from depth and calibration only).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+def fourier(x: torch.Tensor, bands: int = 6, scale: float = 1.0) -> torch.Tensor:
+    """(..., 3) metres -> (..., 3 * 2 * bands): sin and cos at wavelengths 2 m / 2^k."""
+    freqs = (2.0 ** torch.arange(bands, device=x.device, dtype=x.dtype)) * math.pi / scale
+    ang = x[..., None] * freqs
+    return torch.cat([ang.sin(), ang.cos()], dim=-1).flatten(-2)
+
+
+class PixelStem(nn.Module):
+    def __init__(self, in_channels: int, dim: int, patch: int):
+        super().__init__()
+        if patch % 4:
+            raise ValueError(f"patch must be a multiple of 4 (the stem's stride), got {patch}")
+        self.patch = patch
+        self.conv = nn.Sequential(
+            nn.Conv2d(in_channels, 32, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(32, dim, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(dim, dim, 3, padding=1))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, C, ch, S, S) -> (features (B, C, dim, S/4, S/4), patch tokens (B, C * (S/patch)^2, dim))."""
+        B, C = x.shape[:2]
+        f = self.conv(x.flatten(0, 1))
+        k = self.patch // 4
+        tokens = F.avg_pool2d(f, k).flatten(2).transpose(1, 2)          # (B*C, P, dim)
+        return f.unflatten(0, (B, C)), tokens.reshape(B, -1, f.shape[1])
+
+
+class ReferenceEncoder(nn.Module):
+    def __init__(self, dim: int):
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv2d(3, 32, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(64, dim, 3, stride=2, padding=1), nn.GELU(),
+            nn.AdaptiveAvgPool2d(1))
+
+    def forward(self, refs: torch.Tensor) -> torch.Tensor:
+        """(B, N, 3, R, R) -> (B, N, dim)."""
+        B, N = refs.shape[:2]
+        return self.conv(refs.flatten(0, 1)).flatten(1).unflatten(0, (B, N))
+
+
+def pool_points(xyz: torch.Tensor, factor: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, C, 3, S, S) world points (0 = none) -> (mean of the valid points in each factor x factor
+    cell (B, C, 3, S/f, S/f), validity (B, C, S/f, S/f))."""
+    B, C = xyz.shape[:2]
+    flat = xyz.flatten(0, 1)
+    valid = (flat.abs().sum(1, keepdim=True) > 0).float()
+    s = F.avg_pool2d(flat * valid, factor)
+    n = F.avg_pool2d(valid, factor)
+    mean = s / n.clamp_min(1e-6)
+    return mean.unflatten(0, (B, C)), (n[:, 0] > 0).unflatten(0, (B, C))
+
+
+def locate(queries: torch.Tensor, keys: torch.Tensor, xyz: torch.Tensor, valid: torch.Tensor,
+           temperature: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """queries (B, N, D), keys (B, P, D), xyz (B, P, 3), valid (B, P) ->
+    (position (B, N, 3), spread (B, N, 3): the weighted standard deviation, attention (B, N, P))."""
+    logits = torch.einsum("bnd,bpd->bnp", queries, keys) / (math.sqrt(queries.shape[-1]) * temperature)
+    logits = logits.masked_fill(~valid[:, None, :], float("-inf"))
+    att = logits.softmax(-1)
+    pos = torch.einsum("bnp,bpk->bnk", att, xyz)
+    var = torch.einsum("bnp,bpk->bnk", att, xyz.square()) - pos.square()
+    return pos, var.clamp_min(0).add(1e-8).sqrt(), att

@@ -1,0 +1,54 @@
+"""`LearnedGrounder`: a trained grounding model behind the loop's grounder interface.
+
+    grounder = load_grounder("grounding/checkpoints/grounder.safetensors")
+    probabilities = grounder.ground(observation, objects, references)   # {Atom: p} for every candidate
+
+One forward pass grounds a whole state. It sees only the observation (images, calibration, joint
+state) and the reference images: there is no parameter for masks, poses or true atoms.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+import torch
+
+from grounding.atoms import atom_rows
+from grounding.inputs import from_observation
+from planner import Atom
+
+
+class LearnedGrounder:
+    name = "learned"
+    needs_observation = True
+
+    def __init__(self, model, device: str = "cpu"):
+        self.model = model.eval()
+        self.device = device
+
+    @torch.no_grad()
+    def ground(self, observation, objects: Mapping[str, str], references: Mapping[str, np.ndarray]) -> dict[Atom, float]:
+        from sim.predicates import all_ground_atoms
+        if observation is None:
+            raise ValueError("the learned grounder needs an observation (images)")
+        names = list(objects)
+        missing = [n for n in names if n not in references]
+        if missing:
+            raise ValueError(f"no reference image of {', '.join(missing)}")
+        c = self.model.config
+        atoms = all_ground_atoms(objects)
+        rows = atom_rows(atoms, names, c.converse)[None].to(self.device)
+        scene = {k: v.to(self.device) for k, v in
+                 from_observation(observation, names, references, c.size, c.cameras).items()}
+        logits, _ = self.model(scene, rows)
+        p = torch.sigmoid(logits[0]).cpu().numpy()
+        return {a: float(x) for a, x in zip(atoms, p)}
+
+
+def load_grounder(checkpoint: str | Path) -> LearnedGrounder:
+    """A `LearnedGrounder` from a checkpoint of `python -m grounding.train` (safetensors, no pickles)."""
+    from grounding.train import load_checkpoint
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    model, _ = load_checkpoint(checkpoint, device)
+    return LearnedGrounder(model, device)

@@ -1,0 +1,143 @@
+"""OOTAMP: a vision transformer over the scene's patch tokens plus one token per object reference
+image (every reference token sharing one position embedding, as SORNet), and an MLP decoder over
+the argument embeddings concatenated with a linearly projected one-hot predicate.
+
+Beyond the thesis (each a config switch, for the ablation):
+- `depth`: depth and the lifted world points as input channels, patch tokens positioned by
+  Fourier features of their world points (calibration makes cameras comparable);
+- several cameras fused in one token sequence (`cameras`);
+- one forward pass decodes every atom of an observation (the thesis: one pass per atom);
+- `locate`: each object's 3D position, from a soft segmentation over every camera's pixels
+  lifted by depth (`encoders.locate`; regressed from its token without depth), supervised by
+  where the object is, and fed to the decoder as pairwise geometry;
+- `converse`: right(a, b) is read as left(b, a) and behind(a, b) as front(b, a): consistent by
+  construction;
+- per-predicate temperatures (`temperature`), fitted on a validation split after training.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from grounding.atoms import predicates
+from grounding.encoders import PixelStem, ReferenceEncoder, fourier, locate, pool_points
+
+CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
+FOURIER = 6 * 2 * 3     # fourier(xyz) features
+
+
+@dataclass(frozen=True)
+class OOTAMPConfig:
+    size: int = 64                         # pixels per camera (square)
+    cameras: tuple[str, ...] = CAMERAS
+    depth: bool = True
+    locate: bool = True
+    converse: bool = True
+    dim: int = 64
+    layers: int = 3
+    heads: int = 4
+    patch: int = 8                         # pixels per patch token side
+    dropout: float = 0.0
+
+    def __post_init__(self):
+        if self.size % self.patch:
+            raise ValueError(f"size {self.size} must be a multiple of patch {self.patch}")
+        if not self.cameras:
+            raise ValueError("at least one camera")
+        if self.dim % self.heads:
+            raise ValueError(f"dim {self.dim} must be a multiple of heads {self.heads}")
+
+
+class OOTAMP(nn.Module):
+    """forward(scene batch (`grounding.inputs`), rows (B, A, 3)) -> logits (B, A) and, with
+    `locate`, each object's position (B, N, 3)."""
+
+    def __init__(self, config: OOTAMPConfig = OOTAMPConfig()):
+        super().__init__()
+        c = self.config = config
+        d = c.dim
+        self.stem = PixelStem(3 + (4 if c.depth else 0), d, c.patch)
+        self.references = ReferenceEncoder(d)
+        self.reference_position = nn.Parameter(torch.zeros(d))        # one, shared by every reference
+        per_camera = (c.size // c.patch) ** 2
+        self.patch_position = nn.Parameter(torch.randn(len(c.cameras), per_camera, d) * 0.02)
+        self.point_position = nn.Linear(FOURIER, d) if c.depth else None
+        self.robot = nn.Sequential(nn.Linear(8 + FOURIER, d), nn.GELU(), nn.Linear(d, d))
+        layer = nn.TransformerEncoderLayer(d, c.heads, 4 * d, c.dropout, activation="gelu", batch_first=True,
+                                           norm_first=True)
+        self.encoder = nn.TransformerEncoder(layer, c.layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(d)
+        if c.locate:
+            self.query = nn.Linear(d, d)
+            self.key = nn.Conv2d(d, d, 1)
+            self.where = None if c.depth else nn.Linear(d, 3)
+            self.place = nn.Linear(FOURIER + 3, d)
+        geometry = 15 if c.locate else 0
+        self.predicate = nn.Linear(len(predicates()), d, bias=False)  # a linearly projected one-hot
+        self.decoder = nn.Sequential(nn.Linear(4 * d + geometry, 2 * d), nn.GELU(), nn.Linear(2 * d, d), nn.GELU(),
+                                     nn.Linear(d, 1))
+        self.register_buffer("temperature", torch.ones(len(predicates())))
+
+    def encode(self, scene: dict) -> dict:
+        """Everything the decoder reads: robot token (B, d), object tokens (B, N, d), positions."""
+        c = self.config
+        x = scene["rgb"]
+        if c.depth:
+            x = torch.cat([x, scene["depth"], scene["xyz"]], dim=2)
+        B, C = x.shape[:2]
+        features, tokens = self.stem(x)
+        tokens = tokens + self.patch_position.flatten(0, 1)[None]
+        if c.depth:
+            points, _ = pool_points(scene["xyz"], c.patch)
+            tokens = tokens + self.point_position(fourier(points.permute(0, 1, 3, 4, 2).reshape(B, -1, 3)))
+        N = scene["references"].shape[1]
+        refs = self.references(scene["references"]) + self.reference_position
+        absent = torch.arange(N, device=x.device)[None] >= scene["count"][:, None]
+        robot = self.robot(torch.cat([scene["robot"], fourier(scene["ee"])], -1))
+        seq = torch.cat([robot[:, None], refs, tokens], dim=1)
+        pad = torch.cat([torch.zeros(B, 1, dtype=torch.bool, device=x.device), absent,
+                         torch.zeros(B, tokens.shape[1], dtype=torch.bool, device=x.device)], dim=1)
+        out = self.norm(self.encoder(seq, src_key_padding_mask=pad))
+        enc = {"robot": out[:, 0], "objects": out[:, 1:1 + N], "absent": absent}
+        if c.locate:
+            if c.depth:
+                pts, valid = pool_points(scene["xyz"], 4)
+                keys = self.key(features.flatten(0, 1)).unflatten(0, (B, C))          # (B, C, d, s, s)
+                keys = keys.permute(0, 1, 3, 4, 2).reshape(B, -1, keys.shape[2])
+                pts = pts.permute(0, 1, 3, 4, 2).reshape(B, -1, 3)
+                pos, spread, _ = locate(self.query(enc["objects"]), keys, pts, valid.reshape(B, -1))
+            else:
+                pos = self.where(enc["objects"])
+                spread = torch.zeros_like(pos)
+            enc.update(position=pos, spread=spread)
+            enc["objects"] = enc["objects"] + self.place(torch.cat([fourier(pos), 10 * spread], -1))
+        return enc
+
+    def decode(self, enc: dict, rows: torch.Tensor) -> torch.Tensor:
+        """rows (B, A, 3) (predicate, slot, slot; -1 = none; predicate -1 = padding) -> logits (B, A)."""
+        B, A = rows.shape[:2]
+        pred, a, b = rows.unbind(-1)
+        onehot = nn.functional.one_hot(pred.clamp_min(0), len(predicates())).float()
+
+        def gather(x, idx):           # (B, N, k), (B, A) -> (B, A, k), zero where idx < 0
+            g = torch.gather(x, 1, idx.clamp_min(0)[..., None].expand(-1, -1, x.shape[-1]))
+            return g * (idx >= 0)[..., None]
+
+        parts = [self.predicate(onehot), enc["robot"][:, None].expand(-1, A, -1), gather(enc["objects"], a),
+                 gather(enc["objects"], b)]
+        if self.config.locate:
+            pa, pb = gather(enc["position"], a), gather(enc["position"], b)
+            ee = enc["ee"][:, None]
+            has_a, has_b = (a >= 0)[..., None], (b >= 0)[..., None]
+            geo = [(pa - pb) * has_b, (pa - ee) * has_a, (pb - ee) * has_b,
+                   gather(enc["spread"], a), gather(enc["spread"], b)]
+            parts.append(10 * torch.cat(geo, -1))
+        logits = self.decoder(torch.cat(parts, -1))[..., 0]
+        return logits / self.temperature[pred.clamp_min(0)]
+
+    def forward(self, scene: dict, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        enc = self.encode(scene)
+        enc["ee"] = scene["ee"]
+        return self.decode(enc, rows), enc.get("position")

@@ -1,0 +1,332 @@
+"""python -m grounding.train: train a grounder on a frame cache, resumable.
+
+    python -m grounding.data data/demos/train --out data/cache/train-64
+    python -m grounding.data data/demos/test --out data/cache/test-64
+    python -m grounding.train --model ootamp --data data/cache/train-64 --val data/cache/test-64 \\
+        --out runs/ootamp --minutes 120 [--seed 0] [--resume]
+
+Every `--eval-every` steps: validation macro-F1 on `--val` (a fixed subset), a line in
+OUT/log.csv, and an atomic checkpoint (OUT/last.safetensors + OUT/last.opt.pt); the best by
+validation macro-F1 is OUT/best.safetensors. `--resume` continues from the last checkpoint:
+model, optimiser, step and random state. CPU by default, CUDA when present.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from grounding.atoms import atom_rows, predicates
+from grounding.data import FrameCache
+from grounding.inputs import scene_arrays
+from planner import Atom
+from sim.dataset import DatasetError
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    batch: int = 16
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    locate_weight: float = 5.0        # L1 (m) of each object's position against its box centre
+    balance: bool = True              # weight (predicate, truth) classes equally (False: natural)
+    eval_every: int = 200
+    val_observations: int = 512
+    seed: int = 0
+
+
+# ----------------------------------------------------------------------------------------------
+# Batches from a frame cache
+
+class Batches:
+    """Observation batches of a `FrameCache` as model inputs, atom rows, labels and positions."""
+
+    def __init__(self, cache: FrameCache, cameras: tuple[str, ...], converse: bool):
+        self.cache = cache
+        have = cache.config.cameras
+        missing = [c for c in cameras if c not in have]
+        if missing:
+            raise DatasetError(f"{cache.path}: cached without camera {', '.join(missing)} (it has {', '.join(have)})")
+        self.camera_index = [have.index(c) for c in cameras]
+        self.rows = [atom_rows([Atom.parse(a) for a in e["atoms"]], e["objects"], converse) for e in cache.episodes]
+        self.episode = np.concatenate([np.full(e["steps"], i) for i, e in enumerate(cache.episodes)])
+
+    def get(self, index: np.ndarray) -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(scene batch, rows (B, A, 3) padded with predicate -1, labels (B, A), positions (B, N, 3))."""
+        c = self.cache
+        index = np.sort(np.asarray(index))
+        cams = self.camera_index
+        eps = self.episode[index]
+        counts = np.array([len(c.episodes[e]["objects"]) for e in eps])
+        n = int(counts.max())
+        scene = scene_arrays(c.array("rgb")[index][:, cams], c.array("depth")[index][:, cams],
+                             c.array("K")[index][:, cams], c.array("X_WC")[index][:, cams], c.array("robot")[index],
+                             c.array("ee_pose")[index], c.array("references")[eps, :n], counts)
+        A = max(len(self.rows[e]) for e in eps)
+        rows = torch.full((len(index), A, 3), -1, dtype=torch.int64)
+        labels = torch.zeros(len(index), A)
+        for k, (m, e) in enumerate(zip(index, eps)):
+            r = self.rows[e]
+            rows[k, :len(r)] = r
+            labels[k, :len(r)] = torch.from_numpy(c.state(int(m)).astype(np.float32))
+        positions = torch.from_numpy(np.asarray(c.array("poses")[index, :n, :3, 3], np.float32))
+        return scene, rows, labels, positions
+
+    def class_weights(self) -> torch.Tensor:
+        """(P, 2) weights of (predicate, truth) that give every class the same total weight."""
+        P = len(predicates())
+        counts = np.zeros((P, 2))
+        for e, rows in zip(self.cache.episodes, self.rows):
+            lo = e["state_start"]
+            truth = np.asarray(self.cache.array("state")[lo:lo + e["steps"] * len(rows)]).reshape(e["steps"], -1)
+            pred = rows[:, 0].numpy()
+            for t in (0, 1):
+                np.add.at(counts[:, t], pred, (truth == t).sum(0))
+        present = counts > 0
+        w = np.where(present, counts.sum() / np.maximum(counts, 1) / present.sum(), 0.0)
+        return torch.from_numpy(w).float()
+
+
+# ----------------------------------------------------------------------------------------------
+# Checkpoints (safetensors weights; config and training state as JSON metadata; no pickles)
+
+def save_checkpoint(path: Path, model, model_name: str, extra: dict | None = None) -> None:
+    from safetensors.torch import save_file
+    meta = {"format": "tampil-grounder", "model": model_name, "config": json.dumps(asdict(model.config)),
+            "extra": json.dumps(extra or {})}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    os.close(fd)
+    try:
+        save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, tmp, metadata=meta)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu"):
+    """(model, metadata extra) from a checkpoint; DatasetError naming the file when it is not one."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such checkpoint")
+    try:
+        with safe_open(str(path), "pt") as f:
+            meta = f.metadata() or {}
+        state = load_file(str(path), device=device)
+    except Exception as err:  # safetensors raises its own error types for damaged files
+        raise DatasetError(f"{path}: not a readable safetensors checkpoint: {err}") from None
+    if meta.get("format") != "tampil-grounder":
+        raise DatasetError(f"{path}: not a tampil grounder checkpoint (metadata {sorted(meta)})")
+    model = build_model(meta["model"], json.loads(meta["config"]))
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as err:
+        raise DatasetError(f"{path}: weights do not fit the {meta['model']} model of its config: {err}") from None
+    return model.to(device).eval(), json.loads(meta.get("extra", "{}"))
+
+
+def build_model(name: str, config: dict | None = None):
+    from grounding.ootamp import OOTAMP, OOTAMPConfig
+    models = {"ootamp": (OOTAMP, OOTAMPConfig)}
+    if name not in models:
+        raise ValueError(f"unknown model {name!r}; models: {', '.join(models)}")
+    cls, cfg = models[name]
+    config = dict(config or {})
+    if "cameras" in config:
+        config["cameras"] = tuple(config["cameras"])
+    return cls(cfg(**config))
+
+
+def _atomic_torch_save(obj, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+# ----------------------------------------------------------------------------------------------
+# Training
+
+def loss_fn(model, batch, weights: torch.Tensor | None, cfg: TrainConfig, device) -> tuple[torch.Tensor, dict]:
+    scene, rows, labels, positions = batch
+    scene = {k: v.to(device) for k, v in scene.items()}
+    rows, labels, positions = rows.to(device), labels.to(device), positions.to(device)
+    logits, where = model(scene, rows)
+    valid = rows[..., 0] >= 0
+    w = valid.float()
+    if weights is not None:
+        w = w * weights[rows[..., 0].clamp_min(0), labels.long()]
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(logits, labels, weight=w, reduction="sum") / w.sum()
+    out = {"bce": float(bce.detach())}
+    loss = bce
+    if where is not None:
+        present = ~(torch.arange(where.shape[1], device=device)[None] >= scene["count"][:, None])
+        l1 = ((where - positions).abs().sum(-1) * present).sum() / present.sum()
+        loss = loss + cfg.locate_weight * l1
+        out["locate_m"] = float(l1.detach()) / 3
+    return loss, out
+
+
+@torch.no_grad()
+def predict(model, batches: Batches, index: np.ndarray, device, batch: int = 32):
+    """(probabilities, labels, predicate ids) of every valid atom row of the observations `index`."""
+    model.eval()
+    ps, ys, ids = [], [], []
+    for lo in range(0, len(index), batch):
+        scene, rows, labels, _ = batches.get(index[lo:lo + batch])
+        logits, _ = model({k: v.to(device) for k, v in scene.items()}, rows.to(device))
+        valid = rows[..., 0] >= 0
+        ps.append(torch.sigmoid(logits).cpu()[valid])
+        ys.append(labels[valid])
+        ids.append(rows[..., 0][valid])
+    model.train()
+    return torch.cat(ps).numpy(), torch.cat(ys).numpy(), torch.cat(ids).numpy()
+
+
+def macro_f1(p: np.ndarray, y: np.ndarray, ids: np.ndarray) -> tuple[float, dict[str, float]]:
+    """Macro-F1 over the predicates present (threshold 0.5) and each predicate's F1. (With
+    `converse` rows, right/behind are scored as the left/front rows they are.)"""
+    out = {}
+    for k, name in enumerate(predicates()):
+        sel = ids == k
+        if not sel.any():
+            continue
+        t, q = y[sel] > 0.5, p[sel] >= 0.5
+        tp, fp, fn = int((t & q).sum()), int((~t & q).sum()), int((t & ~q).sum())
+        out[name] = 2 * tp / max(1, 2 * tp + fp + fn) if (tp + fp + fn) else 1.0
+    return float(np.mean(list(out.values()))) if out else 0.0, out
+
+
+def train(model_name: str, data: str, out: str, val: str | None = None, minutes: float = 60.0,
+          config: TrainConfig = TrainConfig(), model_config: dict | None = None, resume: bool = False,
+          progress: bool = True, max_steps: int | None = None, threads: int | None = None) -> dict:
+    """Train (or resume) and return the last step's summary; see the module doc. `threads`: torch's
+    intra-op threads (default all cores; give 1 where other processes share the cores:
+    oversubscribed, a small model's step was 50x slower here)."""
+    if threads:
+        torch.set_num_threads(threads)
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    last, opt_path = out_dir / "last.safetensors", out_dir / "last.opt.pt"
+    state = {"step": 0, "best": -1.0, "seconds": 0.0}
+    if resume and last.is_file():
+        model, extra = load_checkpoint(last, device)
+        model.train()
+        state.update(extra.get("state", {}))
+        config = TrainConfig(**extra.get("train", asdict(config)))
+    else:
+        torch.manual_seed(config.seed)
+        model = build_model(model_name, model_config).to(device)
+    cache = FrameCache(data)
+    batches = Batches(cache, model.config.cameras, model.config.converse)
+    val_batches = Batches(FrameCache(val), model.config.cameras, model.config.converse) if val else None
+    weights = batches.class_weights().to(device) if config.balance else None
+    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    rng = np.random.default_rng([config.seed, 3])
+    if resume and opt_path.is_file():
+        saved = torch.load(opt_path, weights_only=True)
+        opt.load_state_dict(saved["optimizer"])
+        rng.bit_generator.state = json.loads(saved["rng"])
+    val_index = None
+    if val_batches is not None:
+        n = min(config.val_observations, len(val_batches.cache))
+        val_index = np.sort(np.random.default_rng([config.seed, 5]).choice(len(val_batches.cache), n, replace=False))
+    log = out_dir / "log.csv"
+    new_log = not log.is_file() or not resume
+    logf = open(log, "w" if new_log else "a", newline="")
+    writer = csv.writer(logf)
+    if new_log:
+        writer.writerow(["step", "seconds", "loss", "bce", "locate_m", "val_macro_f1"])
+    from tqdm import tqdm
+    bar = tqdm(total=max_steps, disable=not progress, desc=f"train {model_name}", initial=state["step"])
+    t0 = time.perf_counter() - state["seconds"]
+    budget = minutes * 60.0
+    result = {}
+    running = []
+
+    def checkpoint(val_f1):
+        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "train": asdict(config)}
+        save_checkpoint(last, model, model_name, extra)
+        _atomic_torch_save({"optimizer": opt.state_dict(), "rng": json.dumps(rng.bit_generator.state)}, opt_path)
+        if val_f1 is not None and val_f1 > state["best"]:
+            state["best"] = val_f1
+            save_checkpoint(out_dir / "best.safetensors", model, model_name, extra)
+
+    while time.perf_counter() - t0 < budget and (max_steps is None or state["step"] < max_steps):
+        index = rng.choice(len(cache), config.batch, replace=len(cache) < config.batch)
+        loss, parts = loss_fn(model, batches.get(index), weights, config, device)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        state["step"] += 1
+        running.append([float(loss.detach()), parts["bce"], parts.get("locate_m", 0.0)])
+        bar.update(1)
+        bar.set_postfix(loss=f"{running[-1][0]:.3f}")
+        if state["step"] % config.eval_every == 0:
+            val_f1 = None
+            if val_index is not None:
+                val_f1, _ = macro_f1(*predict(model, val_batches, val_index, device))
+            mean = np.mean(running, axis=0)
+            running = []
+            writer.writerow([state["step"], round(time.perf_counter() - t0, 1), *np.round(mean, 5),
+                             "" if val_f1 is None else round(val_f1, 4)])
+            logf.flush()
+            checkpoint(val_f1)
+            result = {"step": state["step"], "val_macro_f1": val_f1, "loss": float(mean[0])}
+    bar.close()
+    val_f1 = macro_f1(*predict(model, val_batches, val_index, device))[0] if val_index is not None else None
+    checkpoint(val_f1)
+    logf.close()
+    result.update(step=state["step"], val_macro_f1=val_f1, best=state["best"])
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m grounding.train", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap.add_argument("--model", default="ootamp", choices=("ootamp",))
+    ap.add_argument("--data", required=True, help="frame cache of the training split (python -m grounding.data)")
+    ap.add_argument("--val", help="frame cache of the validation split")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--minutes", type=float, default=60.0)
+    ap.add_argument("--max-steps", type=int)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--batch", type=int, default=TrainConfig.batch)
+    ap.add_argument("--natural", action="store_true", help="natural class frequencies (default: balanced)")
+    ap.add_argument("--config", default="{}", help='model config overrides as JSON, e.g. \'{"depth": false}\'')
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        overrides = json.loads(args.config)
+        result = train(args.model, args.data, args.out, args.val, args.minutes,
+                       TrainConfig(batch=args.batch, balance=not args.natural, seed=args.seed), overrides,
+                       args.resume, not args.no_progress, args.max_steps, args.threads)
+    except (DatasetError, ValueError, TypeError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,143 @@
+"""OOTAMP: shapes and masking, converse consistency, overfitting a tiny dataset, checkpoints,
+resumed training."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from grounding.atoms import atom_rows, predicate_index
+from grounding.data import CacheConfig, FrameCache, build
+from grounding.ootamp import OOTAMP, OOTAMPConfig
+from grounding.train import Batches, TrainConfig, load_checkpoint, macro_f1, predict, save_checkpoint, train
+from planner import Atom
+from sim.dataset import DatasetError
+from sim.predicates import all_ground_atoms
+
+TINY = {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2, "patch": 8}
+
+
+def _scene(B=2, N=3, C=1, S=16):
+    g = torch.Generator().manual_seed(0)
+    return {"rgb": torch.rand(B, C, 3, S, S, generator=g), "depth": torch.rand(B, C, 1, S, S, generator=g) + 0.5,
+            "xyz": torch.rand(B, C, 3, S, S, generator=g), "robot": torch.rand(B, 8, generator=g),
+            "ee": torch.rand(B, 3, generator=g), "references": torch.rand(B, N, 3, 32, 32, generator=g),
+            "count": torch.tensor([N, N - 1])}
+
+
+def test_rows_cover_arities_0_to_2_and_converse_pairs():
+    objects = {"block1": "block", "bowl1": "bowl"}
+    atoms = all_ground_atoms(objects)
+    rows = atom_rows(atoms, list(objects))
+    by = {str(a): r.tolist() for a, r in zip(atoms, rows)}
+    assert by["(free)"] == [predicate_index("free"), -1, -1]
+    assert by["(clear block1)"] == [predicate_index("clear"), 0, -1]
+    assert by["(in block1 bowl1)"] == [predicate_index("in"), 0, 1]
+    conv = {str(a): r.tolist() for a, r in zip(atoms, atom_rows(atoms, list(objects), converse=True))}
+    assert conv["(right block1 bowl1)"] == conv["(left bowl1 block1)"] == [predicate_index("left"), 1, 0]
+    with pytest.raises(ValueError, match="jar1"):
+        atom_rows([Atom("open", "jar1")], list(objects))
+
+
+@pytest.mark.parametrize("depth, locate", [(True, True), (False, True), (True, False)])
+def test_shapes_masking_and_absent_objects(depth, locate):
+    torch.manual_seed(0)
+    model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",), "depth": depth, "locate": locate})).eval()
+    scene = _scene()
+    objects = ["block1", "block2", "bowl1"]
+    rows = atom_rows(all_ground_atoms({o: "block" if "block" in o else "bowl" for o in objects}), objects, True)
+    rows = torch.stack([rows, rows])
+    logits, where = model(scene, rows)
+    assert logits.shape == rows.shape[:2] and torch.isfinite(logits).all()
+    assert (where is not None) == locate and (where is None or where.shape == (2, 3, 3))
+    # the second observation has two objects: its third slot is masked, so changing that
+    # reference changes nothing about observation 2's atoms over the first two objects
+    other = dict(scene, references=scene["references"].clone())
+    other["references"][1, 2] = 0.0
+    keep = (rows[1, :, 1] < 2) & (rows[1, :, 2] < 2)
+    assert torch.allclose(model(other, rows)[0][1, keep], logits[1, keep], atol=1e-5)
+
+
+def test_positions_are_inside_the_lifted_points():
+    model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)})).eval()
+    scene = _scene()
+    _, where = model(scene, torch.full((2, 1, 3), -1))
+    assert (where >= 0).all() and (where <= 1).all()      # a convex combination of points in [0, 1]^3
+
+
+@pytest.fixture(scope="module")
+def tiny_cache(tmp_path_factory):
+    from sim.generate import main as generate
+    root = tmp_path_factory.mktemp("tiny")
+    assert generate(["--tasks", "stack_blocks", "--episodes", "1", "--samples", "0", "--size", "32",
+                     "--cameras", "front", "--no-progress", "--out", str(root / "demos")]) == 0
+    return build(root / "demos", root / "cache", CacheConfig(size=16, cameras=("front",)), progress=False)
+
+
+def test_a_tiny_model_overfits_a_tiny_dataset(tiny_cache, tmp_path):
+    cache = FrameCache(tiny_cache)
+    result = train("ootamp", str(tiny_cache), str(tmp_path / "run"), str(tiny_cache), minutes=10,
+                   config=TrainConfig(batch=len(cache), lr=1e-2, eval_every=200, val_observations=64),
+                   model_config=TINY, progress=False, max_steps=600, threads=1)
+    model, _ = load_checkpoint(tmp_path / "run" / "last.safetensors")
+    p, y, ids = predict(model, Batches(cache, model.config.cameras, model.config.converse), np.arange(len(cache)), "cpu")
+    assert ((p >= 0.5) == (y > 0.5)).mean() == 1.0, result
+    assert macro_f1(p, y, ids)[0] == 1.0
+
+
+def test_checkpoint_round_trip_and_bad_files(tmp_path):
+    torch.manual_seed(1)
+    model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)})).eval()
+    model.temperature[:] = torch.linspace(0.5, 2.0, len(model.temperature))
+    save_checkpoint(tmp_path / "m.safetensors", model, "ootamp", {"note": 1})
+    back, extra = load_checkpoint(tmp_path / "m.safetensors")
+    rows = torch.tensor([[[predicate_index("on"), 0, 1], [predicate_index("free"), -1, -1]]] * 2)
+    assert extra == {"note": 1}
+    assert torch.equal(model(_scene(), rows)[0], back(_scene(), rows)[0])
+    (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 64)
+    with pytest.raises(DatasetError, match=r"bad\.safetensors"):
+        load_checkpoint(tmp_path / "bad.safetensors")
+    from safetensors.torch import save_file
+    save_file({"x": torch.zeros(1)}, str(tmp_path / "foreign.safetensors"))
+    with pytest.raises(DatasetError, match="not a tampil grounder checkpoint"):
+        load_checkpoint(tmp_path / "foreign.safetensors")
+    with pytest.raises(DatasetError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.safetensors")
+
+
+def test_training_killed_and_resumed_continues_from_the_last_checkpoint(tiny_cache, tmp_path):
+    cfg = TrainConfig(batch=4, eval_every=5, val_observations=8)
+    first = train("ootamp", str(tiny_cache), str(tmp_path), str(tiny_cache), 10, cfg, TINY, progress=False, max_steps=10,
+                  threads=1)
+    assert first["step"] == 10
+    _, extra = load_checkpoint(tmp_path / "last.safetensors")
+    assert extra["state"]["step"] == 10
+    again = train("ootamp", str(tiny_cache), str(tmp_path), str(tiny_cache), 10, cfg, TINY, resume=True,
+                  progress=False, max_steps=15, threads=1)
+    assert again["step"] == 15
+    steps = [int(line.split(",")[0]) for line in (tmp_path / "log.csv").read_text().splitlines()[1:]]
+    assert steps == [5, 10, 15]
+
+
+def test_learned_grounder_grounds_a_live_observation_like_the_cache(tiny_cache, tmp_path):
+    """The runner's path (a live Observation) and the training path (the cache) give the same
+    probabilities for the same observation; the interface takes no masks or poses."""
+    import inspect
+
+    from grounding.grounder import LearnedGrounder, load_grounder
+    from integration.interfaces import Grounder
+    from sim.dataset import EpisodeFile, episode_files
+    torch.manual_seed(0)
+    model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)})).eval()
+    save_checkpoint(tmp_path / "g.safetensors", model, "ootamp")
+    grounder = load_grounder(tmp_path / "g.safetensors")
+    assert isinstance(grounder, Grounder) and list(inspect.signature(grounder.ground).parameters) == [
+        "observation", "objects", "references"]
+    cache = FrameCache(tiny_cache)
+    e = cache.episodes[0]
+    path = next(p for p in episode_files(tiny_cache.parent / "demos") if p.name == e["path"].split("/")[-1])
+    with EpisodeFile(path) as ep:
+        probs = grounder.ground(ep.observation(3), ep.objects, ep.references)
+        atoms = list(ep.atoms)
+    p, _, _ = predict(grounder.model, Batches(cache, model.config.cameras, True), np.array([e["start"] + 3]), "cpu")
+    assert np.allclose([probs[a] for a in atoms], p, atol=1e-5)
