@@ -3,12 +3,12 @@ JSON-lines log and the storyboard PNG (front camera before and after each action
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import TextIO
 
 import numpy as np
+
+from sim.figures import save_figure
 
 
 class EventLog:
@@ -169,20 +169,3 @@ class Storyboard:
             fig.suptitle(title + "   (each panel: before | after)", fontsize=9)
         fig.tight_layout()
         return save_figure(fig, path)
-
-
-def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
-    """Write a matplotlib figure as PNG atomically, then close it."""
-    import matplotlib.pyplot as plt
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path

@@ -198,7 +198,7 @@ def plot(results: dict, order: list[str], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-    from integration.artifacts import save_figure
+    from sim.figures import save_figure
     modes = list(results)
     tasks = sorted({t for m in modes for t in results[m]}, key=lambda t: _rank(t, order))
     fig, ax = plt.subplots(figsize=(max(8, 0.55 * len(tasks) * max(1, len(modes)) ** 0.5 + 3), 4.5))

@@ -141,3 +141,37 @@ def test_learned_grounder_grounds_a_live_observation_like_the_cache(tiny_cache, 
         atoms = list(ep.atoms)
     p, _, _ = predict(grounder.model, Batches(cache, model.config.cameras, True), np.array([e["start"] + 3]), "cpu")
     assert np.allclose([probs[a] for a in atoms], p, atol=1e-5)
+
+
+def test_metrics_on_a_hand_made_confusion_case():
+    from grounding.evaluate import fit_temperatures, metrics
+    on, left = predicate_index("on"), predicate_index("left")
+    # observation 0: on TP, on FP, left TN; observation 1: on FN, left TP, left TN (confident)
+    s = {"p": np.array([0.9, 0.8, 0.1, 0.2, 0.7, 0.0]), "y": np.array([1, 0, 0, 1, 1, 0.0]),
+         "pred": np.array([on, on, left, on, left, left]), "obs": np.array([0, 0, 0, 1, 1, 1]),
+         "atom": np.arange(6)}
+    m = metrics(s)
+    assert m["totals"] == {"tp": 2, "tn": 2, "fp": 1, "fn": 1}
+    assert m["per_predicate"]["on"]["precision"] == 0.5 and m["per_predicate"]["on"]["recall"] == 0.5
+    assert m["per_predicate"]["left"]["f1"] == 1.0 and m["macro_f1"] == pytest.approx(0.75)
+    assert m["exact_state"] == 0.0 and m["precision"] == pytest.approx(2 / 3)
+    # ECE: bins of width 1/15; each atom its own bin here -> mean |p - y|
+    assert m["ece"] == pytest.approx(np.mean(np.abs(s["p"] - s["y"])))
+    T = fit_temperatures(s)
+    assert T.shape == (len(T),) and T[left] < 1.0     # confident and right: sharpen
+
+
+def test_evaluate_cli_writes_the_report(tiny_cache, tmp_path):
+    from grounding.evaluate import main as evaluate
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "g.safetensors", OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)})), "ootamp")
+    assert evaluate([str(tmp_path / "g.safetensors"), "--data", str(tiny_cache), "--out", str(tmp_path / "ev"),
+                     "--json", str(tmp_path / "m.json"), "--calibrate", str(tiny_cache)]) == 0
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert {"macro_f1", "per_predicate", "exact_state", "ece", "precision"} <= set(m)
+    assert all({"precision", "recall", "f1"} <= set(v) for v in m["per_predicate"].values())
+    assert "right" in m["per_predicate"] and "behind" in m["per_predicate"]
+    for f in ("metrics.md", "per_predicate.png", "reliability.png", "calibrated.safetensors"):
+        assert (tmp_path / "ev" / f).is_file(), f
+    assert "thesis" in (tmp_path / "ev" / "metrics.md").read_text()
+    assert evaluate([str(tmp_path / "nope.safetensors"), "--data", str(tiny_cache), "--out", str(tmp_path)]) == 2

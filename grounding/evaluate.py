@@ -1,0 +1,201 @@
+"""python -m grounding.evaluate: how well a grounder grounds, per predicate, beside the thesis.
+
+    python -m grounding.evaluate runs/ootamp/best.safetensors --data data/cache/test-64 --out out/eval \\
+        [--json out/eval/metrics.json] [--calibrate data/cache/val-64]
+
+Over every observation of the cache (the natural distribution): per predicate the base rate,
+accuracy, precision, recall and F1; totals TP/TN/FP/FN (as the thesis's table 5.6); the share of
+observations whose whole state is exactly right; the expected calibration error (15 bins) with a
+reliability diagram; a per-predicate F1 bar chart; a page of the worst false positives and
+negatives with the front camera's image. `--calibrate VAL` first fits one temperature per
+predicate on another cache (grid search on the negative log-likelihood) and writes the
+calibrated checkpoint beside the output. OUT/metrics.md holds the table beside the thesis's.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from grounding.atoms import predicate_index, predicates
+from grounding.data import FrameCache
+from grounding.train import Batches, load_checkpoint, save_checkpoint
+from planner import Atom
+from sim.dataset import DatasetError
+
+THESIS = {"accuracy": 0.62, "precision": 0.44, "f1": 0.61, "tp": 48_000, "fp": 55_000}
+"""The thesis's best grounder (its table 5.6), rounded as reported there."""
+
+
+@torch.no_grad()
+def score(model, cache: FrameCache, batch: int = 32, device: str = "cpu") -> dict[str, np.ndarray]:
+    """Per atom row of every observation: probability, truth, predicate id (the atom's own, right
+    and behind included), observation index, and the atom's text."""
+    batches = Batches(cache, model.config.cameras, model.config.converse)
+    own = [torch.tensor([predicate_index(Atom.parse(a).name) for a in e["atoms"]]) for e in cache.episodes]
+    out = {"p": [], "y": [], "pred": [], "obs": [], "atom": []}
+    model.eval()
+    for lo in range(0, len(cache), batch):
+        index = np.arange(lo, min(lo + batch, len(cache)))
+        scene, rows, labels, _ = batches.get(index)
+        logits, _ = model({k: v.to(device) for k, v in scene.items()}, rows.to(device))
+        p = torch.sigmoid(logits).cpu()
+        for k, m in enumerate(index):
+            e = int(batches.episode[m])
+            n = len(own[e])
+            out["p"].append(p[k, :n].numpy())
+            out["y"].append(labels[k, :n].numpy())
+            out["pred"].append(own[e].numpy())
+            out["obs"].append(np.full(n, m))
+            out["atom"].append(np.arange(n))
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def metrics(s: dict[str, np.ndarray], bins: int = 15) -> dict:
+    q, t = s["p"] >= 0.5, s["y"] > 0.5
+    per = {}
+    for k, name in enumerate(predicates()):
+        sel = s["pred"] == k
+        if not sel.any():
+            continue
+        tp, fp = int((q & t & sel).sum()), int((q & ~t & sel).sum())
+        fn, tn = int((~q & t & sel).sum()), int((~q & ~t & sel).sum())
+        prec = tp / (tp + fp) if tp + fp else 1.0
+        rec = tp / (tp + fn) if tp + fn else 1.0
+        f1 = 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else 1.0
+        per[name] = {"base_rate": (tp + fn) / sel.sum(), "accuracy": (tp + tn) / sel.sum(), "precision": prec,
+                     "recall": rec, "f1": f1, "tp": tp, "fp": fp, "fn": fn, "tn": tn, "atoms": int(sel.sum())}
+    tp, fp = int((q & t).sum()), int((q & ~t).sum())
+    fn, tn = int((~q & t).sum()), int((~q & ~t).sum())
+    wrong = np.bincount(s["obs"], weights=(q != t).astype(float), minlength=int(s["obs"].max()) + 1)
+    observed = np.bincount(s["obs"], minlength=int(s["obs"].max()) + 1) > 0
+    edges = np.linspace(0, 1, bins + 1)
+    which = np.clip(np.digitize(s["p"], edges[1:-1]), 0, bins - 1)
+    ece, diagram = 0.0, []
+    for b in range(bins):
+        sel = which == b
+        if sel.any():
+            conf, acc = float(s["p"][sel].mean()), float(t[sel].mean())
+            ece += sel.mean() * abs(conf - acc)
+            diagram.append((float(edges[b]), float(edges[b + 1]), conf, acc, int(sel.sum())))
+    return {"macro_f1": float(np.mean([v["f1"] for v in per.values()])), "per_predicate": per,
+            "accuracy": (tp + tn) / len(t), "precision": tp / (tp + fp) if tp + fp else 1.0,
+            "recall": tp / (tp + fn) if tp + fn else 1.0, "f1": 2 * tp / max(1, 2 * tp + fp + fn),
+            "totals": {"tp": tp, "tn": tn, "fp": fp, "fn": fn},
+            "exact_state": float((wrong[observed] == 0).mean()), "ece": float(ece), "reliability": diagram}
+
+
+def fit_temperatures(s: dict[str, np.ndarray], grid=np.exp(np.linspace(np.log(0.25), np.log(8.0), 41))) -> np.ndarray:
+    """One temperature per predicate minimising the NLL of its atoms (1 where it has none)."""
+    logit = np.log(np.clip(s["p"], 1e-7, 1 - 1e-7)) - np.log(np.clip(1 - s["p"], 1e-7, 1))
+    out = np.ones(len(predicates()))
+    for k in range(len(predicates())):
+        sel = s["pred"] == k
+        if not sel.any():
+            continue
+        z, y = logit[sel], s["y"][sel]
+        nll = [np.mean(np.logaddexp(0, -z / T) * y + np.logaddexp(0, z / T) * (1 - y)) for T in grid]
+        out[k] = grid[int(np.argmin(nll))]
+    return out
+
+
+def report(m: dict, out: Path, s: dict, cache: FrameCache, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sim.figures import save_figure
+    from sim.scene import atomic_write_text
+    names = list(m["per_predicate"])
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.bar(names, [m["per_predicate"][n]["f1"] for n in names])
+    ax.axhline(0.9, color="gray", ls="--", lw=0.6)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("F1")
+    ax.set_title(f"{title}: macro-F1 {m['macro_f1']:.3f}", fontsize=9)
+    plt.setp(ax.get_xticklabels(), rotation=45, ha="right")
+    fig.tight_layout()
+    save_figure(fig, out / "per_predicate.png")
+    fig, ax = plt.subplots(figsize=(4, 4))
+    ax.plot([0, 1], [0, 1], color="gray", lw=0.6)
+    d = m["reliability"]
+    ax.plot([x[2] for x in d], [x[3] for x in d], marker="o")
+    ax.set_xlabel("predicted probability")
+    ax.set_ylabel("observed frequency")
+    ax.set_title(f"reliability, ECE {m['ece']:.3f}", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, out / "reliability.png")
+    # the worst false positives and negatives, with the front camera
+    q, t = s["p"] >= 0.5, s["y"] > 0.5
+    fp, fn = np.flatnonzero(q & ~t), np.flatnonzero(~q & t)
+    worst = [(i, "FP") for i in fp[np.argsort(-s["p"][fp])][:6]] + [(i, "FN") for i in fn[np.argsort(s["p"][fn])][:6]]
+    if worst:
+        cols = 6
+        rows = (len(worst) + cols - 1) // cols
+        fig, axes = plt.subplots(rows, cols, figsize=(2.2 * cols, 2.5 * rows), squeeze=False)
+        for a in axes.flat:
+            a.axis("off")
+        rgb = cache.array("rgb")
+        for a, (i, kind) in zip(axes.flat, worst):
+            m_obs = int(s["obs"][i])
+            e = cache.episodes[cache.episode_of(m_obs)]
+            a.imshow(rgb[m_obs, 0])
+            a.set_title(f"{kind} p={s['p'][i]:.2f}\n{e['atoms'][int(s['atom'][i])]}", fontsize=6,
+                        color="red" if kind == "FP" else "blue")
+        fig.tight_layout()
+        save_figure(fig, out / "worst.png")
+    lines = [f"# Grounding: {title}", "", "| predicate | base rate | accuracy | precision | recall | F1 |",
+             "|---|---|---|---|---|---|"]
+    for n, v in m["per_predicate"].items():
+        lines.append(f"| {n} | {v['base_rate']:.3f} | {v['accuracy']:.3f} | {v['precision']:.3f} | {v['recall']:.3f} | "
+                     f"{v['f1']:.3f} |")
+    tt = m["totals"]
+    lines += ["", "| | accuracy | precision | F1 | TP | FP | FN | TN | macro-F1 | exact state | ECE |",
+              "|---|---|---|---|---|---|---|---|---|---|---|",
+              f"| this model | {m['accuracy']:.3f} | {m['precision']:.3f} | {m['f1']:.3f} | {tt['tp']} | {tt['fp']} | "
+              f"{tt['fn']} | {tt['tn']} | {m['macro_f1']:.3f} | {m['exact_state']:.3f} | {m['ece']:.3f} |",
+              f"| thesis (table 5.6) | {THESIS['accuracy']} | {THESIS['precision']} | {THESIS['f1']} | ~{THESIS['tp']} | "
+              f"~{THESIS['fp']} | - | - | - | - | - |", ""]
+    atomic_write_text(out / "metrics.md", "\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m grounding.evaluate", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap.add_argument("checkpoint")
+    ap.add_argument("--data", required=True, help="frame cache of the split to score")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--json", help="also write the metrics here")
+    ap.add_argument("--calibrate", metavar="VAL", help="fit per-predicate temperatures on this cache first")
+    args = ap.parse_args(argv)
+    from sim.scene import atomic_write_text
+    out = Path(args.out)
+    try:
+        model, extra = load_checkpoint(args.checkpoint)
+        if args.calibrate:
+            model.temperature[:] = 1.0
+            model.temperature[:] = torch.from_numpy(fit_temperatures(score(model, FrameCache(args.calibrate)))).float()
+            save_checkpoint(out / "calibrated.safetensors", model, "ootamp", {**extra, "calibrated_on": args.calibrate})
+        cache = FrameCache(args.data)
+        s = score(model, cache)
+    except (DatasetError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    m = metrics(s)
+    out.mkdir(parents=True, exist_ok=True)
+    report(m, out, s, cache, Path(args.checkpoint).stem)
+    text = json.dumps(m, indent=1, default=float)
+    atomic_write_text(out / "metrics.json", text)
+    if args.json:
+        atomic_write_text(Path(args.json), text)
+    print(f"macro-F1 {m['macro_f1']:.3f}  precision {m['precision']:.3f}  exact state {m['exact_state']:.3f}  "
+          f"ECE {m['ece']:.3f}  -> {out / 'metrics.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
