@@ -60,7 +60,8 @@ class Segment:
 @dataclass
 class Trace:
     """What one execution recorded; steps are (observation, state, action index, keypoint index,
-    is_keypoint) with indices resolved by the annotation convention."""
+    is_keypoint, object poses (N, 4, 4), object half extents (N, 3)) with indices resolved by the
+    annotation convention; objects in scene order."""
 
     keypoints: list[Keypoint] = field(default_factory=list)
     keypoint_actions: list[int] = field(default_factory=list)
@@ -621,8 +622,11 @@ class Expert:
         if not self.record:
             return
         obs = self.world.observe()
-        state = state_vector(self.world.snapshot(), candidates=self.atoms)
-        trace.steps.append([obs, state, action, keypoint, is_keypoint])
+        snap = self.world.snapshot()
+        state = state_vector(snap, candidates=self.atoms)
+        objects = [snap.objects[o.name] for o in self.world.scene.objects]
+        trace.steps.append([obs, state, action, keypoint, is_keypoint, np.stack([o.pose for o in objects]),
+                            np.stack([o.half_extents for o in objects])])
 
     def execute(self, plan: list[Action], then: Action | None = None) -> Trace:
         """Run every action of `plan`; MotionFailure (with its cause) when one goes wrong. `then`
