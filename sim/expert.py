@@ -437,16 +437,39 @@ def _put_in(ctx: _Context, args) -> list[Segment]:
     return _release_over(ctx, name, xy, floor, None, extra_drop=drop, R=R)
 
 
+def _box_gap(snap: WorldSnapshot, points: np.ndarray, exclude=()) -> np.ndarray:
+    """(N,) least horizontal distance from each set of `points` (N, M, 2) to any object's box
+    (along the box's horizontal axes), objects in `exclude` ignored."""
+    gap = np.full(points.shape[0], np.inf)
+    for n, o in snap.objects.items():
+        if n not in exclude:
+            local = np.abs((points - o.position[:2]) @ o.pose[:2, :2]) - o.half_extents[:2]
+            gap = np.minimum(gap, np.linalg.norm(np.maximum(local, 0.0), axis=2).min(axis=1))
+    return gap
+
+
+PLACE_REGION = ((0.25, 0.70), (-0.42, 0.42))   # m: where place looks for a free spot on the table
+PLACE_REACH = (0.34, 0.66)                      # m from the base (top-down reach)
+PLACE_CLEARANCE = 0.04                          # m between the placed footprint and any other's box (open fingers fit)
+
+
 def _place(ctx: _Context, args) -> list[Segment]:
+    """Put the held object down on the table, turned as it is held, at the spot of a grid over
+    PLACE_REGION whose footprint is farthest (up to 5 cm more than PLACE_CLEARANCE) from every
+    other object's box; ties: nearer the middle of the reach."""
     (name,) = args
     held = ctx.snap.objects[name]
-    r = float(np.linalg.norm(held.half_extents[:2]))
-    others = [o for n, o in ctx.snap.objects.items() if n != name]
-    for _ in range(200):
-        xy = np.array([ctx.rng.uniform(0.35, 0.65), ctx.rng.uniform(-0.28, 0.28)])
-        if all(np.linalg.norm(xy - o.position[:2]) > r + np.linalg.norm(o.half_extents[:2]) + 0.03 for o in others):
-            return _release_over(ctx, name, xy, ctx.table, None)
-    raise MotionFailure("no_path", f"no free spot on the table to place {name}")
+    (x0, x1), (y0, y1) = PLACE_REGION
+    g = np.stack(np.meshgrid(np.arange(x0, x1, 0.01), np.arange(y0, y1, 0.01)), -1).reshape(-1, 2)
+    g = g[(np.hypot(*g.T) >= PLACE_REACH[0]) & (np.hypot(*g.T) <= PLACE_REACH[1])]
+    s = np.linspace(-1.0, 1.0, 5)
+    offsets = np.stack(np.meshgrid(s, s), -1).reshape(-1, 2) * held.half_extents[:2] @ held.pose[:2, :2].T
+    gap = _box_gap(ctx.snap, g[:, None, :] + offsets[None], exclude=(name,))
+    score = np.minimum(gap, PLACE_CLEARANCE + 0.05) - 0.01 * np.abs(np.hypot(*g.T) - 0.5)
+    best = int(np.argmax(score))
+    if gap[best] < PLACE_CLEARANCE:
+        raise MotionFailure("no_path", f"no free spot on the table to place {name}")
+    return _release_over(ctx, name, g[best], ctx.table, None)
 
 
 def _lift(ctx: _Context, args) -> list[Segment]:
@@ -460,8 +483,15 @@ def _push(ctx: _Context, args) -> list[Segment]:
     (name,) = args
     b = ctx.snap.objects[name]
     c = ctx.config
-    R = ctx.kin.top_down(0.0)
     x, y = b.position[:2]
+    # fingers along y or x: the hand (22 cm along the fingers, 8 across) over fewer boxes of the
+    # neighbours that reach up to the palm (4 cm above the cap)
+    low = tuple(n for n, o in ctx.snap.objects.items() if _top(o) < _top(b) + 0.04)
+    s = np.linspace(-1.0, 1.0, 9)
+    hand = np.stack(np.meshgrid(s * 0.04, s * 0.11), -1).reshape(-1, 2)    # top_down(0): fingers along y
+    near = [int((_box_gap(ctx.snap, (b.position[:2] + hand @ _rz(yaw)[:2, :2].T)[:, None], exclude=low) < 0.01).sum())
+            for yaw in (0.0, np.pi / 2)]
+    R = ctx.kin.top_down(0.0 if near[0] <= near[1] else np.pi / 2)
     top = _top(b)
     travel = _button_travel(ctx, name)
     press = np.array([x, y, top - travel - 0.004 + c.fingertip])

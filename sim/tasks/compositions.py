@@ -11,6 +11,8 @@ four, a slide then a lid, a fixture used before a pick (drawer, button).
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from planner import Literal
@@ -56,10 +58,90 @@ class ComposeKitchen(Composition):
                    "block2 on block1, button pressed")
     kinds = ("grill", "drawer", "tap", "jar", "lid", "pad", "block", "block", "button")
 
-    def arrange(self, scene, seed):
-        grill = MeatOffGrill().arrange(scene, seed)
-        return SceneSpec(tuple(o for o in grill.objects if o.kind != "chicken"), scene.robot_q, scene.gripper,
-                         scene.table_height)
+    fixtures = {"drawer1": ((0.66, 0.71), (-0.32, -0.29)), "grill1": ((0.52, 0.64), (0.30, 0.34)),
+                "tap1": ((0.65, 0.70), (-0.04, 0.08))}
+    """Fixture regions (x, y) along the back and the sides (drawer and grill swap sides with the
+    seed); the small objects (and the flat button) go in front of them, the pad where block1's
+    push is clear."""
+    movables = ("block1", "jar1", "lid1", "block2", "button1")
+    distance = (0.14, 0.24)   # m from block1 to the pad, as in slide_block_to_target
+    clearance = (0.09, 0.04)  # m from the push's line (behind block1 to the pad) to another footprint:
+    low = 0.06                # one taller than this meets the hand's body (20 cm across), a lower one the fingers
+    tries = 200
+
+    def scene(self, seed):
+        """Colours and sizes from a random scene of the small objects (ten objects rarely fit a
+        random placement), every pose from `arrange` (its first of `tries` layouts that fits)."""
+        from sim.scene import random_scene
+        small = random_scene(seed, ("jar", "lid", "pad", "block", "block", "button"))
+        big = {k: ObjectSpec(k, f"{k}1", Pose(0.5, 0.0)) for k in ("grill", "drawer", "tap")}
+        objs = tuple(big[k] if k in big else small.object(f"{k}{2 if k == 'block' and i == 7 else 1}")
+                     for i, k in enumerate(self.kinds))
+        scene = SceneSpec(objs, small.robot_q, small.gripper, small.table_height)
+        for k in range(self.tries):
+            try:
+                return self.arrange(scene, seed, k)
+            except TaskError as e:
+                err = e
+        raise TaskError(f"{self.name}(seed={seed}): no layout in {self.tries} tries ({err})")
+
+    def arrange(self, scene, seed, attempt=0):
+        from sim.scene import _overlap, _rectangle
+        rng = np.random.default_rng([seed, 29, attempt])
+        side = float(rng.choice([-1.0, 1.0]))
+        placed, push = {}, None
+        clear = {o.name: self.clearance[_height(_unposed(o)) <= self.low] for o in scene.objects}
+        prints = {o.name: _footprint(_unposed(o)) for o in scene.objects}
+
+        def put(name, x, y, yaw, margin=0.0):
+            nonlocal scene
+            spec = scene.object(name)
+            lo, hi = prints[name]
+            rect = _rectangle(lo - margin, hi + margin, x, y, yaw)
+            if any(_overlap(rect, r) for r in placed.values()):
+                return False
+            if push is not None and _rect_distance(push, rect) <= clear[name]:
+                return False
+            scene = _with(scene, name, pose=Pose(round(float(x), 4), round(float(y), 4), spec.pose.z, round(float(yaw), 4)))
+            placed[name] = rect
+            return True
+
+        for name, (xs, ys) in self.fixtures.items():
+            s = side if name in ("drawer1", "grill1") else 1.0
+            if not any(put(name, rng.uniform(*xs), s * rng.uniform(*ys), rng.uniform(-0.1, 0.1)) for _ in range(100)):
+                raise TaskError(f"{self.name}(seed={seed}): no place for {name}")
+        for name in self.movables:   # block1 first, where the pad finds a place
+            far, margin = (0.64, 0.0) if name == "button1" else (0.60, 0.01)   # the button is pressed from above
+            for _ in range(500):
+                x, y = rng.uniform(0.30, far), rng.uniform(-0.3, 0.3)
+                if 0.38 <= np.hypot(x, y) <= far and put(name, x, y, rng.uniform(-np.pi, np.pi), margin=margin):
+                    if name != "block1":
+                        break
+                    push = self._pad(scene, rng, placed, put, clear)
+                    if push is not None:
+                        break
+                    del placed[name]
+            else:
+                raise TaskError(f"{self.name}(seed={seed}): no place for {name}" + " and the pad" * (name == "block1"))
+        steak = next(o for o in MeatOffGrill().arrange(scene, seed).objects if o.kind == "steak")
+        return SceneSpec(scene.objects + (steak,), scene.robot_q, scene.gripper, scene.table_height)
+
+    def _pad(self, scene, rng, placed, put, clear):
+        """The pad at `distance` from block1 where the push's way (from behind the block to the
+        pad) keeps `clearance` from what is placed; returns points along the way (None: no place)."""
+        b = scene.object("block1").pose
+        for _ in range(40):
+            a, d = rng.uniform(-np.pi, np.pi), rng.uniform(*self.distance)
+            u = np.array([np.cos(a), np.sin(a)])
+            x, y = b.x + d * u[0], b.y + d * u[1]
+            behind = np.array([b.x, b.y]) - 0.07 * u
+            if not (0.38 <= np.hypot(x, y) <= 0.62 and abs(y) <= 0.3 and np.hypot(*behind) <= 0.66):
+                continue
+            line = np.linspace(behind, (x, y), 12)
+            if all(_rect_distance(line, placed[n]) > clear[n] for n in placed if n != "block1") \
+                    and put("pad1", x, y, scene.object("pad1").pose.yaw, margin=0.01):
+                return line
+        return None
 
     def goal(self, scene):
         return [L("ground", "steak1"), L("open", "jar1", negated=True), L("on", "lid1", "jar1"),
@@ -185,6 +267,31 @@ class GoalTask(Composition):
 
     def goal(self, scene):
         return list(self._goal)
+
+
+def _unposed(spec: ObjectSpec) -> ObjectSpec:
+    return ObjectSpec(spec.kind, spec.name, Pose(0.0, 0.0), spec.color, spec.size, spec.joint, spec.particles)
+
+
+@functools.lru_cache(maxsize=256)
+def _height(spec: ObjectSpec) -> float:
+    return max(float(c[:, 2].max()) for c in spec.model().link_corners().values())
+
+
+@functools.lru_cache(maxsize=256)
+def _footprint(spec: ObjectSpec):
+    from sim.scene import footprint
+    return footprint(spec)
+
+
+def _rect_distance(points: np.ndarray, rect: np.ndarray) -> float:
+    """Least distance from `points` (N, 2) to the rectangle `rect` (4, 2 corners in order)."""
+    o, ex, ey = rect[0], rect[1] - rect[0], rect[3] - rect[0]
+    u = (points - o) @ ex / (ex @ ex)
+    v = (points - o) @ ey / (ey @ ey)
+    du = np.maximum(np.maximum(-u, u - 1), 0) * np.linalg.norm(ex)
+    dv = np.maximum(np.maximum(-v, v - 1), 0) * np.linalg.norm(ey)
+    return float(np.hypot(du, dv).min())
 
 
 def _stack(scene: SceneSpec, names: list[str]) -> SceneSpec:
