@@ -17,7 +17,7 @@ import numpy as np
 
 from planner import Literal
 from sim.scene import ObjectSpec, Pose, SceneSpec
-from sim.tasks.base import Task, TaskError, _with
+from sim.tasks.base import SceneVariation, Task, TaskError, _with
 from sim.tasks.library import L, MeatOffGrill, _segment_clear
 
 
@@ -29,11 +29,12 @@ class Composition(Task):
     """Crowded compositions (the kitchen's ten objects) cannot always be placed from one seed: the
     scene of seed s is the first of random scenes (s, 0), (s, 1), ... that places every object."""
 
-    def scene(self, seed):
+    def scene(self, seed, variation: SceneVariation = SceneVariation()):
         err = None
         for k in range(self.placement_tries):
             try:
-                return super().scene(seed if k == 0 else int(np.random.default_rng([seed, 23, k]).integers(2**31)))
+                return super().scene(seed if k == 0 else int(np.random.default_rng([seed, 23, k]).integers(2**31)),
+                                     variation)
             except TaskError as e:
                 err = e
         raise TaskError(f"{self.name}(seed={seed}): no placement in {self.placement_tries} tries ({err})")
@@ -69,11 +70,14 @@ class ComposeKitchen(Composition):
     low = 0.06                # one taller than this meets the hand's body (20 cm across), a lower one the fingers
     tries = 200
 
-    def scene(self, seed):
+    def scene(self, seed, variation: SceneVariation = SceneVariation()):
         """Colours and sizes from a random scene of the small objects (ten objects rarely fit a
         random placement), every pose from `arrange` (its first of `tries` layouts that fits)."""
-        from sim.scene import random_scene
-        small = random_scene(seed, ("jar", "lid", "pad", "block", "block", "button"))
+        from sim.scene import HELDOUT_COLORS, random_scene
+        if variation.extra_distractors:
+            raise TaskError(f"{self.name}: the kitchen's layout has no room for extra distractors")
+        small = random_scene(seed, ("jar", "lid", "pad", "block", "block", "button"),
+                             colors=HELDOUT_COLORS if variation.colors == "heldout" else None)
         big = {k: ObjectSpec(k, f"{k}1", Pose(0.5, 0.0)) for k in ("grill", "drawer", "tap")}
         objs = tuple(big[k] if k in big else small.object(f"{k}{2 if k == 'block' and i == 7 else 1}")
                      for i, k in enumerate(self.kinds))
