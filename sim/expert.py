@@ -183,7 +183,8 @@ def _reachable(ctx: _Context, p, R) -> bool:
 
 def _side_pick(ctx: _Context, name: str) -> list[Segment]:
     """Cups are taken from the side (hand horizontal, fingers on two opposite walls) so that the
-    mouth stays free for pouring: approach along the wall normal nearest the radial direction."""
+    mouth stays free for pouring: approach along the wall normal nearest the radial direction
+    (the others when its way in collides or is out of reach)."""
     o = ctx.snap.objects[name]
     c = ctx.config
     x, y = o.position[:2]
@@ -201,7 +202,7 @@ def _side_pick(ctx: _Context, name: str) -> list[Segment]:
 
     yaws = sorted((_yaw(o) + k * np.pi / 2 for k in range(4)), key=lambda w: abs(_wrap(w - radial, 2 * np.pi)))
     options = []
-    for yaw in yaws[:2]:      # the two wall normals nearest the radial direction
+    for yaw in yaws:          # the wall normals nearest the radial direction first
         a = np.array([np.cos(yaw), np.sin(yaw), 0.0])
         f = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
         options += [(clear(a), _side_rotation(a, sgn * f)) for sgn in (1, -1)]
