@@ -79,7 +79,7 @@ class ExpertExecutor:
             self._expert = Expert(world, seed=self.seed, record=False)
         t0 = world.time
         try:
-            trace = self._expert.execute([action], then=upcoming[0] if upcoming else None)
+            trace = self._expert.execute([action], then=upcoming)
         except MotionFailure as err:
             return Outcome(False, err.cause, str(err), sim_seconds=world.time - t0)
         except (ValueError, KeyError, RuntimeError) as err:   # e.g. an action that a wrong grounding

@@ -23,7 +23,7 @@ last keypoint). `is_keypoint` marks the start and the arrival observations.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 from pydrake.math import RotationMatrix
@@ -659,16 +659,17 @@ class Expert:
         trace.steps.append([obs, state, action, keypoint, is_keypoint, np.stack([o.pose for o in objects]),
                             np.stack([o.half_extents for o in objects])])
 
-    def execute(self, plan: list[Action], then: Action | None = None) -> Trace:
+    def execute(self, plan: list[Action], then: Sequence[Action] = ()) -> Trace:
         """Run every action of `plan`; MotionFailure (with its cause) when one goes wrong. `then`
-        is the action that will follow the plan (a plan executed one action at a time)."""
+        are the actions that will follow it (a plan executed one action at a time: put-in leaves
+        room when a later action puts a second object into the same container)."""
         missing = supports(plan)
         if missing:
             raise MotionFailure("unsupported", f"the expert has no keypoints for {', '.join(map(str, missing))}")
         trace = Trace()
         self._observe(trace, 0, None, True)
         for a, action in enumerate(plan):
-            ctx = _Context(self, plan[a + 1:] + ([then] if then is not None else []))
+            ctx = _Context(self, list(plan[a + 1:]) + list(then))
             segments = GENERATORS[action.name](ctx, action.args)
             for seg in segments:
                 k = len(trace.keypoints)

@@ -181,3 +181,11 @@ def test_a_wrong_grounding_never_crashes_the_loop(seed):
     assert events[-1]["event"] == "end"
     assert r.success or r.reason
     assert r.false_success == (r.believed and not r.achieved)
+
+
+def test_the_loop_passes_every_upcoming_action_to_the_expert():
+    """Executed one action at a time, the first put-in still leaves room for the second (it sees
+    the whole rest of the plan, not only the next action): seed 2000001 failed when it did not."""
+    ep, _ = _episode("compose_bowl_two_blocks", 2000001)
+    r = ep.run()
+    assert r.success and r.replans == 0, r.reason
