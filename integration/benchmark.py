@@ -164,7 +164,7 @@ def markdown(results: dict, order: list[str], commands: dict[str, str] | None = 
     modes = list(results)
     tasks = sorted({t for m in modes for t in results[m]}, key=lambda t: _rank(t, order))
     if commands:
-        lines += ["Made by (the last run of each mode; a rerun skips finished episodes):", "", "```"]
+        lines += ["Made by (each mode's runs, in order; a rerun skips finished episodes):", "", "```"]
         lines += [commands[m] for m in modes if m in commands] + ["```", ""]
     lines += ["## Success rate per task and mode", "",
               "| task | " + " | ".join(modes) + " |", "|---|" + "---|" * len(modes)]
@@ -283,7 +283,9 @@ def main(argv: list[str] | None = None) -> int:
     from sim.scene import atomic_write_text
     command = "python -m integration.benchmark " + " ".join(
         a for a in (argv if argv is not None else sys.argv[1:]) if a != "--report-only")
-    atomic_write_text(out / "episodes" / mode / "command.txt", command + "\n")
+    path = out / "episodes" / mode / "command.txt"    # every distinct command that added to this mode
+    seen = path.read_text().splitlines() if path.is_file() else []
+    atomic_write_text(path, "\n".join(seen + [command] * (command not in seen)) + "\n")
     jobs = []
     for task in tasks:
         for seed in seeds:

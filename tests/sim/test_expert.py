@@ -11,7 +11,7 @@ from sim.keypoint import Keypoint
 from sim.motion import MotionFailure, MotionPlanner
 from sim.predicates import true_atoms
 from sim.scene import ObjectSpec, Pose, SceneSpec
-from sim.tasks import get_task, plan_for
+from sim.tasks import get_task, plan_for, settled_world
 from sim.world import World, WorldConfig
 
 
@@ -154,8 +154,7 @@ def test_a_second_block_goes_into_a_bowl_that_holds_one():
     """put-in picks a free spot of the interior: the second block lands beside the first, not on it."""
     task = get_task("compose_bowl_two_blocks")
     scene = task.scene(1001)
-    world = World(scene, WorldConfig(cameras=None))
-    world.step(0.3)
+    world = settled_world(scene)
     plan = plan_for(task, scene, world.snapshot())
     assert [a.name for a in plan] == ["pick", "put-in", "pick", "put-in"]
     Expert(world, seed=1001, record=False).execute(plan)
@@ -167,8 +166,7 @@ def test_a_second_block_goes_into_a_bowl_that_holds_one():
 def test_a_tower_of_four_stands():
     task = get_task("compose_stack_four")
     scene = task.scene(1001)
-    world = World(scene, WorldConfig(cameras=None))
-    world.step(0.3)
+    world = settled_world(scene)
     Expert(world, seed=1001, record=False).execute(plan_for(task, scene, world.snapshot()))
     world.step(1.0)    # it still stands a second later
     snap = world.snapshot()
