@@ -27,6 +27,7 @@ import numpy as np
 
 from planner import Action, Atom, Literal, Status, load_domain, make_problem, solve
 from planner.validator import NotApplicable, apply_action
+from sim.scene import opening_room
 from sim.snapshot import free_spot
 
 from integration.interfaces import Grounder, Outcome, SkillExecutor
@@ -207,11 +208,15 @@ class Episode:
         named = [n for n in clear if any(n in g.atom.args for g in self.goal)]
         if snap.held:
             world.set_arm_command(None, 0.08)          # the hand opens: nothing is held any more
-        name = held[0] if held else (str(self.rng.choice(named or clear)) if clear else None)
-        what = f"released {', '.join(sorted(snap.held))}" if snap.held and not held else "nothing to move"
+        if snap.held and not held:                     # a fixture's handle let go is the disturbance
+            name, what = None, f"released {', '.join(sorted(snap.held))}"
+        else:
+            name = held[0] if held else (str(self.rng.choice(named or clear)) if clear else None)
+            what = "nothing to move"
         if name is not None:
             o = snap.objects[name]
-            xy = free_spot(snap, float(np.linalg.norm(o.half_extents[:2])), self.rng, exclude=(name,))
+            xy = free_spot(snap, float(np.linalg.norm(o.half_extents[:2])), self.rng, exclude=(name,),
+                           keep_out=opening_room(world.scene, snap))
             if xy is None:
                 what = f"no free spot for {name}"
             else:

@@ -32,6 +32,7 @@ from planner.symbols import Action, Atom
 from sim.keypoint import Keypoint, matrix_to_quaternion
 from sim.motion import MotionConfig, MotionFailure, MotionPlanner
 from sim.predicates import state_vector
+from sim.scene import opening_room
 from sim.snapshot import ObjectState, WorldSnapshot
 
 
@@ -55,6 +56,10 @@ class Segment:
     linear: bool                      # straight-line move (approach/contact/retreat) or transit
     must_hold: str | None = None      # after arriving, this object must be held (else `slipped`)
     must_release: bool = False        # after arriving, nothing may be held
+    undo: int | None = None           # when this keypoint cannot be reached: first retrace the arm's
+                                      # way back to where the action's keypoint `undo` left it (a pour
+                                      # stopped mid-roll sets the cup upright again)
+    optional: bool = False            # an unreachable optional keypoint is skipped, not a failure
 
 
 @dataclass
@@ -251,7 +256,9 @@ def _pour(ctx: _Context, args) -> list[Segment]:
         raise MotionFailure("ik_infeasible", f"pour: no wrist roll over {target} is reachable")
     n = POUR_STEPS
     fractions = [0.0] + [k / n for k in range(1, n + 1)] + [POUR_END / POUR_ANGLE, 0.0]
-    out = [Segment(ctx.kp(*at(s), False), linear=k > 0, must_hold=name) for k, s in enumerate(fractions)]
+    out = [Segment(ctx.kp(*at(s), False), linear=k > 0, must_hold=name, undo=0 if k > 0 else None,
+                   optional=s == POUR_END / POUR_ANGLE)   # the last roll only empties the rest
+           for k, s in enumerate(fractions)]
     return out
 
 
@@ -467,6 +474,9 @@ def _place(ctx: _Context, args) -> list[Segment]:
     offsets = np.stack(np.meshgrid(s, s), -1).reshape(-1, 2) * held.half_extents[:2] @ held.pose[:2, :2].T
     gap = _box_gap(ctx.snap, g[:, None, :] + offsets[None], exclude=(name,))
     score = np.minimum(gap, PLACE_CLEARANCE + 0.05) - 0.01 * np.abs(np.hypot(*g.T) - 0.5)
+    r = float(np.linalg.norm(held.half_extents[:2]))
+    for c, rc in opening_room(ctx.scene):   # a drawer's way out only when nothing else is free
+        score -= 1.0 * (np.linalg.norm(g - c, axis=1) < rc + r)
     best = int(np.argmax(score))
     if gap[best] < PLACE_CLEARANCE:
         raise MotionFailure("no_path", f"no free spot on the table to place {name}")
@@ -485,14 +495,19 @@ def _push(ctx: _Context, args) -> list[Segment]:
     b = ctx.snap.objects[name]
     c = ctx.config
     x, y = b.position[:2]
-    # fingers along y or x: the hand (22 cm along the fingers, 8 across) over fewer boxes of the
-    # neighbours that reach up to the palm (4 cm above the cap)
+    # the hand (22 cm along the finger axis, 8 across) turned about the vertical so that it stays
+    # clearest of the neighbours that reach up to the palm (4 cm above the cap): fewest points of
+    # its footprint within 1 cm of their boxes, then the widest least gap
     low = tuple(n for n, o in ctx.snap.objects.items() if _top(o) < _top(b) + 0.04)
     s = np.linspace(-1.0, 1.0, 9)
-    hand = np.stack(np.meshgrid(s * 0.04, s * 0.11), -1).reshape(-1, 2)    # top_down(0): fingers along y
-    near = [int((_box_gap(ctx.snap, (b.position[:2] + hand @ _rz(yaw)[:2, :2].T)[:, None], exclude=low) < 0.01).sum())
-            for yaw in (0.0, np.pi / 2)]
-    R = ctx.kin.top_down(0.0 if near[0] <= near[1] else np.pi / 2)
+    hand = np.stack(np.meshgrid(s * 0.11, s * 0.04), -1).reshape(-1, 2)    # top_down(0): fingers along x
+    best = None
+    for yaw in np.arange(12) * np.pi / 12:
+        gap = _box_gap(ctx.snap, (b.position[:2] + hand @ _rz(yaw)[:2, :2].T)[:, None], exclude=low)
+        score = (int((gap < 0.01).sum()), -float(gap.min()))
+        if best is None or score < best[0]:
+            best = (score, yaw)
+    R = ctx.kin.top_down(best[1], symmetry=np.pi)
     top = _top(b)
     travel = _button_travel(ctx, name)
     press = np.array([x, y, top - travel - 0.004 + c.fingertip])
@@ -659,6 +674,18 @@ class Expert:
         trace.steps.append([obs, state, action, keypoint, is_keypoint, np.stack([o.pose for o in objects]),
                             np.stack([o.half_extents for o in objects])])
 
+    def _retrace(self, configurations: list[np.ndarray]) -> None:
+        """Move back through `configurations` (newest last) to the first, in joint space."""
+        path = [self.world.q()]
+        for q in reversed(configurations):
+            if np.abs(q - path[-1]).max() > 1e-4:
+                path.append(q)
+        if len(path) == 1:
+            return
+        times, qs = self.motion.timing(path)
+        self.world.follow(times, qs)
+        self.world.step(float(times[-1]) + self.config.motion.settle)
+
     def execute(self, plan: list[Action], then: Sequence[Action] = ()) -> Trace:
         """Run every action of `plan`; MotionFailure (with its cause) when one goes wrong. `then`
         are the actions that will follow it (a plan executed one action at a time: put-in leaves
@@ -671,12 +698,23 @@ class Expert:
         for a, action in enumerate(plan):
             ctx = _Context(self, list(plan[a + 1:]) + list(then))
             segments = GENERATORS[action.name](ctx, action.args)
+            reached = []   # the arm's configuration after each keypoint of this action
             for seg in segments:
                 k = len(trace.keypoints)
                 trace.keypoints.append(seg.keypoint)
                 trace.keypoint_actions.append(a)
-                self.motion.move_to_keypoint(seg.keypoint, seg.linear, samples=self.config.samples if self.record else 0,
-                                             on_sample=lambda a=a, k=k: self._observe(trace, a, k, False))
+                try:
+                    self.motion.move_to_keypoint(seg.keypoint, seg.linear, samples=self.config.samples if self.record else 0,
+                                                 on_sample=lambda a=a, k=k: self._observe(trace, a, k, False))
+                except MotionFailure:
+                    if seg.optional:
+                        trace.keypoints.pop()
+                        trace.keypoint_actions.pop()
+                        continue
+                    if seg.undo is not None and seg.undo < len(reached):
+                        self._retrace(reached[seg.undo:])
+                    raise
+                reached.append(self.world.q())
                 held = self.world.snapshot().held
                 if seg.must_hold is not None and seg.must_hold not in held:
                     raise MotionFailure("slipped", f"{action}: {seg.must_hold} is not held at keypoint {k}")

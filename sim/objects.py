@@ -229,7 +229,11 @@ def _block(size) -> ObjectModel:
 
 def _cup(size) -> ObjectModel:
     w, h = size
-    t, base = 0.005, 0.012  # a thick bottom: falling particles must not tunnel through it
+    # a thick bottom: falling particles must not tunnel through it; 8 mm walls: the squeezing
+    # fingers sink about 3.7 mm into a compliant wall, and past a 5 mm wall's mid-plane the
+    # hydroelastic force turns inwards (measured: a side-grasped cup stayed hooked on a finger
+    # after release and was dragged off the pad in 2 of 20 compose_pour_then_place episodes)
+    t, base = 0.008, 0.012
     parts = [_box((w, w, base), (0, 0, base / 2))]
     zc = base + (h - base) / 2
     for s in (-1, 1):

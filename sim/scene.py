@@ -283,6 +283,28 @@ def footprint(spec: ObjectSpec) -> tuple[np.ndarray, np.ndarray]:
     return pts.min(axis=0) - m, pts.max(axis=0) + m
 
 
+def opening_room(scene: "SceneSpec", hand: float = 0.06, cell: float = 0.06) -> list[tuple[np.ndarray, float]]:
+    """Circles ((x, y), r) covering what every drawer sweeps as it opens, and `hand` m more in front
+    of it for the hand that pulls it: room to keep free when something is put down on the table."""
+    out = []
+    for spec in scene.objects:
+        a = spec.model().articulation
+        if a is None or a.type != "prismatic" or not np.any(a.axis[:2]):
+            continue
+        lo, hi = footprint(spec)
+        d = np.asarray(a.axis[:2], float) * np.sign(a.open - a.closed)
+        lo, hi = lo + np.minimum(d, 0) * hand, hi + np.maximum(d, 0) * hand
+        n = np.maximum(np.ceil((hi - lo) / cell), 1).astype(int)     # cells of at most `cell` a side
+        step = (hi - lo) / n
+        c, s_ = np.cos(spec.pose.yaw), np.sin(spec.pose.yaw)
+        R = np.array([[c, -s_], [s_, c]])
+        for i in range(n[0]):
+            for j in range(n[1]):
+                centre = lo + (np.array([i, j]) + 0.5) * step
+                out.append((R @ centre + [spec.pose.x, spec.pose.y], float(np.linalg.norm(step) / 2)))
+    return out
+
+
 def _rectangle(lo, hi, x, y, yaw) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     local = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])

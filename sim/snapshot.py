@@ -62,16 +62,18 @@ class WorldSnapshot:
 def free_spot(snapshot: WorldSnapshot, radius: float, rng: np.random.Generator, *,
               x: tuple[float, float] = (0.35, 0.65), y: tuple[float, float] = (-0.28, 0.28),
               reach: tuple[float, float] = (0.35, 0.66), clearance: float = 0.03,
-              exclude: tuple[str, ...] = (), tries: int = 200) -> np.ndarray | None:
+              exclude: tuple[str, ...] = (), keep_out=(), tries: int = 200) -> np.ndarray | None:
     """A random (x, y) on the table, in the arm's top-down reach (`reach`: horizontal distance
     from the base), where a footprint of `radius` keeps `clearance` from every object's footprint
-    circle (objects in `exclude` ignored); None when `tries` draws find none."""
+    circle (objects in `exclude` ignored) and from the circles `keep_out` ((x, y), r) (room that
+    something will sweep, such as an opening drawer); None when `tries` draws find none."""
     others = [o for n, o in snapshot.objects.items() if n not in exclude]
+    keep_out = [(np.asarray(c, float), float(r)) for c, r in keep_out]
     for _ in range(tries):
         p = np.array([rng.uniform(*x), rng.uniform(*y)])
         if not reach[0] <= np.hypot(*p) <= reach[1]:
             continue
         if all(np.linalg.norm(p - o.position[:2]) > radius + np.linalg.norm(o.half_extents[:2]) + clearance
-               for o in others):
+               for o in others) and all(np.linalg.norm(p - c) > radius + r + clearance for c, r in keep_out):
             return p
     return None

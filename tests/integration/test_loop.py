@@ -189,3 +189,21 @@ def test_the_loop_passes_every_upcoming_action_to_the_expert():
     ep, _ = _episode("compose_bowl_two_blocks", 2000001)
     r = ep.run()
     assert r.success and r.replans == 0, r.reason
+
+
+def test_a_held_handle_is_let_go_and_nothing_is_put_where_a_drawer_opens():
+    """Disturbing a grasped fixture lets go of its handle (and moves nothing else); what a
+    disturbance puts down stays out of the drawer's way out (a lid put there ended in the drawer)."""
+    from sim.scene import opening_room
+    from sim.snapshot import free_spot
+    ep, events = _episode("compose_drawer_then_put", 0, disturb_after=1)
+    result = ep.run()
+    what = [e["what"] for e in events if e["event"] == "disturbance"]
+    assert what == ["released drawer1"] and result.success and result.replans >= 1
+    scene = get_task("compose_drawer_then_put").scene(3)
+    world = settled_world(scene)
+    room = opening_room(scene)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        xy = free_spot(world.snapshot(), 0.04, rng, keep_out=room)
+        assert xy is not None and all(np.linalg.norm(xy - c) > r + 0.04 for c, r in room)

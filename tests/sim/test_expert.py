@@ -7,7 +7,7 @@ import pytest
 from planner import Action, Atom
 from sim.expert import Expert
 from sim.generate import GenerationConfig, make_episode
-from sim.keypoint import Keypoint
+from sim.keypoint import Keypoint, matrix_to_quaternion
 from sim.motion import MotionFailure, MotionPlanner
 from sim.predicates import true_atoms
 from sim.scene import ObjectSpec, Pose, SceneSpec
@@ -175,3 +175,39 @@ def test_a_tower_of_four_stands():
         assert snap.objects[name].pose[2, 2] > 0.99      # upright
     xy = np.array([snap.objects[f"block{i}"].position[:2] for i in range(1, 5)])
     assert np.linalg.norm(xy - xy[0], axis=1).max() < 0.02
+
+
+def test_a_button_beside_a_tall_fixture_is_pressed_with_the_hand_turned_clear_of_it():
+    """The hand (22 cm along its fingers) turns about the vertical so its body misses a tap 9.5 cm away."""
+    scene = SceneSpec((ObjectSpec("tap", "tap1", Pose(0.678, 0.063, yaw=-0.08)),   # compose_kitchen seed 2000011
+                       ObjectSpec("button", "button1", Pose(0.635, -0.025, yaw=-1.76))))
+    world = settled_world(scene)
+    Expert(world, seed=0, record=False).execute([Action("push", ("button1",))])
+    assert Atom("open", "button1") in true_atoms(world.snapshot())
+
+
+def test_a_side_grasped_cup_stays_where_it_is_put_down():
+    """Released side grasps leave the cup on the pad (5 mm walls stayed hooked on a finger)."""
+    task = get_task("compose_pour_then_place")
+    scene = task.scene(2000014)
+    world = settled_world(scene)
+    Expert(world, seed=2000014, record=False).execute(plan_for(task, scene, world.snapshot()))
+    assert task.success(world)
+
+
+def test_an_unreachable_keypoint_retraces_to_the_undo_keypoint_and_skips_optional_ones(monkeypatch):
+    """Segment.undo: a failure returns the arm to where an earlier keypoint left it (a pour stopped
+    mid-roll sets the cup upright); Segment.optional: an unreachable optional keypoint is skipped."""
+    import sim.expert as ex
+    world = settled_world(SceneSpec((ObjectSpec("block", "block1", Pose(0.5, 0.0)),)))
+    q = matrix_to_quaternion(world.ee_pose().rotation().matrix())
+    start = world.ee_pose().translation()
+    reachable = Keypoint(start + [0.0, 0.05, -0.05], q, True)
+    far = Keypoint(np.array([2.0, 0.0, 0.3]), q, True)   # out of the arm's reach
+    segments = [ex.Segment(reachable, linear=False), ex.Segment(Keypoint(start + [0.05, 0.05, -0.05], q, True), linear=True),
+                ex.Segment(far, linear=True, optional=True), ex.Segment(far, linear=True, undo=0)]
+    monkeypatch.setitem(ex.GENERATORS, "lift", lambda ctx, args: segments)
+    expert = Expert(world, seed=0, record=False)
+    with pytest.raises(MotionFailure):
+        expert.execute([Action("lift", ("block1", "block1"))])
+    np.testing.assert_allclose(world.ee_pose().translation(), reachable.position, atol=0.01)

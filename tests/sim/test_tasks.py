@@ -100,3 +100,13 @@ def test_camera_jitter_turns_each_camera_by_the_angle():
         assert j.eye == cam.eye and j.parent == cam.parent
     with pytest.raises(ValueError, match="camera_jitter"):
         GenerationConfig(camera_jitter=90.0)
+
+
+def test_opening_room_covers_the_way_a_drawer_opens():
+    from sim.scene import ObjectSpec, Pose, SceneSpec, opening_room
+    scene = SceneSpec((ObjectSpec("drawer", "drawer1", Pose(0.65, 0.2, yaw=0.1)), ObjectSpec("button", "button1", Pose(0.4, -0.2))))
+    room = opening_room(scene)
+    inside = lambda p: any(np.linalg.norm(np.asarray(p) - c) <= r for c, r in room)
+    front = np.array([0.65, 0.2]) - 0.11 * np.array([np.cos(0.1), np.sin(0.1)]) * 2.2   # 24 cm out along its -x
+    assert inside(front) and inside((0.65, 0.2))
+    assert not inside((0.65, -0.1)) and not inside((0.4, -0.2))   # beside it; the button sweeps nothing
