@@ -49,16 +49,15 @@ def mode_name(grounding: str, policy: str, replans: int, disturb: int | None) ->
 
 
 def select_tasks(text: str) -> list[str]:
+    """Task names from a comma-separated list of names and the groups all, tasks, compositions."""
     from sim.tasks import composition_names, get_task, task_names
-    if text == "all":
-        return task_names() + composition_names()
-    if text == "tasks":
-        return task_names()
-    if text == "compositions":
-        return composition_names()
-    names = [t.strip() for t in text.split(",") if t.strip()]
-    for n in names:
-        get_task(n)   # KeyError names the unknown one
+    groups = {"all": task_names() + composition_names(), "tasks": task_names(), "compositions": composition_names()}
+    names = []
+    for t in (t.strip() for t in text.split(",")):
+        for n in groups.get(t, [t] if t else []):
+            get_task(n)   # KeyError names the unknown one
+            if n not in names:
+                names.append(n)
     return names
 
 

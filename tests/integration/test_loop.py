@@ -207,3 +207,12 @@ def test_a_held_handle_is_let_go_and_nothing_is_put_where_a_drawer_opens():
     for _ in range(20):
         xy = free_spot(world.snapshot(), 0.04, rng, keep_out=room)
         assert xy is not None and all(np.linalg.norm(xy - c) > r + 0.04 for c, r in room)
+
+
+def test_benchmark_task_selection_mixes_names_and_groups():
+    from integration.benchmark import select_tasks
+    names = select_tasks("stack_blocks,compositions,stack_blocks")
+    assert names[0] == "stack_blocks" and names.count("stack_blocks") == 1
+    assert set(names[1:]) == set(composition_names())
+    with pytest.raises(KeyError, match="nope"):
+        select_tasks("stack_blocks,nope")
