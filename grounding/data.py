@@ -14,10 +14,12 @@ unfinished and resumes). M observations, C cameras, S pixels, E episodes, N_MAX 
     ee_pose.npy    (M, 4, 4)       float32
     state.npy      (sum over episodes of T_e * A_e,) uint8  truth of each episode's candidate atoms
     poses.npy      (M, N_MAX, 4, 4) float32, half_extents.npy (M, N_MAX, 3) float32  (supervision only)
+    mask.npy       (M, C, S, S)    uint8    object slot + 1 of each pixel (0: table, robot, particles),
+                                            nearest-neighbour like depth (supervision only)
     references.npy (E, N_MAX, R, R, 3) uint8  canonical views, episode object order
 
-Object poses are privileged (supervision and scoring, never a model input); schema-1 episodes
-have none, and caching them is an error naming the file.
+Object poses and masks are privileged (supervision and scoring, never a model input); schema-1
+episodes have no poses, and caching them is an error naming the file.
 """
 from __future__ import annotations
 
@@ -35,6 +37,7 @@ from sim.dataset import DatasetError, EpisodeFile, episode_files
 INDEX = "index.json"
 PROGRESS = "progress.json"
 FORMAT = "tampil-frame-cache"
+VERSION = 2          # 2: masks
 
 
 @dataclass(frozen=True)
@@ -103,12 +106,15 @@ def build(data: str | Path, out: str | Path, config: CacheConfig = CacheConfig()
     M, C, S = int(start[-1]), len(config.cameras), config.size
     n_max = max(len(e["objects"]) for e in episodes)
     R = max(e["ref_size"] for e in episodes)
-    index = {"format": FORMAT, "config": asdict(config), "source": str(data), "observations": M,
+    index = {"format": FORMAT, "version": VERSION, "config": asdict(config), "source": str(data), "observations": M,
              "max_objects": n_max, "episodes": episodes}
-    plan = {"config": asdict(config), "paths": [e["path"] for e in episodes], "observations": M}
+    plan = {"version": VERSION, "config": asdict(config), "paths": [e["path"] for e in episodes], "observations": M}
     out.mkdir(parents=True, exist_ok=True)
     if (out / INDEX).is_file():
         old = json.loads((out / INDEX).read_text())
+        if old.get("version") != VERSION:
+            raise DatasetError(f"{out}: a cache of an older grounding.data (version {old.get('version', 1)}, "
+                               f"needs {VERSION}); delete it or choose another --out")
         if old.get("config") != plan["config"] or [e["path"] for e in old.get("episodes", [])] != plan["paths"]:
             raise DatasetError(f"{out}: a finished cache of other episodes or another config; choose another --out")
         return out
@@ -121,7 +127,8 @@ def build(data: str | Path, out: str | Path, config: CacheConfig = CacheConfig()
     shapes = {"rgb": ((M, C, S, S, 3), np.uint8), "depth": ((M, C, S, S), np.uint16), "K": ((M, C, 3, 3), np.float32),
               "X_WC": ((M, C, 4, 4), np.float32), "robot": ((M, 8), np.float32), "ee_pose": ((M, 4, 4), np.float32),
               "state": ((int(state_start[-1]),), np.uint8), "poses": ((M, n_max, 4, 4), np.float32),
-              "half_extents": ((M, n_max, 3), np.float32), "references": ((len(episodes), n_max, R, R, 3), np.uint8)}
+              "half_extents": ((M, n_max, 3), np.float32), "references": ((len(episodes), n_max, R, R, 3), np.uint8),
+              "mask": ((M, C, S, S), np.uint8)}
     arrays = {k: np.lib.format.open_memmap(out / f"{k}.npy", mode="r+" if (out / f"{k}.npy").is_file() else "w+",
                                            dtype=dt, shape=shape) for k, (shape, dt) in shapes.items()}
     done = set(prog["done"])
@@ -131,6 +138,10 @@ def build(data: str | Path, out: str | Path, config: CacheConfig = CacheConfig()
         e = episodes[i]
         lo, hi = e["start"], e["start"] + e["steps"]
         with EpisodeFile(data / e["path"]) as ep:
+            slot = np.zeros(len(ep.instances) + 1, np.uint8)     # instance id -> object slot + 1
+            for k, name in enumerate(ep.instances):
+                if name in e["objects"]:
+                    slot[k + 1] = e["objects"].index(name) + 1
             for c, cam in enumerate(config.cameras):
                 g = f"cameras/{cam}/"
                 rgb = ep.array(g + "rgb")
@@ -138,6 +149,7 @@ def build(data: str | Path, out: str | Path, config: CacheConfig = CacheConfig()
                 arrays["depth"][lo:hi, c] = resize_depth(ep.array(g + "depth"), S)
                 arrays["K"][lo:hi, c] = scale_intrinsics(ep.array(g + "K"), rgb.shape[1:3], S)
                 arrays["X_WC"][lo:hi, c] = ep.array(g + "X_WC")
+                arrays["mask"][lo:hi, c] = slot[resize_depth(ep.array(g + "mask"), S).clip(0, len(slot) - 1)]
             arrays["robot"][lo:hi, :7] = ep.array("robot/q")
             arrays["robot"][lo:hi, 7] = ep.array("robot/gripper")
             arrays["ee_pose"][lo:hi] = ep.array("robot/ee_pose")
@@ -173,6 +185,9 @@ class FrameCache:
             raise DatasetError(f"{index}: not valid JSON: {err}") from None
         if meta.get("format") != FORMAT:
             raise DatasetError(f"{index}: not a {FORMAT} index")
+        if meta.get("version") != VERSION:
+            raise DatasetError(f"{index}: made by an older grounding.data (version {meta.get('version', 1)}, "
+                               f"needs {VERSION}); rebuild it with python -m grounding.data")
         self.config = CacheConfig(meta["config"]["size"], tuple(meta["config"]["cameras"]))
         self.episodes = meta["episodes"]
         self.observations = meta["observations"]

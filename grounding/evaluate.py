@@ -23,7 +23,7 @@ import torch
 
 from grounding.atoms import predicate_index, predicates
 from grounding.data import FrameCache
-from grounding.train import Batches, load_checkpoint, save_checkpoint
+from grounding.train import Batches, load_checkpoint, model_name, save_checkpoint
 from planner import Atom
 from sim.dataset import DatasetError
 
@@ -41,7 +41,7 @@ def score(model, cache: FrameCache, batch: int = 32, device: str = "cpu") -> dic
     model.eval()
     for lo in range(0, len(cache), batch):
         index = np.arange(lo, min(lo + batch, len(cache)))
-        scene, rows, labels, _ = batches.get(index)
+        scene, rows, labels, *_ = batches.get(index)
         logits, _ = model({k: v.to(device) for k, v in scene.items()}, rows.to(device))
         p = torch.sigmoid(logits).cpu()
         for k, m in enumerate(index):
@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.calibrate:
             model.temperature[:] = 1.0
             model.temperature[:] = torch.from_numpy(fit_temperatures(score(model, FrameCache(args.calibrate)))).float()
-            save_checkpoint(out / "calibrated.safetensors", model, "ootamp", {**extra, "calibrated_on": args.calibrate})
+            save_checkpoint(out / "calibrated.safetensors", model, model_name(model), {**extra, "calibrated_on": args.calibrate})
         cache = FrameCache(args.data)
         s = score(model, cache)
     except (DatasetError, ValueError) as err:

@@ -9,7 +9,8 @@ Beyond the thesis (each a config switch, for the ablation):
 - one forward pass decodes every atom of an observation (the thesis: one pass per atom);
 - `locate`: each object's 3D position, from a soft segmentation over every camera's pixels
   lifted by depth (`encoders.locate`; regressed from its token without depth), supervised by
-  where the object is, and fed to the decoder as pairwise geometry;
+  where the object is (and, in training, the segmentation by the object's pixels: masks are
+  labels, never inputs), and fed to the decoder as pairwise geometry;
 - `converse`: right(a, b) is read as left(b, a) and behind(a, b) as front(b, a): consistent by
   construction;
 - per-predicate temperatures (`temperature`), fitted on a validation split after training.
@@ -107,7 +108,8 @@ class OOTAMP(nn.Module):
                 keys = self.key(features.flatten(0, 1)).unflatten(0, (B, C))          # (B, C, d, s, s)
                 keys = keys.permute(0, 1, 3, 4, 2).reshape(B, -1, keys.shape[2])
                 pts = pts.permute(0, 1, 3, 4, 2).reshape(B, -1, 3)
-                pos, spread, _ = locate(self.query(enc["objects"]), keys, pts, valid.reshape(B, -1))
+                pos, spread, att = locate(self.query(enc["objects"]), keys, pts, valid.reshape(B, -1))
+                enc["attention"] = att.unflatten(2, (C, *features.shape[-2:]))   # (B, N, C, S/4, S/4)
             else:
                 pos = self.where(enc["objects"])
                 spread = torch.zeros_like(pos)
@@ -137,7 +139,10 @@ class OOTAMP(nn.Module):
         logits = self.decoder(torch.cat(parts, -1))[..., 0]
         return logits / self.temperature[pred.clamp_min(0)]
 
-    def forward(self, scene: dict, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def forward(self, scene: dict, rows: torch.Tensor, extras: bool = False):
+        """(logits, positions or None); with `extras`, also the encoding (its "attention": each
+        object's soft segmentation over the cameras' S/4 cells, what mask supervision trains)."""
         enc = self.encode(scene)
         enc["ee"] = scene["ee"]
-        return self.decode(enc, rows), enc.get("position")
+        out = (self.decode(enc, rows), enc.get("position"))
+        return (*out, enc) if extras else out

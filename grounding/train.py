@@ -38,6 +38,8 @@ class TrainConfig:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     locate_weight: float = 5.0        # L1 (m) of each object's position against its box centre
+    mask_weight: float = 0.5          # cross-entropy of each object's soft segmentation (`locate`'s
+                                      # attention) against its share of each cell's pixels (0: off)
     balance: bool = True              # weight (predicate, truth) classes equally (False: natural)
     eval_every: int = 200
     val_observations: int = 512
@@ -60,8 +62,9 @@ class Batches:
         self.rows = [atom_rows([Atom.parse(a) for a in e["atoms"]], e["objects"], converse) for e in cache.episodes]
         self.episode = np.concatenate([np.full(e["steps"], i) for i, e in enumerate(cache.episodes)])
 
-    def get(self, index: np.ndarray) -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(scene batch, rows (B, A, 3) padded with predicate -1, labels (B, A), positions (B, N, 3))."""
+    def get(self, index: np.ndarray) -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(scene batch, rows (B, A, 3) padded with predicate -1, labels (B, A), positions (B, N, 3),
+        masks (B, C, S, S) uint8: object slot + 1 of each pixel). Positions and masks supervise only."""
         c = self.cache
         index = np.sort(np.asarray(index))
         cams = self.camera_index
@@ -79,7 +82,8 @@ class Batches:
             rows[k, :len(r)] = r
             labels[k, :len(r)] = torch.from_numpy(c.state(int(m)).astype(np.float32))
         positions = torch.from_numpy(np.asarray(c.array("poses")[index, :n, :3, 3], np.float32))
-        return scene, rows, labels, positions
+        masks = torch.from_numpy(np.ascontiguousarray(c.array("mask")[index][:, cams]))
+        return scene, rows, labels, positions, masks
 
     def class_weights(self) -> torch.Tensor:
         """(P, 2) weights of (predicate, truth) that give every class the same total weight."""
@@ -137,9 +141,14 @@ def load_checkpoint(path: str | Path, device: str = "cpu"):
     return model.to(device).eval(), json.loads(meta.get("extra", "{}"))
 
 
-def build_model(name: str, config: dict | None = None):
+def _models() -> dict:
     from grounding.ootamp import OOTAMP, OOTAMPConfig
-    models = {"ootamp": (OOTAMP, OOTAMPConfig)}
+    from grounding.pertamp import PerTAMP, PerTAMPConfig
+    return {"ootamp": (OOTAMP, OOTAMPConfig), "pertamp": (PerTAMP, PerTAMPConfig)}
+
+
+def build_model(name: str, config: dict | None = None):
+    models = _models()
     if name not in models:
         raise ValueError(f"unknown model {name!r}; models: {', '.join(models)}")
     cls, cfg = models[name]
@@ -147,6 +156,11 @@ def build_model(name: str, config: dict | None = None):
     if "cameras" in config:
         config["cameras"] = tuple(config["cameras"])
     return cls(cfg(**config))
+
+
+def model_name(model) -> str:
+    """The checkpoint name of a model instance ("ootamp", "pertamp")."""
+    return next(n for n, (cls, _) in _models().items() if isinstance(model, cls))
 
 
 def _atomic_torch_save(obj, path: Path) -> None:
@@ -163,11 +177,21 @@ def _atomic_torch_save(obj, path: Path) -> None:
 # ----------------------------------------------------------------------------------------------
 # Training
 
+def mask_targets(masks: torch.Tensor, objects: int, cell: int) -> torch.Tensor:
+    """(B, C, S, S) slot + 1 per pixel -> (B, N, C, S/cell, S/cell): each object's share of each
+    cell's pixels, normalised over every camera's cells (zero for an object nowhere in sight)."""
+    onehot = torch.nn.functional.one_hot(masks.long(), objects + 1)[..., 1:].float()     # (B, C, S, S, N)
+    B, C = masks.shape[:2]
+    share = torch.nn.functional.avg_pool2d(onehot.permute(0, 1, 4, 2, 3).flatten(0, 1), cell)
+    share = share.unflatten(0, (B, C)).transpose(1, 2)                                   # (B, N, C, s, s)
+    return share / share.flatten(2).sum(-1).clamp_min(1e-9)[..., None, None, None]
+
+
 def loss_fn(model, batch, weights: torch.Tensor | None, cfg: TrainConfig, device) -> tuple[torch.Tensor, dict]:
-    scene, rows, labels, positions = batch
+    scene, rows, labels, positions, masks = batch
     scene = {k: v.to(device) for k, v in scene.items()}
     rows, labels, positions = rows.to(device), labels.to(device), positions.to(device)
-    logits, where = model(scene, rows)
+    logits, where, enc = model(scene, rows, extras=True)
     valid = rows[..., 0] >= 0
     w = valid.float()
     if weights is not None:
@@ -180,6 +204,14 @@ def loss_fn(model, batch, weights: torch.Tensor | None, cfg: TrainConfig, device
         l1 = ((where - positions).abs().sum(-1) * present).sum() / present.sum()
         loss = loss + cfg.locate_weight * l1
         out["locate_m"] = float(l1.detach()) / 3
+    att = enc.get("attention")
+    if cfg.mask_weight > 0 and att is not None:
+        target = mask_targets(masks.to(device), att.shape[1], masks.shape[-1] // att.shape[-1])
+        seen = target.flatten(2).sum(-1) > 0                                             # (B, N)
+        ce = -(target * att.clamp_min(1e-8).log()).flatten(2).sum(-1)
+        mask_ce = (ce * seen).sum() / seen.sum().clamp_min(1)
+        loss = loss + cfg.mask_weight * mask_ce
+        out["mask_ce"] = float(mask_ce.detach())
     return loss, out
 
 
@@ -189,7 +221,7 @@ def predict(model, batches: Batches, index: np.ndarray, device, batch: int = 32)
     model.eval()
     ps, ys, ids = [], [], []
     for lo in range(0, len(index), batch):
-        scene, rows, labels, _ = batches.get(index[lo:lo + batch])
+        scene, rows, labels, *_ = batches.get(index[lo:lo + batch])
         logits, _ = model({k: v.to(device) for k, v in scene.items()}, rows.to(device))
         valid = rows[..., 0] >= 0
         ps.append(torch.sigmoid(logits).cpu()[valid])
@@ -253,7 +285,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     logf = open(log, "w" if new_log else "a", newline="")
     writer = csv.writer(logf)
     if new_log:
-        writer.writerow(["step", "seconds", "loss", "bce", "locate_m", "val_macro_f1"])
+        writer.writerow(["step", "seconds", "loss", "bce", "locate_m", "mask_ce", "val_macro_f1"])
     from tqdm import tqdm
     bar = tqdm(total=max_steps, disable=not progress, desc=f"train {model_name}", initial=state["step"])
     t0 = time.perf_counter() - state["seconds"]
@@ -277,7 +309,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         state["step"] += 1
-        running.append([float(loss.detach()), parts["bce"], parts.get("locate_m", 0.0)])
+        running.append([float(loss.detach()), parts["bce"], parts.get("locate_m", 0.0), parts.get("mask_ce", 0.0)])
         bar.update(1)
         bar.set_postfix(loss=f"{running[-1][0]:.3f}")
         if state["step"] % config.eval_every == 0:
@@ -302,7 +334,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m grounding.train", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
-    ap.add_argument("--model", default="ootamp", choices=("ootamp",))
+    ap.add_argument("--model", default="ootamp", choices=tuple(_models()))
     ap.add_argument("--data", required=True, help="frame cache of the training split (python -m grounding.data)")
     ap.add_argument("--val", help="frame cache of the validation split")
     ap.add_argument("--out", required=True)

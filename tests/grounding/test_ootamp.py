@@ -77,7 +77,7 @@ def tiny_cache(tmp_path_factory):
 def test_a_tiny_model_overfits_a_tiny_dataset(tiny_cache, tmp_path):
     cache = FrameCache(tiny_cache)
     result = train("ootamp", str(tiny_cache), str(tmp_path / "run"), str(tiny_cache), minutes=10,
-                   config=TrainConfig(batch=len(cache), lr=1e-2, eval_every=200, val_observations=64),
+                   config=TrainConfig(batch=len(cache), lr=1e-2, eval_every=200, val_observations=64, mask_weight=0.0),
                    model_config=TINY, progress=False, max_steps=600, threads=1)
     model, _ = load_checkpoint(tmp_path / "run" / "last.safetensors")
     p, y, ids = predict(model, Batches(cache, model.config.cameras, model.config.converse), np.arange(len(cache)), "cpu")
@@ -175,3 +175,36 @@ def test_evaluate_cli_writes_the_report(tiny_cache, tmp_path):
         assert (tmp_path / "ev" / f).is_file(), f
     assert "thesis" in (tmp_path / "ev" / "metrics.md").read_text()
     assert evaluate([str(tmp_path / "nope.safetensors"), "--data", str(tiny_cache), "--out", str(tmp_path)]) == 2
+
+
+def test_mask_targets_are_each_objects_share_of_the_cells():
+    from grounding.train import mask_targets
+    masks = torch.zeros(1, 2, 8, 8, dtype=torch.uint8)
+    masks[0, 0, :2, :2] = 1            # object slot 0: one whole 4x4 cell's corner in camera 0 ...
+    masks[0, 1, 4:, 4:] = 1            # ... and a whole cell in camera 1
+    masks[0, 1, 0, 0] = 2              # object slot 1: one pixel
+    t = mask_targets(masks, 3, 4)      # (B, N, C, 2, 2); slot 2 is nowhere
+    assert t.shape == (1, 3, 2, 2, 2)
+    assert torch.allclose(t[0].flatten(1).sum(-1), torch.tensor([1.0, 1.0, 0.0]))
+    assert t[0, 0, 0, 0, 0] == pytest.approx(4 / 20) and t[0, 0, 1, 1, 1] == pytest.approx(16 / 20)
+    assert t[0, 1, 1, 0, 0] == 1.0
+
+
+def test_mask_supervision_teaches_where_each_object_is(tiny_cache, tmp_path):
+    """Mask supervision teaches the soft segmentation where each object is."""
+    from grounding.train import loss_fn
+    cache = FrameCache(tiny_cache)
+    torch.manual_seed(0)
+    model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)}))
+    batches = Batches(cache, ("front",), True)
+    cfg = TrainConfig(mask_weight=1.0, locate_weight=0.0)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    batch = batches.get(np.arange(min(8, len(cache))))
+    first = None
+    for _ in range(60):
+        loss, parts = loss_fn(model, batch, None, cfg, "cpu")
+        first = parts["mask_ce"] if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert parts["mask_ce"] < 0.7 * first
