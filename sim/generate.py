@@ -203,8 +203,10 @@ def generate(out: str | Path, tasks: list[str], episodes: int, test_episodes: in
     if old and old.get("config") not in (None, json.loads(json.dumps(asdict(config)))):
         raise DatasetError(f"{out / MANIFEST}: generated with config {old['config']}, now {asdict(config)}: "
                            f"use another --out or the same options")
+    # index-major: an interrupted run leaves every task (and both splits) about equally far along
     jobs = [Job(split, t, i, seed, str(out / split / t / f"{t}_{i:04d}.h5"), config)
-            for split, n in (("train", episodes), ("test", test_episodes)) for t in tasks for i in range(n)]
+            for i in range(max(episodes, test_episodes))
+            for split, n in (("train", episodes), ("test", test_episodes)) if i < n for t in tasks]
     entries = {k: v for k, v in old.get("episodes", {}).items() if v.get("status") == "dropped"}
     args = {"tasks": tasks, "episodes": episodes, "test_episodes": test_episodes, "seed": seed}
     todo = [j for j in jobs if _key(j) not in entries]
