@@ -108,7 +108,8 @@ def build(data: str | Path, out: str | Path, config: CacheConfig = CacheConfig()
     R = max(e["ref_size"] for e in episodes)
     index = {"format": FORMAT, "version": VERSION, "config": asdict(config), "source": str(data), "observations": M,
              "max_objects": n_max, "episodes": episodes}
-    plan = {"version": VERSION, "config": asdict(config), "paths": [e["path"] for e in episodes], "observations": M}
+    plan = json.loads(json.dumps({"version": VERSION, "config": asdict(config), "paths": [e["path"] for e in episodes],
+                                  "observations": M}))   # as read back from JSON (tuples become lists)
     out.mkdir(parents=True, exist_ok=True)
     if (out / INDEX).is_file():
         old = json.loads((out / INDEX).read_text())

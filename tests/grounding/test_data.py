@@ -70,8 +70,13 @@ def test_an_interrupted_cache_resumes_and_a_finished_one_is_kept(dataset, tmp_pa
     assert json.loads((out / "progress.json").read_text())["done"] == [0]
     with pytest.raises(DatasetError, match="not a finished frame cache"):
         FrameCache(out)
-    monkeypatch.setattr(data, "resize_rgb", real)
+    resumed = []
+    monkeypatch.setattr(data, "resize_rgb", lambda rgb, size: resumed.append(1) or real(rgb, size))
     build(dataset, out, CacheConfig(size=16, cameras=("front", "wrist")), progress=False)
+    assert len(resumed) == 2          # only the unfinished episode's two cameras
+    assert build(dataset, out, CacheConfig(size=16, cameras=("front", "wrist")), progress=False) == out
+    assert len(resumed) == 2          # a finished cache is kept as it is
+    monkeypatch.setattr(data, "resize_rgb", real)
     fresh = build(dataset, tmp_path / "fresh", CacheConfig(size=16, cameras=("front", "wrist")), progress=False)
     for name in ("rgb", "depth", "state", "poses", "references"):
         assert np.array_equal(FrameCache(out).array(name), FrameCache(fresh).array(name)), name

@@ -1,0 +1,165 @@
+"""The grounding ablation: OOTAMP vs PerTAMP and each addition beyond the thesis, one training
+budget for every row, scored on the test split.
+
+    python benchmarks/grounding_ablation.py --data data/demos --minutes 20 --out runs/ablation \\
+        [--rows all|NAME,...] [--threads 1] [--report docs/grounding_ablation.md]
+
+Rows (each trained from scratch for `--minutes` on DATA/train, validated on DATA/test's first
+observations, scored on all of DATA/test; frame caches built under OUT/caches as needed):
+
+    ootamp        the default: depth, 4 cameras, location + mask supervision, converse, balanced, 64 px
+    pertamp       PerTAMP with the same switches
+    no_depth      RGB only (positions regressed from the object tokens, no mask supervision)
+    no_location   no location or mask supervision (the soft segmentation learns from the atoms alone)
+    no_mask       location supervision without mask supervision
+    front_only    the front camera alone
+    natural       natural class frequencies instead of balanced ones
+    size_32       32 px cameras
+    calibrated    the default row's checkpoint with per-predicate temperatures fitted on the
+                  validation observations (no training of its own)
+
+Every row is resumable (a finished one is skipped, an interrupted one resumes from its last
+checkpoint); OUT/<row>/metrics.json holds its scores; the report is a Markdown table.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    model: str = "ootamp"
+    config: dict = field(default_factory=dict)
+    train: dict = field(default_factory=dict)
+    what: str = ""
+
+
+ROWS = (
+    Row("ootamp", what="default: depth, 4 cameras, location + mask supervision, converse, balanced, 64 px"),
+    Row("pertamp", "pertamp", what="PerTAMP, the same switches"),
+    Row("no_depth", config={"depth": False}, what="RGB only"),
+    Row("no_location", train={"locate_weight": 0.0, "mask_weight": 0.0}, what="no location or mask supervision"),
+    Row("no_mask", train={"mask_weight": 0.0}, what="location supervision, no mask supervision"),
+    Row("front_only", config={"cameras": ["front"]}, what="one camera (front)"),
+    Row("natural", train={"balance": False}, what="natural class frequencies"),
+    Row("size_32", config={"size": 32}, what="32 px cameras"),
+)
+CALIBRATED = "calibrated"
+
+
+def caches(data: Path, out: Path, size: int) -> tuple[Path, Path]:
+    from grounding.data import CacheConfig, build
+    return tuple(build(data / split, out / "caches" / f"{split}-{size}", CacheConfig(size=size), progress=True)
+                 for split in ("train", "test"))
+
+
+def run_row(row: Row, data: Path, out: Path, minutes: float, threads: int | None, seed: int) -> dict:
+    from grounding.data import FrameCache
+    from grounding.evaluate import metrics, score
+    from grounding.train import TrainConfig, load_checkpoint, train
+    done = out / row.name / "metrics.json"
+    if done.is_file():
+        return json.loads(done.read_text())
+    train_cache, test_cache = caches(data, out, row.config.get("size", 64))
+    train(row.model, str(train_cache), str(out / row.name), str(test_cache), minutes,
+          TrainConfig(seed=seed, **row.train), row.config, resume=(out / row.name / "last.safetensors").is_file(),
+          threads=threads)
+    model, extra = load_checkpoint(out / row.name / "last.safetensors")
+    m = metrics(score(model, FrameCache(test_cache)))
+    m.update(parameters=sum(p.numel() for p in model.parameters()), steps=extra["state"]["step"],
+             seconds=extra["state"]["seconds"])
+    from sim.scene import atomic_write_text
+    atomic_write_text(done, json.dumps(m, indent=1, default=float))
+    return m
+
+
+def run_calibrated(data: Path, out: Path, val_observations: int = 512, seed: int = 0) -> dict:
+    """The default row's checkpoint, temperatures fitted on the validation observations it was
+    validated on (the test split's fixed subset), scored on the whole test split."""
+    import numpy as np
+    import torch
+    from grounding.data import FrameCache
+    from grounding.evaluate import fit_temperatures, metrics, score
+    from grounding.train import load_checkpoint
+    done = out / CALIBRATED / "metrics.json"
+    if done.is_file():
+        return json.loads(done.read_text())
+    _, test_cache = caches(data, out, 64)
+    model, extra = load_checkpoint(out / "ootamp" / "last.safetensors")
+    cache = FrameCache(test_cache)
+    s = score(model, cache)
+    n = min(val_observations, len(cache))
+    val = np.sort(np.random.default_rng([seed, 5]).choice(len(cache), n, replace=False))
+    sel = np.isin(s["obs"], val)
+    model.temperature[:] = torch.from_numpy(fit_temperatures({k: v[sel] for k, v in s.items()})).float()
+    m = metrics(score(model, cache))
+    m.update(parameters=sum(p.numel() for p in model.parameters()), steps=extra["state"]["step"],
+             seconds=extra["state"]["seconds"])
+    from sim.scene import atomic_write_text
+    atomic_write_text(done, json.dumps(m, indent=1, default=float))
+    return m
+
+
+def report(results: dict[str, dict], minutes: float, command: str) -> str:
+    what = {r.name: r.what for r in ROWS} | {CALIBRATED: "the default, per-predicate temperatures fitted on validation"}
+    lines = [f"# Grounding ablation ({minutes:g} min of training a row, this machine's CPU)", "",
+             f"Regenerate: `{command}`", "",
+             "| row | what | macro-F1 | worst predicate F1 | precision | exact state | ECE | parameters | steps |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, m in results.items():
+        worst = min(m["per_predicate"].items(), key=lambda kv: kv[1]["f1"])
+        lines.append(f"| {name} | {what.get(name, '')} | {m['macro_f1']:.3f} | {worst[0]} {worst[1]['f1']:.2f} | "
+                     f"{m['precision']:.3f} | {m['exact_state']:.3f} | {m['ece']:.3f} | {m['parameters']:,} | {m['steps']} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True, help="a dataset of python -m sim.generate (with train/ and test/)")
+    ap.add_argument("--out", required=True, help="runs and caches (resumed)")
+    ap.add_argument("--minutes", type=float, default=20.0, help="training budget of every row")
+    ap.add_argument("--rows", default="all", help="all, or comma-separated row names")
+    ap.add_argument("--threads", type=int, help="torch threads (1 where other jobs share the cores)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--report", help="also write the Markdown table here")
+    args = ap.parse_args(argv)
+    names = [r.name for r in ROWS] + [CALIBRATED]
+    chosen = names if args.rows == "all" else [n.strip() for n in args.rows.split(",") if n.strip()]
+    unknown = [n for n in chosen if n not in names]
+    if unknown:
+        print(f"error: unknown row {', '.join(unknown)}; rows: {', '.join(names)}", file=sys.stderr)
+        return 2
+    from sim.dataset import DatasetError
+    data, out = Path(args.data), Path(args.out)
+    results = {}
+    try:
+        for name in chosen:
+            if name == CALIBRATED:
+                results[name] = run_calibrated(data, out, seed=args.seed)
+            else:
+                row = next(r for r in ROWS if r.name == name)
+                results[name] = run_row(row, data, out, args.minutes, args.threads, args.seed)
+            print(f"{name}: macro-F1 {results[name]['macro_f1']:.3f}", flush=True)
+    except (DatasetError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    command = "python benchmarks/grounding_ablation.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    text = report(results, args.minutes, command)
+    from sim.scene import atomic_write_text
+    atomic_write_text(out / "ablation.md", text)
+    if args.report:
+        atomic_write_text(Path(args.report), text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
