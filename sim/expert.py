@@ -490,24 +490,29 @@ def _lift(ctx: _Context, args) -> list[Segment]:
     return [Segment(ctx.kp([m.position[0], m.position[1], z], ctx.ee[:3, :3], False), linear=False, must_hold=name)]
 
 
+HAND_HALF = (0.11, 0.04)   # m: half the hand's footprint along and across the finger axis
+
+
+def _hand_crowding(ctx: _Context, xy, finger_yaw: float, below: float) -> tuple[int, float]:
+    """How crowded a top-down hand over `xy` with its finger axis along `finger_yaw` is by the
+    objects whose top is at or above `below` (lower ones pass under the palm): the points of its
+    footprint within 1 cm of their boxes, then minus the least gap (lower is clearer)."""
+    low = tuple(n for n, o in ctx.snap.objects.items() if _top(o) < below)
+    s = np.linspace(-1.0, 1.0, 9)
+    hand = np.stack(np.meshgrid(s * HAND_HALF[0], s * HAND_HALF[1]), -1).reshape(-1, 2)
+    gap = _box_gap(ctx.snap, (np.asarray(xy)[:2] + hand @ _rz(finger_yaw)[:2, :2].T)[:, None], exclude=low)
+    return int((gap < 0.01).sum()), -float(gap.min())
+
+
 def _push(ctx: _Context, args) -> list[Segment]:
     (name,) = args
     b = ctx.snap.objects[name]
     c = ctx.config
     x, y = b.position[:2]
-    # the hand (22 cm along the finger axis, 8 across) turned about the vertical so that it stays
-    # clearest of the neighbours that reach up to the palm (4 cm above the cap): fewest points of
-    # its footprint within 1 cm of their boxes, then the widest least gap
-    low = tuple(n for n, o in ctx.snap.objects.items() if _top(o) < _top(b) + 0.04)
-    s = np.linspace(-1.0, 1.0, 9)
-    hand = np.stack(np.meshgrid(s * 0.11, s * 0.04), -1).reshape(-1, 2)    # top_down(0): fingers along x
-    best = None
-    for yaw in np.arange(12) * np.pi / 12:
-        gap = _box_gap(ctx.snap, (b.position[:2] + hand @ _rz(yaw)[:2, :2].T)[:, None], exclude=low)
-        score = (int((gap < 0.01).sum()), -float(gap.min()))
-        if best is None or score < best[0]:
-            best = (score, yaw)
-    R = ctx.kin.top_down(best[1], symmetry=np.pi)
+    # the hand turned about the vertical (12 yaws) to stay clearest of the neighbours that reach up
+    # to the palm (4 cm above the cap)
+    best = min(np.arange(12) * np.pi / 12, key=lambda yaw: _hand_crowding(ctx, b.position[:2], yaw, _top(b) + 0.04))
+    R = ctx.kin.top_down(best, symmetry=np.pi)
     top = _top(b)
     travel = _button_travel(ctx, name)
     press = np.array([x, y, top - travel - 0.004 + c.fingertip])
