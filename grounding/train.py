@@ -38,12 +38,26 @@ class TrainConfig:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     locate_weight: float = 5.0        # L1 (m) of each object's position against its box centre
+    schedule: str = "cosine"          # learning rate over the time budget: "cosine" (to 0 at the end,
+                                      # after a 2% warm-up) or "constant"
     mask_weight: float = 0.5          # cross-entropy of each object's soft segmentation (`locate`'s
                                       # attention) against its share of each cell's pixels (0: off)
     balance: bool = True              # weight (predicate, truth) classes equally (False: natural)
     eval_every: int = 200
     val_observations: int = 512
     seed: int = 0
+
+    def __post_init__(self):
+        if self.schedule not in ("cosine", "constant"):
+            raise ValueError(f"TrainConfig.schedule: 'cosine' or 'constant', got {self.schedule!r}")
+
+    def lr_at(self, progress: float) -> float:
+        """The learning rate at `progress` in [0, 1] of the training budget."""
+        if self.schedule == "constant":
+            return self.lr
+        p = min(max(progress, 0.0), 1.0)
+        warm = min(1.0, p / 0.02)
+        return float(self.lr * warm * 0.5 * (1.0 + np.cos(np.pi * p)))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -302,6 +316,11 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
             save_checkpoint(out_dir / "best.safetensors", model, model_name, extra)
 
     while time.perf_counter() - t0 < budget and (max_steps is None or state["step"] < max_steps):
+        progress = (time.perf_counter() - t0) / budget
+        if max_steps is not None:
+            progress = max(progress, state["step"] / max_steps)
+        for group in opt.param_groups:
+            group["lr"] = config.lr_at(progress)
         index = rng.choice(len(cache), config.batch, replace=len(cache) < config.batch)
         loss, parts = loss_fn(model, batches.get(index), weights, config, device)
         opt.zero_grad()

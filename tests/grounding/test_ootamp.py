@@ -208,3 +208,12 @@ def test_mask_supervision_teaches_where_each_object_is(tiny_cache, tmp_path):
         loss.backward()
         opt.step()
     assert parts["mask_ce"] < 0.7 * first
+
+
+def test_the_learning_rate_warms_up_and_decays_over_the_budget():
+    cfg = TrainConfig(lr=1e-3)
+    assert cfg.lr_at(0.0) == 0.0 and cfg.lr_at(0.02) == pytest.approx(1e-3, rel=1e-3)
+    assert cfg.lr_at(0.5) == pytest.approx(0.5e-3, rel=0.05) and cfg.lr_at(1.0) == pytest.approx(0.0, abs=1e-12)
+    assert TrainConfig(lr=1e-3, schedule="constant").lr_at(0.9) == 1e-3
+    with pytest.raises(ValueError, match="schedule"):
+        TrainConfig(schedule="step")
