@@ -43,6 +43,8 @@ class EpisodeSpec:
     seed: int = 0
     grounding: str = "oracle"
     policy: str = "expert"
+    grounding_checkpoint: str | None = None   # learned grounding's checkpoint (default: the committed one)
+    policy_checkpoint: str | None = None      # learned policy's checkpoint (default: the committed one)
 
 
 def parse_goal(text: str, objects: dict[str, str]) -> list[Literal]:
@@ -112,30 +114,32 @@ def _task(name):
         raise BadInput(f"--task: {err.args[0]}") from None
 
 
-def checkpoint(mode: str) -> Path:
-    """The committed checkpoint of a learned mode ("grounding" or "policy"); BadInput, naming
-    the path and what makes it, when it is missing (a learned mode never falls back)."""
-    path, make = {"grounding": (GROUNDING_CHECKPOINT, "python -m grounding.train"),
-                  "policy": (POLICY_CHECKPOINT, "python -m policy.train")}[mode]
+def checkpoint(mode: str, path: str | Path | None = None) -> Path:
+    """The checkpoint of a learned mode ("grounding" or "policy"): `path`, else the committed one;
+    BadInput, naming the path and what makes it, when it is missing (a learned mode never falls back)."""
+    default, make = {"grounding": (GROUNDING_CHECKPOINT, "python -m grounding.train"),
+                     "policy": (POLICY_CHECKPOINT, "python -m policy.train")}[mode]
+    path = default if path is None else Path(path)
     if not path.is_file():
         other = "oracle" if mode == "grounding" else "expert"
-        raise BadInput(f"--{mode} learned: no checkpoint at {path.relative_to(path.parents[2])} "
-                       f"(not trained yet: {make}); use --{mode} {other}")
+        shown = path.relative_to(default.parents[2]) if path == default else path
+        raise BadInput(f"--{mode} learned: no checkpoint at {shown} "
+                       f"({'not trained yet: ' if path == default else 'made by '}{make}); use --{mode} {other}")
     return path
 
 
-def make_grounder(name: str, world) -> Grounder:
-    if name == "oracle":
+def make_grounder(spec: EpisodeSpec, world) -> Grounder:
+    if spec.grounding == "oracle":
         return OracleGrounder(world)
     import grounding  # the grounding package provides load_grounder(checkpoint) -> Grounder
-    return grounding.load_grounder(checkpoint("grounding"))
+    return grounding.load_grounder(checkpoint("grounding", spec.grounding_checkpoint))
 
 
-def make_executor(name: str, seed: int) -> SkillExecutor:
-    if name == "expert":
-        return ExpertExecutor(seed)
+def make_executor(spec: EpisodeSpec) -> SkillExecutor:
+    if spec.policy == "expert":
+        return ExpertExecutor(spec.seed)
     import policy  # the policy package provides load_executor(checkpoint) -> SkillExecutor
-    return policy.load_executor(checkpoint("policy"))
+    return policy.load_executor(checkpoint("policy", spec.policy_checkpoint))
 
 
 def check_modes(spec: EpisodeSpec) -> None:
@@ -145,9 +149,9 @@ def check_modes(spec: EpisodeSpec) -> None:
     if spec.policy not in POLICIES:
         raise BadInput(f"--policy {spec.policy!r}: choose from {', '.join(POLICIES)}")
     if spec.grounding == "learned":
-        checkpoint("grounding")
+        checkpoint("grounding", spec.grounding_checkpoint)
     if spec.policy == "learned":
-        checkpoint("policy")
+        checkpoint("policy", spec.policy_checkpoint)
 
 
 def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str | Path | None = None,
@@ -190,8 +194,8 @@ def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str |
         log = EventLog(Path(out) / "log.jsonl")
         story = Storyboard(world)
         sinks += [log, story]
-    episode = Episode(world, task.name, task.goal(scene), task.objects(scene), make_grounder(spec.grounding, world),
-                      make_executor(spec.policy, spec.seed), config, references, spec.seed,
+    episode = Episode(world, task.name, task.goal(scene), task.objects(scene), make_grounder(spec, world),
+                      make_executor(spec), config, references, spec.seed,
                       on_event=lambda e: [s(e) for s in sinks])
     episode.result.wall_seconds = time.perf_counter() - t0   # building and settling
     try:

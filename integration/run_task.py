@@ -45,6 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
     how = ap.add_argument_group("how")
     how.add_argument("--grounding", default="oracle", help="oracle (the simulator's state) or learned")
     how.add_argument("--policy", default="expert", help="expert (motion-planning expert) or learned")
+    how.add_argument("--grounding-checkpoint", metavar="FILE",
+                     help="learned grounding's checkpoint (default: grounding/checkpoints/grounder.safetensors)")
+    how.add_argument("--policy-checkpoint", metavar="FILE",
+                     help="learned policy's checkpoint (default: policy/checkpoints/policy.safetensors)")
     how.add_argument("--replans", type=int, default=3, help="replanning budget (default 3)")
     how.add_argument("--disturb", metavar="after=K", help="after the K-th successful action, move a random "
                      "movable object to a free spot (or drop what is held)")
@@ -81,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     kinds = tuple(k.strip() for k in args.kinds.split(",") if k.strip()) if args.kinds else None
     task = args.task if (args.task or kinds or args.scene) else DEFAULT_TASK
     spec = EpisodeSpec(task=task, kinds=kinds, goal=args.goal, scene_file=args.scene, seed=args.seed,
-                       grounding=args.grounding, policy=args.policy)
+                       grounding=args.grounding, policy=args.policy, grounding_checkpoint=args.grounding_checkpoint,
+                       policy_checkpoint=args.policy_checkpoint)
     meshcat = None
     try:
         if args.viewer:

@@ -74,8 +74,8 @@ def test_unreachable_goal_is_a_clear_no_plan_failure(capsys):
     (["--task", "stack_blokcs"], "unknown task 'stack_blokcs'"),
     (["--scene", "no/such/scene.yaml", "--goal", "(free)"], "no such file"),
     (["--disturb", "before=2"], "after=K"),
-    (["--grounding", "learned"], "no checkpoint at grounding/checkpoints/"),
-    (["--policy", "learned"], "no checkpoint at policy/checkpoints/"),
+    (["--grounding", "learned", "--grounding-checkpoint", "no/such.safetensors"], "no checkpoint at no/such.safetensors"),
+    (["--policy", "learned", "--policy-checkpoint", "no/such.safetensors"], "no checkpoint at no/such.safetensors"),
 ])
 def test_bad_input_exits_2_with_a_message(args, message):
     out = run(*args, timeout=120)
@@ -111,3 +111,21 @@ def test_record_writes_a_meshcat_page_framed_on_the_table(tmp_path, capsys):
     commands = [base64.b64decode(m) for m in re.findall(r'base64,([A-Za-z0-9+/=]{20,})"', html)]
     assert any(b"/Cameras/default/rotated/<object>" in c and b"position" in c for c in commands)
     assert any(b"set_target" in c for c in commands) and any(b"set_animation" in c for c in commands)
+
+
+def test_learned_grounding_plugs_into_the_loop_from_a_checkpoint(tmp_path, capsys):
+    """Any grounding checkpoint (here an untrained tiny OOTAMP) runs through the loop without a
+    change to it: it grounds rendered observations, and a wrong belief is a failure, not a crash."""
+    import torch
+    from grounding.ootamp import OOTAMP, OOTAMPConfig
+    from grounding.train import save_checkpoint
+    torch.manual_seed(0)
+    model = OOTAMP(OOTAMPConfig(size=16, cameras=("front",), dim=32, layers=1, heads=2, patch=8))
+    save_checkpoint(tmp_path / "g.safetensors", model, "ootamp")
+    code = main(["--task", "pick_and_lift", "--grounding", "learned", "--grounding-checkpoint", str(tmp_path / "g.safetensors"),
+                 "--replans", "0", "--out", str(tmp_path / "ep"), "--json"])
+    assert code in (0, 1)
+    result = json.loads(capsys.readouterr().out)
+    assert result["false_success"] in (True, False) and result["task"] == "pick_and_lift"
+    groundings = [e for e in read_log(tmp_path / "ep" / "log.jsonl") if e["event"] == "grounding"]
+    assert groundings and all(0.0 <= p <= 1.0 for p in groundings[0]["probabilities"].values())
