@@ -4,8 +4,8 @@ budget for every row, scored on the test split.
     python benchmarks/grounding_ablation.py --data data/demos --minutes 20 --out runs/ablation \\
         [--rows all|NAME,...] [--threads 1] [--report docs/grounding_ablation.md]
 
-Rows (each trained from scratch for `--minutes` on DATA/train, validated on DATA/test's first
-observations, scored on all of DATA/test; frame caches built under OUT/caches as needed):
+Rows (each trained from scratch for `--minutes` on DATA/train less 5% of each task's episodes,
+validated on those, scored on all of DATA/test; frame caches built under OUT/caches as needed):
 
     ootamp        the default: depth, 4 cameras, location + mask supervision, converse, balanced, 64 px
     pertamp       PerTAMP with the same switches
@@ -15,8 +15,8 @@ observations, scored on all of DATA/test; frame caches built under OUT/caches as
     front_only    the front camera alone
     natural       natural class frequencies instead of balanced ones
     size_32       32 px cameras
-    calibrated    the default row's checkpoint with per-predicate temperatures fitted on the
-                  validation observations (no training of its own)
+    calibrated    the default row's checkpoint with per-predicate temperatures fitted on its
+                  held-out validation episodes (no training of its own)
 
 Every row is resumable (a finished one is skipped, an interrupted one resumes from its last
 checkpoint); OUT/<row>/metrics.json holds its scores; the report is a Markdown table.
@@ -68,7 +68,7 @@ def run_row(row: Row, data: Path, out: Path, minutes: float, threads: int | None
     if done.is_file():
         return json.loads(done.read_text())
     train_cache, test_cache = caches(data, out, row.config.get("size", 64))
-    train(row.model, str(train_cache), str(out / row.name), str(test_cache), minutes,
+    train(row.model, str(train_cache), str(out / row.name), None, minutes,
           TrainConfig(seed=seed, **row.train), row.config, resume=(out / row.name / "last.safetensors").is_file(),
           threads=threads)
     model, extra = load_checkpoint(out / row.name / "last.safetensors")
@@ -80,35 +80,33 @@ def run_row(row: Row, data: Path, out: Path, minutes: float, threads: int | None
     return m
 
 
-def run_calibrated(data: Path, out: Path, val_observations: int = 512, seed: int = 0) -> dict:
-    """The default row's checkpoint, temperatures fitted on the validation observations it was
-    validated on (the test split's fixed subset), scored on the whole test split."""
-    import numpy as np
+def run_calibrated(data: Path, out: Path) -> dict:
+    """The default row's checkpoint, temperatures fitted on the training episodes it held out for
+    validation, scored on the whole test split."""
     import torch
     from grounding.data import FrameCache
     from grounding.evaluate import fit_temperatures, metrics, score
-    from grounding.train import load_checkpoint
+    from grounding.train import TrainConfig, episode_observations, held_out_episodes, load_checkpoint
     done = out / CALIBRATED / "metrics.json"
     if done.is_file():
         return json.loads(done.read_text())
-    _, test_cache = caches(data, out, 64)
+    train_cache, test_cache = (FrameCache(c) for c in caches(data, out, 64))
     model, extra = load_checkpoint(out / "ootamp" / "last.safetensors")
-    cache = FrameCache(test_cache)
-    s = score(model, cache)
-    n = min(val_observations, len(cache))
-    val = np.sort(np.random.default_rng([seed, 5]).choice(len(cache), n, replace=False))
-    sel = np.isin(s["obs"], val)
-    model.temperature[:] = torch.from_numpy(fit_temperatures({k: v[sel] for k, v in s.items()})).float()
-    m = metrics(score(model, cache))
+    cfg = TrainConfig(**extra["train"])
+    held = held_out_episodes(train_cache, cfg.val_fraction, cfg.seed)
+    if held:
+        s = score(model, train_cache, index=episode_observations(train_cache, held))
+        model.temperature[:] = torch.from_numpy(fit_temperatures(s)).float()
+    m = metrics(score(model, test_cache))
     m.update(parameters=sum(p.numel() for p in model.parameters()), steps=extra["state"]["step"],
-             seconds=extra["state"]["seconds"])
+             seconds=extra["state"]["seconds"], calibrated_on=held)
     from sim.scene import atomic_write_text
     atomic_write_text(done, json.dumps(m, indent=1, default=float))
     return m
 
 
 def report(results: dict[str, dict], minutes: float, command: str) -> str:
-    what = {r.name: r.what for r in ROWS} | {CALIBRATED: "the default, per-predicate temperatures fitted on validation"}
+    what = {r.name: r.what for r in ROWS} | {CALIBRATED: "the default, per-predicate temperatures fitted on its held-out training episodes"}
     lines = [f"# Grounding ablation ({minutes:g} min of training a row, this machine's CPU)", "",
              f"Regenerate: `{command}`", "",
              "| row | what | macro-F1 | worst predicate F1 | precision | exact state | ECE | parameters | steps |",
@@ -143,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for name in chosen:
             if name == CALIBRATED:
-                results[name] = run_calibrated(data, out, seed=args.seed)
+                results[name] = run_calibrated(data, out)
             else:
                 row = next(r for r in ROWS if r.name == name)
                 results[name] = run_row(row, data, out, args.minutes, args.threads, args.seed)

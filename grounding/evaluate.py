@@ -1,15 +1,16 @@
 """python -m grounding.evaluate: how well a grounder grounds, per predicate, beside the thesis.
 
     python -m grounding.evaluate runs/ootamp/best.safetensors --data data/cache/test-64 --out out/eval \\
-        [--json out/eval/metrics.json] [--calibrate data/cache/val-64]
+        [--json out/eval/metrics.json] [--calibrate-held-out data/cache/train-64 | --calibrate VAL_CACHE]
 
 Over every observation of the cache (the natural distribution): per predicate the base rate,
 accuracy, precision, recall and F1; totals TP/TN/FP/FN (as the thesis's table 5.6); the share of
 observations whose whole state is exactly right; the expected calibration error (15 bins) with a
 reliability diagram; a per-predicate F1 bar chart; a page of the worst false positives and
-negatives with the front camera's image. `--calibrate VAL` first fits one temperature per
-predicate on another cache (grid search on the negative log-likelihood) and writes the
-calibrated checkpoint beside the output. OUT/metrics.md holds the table beside the thesis's.
+negatives with the front camera's image. `--calibrate-held-out TRAIN` first fits one
+temperature per predicate (grid search on the negative log-likelihood) on the training episodes
+that training held out for validation (`--calibrate VAL`: on a whole validation cache) and
+writes the calibrated checkpoint beside the output. OUT/metrics.md holds the table beside the thesis's.
 """
 from __future__ import annotations
 
@@ -23,7 +24,8 @@ import torch
 
 from grounding.atoms import predicate_index, predicates
 from grounding.data import FrameCache
-from grounding.train import Batches, load_checkpoint, model_name, save_checkpoint
+from grounding.train import (Batches, TrainConfig, episode_observations, held_out_episodes, load_checkpoint, model_name,
+                            save_checkpoint)
 from planner import Atom
 from sim.dataset import DatasetError
 
@@ -32,15 +34,16 @@ THESIS = {"accuracy": 0.62, "precision": 0.44, "f1": 0.61, "tp": 48_000, "fp": 5
 
 
 @torch.no_grad()
-def score(model, cache: FrameCache, batch: int = 32, device: str = "cpu") -> dict[str, np.ndarray]:
-    """Per atom row of every observation: probability, truth, predicate id (the atom's own, right
-    and behind included), observation index, and the atom's text."""
+def score(model, cache: FrameCache, batch: int = 32, device: str = "cpu", index: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Per atom row of every observation (or of the observations `index`): probability, truth,
+    predicate id (the atom's own, right and behind included), observation index, and the atom's text."""
     batches = Batches(cache, model.config.cameras, model.config.converse)
     own = [torch.tensor([predicate_index(Atom.parse(a).name) for a in e["atoms"]]) for e in cache.episodes]
     out = {"p": [], "y": [], "pred": [], "obs": [], "atom": []}
     model.eval()
-    for lo in range(0, len(cache), batch):
-        index = np.arange(lo, min(lo + batch, len(cache)))
+    observations = np.arange(len(cache)) if index is None else np.asarray(index)
+    for lo in range(0, len(observations), batch):
+        index = observations[lo:lo + batch]
         scene, rows, labels, *_ = batches.get(index)
         logits, _ = model({k: v.to(device) for k, v in scene.items()}, rows.to(device))
         p = torch.sigmoid(logits).cpu()
@@ -171,15 +174,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--json", help="also write the metrics here")
     ap.add_argument("--calibrate", metavar="VAL", help="fit per-predicate temperatures on this cache first")
+    ap.add_argument("--calibrate-held-out", metavar="TRAIN",
+                    help="fit them on the training cache's episodes that training held out for validation")
     args = ap.parse_args(argv)
     from sim.scene import atomic_write_text
     out = Path(args.out)
     try:
         model, extra = load_checkpoint(args.checkpoint)
-        if args.calibrate:
+        if args.calibrate or args.calibrate_held_out:
             model.temperature[:] = 1.0
-            model.temperature[:] = torch.from_numpy(fit_temperatures(score(model, FrameCache(args.calibrate)))).float()
-            save_checkpoint(out / "calibrated.safetensors", model, model_name(model), {**extra, "calibrated_on": args.calibrate})
+            if args.calibrate:
+                fitted_on = args.calibrate
+                s = score(model, FrameCache(args.calibrate))
+            else:
+                cfg = TrainConfig(**extra.get("train", {}))
+                train_cache = FrameCache(args.calibrate_held_out)
+                held = held_out_episodes(train_cache, cfg.val_fraction, cfg.seed)
+                if not held:
+                    raise ValueError(f"{args.checkpoint}: its training held out no episodes (val_fraction {cfg.val_fraction})")
+                fitted_on = f"{args.calibrate_held_out} (held-out episodes {held})"
+                s = score(model, train_cache, index=episode_observations(train_cache, held))
+            model.temperature[:] = torch.from_numpy(fit_temperatures(s)).float()
+            save_checkpoint(out / "calibrated.safetensors", model, model_name(model), {**extra, "calibrated_on": fitted_on})
         cache = FrameCache(args.data)
         s = score(model, cache)
     except (DatasetError, ValueError) as err:

@@ -1,11 +1,12 @@
 """python -m grounding.train: train a grounder on a frame cache, resumable.
 
     python -m grounding.data data/demos/train --out data/cache/train-64
-    python -m grounding.data data/demos/test --out data/cache/test-64
-    python -m grounding.train --model ootamp --data data/cache/train-64 --val data/cache/test-64 \\
-        --out runs/ootamp --minutes 120 [--seed 0] [--resume]
+    python -m grounding.train --model ootamp --data data/cache/train-64 --out runs/ootamp --minutes 120 \\
+        [--seed 0] [--resume] [--val CACHE | --val-fraction 0.05]
 
-Every `--eval-every` steps: validation macro-F1 on `--val` (a fixed subset), a line in
+Validation: `--val-fraction` of each task's training episodes are held out (default 5%), or a
+separate `--val` cache; never the test split, which only scores the result. Every
+`--eval-every` steps: validation macro-F1 (on a fixed subset), a line in
 OUT/log.csv, and an atomic checkpoint (OUT/last.safetensors + OUT/last.opt.pt); the best by
 validation macro-F1 is OUT/best.safetensors. `--resume` continues from the last checkpoint:
 model, optimiser, step and random state. CPU by default, CUDA when present.
@@ -45,6 +46,8 @@ class TrainConfig:
     balance: bool = True              # weight (predicate, truth) classes equally (False: natural)
     eval_every: int = 200
     val_observations: int = 512
+    val_fraction: float = 0.05        # without a separate --val cache: this share of the training
+                                      # cache's episodes (per task) is held out for validation
     seed: int = 0
 
     def __post_init__(self):
@@ -191,6 +194,27 @@ def _atomic_torch_save(obj, path: Path) -> None:
 # ----------------------------------------------------------------------------------------------
 # Training
 
+def held_out_episodes(cache: FrameCache, fraction: float, seed: int) -> list[int]:
+    """Episodes of `cache` held out for validation: `fraction` of each task's (at least one when
+    a task has two or more), chosen by `seed`."""
+    rng = np.random.default_rng([seed, 7])
+    by_task: dict[str, list[int]] = {}
+    for i, e in enumerate(cache.episodes):
+        by_task.setdefault(e["task"], []).append(i)
+    out = []
+    for task, eps in sorted(by_task.items()):
+        k = int(round(fraction * len(eps)))
+        k = max(k, 1) if len(eps) >= 2 and fraction > 0 else k
+        out += sorted(rng.choice(eps, k, replace=False).tolist())
+    return sorted(out)
+
+
+def episode_observations(cache: FrameCache, episodes) -> np.ndarray:
+    """The observation indices of `episodes` of `cache`."""
+    return np.concatenate([np.arange(cache.episodes[e]["start"], cache.episodes[e]["start"] + cache.episodes[e]["steps"])
+                           for e in episodes]) if len(episodes) else np.zeros(0, int)
+
+
 def mask_targets(masks: torch.Tensor, objects: int, cell: int) -> torch.Tensor:
     """(B, C, S, S) slot + 1 per pixel -> (B, N, C, S/cell, S/cell): each object's share of each
     cell's pixels, normalised over every camera's cells (zero for an object nowhere in sight)."""
@@ -282,7 +306,16 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
         model = build_model(model_name, model_config).to(device)
     cache = FrameCache(data)
     batches = Batches(cache, model.config.cameras, model.config.converse)
-    val_batches = Batches(FrameCache(val), model.config.cameras, model.config.converse) if val else None
+    pool = np.arange(len(cache))                    # the observations training draws from
+    if val:
+        val_batches = Batches(FrameCache(val), model.config.cameras, model.config.converse)
+        val_pool = np.arange(len(val_batches.cache))
+    elif config.val_fraction > 0:
+        held = held_out_episodes(cache, config.val_fraction, config.seed)
+        val_batches, val_pool = batches, episode_observations(cache, held)
+        pool = np.setdiff1d(pool, val_pool)
+    else:
+        val_batches, val_pool = None, None
     weights = batches.class_weights().to(device) if config.balance else None
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     rng = np.random.default_rng([config.seed, 3])
@@ -291,9 +324,9 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
         opt.load_state_dict(saved["optimizer"])
         rng.bit_generator.state = json.loads(saved["rng"])
     val_index = None
-    if val_batches is not None:
-        n = min(config.val_observations, len(val_batches.cache))
-        val_index = np.sort(np.random.default_rng([config.seed, 5]).choice(len(val_batches.cache), n, replace=False))
+    if val_batches is not None and len(val_pool):
+        n = min(config.val_observations, len(val_pool))
+        val_index = np.sort(np.random.default_rng([config.seed, 5]).choice(val_pool, n, replace=False))
     log = out_dir / "log.csv"
     new_log = not log.is_file() or not resume
     logf = open(log, "w" if new_log else "a", newline="")
@@ -321,7 +354,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
             progress = max(progress, state["step"] / max_steps)
         for group in opt.param_groups:
             group["lr"] = config.lr_at(progress)
-        index = rng.choice(len(cache), config.batch, replace=len(cache) < config.batch)
+        index = rng.choice(pool, config.batch, replace=len(pool) < config.batch)
         loss, parts = loss_fn(model, batches.get(index), weights, config, device)
         opt.zero_grad()
         loss.backward()
@@ -355,7 +388,9 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     ap.add_argument("--model", default="ootamp", choices=tuple(_models()))
     ap.add_argument("--data", required=True, help="frame cache of the training split (python -m grounding.data)")
-    ap.add_argument("--val", help="frame cache of the validation split")
+    ap.add_argument("--val", help="frame cache of a validation split (default: held-out training episodes)")
+    ap.add_argument("--val-fraction", type=float, default=TrainConfig.val_fraction,
+                    help="share of each task's training episodes held out for validation without --val")
     ap.add_argument("--out", required=True)
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--max-steps", type=int)
@@ -370,7 +405,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides = json.loads(args.config)
         result = train(args.model, args.data, args.out, args.val, args.minutes,
-                       TrainConfig(batch=args.batch, balance=not args.natural, seed=args.seed), overrides,
+                       TrainConfig(batch=args.batch, balance=not args.natural, seed=args.seed,
+                                   val_fraction=args.val_fraction), overrides,
                        args.resume, not args.no_progress, args.max_steps, args.threads)
     except (DatasetError, ValueError, TypeError) as err:
         print(f"error: {err}", file=sys.stderr)

@@ -217,3 +217,17 @@ def test_the_learning_rate_warms_up_and_decays_over_the_budget():
     assert TrainConfig(lr=1e-3, schedule="constant").lr_at(0.9) == 1e-3
     with pytest.raises(ValueError, match="schedule"):
         TrainConfig(schedule="step")
+
+
+def test_validation_holds_out_training_episodes_per_task_never_the_test_split():
+    from types import SimpleNamespace
+    from grounding.train import episode_observations, held_out_episodes
+    episodes = [{"task": t, "start": 10 * i, "steps": 10} for i, t in enumerate(["a"] * 40 + ["b"] * 20 + ["c"])]
+    cache = SimpleNamespace(episodes=episodes)
+    held = held_out_episodes(cache, 0.05, seed=0)
+    assert held == held_out_episodes(cache, 0.05, seed=0) != held_out_episodes(cache, 0.05, seed=1)
+    tasks = [episodes[e]["task"] for e in held]
+    assert tasks.count("a") == 2 and tasks.count("b") == 1 and "c" not in tasks   # a task's only episode trains
+    obs = episode_observations(cache, held)
+    assert len(obs) == 30 and all(episodes[e]["start"] <= o for e in held[:1] for o in obs[:10])
+    assert held_out_episodes(cache, 0.0, seed=0) == []
