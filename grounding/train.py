@@ -341,7 +341,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     running = []
 
     def checkpoint(val_f1):
-        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "train": asdict(config)}
+        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "train": asdict(config), "data": str(data)}
         save_checkpoint(last, model, model_name, extra)
         _atomic_torch_save({"optimizer": opt.state_dict(), "rng": json.dumps(rng.bit_generator.state)}, opt_path)
         if val_f1 is not None and val_f1 > state["best"]:

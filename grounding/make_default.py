@@ -1,0 +1,89 @@
+"""python -m grounding.make_default: the one command that makes a committed grounding checkpoint
+from a generated dataset: frame caches, training, calibration, evaluation, installation.
+
+    python -m grounding.make_default --model ootamp --data data/demos --minutes 120 [--threads 2] [--install]
+
+1. frame caches of DATA/train and DATA/test (`grounding.data`, under data/cache/, named by the
+   dataset, split, size and episode count: a grown dataset gets new caches);
+2. `grounding.train` on the training cache for `--minutes` (validated on 5% of each task's
+   training episodes; resumed when RUNS/MODEL holds an unfinished run of the same data);
+3. `grounding.evaluate` of the last checkpoint on the test split, per-predicate temperatures
+   fitted first on the held-out training episodes -> RUNS/MODEL/eval (metrics, plots);
+4. with `--install`: the calibrated checkpoint to grounding/checkpoints/MODEL.safetensors, its
+   card (config, data, budget, test metrics, this command) to MODEL.json beside it, and with
+   `--as-default` also to grounder.safetensors (what `--grounding learned` loads).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m grounding.make_default", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap.add_argument("--model", default="ootamp", choices=("ootamp", "pertamp"))
+    ap.add_argument("--data", default="data/demos", help="a dataset of python -m sim.generate (train/ and test/)")
+    ap.add_argument("--minutes", type=float, default=120.0, help="training budget")
+    ap.add_argument("--size", type=int, default=64, help="camera pixels of the caches and the model")
+    ap.add_argument("--runs", default="runs", help="where the run goes (RUNS/MODEL)")
+    ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--install", action="store_true", help="copy the result into grounding/checkpoints/")
+    ap.add_argument("--as-default", action="store_true", help="with --install: also as grounder.safetensors")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    from grounding import evaluate
+    from grounding.data import CacheConfig, build
+    from grounding.train import TrainConfig, train
+    from sim.dataset import DatasetError, episode_files
+    from sim.scene import atomic_write_text
+    data = Path(args.data)
+    try:
+        caches = {}
+        for split in ("train", "test"):
+            n = len(episode_files(data / split))
+            if not n:
+                raise DatasetError(f"{data / split}: no episode files (python -m sim.generate ... --out {data})")
+            caches[split] = build(data / split, Path("data/cache") / f"{data.name}-{split}-{args.size}-{n}",
+                                  CacheConfig(size=args.size), progress=not args.no_progress)
+        run = Path(args.runs) / args.model
+        resume = (run / "last.safetensors").is_file()
+        if resume:
+            from grounding.train import load_checkpoint
+            _, extra = load_checkpoint(run / "last.safetensors")
+            if extra.get("data") != str(caches["train"]):
+                raise DatasetError(f"{run}: a run on {extra.get('data')}, not {caches['train']}; move it away first")
+        result = train(args.model, str(caches["train"]), str(run), None, args.minutes, TrainConfig(seed=args.seed),
+                       {"size": args.size}, resume=resume, progress=not args.no_progress, threads=args.threads)
+        print(json.dumps(result))
+        code = evaluate.main([str(run / "last.safetensors"), "--data", str(caches["test"]), "--out", str(run / "eval"),
+                              "--calibrate-held-out", str(caches["train"])])
+        if code:
+            return code
+    except (DatasetError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.install:
+        metrics = json.loads((run / "eval" / "metrics.json").read_text())
+        CHECKPOINTS.mkdir(exist_ok=True)
+        targets = [CHECKPOINTS / f"{args.model}.safetensors"] + ([CHECKPOINTS / "grounder.safetensors"] if args.as_default else [])
+        for target in targets:
+            shutil.copyfile(run / "eval" / "calibrated.safetensors", target)
+        card = {"model": args.model, "command": "python -m grounding.make_default " + " ".join(argv or sys.argv[1:]),
+                "train_cache": str(caches["train"]), "test_cache": str(caches["test"]), "minutes": args.minutes,
+                "seed": args.seed, "steps": result["step"],
+                "test": {k: metrics[k] for k in ("macro_f1", "precision", "exact_state", "ece")},
+                "test_per_predicate_f1": {p: round(v["f1"], 4) for p, v in metrics["per_predicate"].items()}}
+        atomic_write_text(CHECKPOINTS / f"{args.model}.json", json.dumps(card, indent=1, default=float))
+        print(f"installed {', '.join(str(t) for t in targets)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

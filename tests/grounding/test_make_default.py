@@ -1,0 +1,31 @@
+"""python -m grounding.make_default: caches, training, calibration, evaluation and installation in one command."""
+import json
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    from sim.generate import main as generate
+    out = tmp_path_factory.mktemp("default") / "demos"
+    assert generate(["--tasks", "pick_and_lift", "--episodes", "2", "--test-episodes", "1", "--samples", "0",
+                     "--size", "32", "--no-progress", "--out", str(out)]) == 0
+    return out
+
+
+def test_one_command_makes_and_installs_a_calibrated_checkpoint(demos, tmp_path, monkeypatch, capsys):
+    import grounding.make_default as make
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(make, "CHECKPOINTS", tmp_path / "checkpoints")
+    args = ["--data", str(demos), "--minutes", "0.03", "--size", "16", "--threads", "1", "--install", "--as-default",
+            "--no-progress"]
+    assert make.main(args) == 0
+    card = json.loads((tmp_path / "checkpoints" / "ootamp.json").read_text())
+    assert card["steps"] >= 1 and 0.0 <= card["test"]["macro_f1"] <= 1.0 and "make_default" in card["command"]
+    from grounding.train import load_checkpoint
+    model, extra = load_checkpoint(tmp_path / "checkpoints" / "grounder.safetensors")
+    assert "held-out episodes" in extra["calibrated_on"] and model.config.size == 16
+    assert (tmp_path / "runs" / "ootamp" / "eval" / "metrics.md").is_file()
+    capsys.readouterr()
+    assert make.main(["--data", str(tmp_path / "nowhere")]) == 2
+    assert "no such dataset directory" in capsys.readouterr().err
