@@ -15,8 +15,8 @@ validated on those, scored on all of DATA/test; frame caches built under OUT/cac
     front_only    the front camera alone
     natural       natural class frequencies instead of balanced ones
     size_32       32 px cameras
-    calibrated    the default row's checkpoint with per-predicate temperatures fitted on its
-                  held-out validation episodes (no training of its own)
+    calibrated    the default row's checkpoint with per-predicate temperatures and biases fitted
+                  on its held-out validation episodes (no training of its own)
 
 Every row is resumable (a finished one is skipped, an interrupted one resumes from its last
 checkpoint); OUT/<row>/metrics.json holds its scores; the report is a Markdown table.
@@ -83,9 +83,8 @@ def run_row(row: Row, data: Path, out: Path, minutes: float, threads: int | None
 def run_calibrated(data: Path, out: Path) -> dict:
     """The default row's checkpoint, temperatures fitted on the training episodes it held out for
     validation, scored on the whole test split."""
-    import torch
     from grounding.data import FrameCache
-    from grounding.evaluate import fit_temperatures, metrics, score
+    from grounding.evaluate import calibrate, metrics, score
     from grounding.train import TrainConfig, episode_observations, held_out_episodes, load_checkpoint
     done = out / CALIBRATED / "metrics.json"
     if done.is_file():
@@ -96,7 +95,7 @@ def run_calibrated(data: Path, out: Path) -> dict:
     held = held_out_episodes(train_cache, cfg.val_fraction, cfg.seed)
     if held:
         s = score(model, train_cache, index=episode_observations(train_cache, held))
-        model.temperature[:] = torch.from_numpy(fit_temperatures(s)).float()
+        calibrate(model, s)
     m = metrics(score(model, test_cache))
     m.update(parameters=sum(p.numel() for p in model.parameters()), steps=extra["state"]["step"],
              seconds=extra["state"]["seconds"], calibrated_on=held)
@@ -106,7 +105,7 @@ def run_calibrated(data: Path, out: Path) -> dict:
 
 
 def report(results: dict[str, dict], minutes: float, command: str) -> str:
-    what = {r.name: r.what for r in ROWS} | {CALIBRATED: "the default, per-predicate temperatures fitted on its held-out training episodes"}
+    what = {r.name: r.what for r in ROWS} | {CALIBRATED: "the default, per-predicate temperature + bias fitted on its held-out training episodes"}
     lines = [f"# Grounding ablation ({minutes:g} min of training a row, this machine's CPU)", "",
              f"Regenerate: `{command}`", "",
              "| row | what | macro-F1 | worst predicate F1 | precision | exact state | ECE | parameters | steps |",

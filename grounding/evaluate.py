@@ -8,7 +8,7 @@ accuracy, precision, recall and F1; totals TP/TN/FP/FN (as the thesis's table 5.
 observations whose whole state is exactly right; the expected calibration error (15 bins) with a
 reliability diagram; a per-predicate F1 bar chart; a page of the worst false positives and
 negatives with the front camera's image. `--calibrate-held-out TRAIN` first fits one
-temperature per predicate (grid search on the negative log-likelihood) on the training episodes
+temperature and bias per predicate (Platt scaling, least negative log-likelihood) on the training episodes
 that training held out for validation (`--calibrate VAL`: on a whole validation cache) and
 writes the calibrated checkpoint beside the output. OUT/metrics.md holds the table beside the thesis's.
 """
@@ -92,18 +92,40 @@ def metrics(s: dict[str, np.ndarray], bins: int = 15) -> dict:
             "exact_state": float((wrong[observed] == 0).mean()), "ece": float(ece), "reliability": diagram}
 
 
-def fit_temperatures(s: dict[str, np.ndarray], grid=np.exp(np.linspace(np.log(0.25), np.log(8.0), 41))) -> np.ndarray:
-    """One temperature per predicate minimising the NLL of its atoms (1 where it has none)."""
-    logit = np.log(np.clip(s["p"], 1e-7, 1 - 1e-7)) - np.log(np.clip(1 - s["p"], 1e-7, 1))
-    out = np.ones(len(predicates()))
-    for k in range(len(predicates())):
-        sel = s["pred"] == k
+def fit_calibration(s: dict[str, np.ndarray], steps: int = 100) -> tuple[np.ndarray, np.ndarray]:
+    """Per row predicate (right and behind are read as left and front), the temperature T > 0 and
+    bias b of logit / T + b that minimise the NLL of its atoms (Platt scaling; 1 and 0 where it
+    has none). Balanced training inflates rare predicates; the bias moves their threshold back."""
+    from grounding.atoms import CONVERSE
+    logit = torch.from_numpy(np.log(np.clip(s["p"], 1e-7, 1 - 1e-7)) - np.log(np.clip(1 - s["p"], 1e-7, 1))).double()
+    y = torch.from_numpy(s["y"]).double()
+    names = predicates()
+    row = np.array([predicate_index(CONVERSE.get(names[k], names[k])) for k in range(len(names))])[s["pred"]]
+    T, b = np.ones(len(names)), np.zeros(len(names))
+    for k in range(len(names)):
+        sel = torch.from_numpy(row == k)
         if not sel.any():
             continue
-        z, y = logit[sel], s["y"][sel]
-        nll = [np.mean(np.logaddexp(0, -z / T) * y + np.logaddexp(0, z / T) * (1 - y)) for T in grid]
-        out[k] = grid[int(np.argmin(nll))]
-    return out
+        z, t = logit[sel], y[sel]
+        params = torch.zeros(2, dtype=torch.float64, requires_grad=True)     # log(1 / T), b
+        opt = torch.optim.LBFGS([params], max_iter=steps, line_search_fn="strong_wolfe")
+
+        def closure():
+            opt.zero_grad()
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(z * params[0].exp() + params[1], t)
+            loss.backward()
+            return loss
+        opt.step(closure)
+        a, b[k] = params.detach().tolist()
+        T[k] = float(np.exp(-a))
+    return T, b
+
+
+def calibrate(model, s: dict[str, np.ndarray]) -> None:
+    """Fit `model`'s temperatures and biases (`fit_calibration`) on scores `s` made with none."""
+    T, b = fit_calibration(s)
+    model.temperature[:] = torch.from_numpy(T).float()
+    model.bias[:] = torch.from_numpy(b).float()
 
 
 def report(m: dict, out: Path, s: dict, cache: FrameCache, title: str) -> None:
@@ -173,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", required=True, help="frame cache of the split to score")
     ap.add_argument("--out", required=True)
     ap.add_argument("--json", help="also write the metrics here")
-    ap.add_argument("--calibrate", metavar="VAL", help="fit per-predicate temperatures on this cache first")
+    ap.add_argument("--calibrate", metavar="VAL", help="fit per-predicate temperatures and biases on this cache first")
     ap.add_argument("--calibrate-held-out", metavar="TRAIN",
                     help="fit them on the training cache's episodes that training held out for validation")
     args = ap.parse_args(argv)
@@ -183,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         model, extra = load_checkpoint(args.checkpoint)
         if args.calibrate or args.calibrate_held_out:
             model.temperature[:] = 1.0
+            model.bias[:] = 0.0
             if args.calibrate:
                 fitted_on = args.calibrate
                 s = score(model, FrameCache(args.calibrate))
@@ -194,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
                     raise ValueError(f"{args.checkpoint}: its training held out no episodes (val_fraction {cfg.val_fraction})")
                 fitted_on = f"{args.calibrate_held_out} (held-out episodes {held})"
                 s = score(model, train_cache, index=episode_observations(train_cache, held))
-            model.temperature[:] = torch.from_numpy(fit_temperatures(s)).float()
+            calibrate(model, s)
             save_checkpoint(out / "calibrated.safetensors", model, model_name(model), {**extra, "calibrated_on": fitted_on})
         cache = FrameCache(args.data)
         s = score(model, cache)

@@ -7,7 +7,7 @@ from a generated dataset: frame caches, training, calibration, evaluation, insta
    dataset, split, size and episode count: a grown dataset gets new caches);
 2. `grounding.train` on the training cache for `--minutes` (validated on 5% of each task's
    training episodes; resumed when RUNS/MODEL holds an unfinished run of the same data);
-3. `grounding.evaluate` of the last checkpoint on the test split, per-predicate temperatures
+3. `grounding.evaluate` of the last checkpoint on the test split, per-predicate temperature + bias
    fitted first on the held-out training episodes -> RUNS/MODEL/eval (metrics, plots);
 4. with `--install`: the calibrated checkpoint to grounding/checkpoints/MODEL.safetensors, its
    card (config, data, budget, test metrics, this command) to MODEL.json beside it, and with

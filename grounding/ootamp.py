@@ -13,7 +13,8 @@ Beyond the thesis (each a config switch, for the ablation):
   labels, never inputs), and fed to the decoder as pairwise geometry;
 - `converse`: right(a, b) is read as left(b, a) and behind(a, b) as front(b, a): consistent by
   construction;
-- per-predicate temperatures (`temperature`), fitted on a validation split after training.
+- per-predicate calibration (logit / `temperature` + `bias`, Platt scaling), fitted on held-out
+  validation data after training (balanced training inflates rare predicates: the bias undoes it).
 """
 from __future__ import annotations
 
@@ -80,6 +81,7 @@ class OOTAMP(nn.Module):
         self.decoder = nn.Sequential(nn.Linear(4 * d + geometry, 2 * d), nn.GELU(), nn.Linear(2 * d, d), nn.GELU(),
                                      nn.Linear(d, 1))
         self.register_buffer("temperature", torch.ones(len(predicates())))
+        self.register_buffer("bias", torch.zeros(len(predicates())))
 
     def encode(self, scene: dict) -> dict:
         """Everything the decoder reads: robot token (B, d), object tokens (B, N, d), positions."""
@@ -137,7 +139,8 @@ class OOTAMP(nn.Module):
                    gather(enc["spread"], a), gather(enc["spread"], b)]
             parts.append(10 * torch.cat(geo, -1))
         logits = self.decoder(torch.cat(parts, -1))[..., 0]
-        return logits / self.temperature[pred.clamp_min(0)]
+        p = pred.clamp_min(0)
+        return logits / self.temperature[p] + self.bias[p]
 
     def forward(self, scene: dict, rows: torch.Tensor, extras: bool = False):
         """(logits, positions or None); with `extras`, also the encoding (its "attention": each

@@ -27,7 +27,7 @@ Switches, as OOTAMP (each a config field, for the ablation):
   encoding with its "attention", as OOTAMP's), added to its token and fed to the decoder as
   pairwise geometry exactly as OOTAMP;
 - `converse`: right(a, b) read as left(b, a), behind(a, b) as front(b, a) (the rows carry it);
-- per-predicate temperatures (`temperature`, a buffer dividing the logits), fitted after training.
+- per-predicate calibration (logit / `temperature` + `bias`, buffers), fitted after training.
 
 Cost at the defaults (4 cameras x 64 px, dim 64, 32 latents, 2 self-attention layers per
 Perceiver, 1 decoder block): 405,953 parameters (OOTAMP's defaults: 344,577). A forward +
@@ -155,6 +155,7 @@ class PerTAMP(nn.Module):
         self.decoder = nn.ModuleList(CrossAttention(d, c.heads, c.mlp, c.dropout) for _ in range(c.decoder))
         self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 1))
         self.register_buffer("temperature", torch.ones(P))
+        self.register_buffer("bias", torch.zeros(P))
 
     def encode(self, scene: dict) -> dict:
         """The encoded set (B, L + N + 1 + P, d) and its mask, the object, robot and predicate
@@ -227,7 +228,8 @@ class PerTAMP(nn.Module):
         for block in self.decoder:
             q = block(q, enc["set"], enc["mask"])
         logits = self.head(q)[..., 0]
-        return logits / self.temperature[pred.clamp_min(0)]
+        p = pred.clamp_min(0)
+        return logits / self.temperature[p] + self.bias[p]
 
     def forward(self, scene: dict, rows: torch.Tensor, extras: bool = False):
         """(logits, positions or None); with `extras`, also the encoding (its "attention": each

@@ -144,7 +144,7 @@ def test_learned_grounder_grounds_a_live_observation_like_the_cache(tiny_cache, 
 
 
 def test_metrics_on_a_hand_made_confusion_case():
-    from grounding.evaluate import fit_temperatures, metrics
+    from grounding.evaluate import fit_calibration, metrics
     on, left = predicate_index("on"), predicate_index("left")
     # observation 0: on TP, on FP, left TN; observation 1: on FN, left TP, left TN (confident)
     s = {"p": np.array([0.9, 0.8, 0.1, 0.2, 0.7, 0.0]), "y": np.array([1, 0, 0, 1, 1, 0.0]),
@@ -157,8 +157,18 @@ def test_metrics_on_a_hand_made_confusion_case():
     assert m["exact_state"] == 0.0 and m["precision"] == pytest.approx(2 / 3)
     # ECE: bins of width 1/15; each atom its own bin here -> mean |p - y|
     assert m["ece"] == pytest.approx(np.mean(np.abs(s["p"] - s["y"])))
-    T = fit_temperatures(s)
-    assert T.shape == (len(T),) and T[left] < 1.0     # confident and right: sharpen
+    # Platt scaling: "on" said 0.7 for every atom while a fifth are true (a balanced model's rare
+    # predicate): the bias brings the probability down to the rate; right rows fit left's pair
+    rng = np.random.default_rng(0)
+    n = 500
+    y = (rng.random(n) < 0.2).astype(float)
+    right = predicate_index("right")
+    s2 = {"p": np.where(np.arange(n) % 2, 0.7, 0.3 + 0.6 * y), "y": y,
+          "pred": np.where(np.arange(n) % 2, on, right), "obs": np.zeros(n, int), "atom": np.arange(n)}
+    T, b = fit_calibration(s2)
+    calibrated = 1 / (1 + np.exp(-(np.log(0.7 / 0.3) / T[on] + b[on])))
+    assert calibrated == pytest.approx(y[1::2].mean(), abs=0.02)
+    assert T[left] < 1.0 and b[right] == 0.0 and T[right] == 1.0    # right's atoms calibrate left
 
 
 def test_evaluate_cli_writes_the_report(tiny_cache, tmp_path):
