@@ -16,6 +16,12 @@ unfinished and resumes). M observations, C cameras, S pixels, E episodes, N_MAX 
     poses.npy      (M, N_MAX, 4, 4) float32, half_extents.npy (M, N_MAX, 3) float32  (supervision only)
     mask.npy       (M, C, S, S)    uint8    object slot + 1 of each pixel (0: table, robot, particles),
                                             nearest-neighbour like depth (supervision only)
+    action.npy     (M, 3)          int16    the current action: its id (`sim.torch_data.action_id`)
+                                            and its arguments' object slots (-1: none)
+    keypoint.npy   (M, 8)          float32  the next keypoint: position (3), quaternion w x y z (4),
+                                            gripper open (1): the policy's target
+    progress.npy   (M, 2)          int16    that keypoint's place in its action, the action's count
+    is_keypoint.npy (M,)           uint8    the observation was taken at a keypoint
     references.npy (E, N_MAX, R, R, 3) uint8  canonical views, episode object order
 
 Object poses and masks are privileged (supervision and scoring, never a model input); schema-1
@@ -37,7 +43,7 @@ from sim.dataset import DatasetError, EpisodeFile, episode_files
 INDEX = "index.json"
 PROGRESS = "progress.json"
 FORMAT = "tampil-frame-cache"
-VERSION = 2          # 2: masks
+VERSION = 3          # 2: masks; 3: actions and keypoints
 
 
 @dataclass(frozen=True)
@@ -129,7 +135,8 @@ def build(data: str | Path, out: str | Path, config: CacheConfig = CacheConfig()
               "X_WC": ((M, C, 4, 4), np.float32), "robot": ((M, 8), np.float32), "ee_pose": ((M, 4, 4), np.float32),
               "state": ((int(state_start[-1]),), np.uint8), "poses": ((M, n_max, 4, 4), np.float32),
               "half_extents": ((M, n_max, 3), np.float32), "references": ((len(episodes), n_max, R, R, 3), np.uint8),
-              "mask": ((M, C, S, S), np.uint8)}
+              "mask": ((M, C, S, S), np.uint8), "action": ((M, 3), np.int16), "keypoint": ((M, 8), np.float32),
+              "progress": ((M, 2), np.int16), "is_keypoint": ((M,), np.uint8)}
     arrays = {k: np.lib.format.open_memmap(out / f"{k}.npy", mode="r+" if (out / f"{k}.npy").is_file() else "w+",
                                            dtype=dt, shape=shape) for k, (shape, dt) in shapes.items()}
     done = set(prog["done"])
@@ -159,6 +166,16 @@ def build(data: str | Path, out: str | Path, config: CacheConfig = CacheConfig()
             poses, half = ep.object_poses()
             n = len(e["objects"])
             arrays["poses"][lo:hi, :n], arrays["half_extents"][lo:hi, :n] = poses, half
+            arrays["action"][lo:hi] = _actions(ep.array("action/text"), e["objects"])
+            arrays["keypoint"][lo:hi, :3] = ep.array("keypoint/position")
+            arrays["keypoint"][lo:hi, 3:7] = ep.array("keypoint/quaternion")
+            arrays["keypoint"][lo:hi, 7] = ep.array("keypoint/gripper_open")
+            arrays["is_keypoint"][lo:hi] = ep.array("keypoint/is_keypoint")
+            of = np.asarray(ep.array("keypoints/action_index"))          # (K,) the action of each keypoint
+            nxt = np.asarray(ep.array("keypoint/index"))                 # (T,) the next keypoint
+            first = np.searchsorted(of, of)                              # first keypoint of each one's action
+            arrays["progress"][lo:hi, 0] = nxt - first[nxt]
+            arrays["progress"][lo:hi, 1] = np.bincount(of, minlength=of.max() + 1)[of[nxt]]
             for k, name in enumerate(e["objects"]):
                 ref = ep.references[name]
                 arrays["references"][i, k, :ref.shape[0], :ref.shape[1]] = ref
@@ -168,6 +185,22 @@ def build(data: str | Path, out: str | Path, config: CacheConfig = CacheConfig()
         _write_json(prog_path, prog)
     _write_json(out / INDEX, index)
     os.unlink(prog_path)
+    return out
+
+
+def _actions(texts, objects: list[str]) -> np.ndarray:
+    """(T,) action texts -> (T, 3) int16: action id, argument slots (-1: none)."""
+    from planner import Action
+    from sim.torch_data import action_id
+    out = np.full((len(texts), 3), -1, np.int16)
+    cache: dict = {}
+    for t, text in enumerate(texts):
+        text = text.decode() if isinstance(text, bytes) else str(text)
+        if text not in cache:
+            a = Action.parse(text)
+            cache[text] = [action_id(a.name)] + [objects.index(x) for x in a.args][:2]
+        row = cache[text]
+        out[t, :len(row)] = row
     return out
 
 

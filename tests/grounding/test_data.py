@@ -39,6 +39,21 @@ def test_cache_matches_the_episode_files(dataset, tmp_path):
                 assert np.allclose(cache.array("poses")[m, :len(poses)], poses, atol=1e-6)
             k = 0
             assert np.array_equal(cache.array("references")[cache.episodes.index(e), k], ep.references[e["objects"][k]])
+            # the policy's view: current action, its arguments' slots, the next keypoint, progress
+            lo, hi = e["start"], e["start"] + e["steps"]
+            from planner import Action
+            from sim.torch_data import action_id
+            for t in range(0, e["steps"], 5):
+                a = Action.parse(ep.array("action/text")[t].decode())
+                row = cache.array("action")[lo + t]
+                assert row[0] == action_id(a.name) and [e["objects"][i] for i in row[1:] if i >= 0] == list(a.args)
+            assert np.allclose(cache.array("keypoint")[lo:hi, :3], ep.array("keypoint/position"), atol=1e-6)
+            assert np.array_equal(cache.array("keypoint")[lo:hi, 7], ep.array("keypoint/gripper_open"))
+            progress = cache.array("progress")[lo:hi]
+            of = ep.array("keypoints/action_index")
+            assert (progress[:, 0] >= 0).all() and (progress[:, 0] < progress[:, 1]).all()
+            assert set(progress[:, 1]) <= {int((of == a).sum()) for a in set(of)}
+            assert cache.array("mask")[lo:hi].max() <= len(e["objects"])
 
 
 def test_rescaled_intrinsics_project_the_same_point():
