@@ -8,6 +8,8 @@ and the lift that locates each referenced object in 3D.
 - `locate(queries, keys, xyz, valid)`: each object's attention over every camera's pixels,
   a soft segmentation; the attention-weighted mean of the pixels' world points is where the
   object is (sub-pixel, metric, from depth and calibration only).
+- `AtomModel`: what every grounder shares: per-predicate calibration buffers, the forward
+  contract (encode once, decode every atom row), argument gathering and the pairwise geometry.
 """
 from __future__ import annotations
 
@@ -82,3 +84,49 @@ def locate(queries: torch.Tensor, keys: torch.Tensor, xyz: torch.Tensor, valid: 
     pos = torch.einsum("bnp,bpk->bnk", att, xyz)
     var = torch.einsum("bnp,bpk->bnk", att, xyz.square()) - pos.square()
     return pos, var.clamp_min(0).add(1e-8).sqrt(), att
+
+
+def gather_slots(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """x (B, N, k), idx (B, A) object slots -> (B, A, k), zero where idx < 0 (a missing argument)."""
+    if x.shape[1] == 0:       # a scene without objects: only arity-0 atoms
+        return x.new_zeros(*idx.shape, x.shape[-1])
+    g = torch.gather(x, 1, idx.clamp_min(0)[..., None].expand(-1, -1, x.shape[-1]))
+    return g * (idx >= 0)[..., None]
+
+
+GEOMETRY = 15
+"""Pairwise geometry features of an atom row: (a - b, a - hand, b - hand, spread a, spread b)."""
+
+
+def pair_geometry(enc: dict, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(B, A, GEOMETRY) from the located positions and spreads of the rows' arguments (zero where
+    an argument is missing), scaled to about unit size (decimetres)."""
+    pa, pb = gather_slots(enc["position"], a), gather_slots(enc["position"], b)
+    ee = enc["ee"][:, None]
+    has_a, has_b = (a >= 0)[..., None], (b >= 0)[..., None]
+    geo = [(pa - pb) * has_b, (pa - ee) * has_a, (pb - ee) * has_b,
+           gather_slots(enc["spread"], a), gather_slots(enc["spread"], b)]
+    return 10 * torch.cat(geo, -1)
+
+
+class AtomModel(nn.Module):
+    """A grounder: `encode(scene) -> dict` once per observation, `decode_logits(enc, rows)` for
+    every atom row; calibrated logits are logit / temperature + bias of the row's predicate
+    (Platt scaling, buffers fitted after training)."""
+
+    def init_calibration(self, predicates: int) -> None:
+        self.register_buffer("temperature", torch.ones(predicates))
+        self.register_buffer("bias", torch.zeros(predicates))
+
+    def decode(self, enc: dict, rows: torch.Tensor) -> torch.Tensor:
+        """rows (B, A, 3) (predicate, slot, slot; -1 = none; predicate -1 = padding) -> logits (B, A)."""
+        p = rows[..., 0].clamp_min(0)
+        return self.decode_logits(enc, rows) / self.temperature[p] + self.bias[p]
+
+    def forward(self, scene: dict, rows: torch.Tensor, extras: bool = False):
+        """(logits, positions or None); with `extras`, also the encoding (its "attention": each
+        object's soft segmentation over the cameras' S/4 cells, what mask supervision trains)."""
+        enc = self.encode(scene)
+        enc["ee"] = scene["ee"]
+        out = (self.decode(enc, rows), enc.get("position"))
+        return (*out, enc) if extras else out

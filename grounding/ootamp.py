@@ -24,7 +24,8 @@ import torch
 from torch import nn
 
 from grounding.atoms import predicates
-from grounding.encoders import PixelStem, ReferenceEncoder, fourier, locate, pool_points
+from grounding.encoders import (GEOMETRY, AtomModel, PixelStem, ReferenceEncoder, fourier, gather_slots, locate,
+                                pair_geometry, pool_points)
 
 CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
 FOURIER = 6 * 2 * 3     # fourier(xyz) features
@@ -52,7 +53,7 @@ class OOTAMPConfig:
             raise ValueError(f"dim {self.dim} must be a multiple of heads {self.heads}")
 
 
-class OOTAMP(nn.Module):
+class OOTAMP(AtomModel):
     """forward(scene batch (`grounding.inputs`), rows (B, A, 3)) -> logits (B, A) and, with
     `locate`, each object's position (B, N, 3)."""
 
@@ -76,12 +77,11 @@ class OOTAMP(nn.Module):
             self.key = nn.Conv2d(d, d, 1)
             self.where = None if c.depth else nn.Linear(d, 3)
             self.place = nn.Linear(FOURIER + 3, d)
-        geometry = 15 if c.locate else 0
+        geometry = GEOMETRY if c.locate else 0
         self.predicate = nn.Linear(len(predicates()), d, bias=False)  # a linearly projected one-hot
         self.decoder = nn.Sequential(nn.Linear(4 * d + geometry, 2 * d), nn.GELU(), nn.Linear(2 * d, d), nn.GELU(),
                                      nn.Linear(d, 1))
-        self.register_buffer("temperature", torch.ones(len(predicates())))
-        self.register_buffer("bias", torch.zeros(len(predicates())))
+        self.init_calibration(len(predicates()))
 
     def encode(self, scene: dict) -> dict:
         """Everything the decoder reads: robot token (B, d), object tokens (B, N, d), positions."""
@@ -119,33 +119,12 @@ class OOTAMP(nn.Module):
             enc["objects"] = enc["objects"] + self.place(torch.cat([fourier(pos), 10 * spread], -1))
         return enc
 
-    def decode(self, enc: dict, rows: torch.Tensor) -> torch.Tensor:
-        """rows (B, A, 3) (predicate, slot, slot; -1 = none; predicate -1 = padding) -> logits (B, A)."""
-        B, A = rows.shape[:2]
+    def decode_logits(self, enc: dict, rows: torch.Tensor) -> torch.Tensor:
+        A = rows.shape[1]
         pred, a, b = rows.unbind(-1)
         onehot = nn.functional.one_hot(pred.clamp_min(0), len(predicates())).float()
-
-        def gather(x, idx):           # (B, N, k), (B, A) -> (B, A, k), zero where idx < 0
-            g = torch.gather(x, 1, idx.clamp_min(0)[..., None].expand(-1, -1, x.shape[-1]))
-            return g * (idx >= 0)[..., None]
-
-        parts = [self.predicate(onehot), enc["robot"][:, None].expand(-1, A, -1), gather(enc["objects"], a),
-                 gather(enc["objects"], b)]
+        parts = [self.predicate(onehot), enc["robot"][:, None].expand(-1, A, -1), gather_slots(enc["objects"], a),
+                 gather_slots(enc["objects"], b)]
         if self.config.locate:
-            pa, pb = gather(enc["position"], a), gather(enc["position"], b)
-            ee = enc["ee"][:, None]
-            has_a, has_b = (a >= 0)[..., None], (b >= 0)[..., None]
-            geo = [(pa - pb) * has_b, (pa - ee) * has_a, (pb - ee) * has_b,
-                   gather(enc["spread"], a), gather(enc["spread"], b)]
-            parts.append(10 * torch.cat(geo, -1))
-        logits = self.decoder(torch.cat(parts, -1))[..., 0]
-        p = pred.clamp_min(0)
-        return logits / self.temperature[p] + self.bias[p]
-
-    def forward(self, scene: dict, rows: torch.Tensor, extras: bool = False):
-        """(logits, positions or None); with `extras`, also the encoding (its "attention": each
-        object's soft segmentation over the cameras' S/4 cells, what mask supervision trains)."""
-        enc = self.encode(scene)
-        enc["ee"] = scene["ee"]
-        out = (self.decode(enc, rows), enc.get("position"))
-        return (*out, enc) if extras else out
+            parts.append(pair_geometry(enc, a, b))
+        return self.decoder(torch.cat(parts, -1))[..., 0]

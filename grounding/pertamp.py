@@ -43,10 +43,10 @@ import torch
 from torch import nn
 
 from grounding.atoms import predicates
-from grounding.encoders import PixelStem, ReferenceEncoder, fourier, locate, pool_points
+from grounding.encoders import (GEOMETRY, AtomModel, PixelStem, ReferenceEncoder, fourier, gather_slots, locate,
+                                pair_geometry, pool_points)
 from grounding.ootamp import CAMERAS, FOURIER
 
-GEOMETRY = 15       # (pa - pb, pa - ee, pb - ee, spread a, spread b), as OOTAMP's decoder
 
 
 @dataclass(frozen=True)
@@ -126,7 +126,7 @@ class Perceiver(nn.Module):
         return self.norm(self.self_attention(x, src_key_padding_mask=latent_mask))
 
 
-class PerTAMP(nn.Module):
+class PerTAMP(AtomModel):
     """forward(scene batch (`grounding.inputs`), rows (B, A, 3)) -> logits (B, A) and, with
     `locate`, each object's position (B, N, 3); as `OOTAMP.forward`."""
 
@@ -154,8 +154,7 @@ class PerTAMP(nn.Module):
         self.atom_query = nn.Linear(4 * d + (GEOMETRY if c.locate else 0), d)
         self.decoder = nn.ModuleList(CrossAttention(d, c.heads, c.mlp, c.dropout) for _ in range(c.decoder))
         self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 1))
-        self.register_buffer("temperature", torch.ones(P))
-        self.register_buffer("bias", torch.zeros(P))
+        self.init_calibration(P)
 
     def encode(self, scene: dict) -> dict:
         """The encoded set (B, L + N + 1 + P, d) and its mask, the object, robot and predicate
@@ -204,37 +203,14 @@ class PerTAMP(nn.Module):
         enc.update(set=out, objects=objects)
         return enc
 
-    def decode(self, enc: dict, rows: torch.Tensor) -> torch.Tensor:
-        """rows (B, A, 3) (predicate, slot, slot; -1 = none; predicate -1 = padding) -> logits (B, A)."""
+    def decode_logits(self, enc: dict, rows: torch.Tensor) -> torch.Tensor:
         A = rows.shape[1]
         pred, a, b = rows.unbind(-1)
-
-        def gather(x, idx):           # (B, N, k), (B, A) -> (B, A, k), zero where idx < 0
-            if x.shape[1] == 0:       # a scene without objects: only arity-0 atoms
-                return x.new_zeros(*idx.shape, x.shape[-1])
-            g = torch.gather(x, 1, idx.clamp_min(0)[..., None].expand(-1, -1, x.shape[-1]))
-            return g * (idx >= 0)[..., None]
-
-        parts = [gather(enc["predicates"], pred), enc["robot"][:, None].expand(-1, A, -1), gather(enc["objects"], a),
-                 gather(enc["objects"], b)]
+        parts = [gather_slots(enc["predicates"], pred), enc["robot"][:, None].expand(-1, A, -1),
+                 gather_slots(enc["objects"], a), gather_slots(enc["objects"], b)]
         if self.config.locate:
-            pa, pb = gather(enc["position"], a), gather(enc["position"], b)
-            ee = enc["ee"][:, None]
-            has_a, has_b = (a >= 0)[..., None], (b >= 0)[..., None]
-            geo = [(pa - pb) * has_b, (pa - ee) * has_a, (pb - ee) * has_b,
-                   gather(enc["spread"], a), gather(enc["spread"], b)]
-            parts.append(10 * torch.cat(geo, -1))
+            parts.append(pair_geometry(enc, a, b))
         q = self.atom_query(torch.cat(parts, -1))
         for block in self.decoder:
             q = block(q, enc["set"], enc["mask"])
-        logits = self.head(q)[..., 0]
-        p = pred.clamp_min(0)
-        return logits / self.temperature[p] + self.bias[p]
-
-    def forward(self, scene: dict, rows: torch.Tensor, extras: bool = False):
-        """(logits, positions or None); with `extras`, also the encoding (its "attention": each
-        object's soft segmentation over the cameras' S/4 cells, what mask supervision trains)."""
-        enc = self.encode(scene)
-        enc["ee"] = scene["ee"]
-        out = (self.decode(enc, rows), enc.get("position"))
-        return (*out, enc) if extras else out
+        return self.head(q)[..., 0]
