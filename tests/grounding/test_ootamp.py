@@ -241,3 +241,27 @@ def test_validation_holds_out_training_episodes_per_task_never_the_test_split():
     obs = episode_observations(cache, held)
     assert len(obs) == 30 and all(episodes[e]["start"] <= o for e in held[:1] for o in obs[:10])
     assert held_out_episodes(cache, 0.0, seed=0) == []
+
+
+def test_learned_grounding_latency_of_a_six_object_state(benchmark):
+    """One forward pass grounds every atom of a 6-object scene (the committed checkpoint when there
+    is one, else an untrained default-size OOTAMP: the cost is the same).
+
+        pytest tests/grounding/test_ootamp.py -k latency --benchmark-enable
+    """
+    from pathlib import Path
+    from grounding.grounder import LearnedGrounder, load_grounder
+    from sim.cameras import CameraConfig
+    from sim.references import canonical_views
+    from sim.scene import random_scene
+    from sim.world import World, WorldConfig
+    shipped = Path(__file__).resolve().parents[2] / "grounding" / "checkpoints" / "grounder.safetensors"
+    grounder = load_grounder(shipped) if shipped.is_file() else LearnedGrounder(OOTAMP(OOTAMPConfig()))
+    scene = random_scene(3, ("block", "block", "block", "cup", "bowl", "lid"))
+    world = World(scene, WorldConfig(cameras=CameraConfig()))
+    obs = world.observe()
+    objects = {o.name: o.pddl_type for o in scene.objects}
+    refs = dict(canonical_views(scene))
+    torch.set_num_threads(1)
+    probabilities = benchmark(grounder.ground, obs, objects, refs)
+    assert len(probabilities) == len(all_ground_atoms(objects)) > 6 * 5 * 6
