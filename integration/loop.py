@@ -216,7 +216,7 @@ class Episode:
         if name is not None:
             o = snap.objects[name]
             xy = free_spot(snap, float(np.linalg.norm(o.half_extents[:2])), self.rng, exclude=(name,),
-                           keep_out=opening_room(world.scene, snap))
+                           keep_out=opening_room(world.scene))
             if xy is None:
                 what = f"no free spot for {name}"
             else:

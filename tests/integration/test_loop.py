@@ -216,3 +216,16 @@ def test_benchmark_task_selection_mixes_names_and_groups():
     assert set(names[1:]) == set(composition_names())
     with pytest.raises(KeyError, match="nope"):
         select_tasks("stack_blocks,nope")
+
+
+def test_an_object_moved_in_a_scene_with_a_drawer_keeps_out_of_its_way():
+    """After the drawer is open, the disturbance moves the block (the loop computes the drawer's room)."""
+    from sim.scene import opening_room
+    ep, events = _episode("compose_drawer_then_put", 0, disturb_after=2)
+    result = ep.run()
+    what = [e["what"] for e in events if e["event"] == "disturbance"]
+    assert len(what) == 1 and what[0].startswith("moved block1 to"), what
+    xy = np.array([float(v) for v in what[0].split("(")[1].rstrip(")").split(",")])
+    scene = get_task("compose_drawer_then_put").scene(0)
+    assert all(np.linalg.norm(xy - c) > r for c, r in opening_room(scene))
+    assert result.success
