@@ -84,17 +84,15 @@ def run_calibrated(data: Path, out: Path) -> dict:
     """The default row's checkpoint, temperatures fitted on the training episodes it held out for
     validation, scored on the whole test split."""
     from grounding.data import FrameCache
-    from grounding.evaluate import calibrate, metrics, score
-    from grounding.train import TrainConfig, episode_observations, held_out_episodes, load_checkpoint
+    from grounding.evaluate import calibrate, held_out_scores, metrics, score
+    from grounding.train import load_checkpoint
     done = out / CALIBRATED / "metrics.json"
     if done.is_file():
         return json.loads(done.read_text())
     train_cache, test_cache = (FrameCache(c) for c in caches(data, out, 64))
     model, extra = load_checkpoint(out / "ootamp" / "last.safetensors")
-    cfg = TrainConfig(**extra["train"])
-    held = held_out_episodes(train_cache, cfg.val_fraction, cfg.seed)
+    s, held = held_out_scores(model, extra, train_cache)
     if held:
-        s = score(model, train_cache, index=episode_observations(train_cache, held))
         calibrate(model, s)
     m = metrics(score(model, test_cache))
     m.update(parameters=sum(p.numel() for p in model.parameters()), steps=extra["state"]["step"],

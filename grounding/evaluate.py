@@ -121,6 +121,14 @@ def fit_calibration(s: dict[str, np.ndarray], steps: int = 100) -> tuple[np.ndar
     return T, b
 
 
+def held_out_scores(model, extra: dict, train_cache: FrameCache) -> tuple[dict[str, np.ndarray] | None, list[int]]:
+    """`score` on the training episodes that the checkpoint's training (its `extra`) held out for
+    validation, and those episodes (None and [] when it held out none)."""
+    cfg = TrainConfig(**extra.get("train", {}))
+    held = held_out_episodes(train_cache, cfg.val_fraction, cfg.seed)
+    return (score(model, train_cache, index=episode_observations(train_cache, held)) if held else None), held
+
+
 def calibrate(model, s: dict[str, np.ndarray]) -> None:
     """Fit `model`'s temperatures and biases (`fit_calibration`) on scores `s` made with none."""
     T, b = fit_calibration(s)
@@ -210,13 +218,10 @@ def main(argv: list[str] | None = None) -> int:
                 fitted_on = args.calibrate
                 s = score(model, FrameCache(args.calibrate))
             else:
-                cfg = TrainConfig(**extra.get("train", {}))
-                train_cache = FrameCache(args.calibrate_held_out)
-                held = held_out_episodes(train_cache, cfg.val_fraction, cfg.seed)
+                s, held = held_out_scores(model, extra, FrameCache(args.calibrate_held_out))
                 if not held:
-                    raise ValueError(f"{args.checkpoint}: its training held out no episodes (val_fraction {cfg.val_fraction})")
+                    raise ValueError(f"{args.checkpoint}: its training held out no episodes")
                 fitted_on = f"{args.calibrate_held_out} (held-out episodes {held})"
-                s = score(model, train_cache, index=episode_observations(train_cache, held))
             calibrate(model, s)
             save_checkpoint(out / "calibrated.safetensors", model, model_name(model), {**extra, "calibrated_on": fitted_on})
         cache = FrameCache(args.data)
