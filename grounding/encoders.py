@@ -2,12 +2,14 @@
 and the lift that locates each referenced object in 3D.
 
 - `PixelStem`: per camera, a small convolutional stem over RGB (+ depth + lifted xyz) at S
-  pixels -> a feature map at S/4 (the keys of `locate`) and patch tokens at S/`patch`.
+  pixels -> a feature map at S/4, patch tokens at S/`patch` and its first layer's map at S/2.
 - `ReferenceEncoder`: a reference image -> one token.
 - `fourier(x)`: sin/cos features of world coordinates (positions the transformer can compare).
 - `locate(queries, keys, xyz, valid)`: each object's attention over every camera's pixels,
   a soft segmentation; the attention-weighted mean of the pixels' world points is where the
-  object is (sub-pixel, metric, from depth and calibration only).
+  object is (sub-pixel, metric, from depth and calibration only). `locate_objects` is the
+  grounders' use of it: keys at S/4, or at S/2 (`stride` 2: the S/4 keys upsampled plus a
+  projection of the stem's S/2 map; a 64 px camera's cells are then about 3 cm, not 6).
 - `AtomModel`: what every grounder shares: per-predicate calibration buffers, the forward
   contract (encode once, decode every atom row), argument gathering and the pairwise geometry.
 """
@@ -38,13 +40,15 @@ class PixelStem(nn.Module):
             nn.Conv2d(32, dim, 3, stride=2, padding=1), nn.GELU(),
             nn.Conv2d(dim, dim, 3, padding=1))
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, C, ch, S, S) -> (features (B, C, dim, S/4, S/4), patch tokens (B, C * (S/patch)^2, dim))."""
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, C, ch, S, S) -> (features (B, C, dim, S/4, S/4), patch tokens (B, C * (S/patch)^2, dim),
+        the first layer's map (B, C, 32, S/2, S/2))."""
         B, C = x.shape[:2]
-        f = self.conv(x.flatten(0, 1))
+        early = self.conv[1](self.conv[0](x.flatten(0, 1)))
+        f = self.conv[2:](early)
         k = self.patch // 4
         tokens = F.avg_pool2d(f, k).flatten(2).transpose(1, 2)          # (B*C, P, dim)
-        return f.unflatten(0, (B, C)), tokens.reshape(B, -1, f.shape[1])
+        return f.unflatten(0, (B, C)), tokens.reshape(B, -1, f.shape[1]), early.unflatten(0, (B, C))
 
 
 class ReferenceEncoder(nn.Module):
@@ -86,6 +90,26 @@ def locate(queries: torch.Tensor, keys: torch.Tensor, xyz: torch.Tensor, valid: 
     return pos, var.clamp_min(0).add(1e-8).sqrt(), att
 
 
+def locate_objects(model: nn.Module, objects: torch.Tensor, features: torch.Tensor, early: torch.Tensor,
+                   xyz: torch.Tensor, stride: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A grounder's `locate` over its stem's maps: object tokens (B, N, d), features (B, C, d, S/4,
+    S/4), early (B, C, 32, S/2, S/2), xyz (B, C, 3, S, S) -> (position (B, N, 3), spread (B, N, 3),
+    attention (B, N, C, S/stride, S/stride)). Reads the model's `query`, `key` (1x1 conv on the
+    features) and, at stride 2, `fine` (1x1 conv on the early map)."""
+    B, C = features.shape[:2]
+    keys = model.key(features.flatten(0, 1))
+    if stride == 2:
+        keys = F.interpolate(keys, scale_factor=2, mode="bilinear", align_corners=False) + model.fine(early.flatten(0, 1))
+    elif stride != 4:
+        raise ValueError(f"locate stride must be 2 or 4, got {stride}")
+    s = keys.shape[-2:]
+    keys = keys.unflatten(0, (B, C)).permute(0, 1, 3, 4, 2).reshape(B, -1, keys.shape[1])
+    pts, valid = pool_points(xyz, stride)
+    pts = pts.permute(0, 1, 3, 4, 2).reshape(B, -1, 3)
+    pos, spread, att = locate(model.query(objects), keys, pts, valid.reshape(B, -1))
+    return pos, spread, att.unflatten(2, (C, *s))
+
+
 def gather_slots(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """x (B, N, k), idx (B, A) object slots -> (B, A, k), zero where idx < 0 (a missing argument)."""
     if x.shape[1] == 0:       # a scene without objects: only arity-0 atoms
@@ -125,7 +149,7 @@ class AtomModel(nn.Module):
 
     def forward(self, scene: dict, rows: torch.Tensor, extras: bool = False):
         """(logits, positions or None); with `extras`, also the encoding (its "attention": each
-        object's soft segmentation over the cameras' S/4 cells, what mask supervision trains)."""
+        object's soft segmentation over the cameras' S/`locate_stride` cells, what mask supervision trains)."""
         enc = self.encode(scene)
         enc["ee"] = scene["ee"]
         out = (self.decode(enc, rows), enc.get("position"))

@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from grounding.atoms import predicates
-from grounding.encoders import (GEOMETRY, AtomModel, PixelStem, ReferenceEncoder, fourier, gather_slots, locate,
+from grounding.encoders import (GEOMETRY, AtomModel, PixelStem, ReferenceEncoder, fourier, gather_slots, locate_objects,
                                 pair_geometry, pool_points)
 
 CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
@@ -37,6 +37,7 @@ class OOTAMPConfig:
     cameras: tuple[str, ...] = CAMERAS
     depth: bool = True
     locate: bool = True
+    locate_stride: int = 2                 # pixels of the S/locate_stride cells `locate` attends over
     converse: bool = True
     dim: int = 64
     layers: int = 3
@@ -49,6 +50,8 @@ class OOTAMPConfig:
             raise ValueError(f"size {self.size} must be a multiple of patch {self.patch}")
         if not self.cameras:
             raise ValueError("at least one camera")
+        if self.locate_stride not in (2, 4):
+            raise ValueError(f"locate_stride must be 2 or 4, got {self.locate_stride}")
         if self.dim % self.heads:
             raise ValueError(f"dim {self.dim} must be a multiple of heads {self.heads}")
 
@@ -75,6 +78,7 @@ class OOTAMP(AtomModel):
         if c.locate:
             self.query = nn.Linear(d, d)
             self.key = nn.Conv2d(d, d, 1)
+            self.fine = nn.Conv2d(32, d, 1) if c.depth and c.locate_stride == 2 else None
             self.where = None if c.depth else nn.Linear(d, 3)
             self.place = nn.Linear(FOURIER + 3, d)
         geometry = GEOMETRY if c.locate else 0
@@ -90,7 +94,7 @@ class OOTAMP(AtomModel):
         if c.depth:
             x = torch.cat([x, scene["depth"], scene["xyz"]], dim=2)
         B, C = x.shape[:2]
-        features, tokens = self.stem(x)
+        features, tokens, early = self.stem(x)
         tokens = tokens + self.patch_position.flatten(0, 1)[None]
         if c.depth:
             points, _ = pool_points(scene["xyz"], c.patch)
@@ -106,12 +110,8 @@ class OOTAMP(AtomModel):
         enc = {"robot": out[:, 0], "objects": out[:, 1:1 + N], "absent": absent}
         if c.locate:
             if c.depth:
-                pts, valid = pool_points(scene["xyz"], 4)
-                keys = self.key(features.flatten(0, 1)).unflatten(0, (B, C))          # (B, C, d, s, s)
-                keys = keys.permute(0, 1, 3, 4, 2).reshape(B, -1, keys.shape[2])
-                pts = pts.permute(0, 1, 3, 4, 2).reshape(B, -1, 3)
-                pos, spread, att = locate(self.query(enc["objects"]), keys, pts, valid.reshape(B, -1))
-                enc["attention"] = att.unflatten(2, (C, *features.shape[-2:]))   # (B, N, C, S/4, S/4)
+                pos, spread, enc["attention"] = locate_objects(self, enc["objects"], features, early, scene["xyz"],
+                                                               c.locate_stride)
             else:
                 pos = self.where(enc["objects"])
                 spread = torch.zeros_like(pos)

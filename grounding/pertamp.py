@@ -43,7 +43,7 @@ import torch
 from torch import nn
 
 from grounding.atoms import predicates
-from grounding.encoders import (GEOMETRY, AtomModel, PixelStem, ReferenceEncoder, fourier, gather_slots, locate,
+from grounding.encoders import (GEOMETRY, AtomModel, PixelStem, ReferenceEncoder, fourier, gather_slots, locate_objects,
                                 pair_geometry, pool_points)
 from grounding.ootamp import CAMERAS, FOURIER
 
@@ -55,6 +55,7 @@ class PerTAMPConfig:
     cameras: tuple[str, ...] = CAMERAS
     depth: bool = True
     locate: bool = True
+    locate_stride: int = 2                 # pixels of the S/locate_stride cells `locate` attends over
     converse: bool = True
     dim: int = 64
     latents: int = 32                      # the first Perceiver's latent array
@@ -77,6 +78,8 @@ class PerTAMPConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.locate_stride not in (2, 4):
+            raise ValueError(f"locate_stride must be 2 or 4, got {self.locate_stride}")
         if self.patch % 4:
             raise ValueError(f"patch {self.patch} must be a multiple of 4 (the pixel stem's stride)")
         if self.size % self.patch:
@@ -149,6 +152,7 @@ class PerTAMP(AtomModel):
         if c.locate:
             self.query = nn.Linear(d, d)
             self.key = nn.Conv2d(d, d, 1)
+            self.fine = nn.Conv2d(32, d, 1) if c.depth and c.locate_stride == 2 else None
             self.where = None if c.depth else nn.Linear(d, 3)
             self.place = nn.Linear(FOURIER + 3, d)
         self.atom_query = nn.Linear(4 * d + (GEOMETRY if c.locate else 0), d)
@@ -168,7 +172,7 @@ class PerTAMP(AtomModel):
         if c.depth:
             x = torch.cat([x, scene["depth"], scene["xyz"]], dim=2)
         B, C = x.shape[:2]
-        features, patches = self.stem(x)
+        features, patches, early = self.stem(x)
         patches = patches + self.patch_position.flatten(0, 1)[None]
         if c.depth:
             points, _ = pool_points(scene["xyz"], c.patch)
@@ -188,12 +192,8 @@ class PerTAMP(AtomModel):
         enc = {"absent": absent, "mask": mask, "robot": out[:, L + N], "predicates": out[:, L + N + 1:]}
         if c.locate:
             if c.depth:
-                pts, valid = pool_points(scene["xyz"], 4)
-                keys = self.key(features.flatten(0, 1)).unflatten(0, (B, C))          # (B, C, d, s, s)
-                keys = keys.permute(0, 1, 3, 4, 2).reshape(B, -1, keys.shape[2])
-                pts = pts.permute(0, 1, 3, 4, 2).reshape(B, -1, 3)
-                pos, spread, att = locate(self.query(objects), keys, pts, valid.reshape(B, -1))
-                enc["attention"] = att.unflatten(2, (C, *features.shape[-2:]))   # (B, N, C, S/4, S/4)
+                pos, spread, enc["attention"] = locate_objects(self, objects, features, early, scene["xyz"],
+                                                               c.locate_stride)
             else:
                 pos = self.where(objects)
                 spread = torch.zeros_like(pos)

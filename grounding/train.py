@@ -150,7 +150,9 @@ def load_checkpoint(path: str | Path, device: str = "cpu"):
         raise DatasetError(f"{path}: not a readable safetensors checkpoint: {err}") from None
     if meta.get("format") != "tampil-grounder":
         raise DatasetError(f"{path}: not a tampil grounder checkpoint (metadata {sorted(meta)})")
-    model = build_model(meta["model"], json.loads(meta["config"]))
+    config = json.loads(meta["config"])
+    config.setdefault("locate_stride", 4)     # checkpoints from before the field located at S/4
+    model = build_model(meta["model"], config)
     try:
         model.load_state_dict(state)
     except RuntimeError as err:

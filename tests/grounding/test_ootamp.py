@@ -85,6 +85,31 @@ def test_a_tiny_model_overfits_a_tiny_dataset(tiny_cache, tmp_path):
     assert macro_f1(p, y, ids)[0] == 1.0
 
 
+@pytest.mark.parametrize("stride", [2, 4])
+def test_locate_attends_over_cells_of_its_stride(stride):
+    model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",), "locate_stride": stride})).eval()
+    _, _, enc = model(_scene(S=16), torch.full((2, 1, 3), -1), extras=True)
+    assert enc["attention"].shape == (2, 3, 1, 16 // stride, 16 // stride)
+    assert (model.fine is not None) == (stride == 2)
+    with pytest.raises(ValueError, match="locate_stride"):
+        OOTAMPConfig(locate_stride=3)
+
+
+def test_a_checkpoint_from_before_locate_stride_loads_at_stride_4(tmp_path):
+    """Checkpoints whose config has no locate_stride (the committed interim one) located at S/4."""
+    import dataclasses
+    from safetensors.torch import load_file, save_file
+    model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",), "locate_stride": 4})).eval()
+    save_checkpoint(tmp_path / "m.safetensors", model, "ootamp")
+    config = {k: v for k, v in dataclasses.asdict(model.config).items() if k != "locate_stride"}
+    meta = {"format": "tampil-grounder", "model": "ootamp", "config": json.dumps(config), "extra": "{}"}
+    save_file(load_file(str(tmp_path / "m.safetensors")), str(tmp_path / "old.safetensors"), metadata=meta)
+    back, _ = load_checkpoint(tmp_path / "old.safetensors")
+    assert back.config.locate_stride == 4
+    rows = torch.tensor([[[predicate_index("on"), 0, 1]]] * 2)
+    assert torch.equal(model(_scene(), rows)[0], back(_scene(), rows)[0])
+
+
 def test_checkpoint_round_trip_and_bad_files(tmp_path):
     torch.manual_seed(1)
     model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)})).eval()

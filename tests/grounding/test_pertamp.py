@@ -70,7 +70,7 @@ def test_shapes_masking_and_absent_objects(depth, locate):
     assert (where is not None) == locate and (where is None or where.shape == (2, 3, 3))
     assert ("attention" in enc) == (depth and locate)
     if depth and locate:
-        assert enc["attention"].shape == (2, 3, 1, 4, 4)
+        assert enc["attention"].shape == (2, 3, 1, 8, 8)        # S/2 cells at the default locate_stride
         assert torch.allclose(enc["attention"].flatten(2).sum(-1), torch.ones(2, 3))
     # observation 1 has two objects: its third slot is absent, so its reference changes no logit
     other = dict(scene, references=scene["references"].clone())
