@@ -1,7 +1,8 @@
 """python -m grounding.make_default: the one command that makes a committed grounding checkpoint
 from a generated dataset: frame caches, training, calibration, evaluation, installation.
 
-    python -m grounding.make_default --model ootamp --data data/demos --minutes 120 [--threads 2] [--install]
+    python -m grounding.make_default --model ootamp --data data/demos --minutes 120 [--threads 2] [--install] \
+        [--hard data/demos-hard]
 
 1. frame caches of DATA/train and DATA/test (`grounding.data`, under data/cache/, named by the
    dataset, split, size and episode count: a grown dataset gets new caches);
@@ -9,7 +10,9 @@ from a generated dataset: frame caches, training, calibration, evaluation, insta
    training episodes; resumed when RUNS/MODEL holds an unfinished run of the same data);
 3. `grounding.evaluate` of the last checkpoint on the test split, per-predicate temperature + bias
    fitted first on the held-out training episodes -> RUNS/MODEL/eval (metrics, plots);
-4. with `--install`: the calibrated checkpoint to grounding/checkpoints/MODEL.safetensors, its
+4. with `--hard HARD`: the calibrated checkpoint also scored on HARD/test (a harder split of
+   `sim.generate`: unseen colours, more distractors, jittered cameras) -> RUNS/MODEL/eval-hard;
+5. with `--install`: the calibrated checkpoint to grounding/checkpoints/MODEL.safetensors, its
    card (config, data, budget, test metrics, this command) to MODEL.json beside it, and with
    `--as-default` also to grounder.safetensors (what `--grounding learned` loads).
 """
@@ -34,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", default="runs", help="where the run goes (RUNS/MODEL)")
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--hard", metavar="DATA", help="also score on DATA/test, a harder split (sim.generate --colors heldout ...)")
     ap.add_argument("--install", action="store_true", help="copy the result into grounding/checkpoints/")
     ap.add_argument("--as-default", action="store_true", help="with --install: also as grounder.safetensors")
     ap.add_argument("--no-progress", action="store_true")
@@ -46,11 +50,12 @@ def main(argv: list[str] | None = None) -> int:
     data = Path(args.data)
     try:
         caches = {}
-        for split in ("train", "test"):
-            n = len(episode_files(data / split))
+        splits = [("train", data / "train"), ("test", data / "test")] + ([("hard", Path(args.hard) / "test")] if args.hard else [])
+        for split, where in splits:
+            n = len(episode_files(where))
             if not n:
-                raise DatasetError(f"{data / split}: no episode files (python -m sim.generate ... --out {data})")
-            caches[split] = build(data / split, Path("data/cache") / f"{data.name}-{split}-{args.size}-{n}",
+                raise DatasetError(f"{where}: no episode files (python -m sim.generate ... --out {where.parent})")
+            caches[split] = build(where, Path("data/cache") / f"{where.parent.name}-{where.name}-{args.size}-{n}",
                                   CacheConfig(size=args.size), progress=not args.no_progress)
         run = Path(args.runs) / args.model
         resume = (run / "last.safetensors").is_file()
@@ -66,6 +71,11 @@ def main(argv: list[str] | None = None) -> int:
                               "--calibrate-held-out", str(caches["train"])])
         if code:
             return code
+        if args.hard:
+            code = evaluate.main([str(run / "eval" / "calibrated.safetensors"), "--data", str(caches["hard"]),
+                                  "--out", str(run / "eval-hard")])
+            if code:
+                return code
     except (DatasetError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -80,6 +90,11 @@ def main(argv: list[str] | None = None) -> int:
                 "seed": args.seed, "steps": result["step"],
                 "test": {k: metrics[k] for k in ("macro_f1", "precision", "exact_state", "ece")},
                 "test_per_predicate_f1": {p: round(v["f1"], 4) for p, v in metrics["per_predicate"].items()}}
+        if args.hard:
+            hard = json.loads((run / "eval-hard" / "metrics.json").read_text())
+            card["hard_cache"] = str(caches["hard"])
+            card["hard"] = {k: hard[k] for k in ("macro_f1", "precision", "exact_state", "ece")}
+            card["hard_per_predicate_f1"] = {p: round(v["f1"], 4) for p, v in hard["per_predicate"].items()}
         atomic_write_text(CHECKPOINTS / f"{args.model}.json", json.dumps(card, indent=1, default=float))
         print(f"installed {', '.join(str(t) for t in targets)}")
     return 0

@@ -18,7 +18,7 @@ def test_one_command_makes_and_installs_a_calibrated_checkpoint(demos, tmp_path,
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(make, "CHECKPOINTS", tmp_path / "checkpoints")
     args = ["--data", str(demos), "--minutes", "0.03", "--size", "16", "--threads", "1", "--install", "--as-default",
-            "--no-progress"]
+            "--hard", str(demos), "--no-progress"]
     assert make.main(args) == 0
     card = json.loads((tmp_path / "checkpoints" / "ootamp.json").read_text())
     assert card["steps"] >= 1 and 0.0 <= card["test"]["macro_f1"] <= 1.0 and "make_default" in card["command"]
@@ -26,6 +26,8 @@ def test_one_command_makes_and_installs_a_calibrated_checkpoint(demos, tmp_path,
     model, extra = load_checkpoint(tmp_path / "checkpoints" / "grounder.safetensors")
     assert "held-out episodes" in extra["calibrated_on"] and model.config.size == 16
     assert (tmp_path / "runs" / "ootamp" / "eval" / "metrics.md").is_file()
+    assert (tmp_path / "runs" / "ootamp" / "eval-hard" / "metrics.md").is_file()
+    assert 0.0 <= card["hard"]["macro_f1"] <= 1.0 and card["hard_cache"].endswith("-test-16-1")
     capsys.readouterr()
     assert make.main(["--data", str(tmp_path / "nowhere")]) == 2
     assert "no such dataset directory" in capsys.readouterr().err
