@@ -107,7 +107,7 @@ class OOTAMP(AtomModel):
         pad = torch.cat([torch.zeros(B, 1, dtype=torch.bool, device=x.device), absent,
                          torch.zeros(B, tokens.shape[1], dtype=torch.bool, device=x.device)], dim=1)
         out = self.norm(self.encoder(seq, src_key_padding_mask=pad))
-        enc = {"robot": out[:, 0], "objects": out[:, 1:1 + N], "absent": absent}
+        enc = {"robot": out[:, 0], "objects": out[:, 1:1 + N], "absent": absent, "features": features, "early": early}
         if c.locate:
             if c.depth:
                 pos, spread, enc["attention"] = locate_objects(self, enc["objects"], features, early, scene["xyz"],

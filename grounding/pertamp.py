@@ -189,7 +189,8 @@ class PerTAMP(AtomModel):
                           torch.zeros(B, 1 + P, dtype=torch.bool, device=x.device)], dim=1)
         out = self.object_encoder(array, patches, latent_mask=mask)
         objects = out[:, L:L + N]
-        enc = {"absent": absent, "mask": mask, "robot": out[:, L + N], "predicates": out[:, L + N + 1:]}
+        enc = {"absent": absent, "mask": mask, "robot": out[:, L + N], "predicates": out[:, L + N + 1:],
+               "features": features, "early": early}
         if c.locate:
             if c.depth:
                 pos, spread, enc["attention"] = locate_objects(self, objects, features, early, scene["xyz"],

@@ -1,1 +1,15 @@
-"""policy package."""
+"""policy: learned skills (observation + action + its arguments' references -> keypoints).
+
+`load_executor(checkpoint)` is what `integration` uses (`--policy learned`); `load_policy` gives
+the bare `KeypointPolicy`. Imports are lazy so that `import policy` stays light."""
+
+
+def load_policy(checkpoint, device: str = "cpu"):
+    from policy.learned import load_policy as load
+    return load(checkpoint, device)
+
+
+def load_executor(checkpoint):
+    """A `PolicyExecutor` (the loop's skill executor) running the learned policy of `checkpoint`."""
+    from policy.executor import PolicyExecutor
+    return PolicyExecutor(load_policy(checkpoint))

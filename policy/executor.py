@@ -5,7 +5,10 @@
 
 Each round: observe, ask the policy for the next end-effector keypoint and whether the action is
 done; stop when it says done, else move there with the simulator's motion planner
-(`sim.motion.MotionPlanner.move_to_keypoint`: IK, a collision-free path, physics) and go on. An
+(`sim.motion.MotionPlanner.move_to_keypoint`: IK, a path, physics) and go on. Moves are the
+expert's kinds (`sim.expert`): a collision-free transit to an action's first keypoint, straight
+lines after it (approach, contact, push, retreat), so a slide's push pushes instead of steering
+around the object. An
 unreachable keypoint ends the action as a failure with the motion planner's cause, never a
 crash; a policy that never says done stops after a keypoint budget (`budget_factor` times the
 expert's keypoint count for that action) with cause `keypoint_budget`.
@@ -98,7 +101,7 @@ class PolicyExecutor:
             if step == budget:
                 break
             try:
-                self._motion.move_to_keypoint(pred.keypoint)
+                self._motion.move_to_keypoint(pred.keypoint, linear=step > 0)
             except MotionFailure as err:
                 return Outcome(False, err.cause, f"{action}: keypoint {step}: {err}", step, world.time - t0)
         return Outcome(False, KEYPOINT_BUDGET, f"{action}: not done after {budget} keypoints", budget,

@@ -1,0 +1,59 @@
+"""`LearnedPolicy`: a trained `KeypointNet` behind the executor's `KeypointPolicy` interface.
+
+    policy = load_policy("policy/checkpoints/policy.safetensors")
+    prediction = policy.predict(observation, Action("pick", "block1"), references, step)
+
+It sees only the observation (images, calibration, joint state), the action symbol, the
+reference images of the action's arguments (the first two, as the frame cache keeps them) and the
+step; inputs are made by `grounding.inputs.from_observation`, exactly as training's cache.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+import torch
+
+from grounding.inputs import from_observation
+from planner import Action
+from policy.executor import Prediction
+from policy.model import ARGUMENTS, KeypointNet, actions
+from sim.keypoint import Keypoint, matrix_to_quaternion
+
+
+class LearnedPolicy:
+    needs_observation = True
+
+    def __init__(self, net: KeypointNet, device: str = "cpu"):
+        self.net = net.to(device).eval()
+        self.device = device
+
+    @torch.no_grad()
+    def predict(self, observation, action: Action, references: Mapping[str, np.ndarray], step: int) -> Prediction:
+        if observation is None:
+            raise ValueError("the learned policy needs an observation (images)")
+        names = actions()
+        if action.name not in names:
+            raise ValueError(f"the policy knows no action {action.name!r}")
+        args = list(action.args[:ARGUMENTS])
+        if not args:
+            raise ValueError(f"{action}: the policy needs an argument to act on")
+        missing = [a for a in args if a not in references]
+        if missing:
+            raise ValueError(f"{action}: no reference image of {', '.join(missing)}")
+        scene = from_observation(observation, args, references, self.net.size, self.net.cameras)
+        out = self.net({k: v.to(self.device) for k, v in scene.items()},
+                       torch.tensor([names.index(action.name)], device=self.device),
+                       torch.tensor([int(step)], device=self.device))
+        R = out["rotation"][0].double().cpu().numpy()
+        keypoint = Keypoint(out["position"][0].double().cpu().numpy(), matrix_to_quaternion(R),
+                            bool(out["gripper"][0] > 0))
+        return Prediction(keypoint, float(torch.sigmoid(out["done"][0])))
+
+
+def load_policy(path: str | Path, device: str = "cpu") -> LearnedPolicy:
+    """A `LearnedPolicy` from a checkpoint of `python -m policy.train` (DatasetError naming a bad file)."""
+    from policy.train import load_checkpoint
+    net, _ = load_checkpoint(path, device)
+    return LearnedPolicy(net, device)

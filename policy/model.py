@@ -1,0 +1,202 @@
+"""`KeypointNet`: the learned action-conditioned keypoint policy (issue 10).
+
+    net = KeypointNet(PolicyConfig())
+    out = net(scene, action, step)     # scene: `grounding.inputs` batch whose objects are the action's arguments
+
+The scene is encoded by a grounding model's `encode` (OOTAMP or PerTAMP, `encoder`) with the
+action's arguments (1 or 2; `count` says which) as the only object slots. A head reads
+[projected one-hot action, projected one-hot step (`step_input`), robot token, argument tokens
+(zero for a missing second argument), their located positions relative to the hand
+(`encoders.pair_geometry`), fourier(ee), gripper opening] and predicts:
+
+- translation: `regress` (the thesis's baseline) an MLP regresses world xyz; `anchored` (default)
+  a softmax over anchors {argument 1's located position, argument 2's, the current ee, a pixel
+  point: the head's query attending over the stem's pixel features lifted by depth
+  (`encoders.locate_objects` at the encoder's `locate_stride`, a heat map over every camera)}
+  plus a bounded offset (`offset` * tanh);
+  missing anchors are masked out;
+- rotation: 6D (two columns, Gram-Schmidt) -> rotation matrix (the quaternion is taken on the
+  way out, `sim.keypoint.matrix_to_quaternion`);
+- gripper-open logit and done logit.
+
+Inputs are only what the robot has (images, calibration, joint state, the arguments' reference
+images, the step); masks and poses only supervise training (`policy.train`).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, replace
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from grounding.encoders import GEOMETRY, fourier, gather_slots, locate_objects, pair_geometry
+
+ENCODERS = ("ootamp", "pertamp")
+TRANSLATIONS = ("anchored", "regress")
+ARGUMENTS = 2            # argument slots a policy sees (the frame cache keeps the first two)
+FOURIER = 6 * 2 * 3      # fourier(ee) features
+ANCHORS = ("argument 1", "argument 2", "ee", "pixel")
+DECODER_ONLY = {"ootamp": ("predicate", "decoder", "temperature", "bias"),
+                "pertamp": ("atom_query", "decoder", "head", "temperature", "bias")}
+"""Parts of a grounder that only its atom decoder uses: dropped from the policy's encoder."""
+
+
+def actions() -> tuple[str, ...]:
+    """The action names the policy knows (sorted, `sim.torch_data.action_id` order)."""
+    from sim.torch_data import vocabulary
+    return vocabulary()[2]
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    encoder: str = "ootamp"
+    encoder_config: str = "{}"           # the encoder's config as JSON (a dict is accepted and normalised)
+    translation: str = "anchored"
+    step_input: bool = True
+    max_steps: int = 16                  # step one-hot size (later steps share the last)
+    dim: int = 128                       # head width
+    offset: float = 0.3                  # bound (m) of the anchored translation's learned offset
+
+    def __post_init__(self):
+        cfg = self.encoder_config
+        if isinstance(cfg, str):
+            try:
+                cfg = json.loads(cfg)
+            except json.JSONDecodeError as err:
+                raise ValueError(f"PolicyConfig.encoder_config: not JSON: {err}") from None
+        if not isinstance(cfg, dict):
+            raise ValueError(f"PolicyConfig.encoder_config: a JSON object, got {cfg!r}")
+        object.__setattr__(self, "encoder_config", json.dumps(cfg, sort_keys=True))
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"PolicyConfig.encoder: one of {', '.join(ENCODERS)}, got {self.encoder!r}")
+        if self.translation not in TRANSLATIONS:
+            raise ValueError(f"PolicyConfig.translation: one of {', '.join(TRANSLATIONS)}, got {self.translation!r}")
+        for name in ("max_steps", "dim"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"PolicyConfig.{name}: a positive integer, got {v!r}")
+        if not self.offset > 0:
+            raise ValueError(f"PolicyConfig.offset: positive metres, got {self.offset!r}")
+
+    @property
+    def encoder_options(self) -> dict:
+        return json.loads(self.encoder_config)
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "encoder_config": self.encoder_options}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "PolicyConfig":
+        return cls(**data)
+
+
+def gram_schmidt(v: torch.Tensor) -> torch.Tensor:
+    """(..., 6) two column vectors -> (..., 3, 3) rotation matrix (columns x, y, z)."""
+    a, b = v[..., :3], v[..., 3:]
+    x = F.normalize(a, dim=-1, eps=1e-6)
+    y = F.normalize(b - (x * b).sum(-1, keepdim=True) * x, dim=-1, eps=1e-6)
+    return torch.stack([x, y, torch.linalg.cross(x, y)], dim=-1)
+
+
+def rotation_error_deg(R: torch.Tensor, R_target: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) x 2 -> (...) geodesic angle between them, degrees."""
+    cos = ((R.transpose(-1, -2) @ R_target).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    return torch.rad2deg(torch.acos(cos.clamp(-1.0, 1.0)))
+
+
+class KeypointNet(nn.Module):
+    """forward(scene, action (B,) ids, step (B,)) -> {"position" (B, 3), "rotation" (B, 3, 3),
+    "gripper" (B,) and "done" (B,) logits, "encoding" (the encoder's, for its auxiliary losses) and,
+    anchored, "anchors" (B, 4) weights (`ANCHORS` order) and "heat" (B, C, S/stride, S/stride)}."""
+
+    def __init__(self, config: PolicyConfig = PolicyConfig()):
+        super().__init__()
+        from grounding.train import build_model
+        self.encoder = build_model(config.encoder, config.encoder_options)
+        for name in DECODER_ONLY[config.encoder]:
+            delattr(self.encoder, name)
+        self.config = c = replace(config, encoder_config=json.dumps(asdict(self.encoder.config)))
+        e, d = self.encoder.config.dim, c.dim
+        self.action = nn.Linear(len(actions()), d, bias=False)          # a linearly projected one-hot
+        self.step = nn.Linear(c.max_steps, d, bias=False) if c.step_input else None
+        width = d * (2 if c.step_input else 1) + 3 * e + GEOMETRY + FOURIER + 1
+        self.trunk = nn.Sequential(nn.Linear(width, 2 * d), nn.GELU(), nn.Linear(2 * d, d), nn.GELU())
+        self.rotation = nn.Linear(d, 6)
+        self.gripper = nn.Linear(d, 1)
+        self.done = nn.Linear(d, 1)
+        if c.translation == "regress":
+            self.translation = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, 3))
+        else:
+            self.anchor = nn.Linear(d, len(ANCHORS))
+            self.offset = nn.Linear(d, 3)
+            self.pixel = PixelLocator(d, e, self.stride)
+
+    @property
+    def stride(self) -> int:
+        """Pixels of the heat map's cells: the encoder's `locate_stride`."""
+        return getattr(self.encoder.config, "locate_stride", 4)
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        return tuple(self.encoder.config.cameras)
+
+    @property
+    def size(self) -> int:
+        return self.encoder.config.size
+
+    def forward(self, scene: dict, action: torch.Tensor, step: torch.Tensor) -> dict:
+        c = self.config
+        B = action.shape[0]
+        N = scene["references"].shape[1]
+        if not 1 <= N <= ARGUMENTS:
+            raise ValueError(f"the policy takes 1 or {ARGUMENTS} argument slots, got {N}")
+        enc = self.encoder.encode(scene)
+        enc["ee"] = scene["ee"]
+        dev = action.device
+        slots = torch.arange(ARGUMENTS, device=dev)[None].expand(B, -1)
+        slots = torch.where(slots < scene["count"][:, None], slots, -1)                # (B, 2), -1: missing
+        a, b = slots[:, :1], slots[:, 1:]
+        objects = enc["objects"]
+        geo = dict(enc)
+        if "position" in enc:
+            located = slots >= 0
+        else:                           # an encoder without `locate`: no located anchors
+            geo.update(position=objects.new_zeros(B, N, 3), spread=objects.new_zeros(B, N, 3))
+            located = torch.zeros(B, ARGUMENTS, dtype=torch.bool, device=dev)
+        parts = [self.action(F.one_hot(action, len(actions())).float())]
+        if self.step is not None:
+            parts.append(self.step(F.one_hot(step.clamp(0, c.max_steps - 1), c.max_steps).float()))
+        parts += [enc["robot"], gather_slots(objects, a)[:, 0], gather_slots(objects, b)[:, 0],
+                  pair_geometry(geo, a, b)[:, 0], fourier(scene["ee"]), 10 * scene["robot"][:, 7:8]]
+        h = self.trunk(torch.cat(parts, -1))
+        out = {"rotation": gram_schmidt(self.rotation(h)), "gripper": self.gripper(h)[:, 0],
+               "done": self.done(h)[:, 0], "encoding": enc}
+        if c.translation == "regress":
+            out["position"] = self.translation(h)
+            return out
+        pixel, _, heat = locate_objects(self.pixel, h[:, None], enc["features"], enc["early"], scene["xyz"], self.stride)
+        seen = torch.isfinite(pixel[:, 0]).all(-1)           # no depth return anywhere: no pixel anchor
+        pixel = torch.where(seen[:, None, None], pixel, 0.0)
+        anchors = torch.cat([gather_slots(geo["position"], slots), scene["ee"][:, None], pixel], 1)   # (B, 4, 3)
+        present = torch.cat([located, torch.ones(B, 1, dtype=torch.bool, device=dev), seen[:, None]], 1)
+        w = self.anchor(h).masked_fill(~present, float("-inf")).softmax(-1)
+        out["position"] = (w[..., None] * anchors).sum(1) + c.offset * torch.tanh(self.offset(h))
+        out["anchors"] = w
+        out["heat"] = heat[:, 0]                              # (B, C, S/stride, S/stride)
+        return out
+
+
+class PixelLocator(nn.Module):
+    """The head's query, and keys over the stem's maps, as `encoders.locate_objects` reads them."""
+
+    def __init__(self, dim: int, encoder_dim: int, stride: int):
+        super().__init__()
+        self.query = nn.Linear(dim, encoder_dim)
+        self.key = nn.Conv2d(encoder_dim, encoder_dim, 1)
+        self.fine = nn.Conv2d(32, encoder_dim, 1) if stride == 2 else None      # PixelStem's S/2 map: 32 channels
+
+
+def parameter_count(net: nn.Module) -> int:
+    return sum(p.numel() for p in net.parameters())

@@ -1,0 +1,486 @@
+"""python -m policy.train: train the keypoint policy on a frame cache, resumable.
+
+    python -m grounding.data data/demos/train --out data/cache/train-64
+    python -m policy.train --data data/cache/train-64 --out runs/policy --minutes 120 \\
+        [--seed 0] [--resume] [--encoder ootamp|pertamp] [--init-encoder grounding/checkpoints/ootamp.safetensors] \\
+        [--config '{"translation": "regress"}'] [--threads 1] [--max-steps N]
+
+Samples (`policy_samples`): every observation but an episode's last is (observation, its action,
+the action's argument slots, step = the place of its next keypoint in the action) -> that
+keypoint, done = 0. The observation where an action ends (the first of the next action: the
+arrival at the action's last keypoint; and an episode's last observation, which is that arrival
+for its last action) is also (observation, the finished action, its arguments, step = its
+keypoint count) -> done = 1, without a keypoint loss. `keypoint_share` of every batch is drawn
+from samples at keypoints (what the closed loop sees), the rest from all.
+
+Loss: L1 of the translation (m, summed over x y z), squared error of the rotation matrix, BCE of
+the gripper and of done, plus the encoder's auxiliary losses on the argument slots (located
+position L1 and soft-segmentation cross-entropy, as `grounding.train`: poses and masks are labels,
+never inputs). Validation: `val_fraction` of each task's episodes held out
+(`grounding.train.held_out_episodes`); every `--eval-every` steps the validation metrics at
+keypoint observations (translation error m, rotation error deg, gripper and done accuracy,
+loss), a line in OUT/log.csv and an atomic checkpoint (OUT/last.safetensors + OUT/last.opt.pt);
+the lowest validation loss is OUT/best.safetensors. `--resume` continues from the last
+checkpoint: weights, optimiser, step and random state. Cosine learning rate over the time budget
+(or `--max-steps`). `--init-encoder` starts the encoder from a grounding checkpoint (its model and
+config). CPU by default, CUDA when present.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from grounding.data import FrameCache
+from grounding.inputs import scene_arrays
+from grounding.train import _atomic_torch_save, episode_observations, held_out_episodes, mask_targets
+from grounding.train import TrainConfig as _GroundingTrainConfig
+from policy.model import DECODER_ONLY, KeypointNet, PolicyConfig, actions, rotation_error_deg
+from sim.dataset import DatasetError
+
+FORMAT = "tampil-policy"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    batch: int = 16
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    schedule: str = "cosine"            # "cosine" (2% warm-up, to 0 at the end of the budget) or "constant"
+    translation_weight: float = 10.0    # L1 (m) summed over x y z
+    rotation_weight: float = 1.0        # squared error summed over the rotation matrix's 9 entries
+    gripper_weight: float = 1.0         # BCE of gripper open
+    done_weight: float = 1.0            # BCE of done
+    locate_weight: float = 5.0          # L1 (m) of each argument's located position (0: off)
+    mask_weight: float = 0.5            # cross-entropy of each argument's soft segmentation (0: off)
+    keypoint_share: float = 0.5         # share of each batch drawn from samples at keypoints
+    eval_every: int = 200
+    val_observations: int = 512         # validation samples at keypoints (a fixed subset)
+    val_fraction: float = 0.05          # held-out share of each task's episodes
+    seed: int = 0
+
+    def __post_init__(self):
+        _GroundingTrainConfig(schedule=self.schedule)       # validates the schedule
+        if not 0.0 <= self.keypoint_share <= 1.0:
+            raise ValueError(f"TrainConfig.keypoint_share: in [0, 1], got {self.keypoint_share}")
+        if self.batch < 1 or self.eval_every < 1:
+            raise ValueError("TrainConfig: batch and eval_every must be positive")
+
+    def lr_at(self, progress: float) -> float:
+        return _GroundingTrainConfig(lr=self.lr, schedule=self.schedule).lr_at(progress)
+
+
+# ----------------------------------------------------------------------------------------------
+# Samples and batches of a frame cache
+
+@dataclass(frozen=True)
+class Samples:
+    """Policy samples of a cache, one row each: observation, episode, action id, argument slots
+    (S, 2) (-1: none), step, done, taken at a keypoint."""
+    observation: np.ndarray
+    episode: np.ndarray
+    action: np.ndarray
+    slots: np.ndarray
+    step: np.ndarray
+    done: np.ndarray
+    at_keypoint: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.observation)
+
+
+def policy_samples(cache: FrameCache) -> Samples:
+    """Keypoint and done samples of every episode of `cache` (see the module doc)."""
+    act, prog, isk = cache.array("action"), cache.array("progress"), cache.array("is_keypoint")
+    rows = []
+    for i, e in enumerate(cache.episodes):
+        lo, T = e["start"], e["steps"]
+        a = np.asarray(act[lo:lo + T], np.int64)
+        p = np.asarray(prog[lo:lo + T], np.int64)
+        k = np.asarray(isk[lo:lo + T], bool)
+        if (a[:, 0] < 0).any() or (a[:, 1] < 0).any():
+            raise DatasetError(f"{cache.path}: episode {e['path']} has observations without an action or argument")
+        t = np.arange(T - 1)
+        rows.append(np.column_stack([lo + t, np.full(T - 1, i), a[t], p[t, 0], np.zeros(T - 1), k[t]]))
+        ends = np.flatnonzero((a[1:] != a[:-1]).any(1) | (p[1:, 0] < p[:-1, 0])) + 1     # a new action starts
+        last = np.array([T - 1])
+        done_at = np.concatenate([ends, last])
+        done_of = np.concatenate([ends - 1, last])                                        # the finished action
+        rows.append(np.column_stack([lo + done_at, np.full(len(done_at), i), a[done_of], p[done_of, 1],
+                                     np.ones(len(done_at)), k[done_at]]))
+    r = np.concatenate(rows).astype(np.int64)
+    return Samples(r[:, 0], r[:, 1], r[:, 2], r[:, 3:5], r[:, 5], r[:, 6].astype(bool), r[:, 7].astype(bool))
+
+
+def subset(samples: Samples, keep: np.ndarray) -> Samples:
+    return Samples(*(getattr(samples, f)[keep] for f in Samples.__dataclass_fields__))
+
+
+class Batches:
+    """Samples of a `FrameCache` as (scene, action, step) inputs and targets."""
+
+    def __init__(self, cache: FrameCache, cameras: tuple[str, ...], size: int):
+        self.cache = cache
+        have = cache.config.cameras
+        missing = [c for c in cameras if c not in have]
+        if missing:
+            raise DatasetError(f"{cache.path}: cached without camera {', '.join(missing)} (it has {', '.join(have)})")
+        if cache.config.size != size:
+            raise DatasetError(f"{cache.path}: cached at {cache.config.size} px, the policy's encoder takes {size} px "
+                               f"(rebuild the cache with --size {size} or set the encoder's size)")
+        self.camera_index = [have.index(c) for c in cameras]
+        self.samples = policy_samples(cache)
+
+    def get(self, idx: np.ndarray) -> tuple[np.ndarray, dict, torch.Tensor, torch.Tensor, dict]:
+        """(the sample rows in batch order (sorted by observation), scene, action (B,), step (B,),
+        targets: keypoint (B, 8), rotation (B, 3, 3), done (B,), and for supervision only the
+        arguments' positions (B, N, 3) and masks (B, C, S, S) (argument slot + 1 of each pixel))."""
+        from sim.keypoint import quaternion_to_matrix
+        s, c, cams = self.samples, self.cache, self.camera_index
+        idx = np.asarray(idx)[np.argsort(s.observation[idx], kind="stable")]
+        m, eps, slots = s.observation[idx], s.episode[idx], s.slots[idx]
+        count = 1 + (slots[:, 1] >= 0)
+        N = int(count.max())
+        have = (np.arange(N)[None] < count[:, None])
+        take = np.where(have, slots[:, :N], 0)
+        refs = np.asarray(c.array("references")[eps])[np.arange(len(idx))[:, None], take] * have[..., None, None, None]
+        scene = scene_arrays(c.array("rgb")[m][:, cams], c.array("depth")[m][:, cams], c.array("K")[m][:, cams],
+                             c.array("X_WC")[m][:, cams], c.array("robot")[m], c.array("ee_pose")[m], refs, count)
+        kp = np.asarray(c.array("keypoint")[m], np.float32)
+        poses = np.asarray(c.array("poses")[m], np.float32)[np.arange(len(idx))[:, None], take, :3, 3] * have[..., None]
+        raw = np.asarray(c.array("mask")[m][:, cams]).astype(np.int64)
+        masks = np.zeros(raw.shape, np.uint8)
+        for k in range(N):
+            masks[(raw == (slots[:, k] + 1)[:, None, None, None]) & have[:, k, None, None, None]] = k + 1
+        targets = {"keypoint": torch.from_numpy(kp),
+                   "rotation": torch.from_numpy(np.stack([quaternion_to_matrix(q) for q in kp[:, 3:7]]).astype(np.float32)),
+                   "done": torch.from_numpy(s.done[idx].astype(np.float32)),
+                   "positions": torch.from_numpy(poses), "masks": torch.from_numpy(masks)}
+        return idx, scene, torch.from_numpy(s.action[idx]), torch.from_numpy(s.step[idx]), targets
+
+
+# ----------------------------------------------------------------------------------------------
+# Losses and metrics
+
+def sample_losses(out: dict, targets: dict, cfg: TrainConfig) -> dict[str, torch.Tensor]:
+    """Per-sample (B,) loss terms and their weighted sum "loss" (keypoint terms only where not done)."""
+    kp, done = targets["keypoint"], targets["done"]
+    move = 1.0 - done
+    terms = {"translation": (out["position"] - kp[:, :3]).abs().sum(-1) * move,
+             "rotation": (out["rotation"] - targets["rotation"]).square().sum((-1, -2)) * move,
+             "gripper": F.binary_cross_entropy_with_logits(out["gripper"], kp[:, 7], reduction="none") * move,
+             "done": F.binary_cross_entropy_with_logits(out["done"], done, reduction="none")}
+    terms["loss"] = (cfg.translation_weight * terms["translation"] + cfg.rotation_weight * terms["rotation"]
+                     + cfg.gripper_weight * terms["gripper"] + cfg.done_weight * terms["done"])
+    return terms
+
+
+def auxiliary_losses(enc: dict, scene: dict, targets: dict, cfg: TrainConfig) -> dict[str, torch.Tensor]:
+    """The encoder's located-position L1 and soft-segmentation cross-entropy on the argument slots."""
+    out = {}
+    where = enc.get("position")
+    if cfg.locate_weight > 0 and where is not None:
+        present = torch.arange(where.shape[1], device=where.device)[None] < scene["count"][:, None]
+        out["locate"] = ((where - targets["positions"]).abs().sum(-1) * present).sum() / present.sum()
+    att = enc.get("attention")
+    if cfg.mask_weight > 0 and att is not None:
+        masks = targets["masks"]
+        target = mask_targets(masks, att.shape[1], masks.shape[-1] // att.shape[-1])
+        seen = target.flatten(2).sum(-1) > 0
+        ce = -(target * att.clamp_min(1e-8).log()).flatten(2).sum(-1)
+        out["mask"] = (ce * seen).sum() / seen.sum().clamp_min(1)
+    return out
+
+
+def _to(batch_part: dict, device) -> dict:
+    return {k: v.to(device) for k, v in batch_part.items()}
+
+
+def _run(net: KeypointNet, batches: Batches, idx: np.ndarray, device, cfg: TrainConfig, batch: int = 32):
+    """Yield (sample rows, outputs, targets, per-sample loss terms) over `idx`, without gradients."""
+    was = net.training
+    net.eval()
+    try:
+        with torch.no_grad():
+            for lo in range(0, len(idx), batch):
+                rows, scene, action, step, targets = batches.get(idx[lo:lo + batch])
+                out = net(_to(scene, device), action.to(device), step.to(device))
+                targets = _to(targets, device)
+                yield rows, out, targets, sample_losses(out, targets, cfg)
+    finally:
+        net.train(was)
+
+
+def metrics(net: KeypointNet, batches: Batches, idx: np.ndarray, device, cfg: TrainConfig) -> dict[str, float]:
+    """Mean loss, translation error (m), rotation error (deg), gripper and done accuracy of samples `idx`."""
+    acc = {k: [] for k in ("loss", "translation_m", "rotation_deg", "gripper_acc", "done_acc")}
+    for _, out, t, losses in _run(net, batches, idx, device, cfg):
+        move = t["done"] < 0.5
+        acc["loss"].append(losses["loss"])
+        acc["done_acc"].append(((out["done"] > 0) == ~move).float())
+        acc["translation_m"].append((out["position"] - t["keypoint"][:, :3]).norm(dim=-1)[move])
+        acc["rotation_deg"].append(rotation_error_deg(out["rotation"], t["rotation"])[move])
+        acc["gripper_acc"].append(((out["gripper"] > 0) == (t["keypoint"][:, 7] > 0.5)).float()[move])
+    return {k: float(torch.cat(v).mean()) if v and sum(len(x) for x in v) else float("nan") for k, v in acc.items()}
+
+
+def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray | None = None,
+                   config: TrainConfig = TrainConfig()) -> dict[str, dict[str, float]]:
+    """Per action: {"loss": mean loss over its samples, "loss_keypoints": over those at keypoints,
+    "n": samples} of a cache (only the samples of observations `index`, when given)."""
+    device = next(net.parameters()).device
+    batches = Batches(FrameCache(cache_path), net.cameras, net.size)
+    s = batches.samples
+    idx = np.arange(len(s)) if index is None else np.flatnonzero(np.isin(s.observation, np.asarray(index)))
+    names = actions()
+    sums: dict[str, list[float]] = {}
+    for rows, _, _, losses in _run(net, batches, idx, device, config):
+        for r, loss in zip(rows, losses["loss"].cpu().numpy()):
+            a = sums.setdefault(names[s.action[r]], [0.0, 0, 0.0, 0])
+            a[0] += float(loss)
+            a[1] += 1
+            if s.at_keypoint[r]:
+                a[2] += float(loss)
+                a[3] += 1
+    return {name: {"loss": a[0] / a[1], "loss_keypoints": a[2] / a[3] if a[3] else float("nan"), "n": a[1]}
+            for name, a in sorted(sums.items())}
+
+
+# ----------------------------------------------------------------------------------------------
+# Checkpoints (safetensors weights; configs and training state as JSON metadata; no pickles)
+
+def save_checkpoint(path: str | Path, net: KeypointNet, train: TrainConfig | None = None,
+                    extra: dict | None = None) -> None:
+    """Atomically write `net` with its config (+ the training config and `extra`) as metadata."""
+    from safetensors.torch import save
+    path = Path(path)
+    meta = {"format": FORMAT, "config": json.dumps(net.config.to_dict()),
+            "train": json.dumps(asdict(train) if train else {}), "extra": json.dumps(extra or {})}
+    data = save({k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}, metadata=meta)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[KeypointNet, dict]:
+    """(net in eval mode, {"train": its training config, **extra}); DatasetError naming the file
+    when it is missing, damaged, or not a policy checkpoint."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such policy checkpoint")
+    try:
+        with safe_open(str(path), "pt") as f:
+            meta = f.metadata() or {}
+        state = load_file(str(path), device=device)
+    except Exception as err:  # safetensors raises its own error types for damaged files
+        raise DatasetError(f"{path}: not a readable safetensors checkpoint: {err}") from None
+    if meta.get("format") == "tampil-grounder":
+        raise DatasetError(f"{path}: a grounding checkpoint (python -m grounding.train), not a tampil policy "
+                           f"checkpoint (python -m policy.train)")
+    if meta.get("format") != FORMAT:
+        raise DatasetError(f"{path}: not a tampil policy checkpoint (metadata {sorted(meta)})")
+    try:
+        net = KeypointNet(PolicyConfig.from_dict(json.loads(meta["config"])))
+        net.load_state_dict(state)
+        info = {"train": json.loads(meta.get("train", "{}")), **json.loads(meta.get("extra", "{}"))}
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise DatasetError(f"{path}: its weights or config do not make a policy: {err}") from None
+    return net.to(device).eval(), info
+
+
+def initial_net(config: PolicyConfig, init_encoder: str | Path | None = None) -> KeypointNet:
+    """A fresh net; with `init_encoder` its encoder (model, config, weights) from a grounding checkpoint."""
+    if init_encoder is None:
+        return KeypointNet(config)
+    from grounding.train import load_checkpoint as load_grounder, model_name
+    grounder, _ = load_grounder(init_encoder)
+    name, options = model_name(grounder), json.loads(json.dumps(asdict(grounder.config)))
+    asked = config.encoder_options
+    clash = [k for k, v in asked.items() if options.get(k) != (list(v) if isinstance(v, tuple) else v)]
+    if clash:
+        raise ValueError(f"--init-encoder {init_encoder}: its {name} config has other {', '.join(clash)} "
+                         f"than the policy config asks for")
+    net = KeypointNet(replace(config, encoder=name, encoder_config=options))
+    missing, unexpected = net.encoder.load_state_dict(grounder.state_dict(), strict=False)
+    foreign = [k for k in unexpected if k.split(".")[0] not in DECODER_ONLY[name]]
+    if missing or foreign:
+        raise DatasetError(f"{init_encoder}: its weights do not fit the policy's encoder "
+                           f"(missing {missing[:3]}, unexpected {foreign[:3]})")
+    return net
+
+
+# ----------------------------------------------------------------------------------------------
+# Training
+
+def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = TrainConfig(),
+          policy_config: PolicyConfig = PolicyConfig(), resume: bool = False, progress: bool = True,
+          max_steps: int | None = None, threads: int | None = None, init_encoder: str | None = None) -> dict:
+    """Train (or resume) and return the last step's summary; see the module doc. `threads`: torch's
+    intra-op threads (give 1 where other processes share the cores)."""
+    if threads:
+        torch.set_num_threads(threads)
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    last, opt_path = out_dir / "last.safetensors", out_dir / "last.opt.pt"
+    state = {"step": 0, "best": None, "seconds": 0.0}
+    resuming = resume and last.is_file()
+    if resuming:
+        net, info = load_checkpoint(last, device)
+        net.train()
+        state.update(info.get("state", {}))
+        config = TrainConfig(**info["train"])
+    else:
+        torch.manual_seed(config.seed)
+        net = initial_net(policy_config, init_encoder).to(device).train()
+    cache = FrameCache(data)
+    batches = Batches(cache, net.cameras, net.size)
+    s = batches.samples
+    held = held_out_episodes(cache, config.val_fraction, config.seed) if config.val_fraction > 0 else []
+    is_val = np.isin(s.observation, episode_observations(cache, held))
+    pool = np.flatnonzero(~is_val)
+    if not len(pool):
+        raise DatasetError(f"{cache.path}: no training samples left after holding out validation episodes")
+    at_kp = pool[s.at_keypoint[pool]]
+    val_pool = np.flatnonzero(is_val & s.at_keypoint)
+    val_index = None
+    if len(val_pool):
+        n = min(config.val_observations, len(val_pool))
+        val_index = np.sort(np.random.default_rng([config.seed, 5]).choice(val_pool, n, replace=False))
+    opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    rng = np.random.default_rng([config.seed, 3])
+    if resuming and opt_path.is_file():
+        saved = torch.load(opt_path, weights_only=True)
+        opt.load_state_dict(saved["optimizer"])
+        rng.bit_generator.state = json.loads(saved["rng"])
+    log = out_dir / "log.csv"
+    new_log = not log.is_file() or not resuming
+    logf = open(log, "w" if new_log else "a", newline="")
+    writer = csv.writer(logf)
+    parts_names = ["translation", "rotation", "gripper", "done", "locate", "mask"]
+    val_names = ["loss", "translation_m", "rotation_deg", "gripper_acc", "done_acc"]
+    if new_log:
+        writer.writerow(["step", "seconds", "lr", "loss", *parts_names, *(f"val_{k}" for k in val_names)])
+    from tqdm import tqdm
+    bar = tqdm(total=max_steps, disable=not progress, desc="train policy", initial=state["step"])
+    t0 = time.perf_counter() - state["seconds"]
+    budget = minutes * 60.0
+    running: list[list[float]] = []
+    n_kp = int(round(config.keypoint_share * config.batch)) if len(at_kp) else 0
+    lr = config.lr
+
+    def validate() -> dict | None:
+        return metrics(net, batches, val_index, device, config) if val_index is not None else None
+
+    def checkpoint(val: dict | None) -> None:
+        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "data": str(data),
+                 "init_encoder": None if init_encoder is None else str(init_encoder)}
+        save_checkpoint(last, net, config, extra)
+        _atomic_torch_save({"optimizer": opt.state_dict(), "rng": json.dumps(rng.bit_generator.state)}, opt_path)
+        if val is not None and math.isfinite(val["loss"]) and (state["best"] is None or val["loss"] < state["best"]):
+            state["best"] = val["loss"]
+            extra["state"]["best"] = val["loss"]
+            save_checkpoint(out_dir / "best.safetensors", net, config, extra)
+
+    while time.perf_counter() - t0 < budget and (max_steps is None or state["step"] < max_steps):
+        frac = (time.perf_counter() - t0) / budget
+        if max_steps is not None:
+            frac = max(frac, state["step"] / max_steps)
+        lr = config.lr_at(frac)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        idx = np.concatenate([rng.choice(at_kp, n_kp, replace=len(at_kp) < n_kp),
+                              rng.choice(pool, config.batch - n_kp, replace=len(pool) < config.batch - n_kp)])
+        _, scene, action, step, targets = batches.get(idx)
+        scene, targets = _to(scene, device), _to(targets, device)
+        outputs = net(scene, action.to(device), step.to(device))
+        terms = sample_losses(outputs, targets, config)
+        aux = auxiliary_losses(outputs["encoding"], scene, targets, config)
+        loss = terms["loss"].mean() + config.locate_weight * aux.get("locate", 0.0) + \
+            config.mask_weight * aux.get("mask", 0.0)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        state["step"] += 1
+        move = (1 - targets["done"]).sum().clamp_min(1)
+        running.append([float(loss.detach())] + [float(terms[k].detach().sum() / move) for k in parts_names[:3]]
+                       + [float(terms["done"].detach().mean())] + [float(aux[k].detach()) if k in aux else 0.0 for k in ("locate", "mask")])
+        bar.update(1)
+        bar.set_postfix(loss=f"{running[-1][0]:.3f}")
+        if state["step"] % config.eval_every == 0:
+            val = validate()
+            mean = np.mean(running, axis=0)
+            running = []
+            writer.writerow([state["step"], round(time.perf_counter() - t0, 1), f"{lr:.3g}", *np.round(mean, 5),
+                             *(("" if val is None else round(val[k], 5)) for k in val_names)])
+            logf.flush()
+            checkpoint(val)
+    bar.close()
+    val = validate()
+    checkpoint(val)
+    logf.close()
+    return {"step": state["step"], "val": val, "best_val_loss": state["best"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m policy.train", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=__doc__.split("\n\n", 1)[1])
+    ap.add_argument("--data", required=True, help="frame cache of the training split (python -m grounding.data)")
+    ap.add_argument("--out", required=True, help="run directory (checkpoints, log.csv)")
+    ap.add_argument("--minutes", type=float, default=60.0, help="time budget (the cosine schedule spans it)")
+    ap.add_argument("--max-steps", type=int, help="stop after this many steps (the schedule spans them)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--batch", type=int, default=TrainConfig.batch)
+    ap.add_argument("--eval-every", type=int, default=TrainConfig.eval_every)
+    ap.add_argument("--val-fraction", type=float, default=TrainConfig.val_fraction)
+    ap.add_argument("--encoder", choices=("ootamp", "pertamp"), help="scene encoder (default ootamp)")
+    ap.add_argument("--init-encoder", metavar="GROUNDING_CHECKPOINT",
+                    help="start the encoder from a grounding checkpoint (its model and config)")
+    ap.add_argument("--config", default="{}",
+                    help='policy config overrides as JSON, e.g. \'{"translation": "regress", '
+                         '"encoder_config": {"size": 32}}\'')
+    ap.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors")
+    ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        overrides = json.loads(args.config)
+        if not isinstance(overrides, dict):
+            raise ValueError(f"--config: a JSON object, got {args.config!r}")
+        if args.encoder:
+            if args.init_encoder:
+                raise ValueError("--encoder and --init-encoder: the grounding checkpoint decides the encoder")
+            overrides["encoder"] = args.encoder
+        cfg = TrainConfig(batch=args.batch, eval_every=args.eval_every, val_fraction=args.val_fraction, seed=args.seed)
+        result = train(args.data, args.out, args.minutes, cfg, PolicyConfig(**overrides), args.resume,
+                       not args.no_progress, args.max_steps, args.threads, args.init_encoder)
+    except (DatasetError, ValueError, TypeError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

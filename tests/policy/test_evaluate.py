@@ -1,0 +1,110 @@
+"""python -m policy.evaluate: closed-loop success per action (expert and scripted policies only)."""
+import json
+
+import pytest
+
+from planner import Atom, load_domain
+from policy import evaluate
+from policy.evaluate import ACTIONS, SEED_BASE, action_tasks, attempt, main
+from policy.executor import Prediction
+
+
+def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "eval"
+    args = ["expert", "--actions", "pick", "--trials", "1", "--tasks", "stack_blocks", "--out", str(out),
+            "--no-progress", "--json", str(tmp_path / "copy.json")]
+    assert main(args) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["success"] == {"pick": 1.0} and results["mean_success"] == 1.0
+    assert results["checkpoint"] == "expert" and results["command"].startswith("python -m policy.evaluate expert")
+    (trial,) = results["trials"]
+    assert trial["task"] == "stack_blocks" and trial["seed"] == SEED_BASE and trial["action"] == "(pick block2)"
+    assert trial["success"] and trial["keypoints"] == 4 and trial["wall_seconds"] > 0
+    assert json.loads((tmp_path / "copy.json").read_text())["success"] == {"pick": 1.0}
+    md = (out / "results.md").read_text()
+    assert "| pick | stack_blocks | 1 / 1 | 100% |" in md and "1/10" in md and "≤4/10" in md
+    assert "| put-on | stack_blocks | not run |" in md and "| pour | not used |" in md   # --tasks stack_blocks
+    assert (out / "success.png").stat().st_size > 1000
+    assert (out / "recordings" / "pick" / "success.html").stat().st_size > 1000
+
+    # a rerun finds the trial done and runs nothing
+    monkeypatch.setattr(evaluate, "run_trial", lambda job: pytest.fail(f"ran {job}"))
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "0 trials to run (1 already done)" in capsys.readouterr().out
+    # another checkpoint into the same directory is refused
+    assert main(["expert", "--seed-base", "3500000"] + args[1:]) == 2
+    assert "seed_base" in capsys.readouterr().err
+
+
+class DoneAtOnce:
+    needs_observation = False
+
+    def predict(self, observation, action, references, step):
+        from sim.keypoint import Keypoint
+        assert step == 0
+        return Prediction(Keypoint([0.4, 0.0, 0.3], [0.0, 1.0, 0.0, 0.0], True), 1.0)
+
+
+def test_a_policy_that_says_done_at_once_fails_the_action():
+    result, world = attempt("stack_blocks", "pick", SEED_BASE, DoneAtOnce())
+    assert result["success"] is False and result["completed"] and result["cause"] == "effects"
+    assert result["keypoints"] == 0 and "(holding block2)" in result["missing"]
+    from sim.predicates import true_atoms
+    assert Atom("holding", "block2") not in true_atoms(world.snapshot())
+
+
+def test_the_action_table_covers_every_action_the_tasks_plan():
+    from sim.tasks import get_task, plan_for, settled_world, task_names
+    assert set(ACTIONS) == {s.name for s in load_domain("tabletop").schemas}
+    table = action_tasks(task_names())
+    assert set(table) == set(ACTIONS) and all(table.values())   # the eleven tasks use all fourteen
+    for name in task_names():
+        task = get_task(name)
+        scene = task.scene(SEED_BASE + 7)
+        for a in plan_for(task, scene, settled_world(scene).snapshot()):
+            assert name in table[a.name], (name, a)
+
+
+def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
+    assert main(["expert", "--actions", "pick,fly", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--actions" in err and "fly" in err and "Traceback" not in err
+    assert main([str(tmp_path / "missing.safetensors"), "--out", str(tmp_path)]) == 2
+    assert "missing.safetensors" in capsys.readouterr().err
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a checkpoint")
+    assert main([str(bad), "--out", str(tmp_path)]) == 2
+    assert "bad.safetensors" in capsys.readouterr().err
+
+
+def test_a_failed_expert_prefix_is_retried_with_the_next_seed_and_counted_apart(tmp_path, monkeypatch):
+    from policy.evaluate import RETRY_STRIDE, PrefixFailure, run_trial, summarise
+    real = evaluate.attempt
+
+    def flaky(task, action, seed, checkpoint, record=False):
+        if seed == SEED_BASE:
+            raise PrefixFailure("expert_slipped", "expert prefix (pick block2): slipped")
+        return real(task, action, seed, checkpoint, record)
+
+    monkeypatch.setattr(evaluate, "attempt", flaky)
+    job = {"action": "pick", "trial": 0, "task": "stack_blocks", "seed_base": SEED_BASE, "max_attempts": 2,
+           "checkpoint": "expert", "path": str(tmp_path / "0.json"), "recordings": None}
+    r = run_trial(job)
+    assert r["status"] == "ok" and r["success"] and r["seed"] == SEED_BASE + RETRY_STRIDE and r["attempt"] == 1
+    assert [f["cause"] for f in r["prefix_failures"]] == ["expert_slipped"]
+    assert json.loads((tmp_path / "0.json").read_text())["seed"] == r["seed"]
+    monkeypatch.setattr(evaluate, "attempt", lambda *a, **k: (_ for _ in ()).throw(PrefixFailure("no_plan", "x")))
+    never = run_trial({**job, "trial": 1, "path": str(tmp_path / "1.json")})
+    assert never["status"] == "prefix_failed" and len(never["prefix_failures"]) == 2
+    s = summarise([r, never])
+    assert (s["trials"], s["successes"], s["prefix_failed_trials"]) == (1, 1, 1)
+    assert s["prefix_failures"] == {"expert_slipped": 1, "no_plan": 2}
+
+
+@pytest.mark.parametrize("task, action", [("stack_blocks", "pick"), ("sweep_to_dustpan", "sweep")])
+def test_the_expert_policy_through_the_executor_succeeds(task, action):
+    """The executor moves as the expert does (a transit to the first keypoint, straight lines after):
+    with moves chosen by distance, a sweep's lowering of the broom was refused as a collision."""
+    result, _ = attempt(task, action, SEED_BASE, "expert")
+    assert result["success"], result

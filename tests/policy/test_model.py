@@ -1,0 +1,116 @@
+"""KeypointNet: shapes for arity 1 and 2, masking of a missing argument, rotations, size,
+checkpoints and bad files."""
+import pytest
+import torch
+
+from policy.model import KeypointNet, PolicyConfig, actions, gram_schmidt, parameter_count, rotation_error_deg
+from policy.train import load_checkpoint, save_checkpoint
+from sim.dataset import DatasetError
+
+TINY = {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2, "patch": 8}
+TINY_PERTAMP = {"size": 16, "cameras": ["front"], "dim": 32, "latents": 8, "layers": 1, "heads": 2, "patch": 8}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny models on a shared CPU: one intra-op thread (oversubscribed, steps run 20x slower)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _scene(B=2, C=1, S=16, N=2):
+    g = torch.Generator().manual_seed(0)
+    return {"rgb": torch.rand(B, C, 3, S, S, generator=g), "depth": torch.rand(B, C, 1, S, S, generator=g) + 0.5,
+            "xyz": torch.rand(B, C, 3, S, S, generator=g), "robot": torch.rand(B, 8, generator=g),
+            "ee": torch.rand(B, 3, generator=g), "references": torch.rand(B, N, 3, 32, 32, generator=g),
+            "count": torch.tensor([2, 1][:B])}
+
+
+def _inputs(B=2):
+    return torch.tensor([actions().index("put-on"), actions().index("pick")][:B]), torch.tensor([1, 20][:B])
+
+
+@pytest.mark.parametrize("encoder, options", [("ootamp", TINY), ("pertamp", TINY_PERTAMP)])
+@pytest.mark.parametrize("translation", ["anchored", "regress"])
+def test_shapes_for_arity_one_and_two_and_a_masked_second_argument(encoder, options, translation):
+    torch.manual_seed(0)
+    net = KeypointNet(PolicyConfig(encoder=encoder, encoder_config=options, translation=translation, dim=32)).eval()
+    scene = _scene()
+    action, step = _inputs()
+    out = net(scene, action, step)
+    assert out["position"].shape == (2, 3) and out["rotation"].shape == (2, 3, 3)
+    assert out["gripper"].shape == out["done"].shape == (2,)
+    assert torch.allclose(out["rotation"] @ out["rotation"].transpose(1, 2), torch.eye(3).expand(2, 3, 3), atol=1e-5)
+    assert torch.allclose(torch.linalg.det(out["rotation"]), torch.ones(2), atol=1e-5)
+    # observation 2 has one argument: its second reference slot changes nothing
+    other = dict(scene, references=scene["references"].clone())
+    other["references"][1, 1] = 0.0
+    again = net(other, action, step)
+    for k in ("position", "rotation", "gripper", "done"):
+        assert torch.allclose(again[k][1], out[k][1], atol=1e-5), k
+    if translation == "anchored":
+        w = out["anchors"]
+        assert torch.allclose(w.sum(-1), torch.ones(2)) and w[1, 1] == 0.0      # no second argument anchor
+        assert (out["position"] >= -0.3 - 1e-5).all() and (out["position"] <= 1.3 + 1e-5).all()
+    # a batch of arity 1 only (one reference slot) works too
+    one = dict(scene, references=scene["references"][:, :1], count=torch.tensor([1, 1]))
+    assert torch.isfinite(net(one, action, step)["position"]).all()
+
+
+def test_step_input_switch_and_config_validation():
+    net = KeypointNet(PolicyConfig(encoder_config=TINY, step_input=False, dim=32)).eval()
+    action, _ = _inputs()
+    a = net(_scene(), action, torch.tensor([0, 0]))["position"]
+    assert torch.equal(a, net(_scene(), action, torch.tensor([3, 5]))["position"])
+    assert PolicyConfig(encoder_config={"size": 16}) == PolicyConfig(encoder_config='{"size": 16}')
+    hash(PolicyConfig())
+    for bad in ({"translation": "pointing"}, {"encoder": "resnet"}, {"max_steps": 0}, {"encoder_config": "[1]"}):
+        with pytest.raises(ValueError):
+            PolicyConfig(**bad)
+
+
+def test_gram_schmidt_and_rotation_error():
+    R = gram_schmidt(torch.randn(100, 6, generator=torch.Generator().manual_seed(0)))
+    assert torch.allclose(R.transpose(1, 2) @ R, torch.eye(3).expand(100, 3, 3), atol=1e-5)
+    assert torch.allclose(torch.linalg.det(R), torch.ones(100), atol=1e-5)
+    assert torch.allclose(gram_schmidt(torch.tensor([2.0, 0, 0, 1, 3, 0])), torch.eye(3))
+    z = torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])      # 90 degrees about z
+    assert rotation_error_deg(torch.eye(3), z).item() == pytest.approx(90.0, abs=1e-3)
+
+
+def test_default_size_is_small():
+    net = KeypointNet(PolicyConfig())
+    assert parameter_count(net) <= 1_000_000
+    assert net.cameras == ("front", "left_shoulder", "right_shoulder", "wrist") and net.size == 64
+
+
+def test_checkpoint_round_trip_and_bad_files(tmp_path):
+    torch.manual_seed(1)
+    net = KeypointNet(PolicyConfig(encoder_config=TINY, dim=32)).eval()
+    save_checkpoint(tmp_path / "p.safetensors", net, extra={"note": 1})
+    back, info = load_checkpoint(tmp_path / "p.safetensors")
+    assert info["note"] == 1 and back.config == net.config
+    action, step = _inputs()
+    a, b = net(_scene(), action, step), back(_scene(), action, step)
+    for k in ("position", "rotation", "gripper", "done"):
+        assert torch.equal(a[k], b[k])
+    assert (tmp_path / "p.safetensors").stat().st_size < 30e6
+    (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 64)
+    with pytest.raises(DatasetError, match=r"bad\.safetensors"):
+        load_checkpoint(tmp_path / "bad.safetensors")
+    from grounding.ootamp import OOTAMP, OOTAMPConfig
+    from grounding.train import save_checkpoint as save_grounder
+    save_grounder(tmp_path / "g.safetensors", OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)})), "ootamp")
+    with pytest.raises(DatasetError, match=r"g\.safetensors: a grounding checkpoint"):
+        load_checkpoint(tmp_path / "g.safetensors")
+    from safetensors.torch import save_file
+    save_file({"x": torch.zeros(1)}, str(tmp_path / "foreign.safetensors"))
+    with pytest.raises(DatasetError, match=r"foreign\.safetensors: not a tampil policy checkpoint"):
+        load_checkpoint(tmp_path / "foreign.safetensors")
+    with pytest.raises(DatasetError, match=r"missing\.safetensors: no such policy checkpoint"):
+        load_checkpoint(tmp_path / "missing.safetensors")
+    import policy
+    with pytest.raises(DatasetError, match=r"g\.safetensors"):
+        policy.load_executor(tmp_path / "g.safetensors")

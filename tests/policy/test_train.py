@@ -1,0 +1,172 @@
+"""Policy training: samples of a frame cache (keypoints, done), a tiny policy overfitting a tiny
+dataset, resumed training, encoder initialisation, per-action losses, the CLI, and the learned
+policy on live observations and in the closed loop."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from grounding.data import CacheConfig, FrameCache, build
+from policy.model import PolicyConfig, actions
+from policy.train import Batches, TrainConfig, dataset_losses, initial_net, load_checkpoint, metrics, policy_samples, train
+from sim.dataset import DatasetError
+
+TINY = {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2, "patch": 8}
+POLICY = PolicyConfig(encoder_config=TINY, dim=64)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny models on a shared CPU: one intra-op thread (oversubscribed, steps run 20x slower)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """Two pick_and_lift episodes (pick block1: 4 keypoints, lift block1 marker1: 1) at 32 px, cached at 16."""
+    from sim.generate import main as generate
+    root = tmp_path_factory.mktemp("policy")
+    assert generate(["--tasks", "pick_and_lift", "--episodes", "2", "--samples", "0", "--size", "32",
+                     "--cameras", "front", "--no-progress", "--out", str(root / "demos")]) == 0
+    build(root / "demos", root / "cache", CacheConfig(size=16, cameras=("front",)), progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def trained(tiny, tmp_path_factory):
+    """A tiny policy trained to overfit the tiny dataset."""
+    out = tmp_path_factory.mktemp("run")
+    n = len(policy_samples(FrameCache(tiny / "cache")))
+    train(str(tiny / "cache"), str(out), 10, TrainConfig(batch=n, lr=3e-3, eval_every=100, val_fraction=0.0), POLICY,
+          progress=False, max_steps=200, threads=1)
+    return out / "last.safetensors"
+
+
+def test_samples_label_keypoints_and_the_ends_of_actions(tiny):
+    cache = FrameCache(tiny / "cache")
+    s = policy_samples(cache)
+    pick, lift = actions().index("pick"), actions().index("lift")
+    assert s.done.sum() == 2 * len(cache.episodes) and s.at_keypoint[s.done].all()
+    for e in cache.episodes:
+        lo, last = e["start"], e["start"] + e["steps"] - 1
+        mine = (s.observation >= lo) & (s.observation <= last)
+        assert sorted(s.observation[mine & ~s.done]) == list(range(lo, last))     # every observation but the last
+        rows = {(int(m), int(a), int(st), bool(d)) for m, a, st, d in
+                zip(s.observation[mine], s.action[mine], s.step[mine], s.done[mine])}
+        first_lift = lo + int(np.flatnonzero(cache.array("action")[lo:last + 1, 0] == lift)[0])
+        assert (first_lift, pick, 4, True) in rows                      # pick ends where lift starts
+        assert (first_lift, lift, 0, False) in rows
+        assert (last, lift, 1, True) in rows                            # the episode's last observation
+    assert (s.slots[s.action == lift] == [0, 1]).all() and (s.slots[s.action == pick] == [0, -1]).all()
+
+
+def test_a_tiny_policy_overfits_a_tiny_dataset(tiny, trained):
+    net, info = load_checkpoint(trained)
+    assert info["state"]["step"] == 200 and info["train"]["lr"] == 3e-3
+    batches = Batches(FrameCache(tiny / "cache"), net.cameras, net.size)
+    m = metrics(net, batches, np.arange(len(batches.samples)), "cpu", TrainConfig())
+    assert m["translation_m"] < 0.02 and m["rotation_deg"] < 10, m
+    assert m["gripper_acc"] == 1.0 and m["done_acc"] == 1.0, m
+    losses = dataset_losses(net, tiny / "cache")
+    assert set(losses) == {"pick", "lift"} and losses["pick"]["n"] == 10 and losses["lift"]["n"] == 4
+    assert all(set(v) == {"loss", "loss_keypoints", "n"} and v["loss"] < 1.0 for v in losses.values())
+    only = dataset_losses(net, tiny / "cache", index=np.array([0]))
+    assert list(only) == ["pick"] and only["pick"]["n"] == 1
+
+
+def test_training_killed_and_resumed_continues_from_the_last_checkpoint(tiny, tmp_path):
+    cfg = TrainConfig(batch=4, eval_every=2, val_fraction=0.0)
+    first = train(str(tiny / "cache"), str(tmp_path), 10, cfg, POLICY, progress=False, max_steps=4, threads=1)
+    assert first["step"] == 4
+    again = train(str(tiny / "cache"), str(tmp_path), 10, cfg, POLICY, resume=True, progress=False, max_steps=6,
+                  threads=1)
+    assert again["step"] == 6
+    _, info = load_checkpoint(tmp_path / "last.safetensors")
+    assert info["state"]["step"] == 6
+    assert torch.load(tmp_path / "last.opt.pt", weights_only=True)["optimizer"]["state"][0]["step"] == 6
+    steps = [int(line.split(",")[0]) for line in (tmp_path / "log.csv").read_text().splitlines()[1:]]
+    assert steps == [2, 4, 6]
+
+
+def test_validation_metrics_on_held_out_episodes_and_a_best_checkpoint(tiny, tmp_path):
+    cfg = TrainConfig(batch=4, eval_every=2, val_fraction=0.5)          # one of the two episodes
+    result = train(str(tiny / "cache"), str(tmp_path), 10, cfg, POLICY, progress=False, max_steps=2, threads=1)
+    assert set(result["val"]) == {"loss", "translation_m", "rotation_deg", "gripper_acc", "done_acc"}
+    assert (tmp_path / "best.safetensors").is_file()
+    header, row = (tmp_path / "log.csv").read_text().splitlines()[:2]
+    assert row.split(",")[header.split(",").index("val_done_acc")] != ""
+    with pytest.raises(DatasetError, match="no training samples"):
+        train(str(tiny / "cache"), str(tmp_path / "all"), 10, TrainConfig(val_fraction=1.0), POLICY, progress=False,
+              max_steps=2, threads=1)
+
+
+def test_init_encoder_copies_a_grounding_checkpoint(tmp_path):
+    from grounding.ootamp import OOTAMP, OOTAMPConfig
+    from grounding.train import save_checkpoint
+    torch.manual_seed(3)
+    grounder = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)}))
+    save_checkpoint(tmp_path / "g.safetensors", grounder, "ootamp")
+    net = initial_net(PolicyConfig(dim=32), tmp_path / "g.safetensors")
+    assert net.config.encoder == "ootamp" and net.size == 16 and net.cameras == ("front",)
+    theirs = grounder.state_dict()
+    for k, v in net.encoder.state_dict().items():
+        assert torch.equal(v, theirs[k]), k
+    with pytest.raises(ValueError, match="dim"):
+        initial_net(PolicyConfig(encoder_config={"dim": 64}), tmp_path / "g.safetensors")
+
+
+def test_cli(tiny, tmp_path, capsys):
+    from policy.train import main
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0 and "--init-encoder" in capsys.readouterr().out
+    assert main(["--data", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+    assert "no index.json" in capsys.readouterr().err
+    assert main(["--data", str(tiny / "cache"), "--out", str(tmp_path / "o")]) == 2      # default 64 px, 4 cameras
+    assert "cached without camera" in capsys.readouterr().err
+    wide = json.dumps({"encoder_config": {**TINY, "size": 32}})
+    assert main(["--data", str(tiny / "cache"), "--out", str(tmp_path / "o"), "--config", wide]) == 2
+    assert "16 px" in capsys.readouterr().err
+    config = json.dumps({"encoder_config": TINY, "dim": 32, "translation": "regress"})
+    assert main(["--data", str(tiny / "cache"), "--out", str(tmp_path / "o"), "--config", config, "--max-steps", "2",
+                 "--batch", "2", "--threads", "1", "--no-progress"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["step"] == 2
+    assert load_checkpoint(tmp_path / "o" / "last.safetensors")[0].config.translation == "regress"
+
+
+def test_learned_policy_on_live_observations_and_in_the_closed_loop(tiny, trained):
+    """A live Observation gives what the cache gives; the prediction is a valid Keypoint; the
+    executor runs it in physics for at least one keypoint or fails with a cause."""
+    import policy
+    from planner import Action
+    from policy.executor import ExecutorConfig, KeypointPolicy, PolicyExecutor
+    from sim.cameras import DEFAULT_CAMERAS, CameraConfig
+    from sim.dataset import EpisodeFile, episode_files
+    from sim.scene import SceneSpec
+    from sim.skill import Outcome
+    from sim.tasks import settled_world
+    learned = policy.load_policy(trained)
+    assert isinstance(learned, KeypointPolicy) and learned.needs_observation
+    cache = FrameCache(tiny / "cache")
+    batches = Batches(cache, learned.net.cameras, learned.net.size)
+    with EpisodeFile(episode_files(tiny / "demos")[0]) as ep:
+        obs, refs, scene = ep.observation(1), ep.references, SceneSpec.from_dict(ep.scene)
+    pred = learned.predict(obs, Action("pick", "block1"), {"block1": refs["block1"]}, 1)
+    assert abs(np.linalg.norm(pred.keypoint.quaternion) - 1) < 1e-6 and 0 <= pred.done <= 1
+    row = int(np.flatnonzero((batches.samples.observation == 1) & ~batches.samples.done)[0])
+    _, s, a, st, _ = batches.get(np.array([row]))
+    with torch.no_grad():
+        out = learned.net(s, a, st)
+    assert np.allclose(pred.keypoint.position, out["position"][0].numpy(), atol=1e-4)
+    with pytest.raises(ValueError, match="block1"):
+        learned.predict(obs, Action("pick", "block1"), {}, 0)
+    world = settled_world(scene, cameras=CameraConfig(width=32, height=32, cameras=DEFAULT_CAMERAS[:1]))
+    outcome = PolicyExecutor(learned, ExecutorConfig(budget_factor=1.0)).execute(
+        world, Action("pick", "block1"), references=refs)
+    assert isinstance(outcome, Outcome)
+    assert outcome.keypoints >= 1 or outcome.cause, outcome
+    assert outcome.completed or outcome.cause, outcome
