@@ -27,6 +27,22 @@ from pathlib import Path
 CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
 
 
+def default_caches(data: Path, size: int, hard: str | None = None, progress: bool = True) -> dict[str, Path]:
+    """Frame caches ("train", "test" and with `hard` "hard") of a dataset, built where missing, under
+    data/cache/ named by dataset, split, size and episode count (a grown dataset gets new ones)."""
+    from grounding.data import CacheConfig, build
+    from sim.dataset import DatasetError, episode_files
+    caches = {}
+    splits = [("train", data / "train"), ("test", data / "test")] + ([("hard", Path(hard) / "test")] if hard else [])
+    for split, where in splits:
+        n = len(episode_files(where))
+        if not n:
+            raise DatasetError(f"{where}: no episode files (python -m sim.generate ... --out {where.parent})")
+        caches[split] = build(where, Path("data/cache") / f"{where.parent.name}-{where.name}-{size}-{n}",
+                              CacheConfig(size=size), progress=progress)
+    return caches
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m grounding.make_default", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
@@ -43,20 +59,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     from grounding import evaluate
-    from grounding.data import CacheConfig, build
     from grounding.train import TrainConfig, train
-    from sim.dataset import DatasetError, episode_files
+    from sim.dataset import DatasetError
     from sim.scene import atomic_write_text
     data = Path(args.data)
     try:
-        caches = {}
-        splits = [("train", data / "train"), ("test", data / "test")] + ([("hard", Path(args.hard) / "test")] if args.hard else [])
-        for split, where in splits:
-            n = len(episode_files(where))
-            if not n:
-                raise DatasetError(f"{where}: no episode files (python -m sim.generate ... --out {where.parent})")
-            caches[split] = build(where, Path("data/cache") / f"{where.parent.name}-{where.name}-{args.size}-{n}",
-                                  CacheConfig(size=args.size), progress=not args.no_progress)
+        caches = default_caches(data, args.size, args.hard, progress=not args.no_progress)
         run = Path(args.runs) / args.model
         resume = (run / "last.safetensors").is_file()
         if resume:

@@ -1,0 +1,99 @@
+"""python -m policy.make_default: the one command that makes the committed policy checkpoint from a
+generated dataset: frame caches, training, dataset losses, closed-loop evaluation, installation.
+
+    python -m policy.make_default --data data/demos --minutes 180 [--threads 2] [--trials 20] [--install]
+
+1. frame caches of DATA/train and DATA/test (shared with `grounding.make_default`: the same
+   data/cache/ names, built only where missing);
+2. `policy.train` on the training cache for `--minutes`, the encoder started from
+   `--init-encoder` (default: the committed OOTAMP grounder), validated on 5% of each task's
+   training episodes; resumed when RUNS/policy holds an unfinished run of the same data;
+3. the best checkpoint (lowest validation loss at keypoints) scored on the test cache (the
+   thesis's table 5.7 losses) and in closed loop (`policy.evaluate`, `--trials` per action,
+   fresh seeds) -> RUNS/policy/eval;
+4. with `--install`: that checkpoint to policy/checkpoints/policy.safetensors (what `--policy
+   learned` loads) and its card (config, data, budget, success per action, this command) to
+   policy/checkpoints/policy.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
+GROUNDER = Path(__file__).resolve().parents[1] / "grounding" / "checkpoints" / "ootamp.safetensors"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m policy.make_default", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap.add_argument("--data", default="data/demos", help="a dataset of python -m sim.generate (train/ and test/)")
+    ap.add_argument("--minutes", type=float, default=180.0, help="training budget")
+    ap.add_argument("--size", type=int, default=64, help="camera pixels of the caches and the encoder")
+    ap.add_argument("--init-encoder", default=str(GROUNDER), metavar="GROUNDING_CHECKPOINT",
+                    help="start the encoder from this grounder ('none': from scratch)")
+    ap.add_argument("--config", default="{}", help="policy config overrides as JSON")
+    ap.add_argument("--trials", type=int, default=20, help="closed-loop trials per action (0: skip)")
+    ap.add_argument("--workers", type=int, default=1, help="closed-loop evaluation processes")
+    ap.add_argument("--runs", default="runs", help="where the run goes (RUNS/policy)")
+    ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--install", action="store_true", help="copy the result into policy/checkpoints/")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    from grounding.make_default import default_caches
+    from policy import evaluate
+    from policy.train import TrainConfig, dataset_losses, load_checkpoint, train
+    from policy.model import PolicyConfig
+    from sim.dataset import DatasetError
+    from sim.scene import atomic_write_text
+    run = Path(args.runs) / "policy"
+    try:
+        caches = default_caches(Path(args.data), args.size, progress=not args.no_progress)
+        resume = (run / "last.safetensors").is_file()
+        if resume:
+            _, info = load_checkpoint(run / "last.safetensors")
+            if info.get("data") != str(caches["train"]):
+                raise DatasetError(f"{run}: a run on {info.get('data')}, not {caches['train']}; move it away first")
+        init = None if args.init_encoder == "none" else args.init_encoder
+        overrides = json.loads(args.config)
+        result = train(str(caches["train"]), str(run), args.minutes, TrainConfig(seed=args.seed),
+                       PolicyConfig(**overrides), resume=resume, progress=not args.no_progress,
+                       threads=args.threads, init_encoder=None if resume else init)
+        print(json.dumps(result))
+        best = run / ("best.safetensors" if (run / "best.safetensors").is_file() else "last.safetensors")
+        net, _ = load_checkpoint(best)
+        losses = dataset_losses(net, caches["test"])
+        (run / "eval").mkdir(parents=True, exist_ok=True)
+        atomic_write_text(run / "eval" / "dataset_losses.json", json.dumps(losses, indent=1, default=float))
+        success = None
+        if args.trials:
+            code = evaluate.main([str(best), "--actions", "all", "--trials", str(args.trials), "--out",
+                                  str(run / "eval"), "--workers", str(args.workers)]
+                                 + (["--no-progress"] if args.no_progress else []))
+            if code:
+                return code
+            success = json.loads((run / "eval" / "results.json").read_text())
+    except (DatasetError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.install:
+        CHECKPOINTS.mkdir(exist_ok=True)
+        shutil.copyfile(best, CHECKPOINTS / "policy.safetensors")
+        card = {"command": "python -m policy.make_default " + " ".join(argv if argv is not None else sys.argv[1:]),
+                "checkpoint": best.name, "train_cache": str(caches["train"]), "test_cache": str(caches["test"]),
+                "minutes": args.minutes, "seed": args.seed, "steps": result["step"],
+                "init_encoder": args.init_encoder, "dataset_losses": losses,
+                "closed_loop": None if success is None else {"trials_per_action": args.trials,
+                                                              "success": success["success"],
+                                                              "mean_success": success["mean_success"]}}
+        atomic_write_text(CHECKPOINTS / "policy.json", json.dumps(card, indent=1, default=float))
+        print(f"installed {CHECKPOINTS / 'policy.safetensors'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
