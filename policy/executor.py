@@ -6,9 +6,10 @@
 Each round: observe, ask the policy for the next end-effector keypoint and whether the action is
 done; stop when it says done, else move there with the simulator's motion planner
 (`sim.motion.MotionPlanner.move_to_keypoint`: IK, a path, physics) and go on. Moves are the
-expert's kinds (`sim.expert`): a collision-free transit to an action's first keypoint, straight
-lines after it (approach, contact, push, retreat), so a slide's push pushes instead of steering
-around the object. An
+expert's kinds (`sim.expert`, `linear_move`): a collision-free transit to an action's first
+keypoint, straight lines after it (approach, contact, push, retreat), so a slide's push pushes
+instead of steering around the object; actions that start with the hand on a fixture's handle
+(`STRAIGHT_FROM_START`) move in straight lines throughout. An
 unreachable keypoint ends the action as a failure with the motion planner's cause, never a
 crash; a policy that never says done stops after a keypoint budget (`budget_factor` times the
 expert's keypoint count for that action) with cause `keypoint_budget`.
@@ -35,6 +36,16 @@ EXPERT_KEYPOINTS: dict[str, int] = {
 }
 """The most keypoints the expert (`sim.expert`) uses for each action (turn-on: its turn in steps of
 at most 20 degrees, then release and up); tests/policy checks it against the expert's traces."""
+
+
+STRAIGHT_FROM_START = frozenset({"open-drawer", "turn-on"})
+"""Actions that start with the hand on a grasped fixture's handle: the expert moves them in straight
+lines from their first keypoint (every other action transits to its first keypoint)."""
+
+
+def linear_move(action: str, step: int) -> bool:
+    """Whether keypoint `step` of `action` is reached by a straight-line move (as the expert does)."""
+    return step > 0 or action in STRAIGHT_FROM_START
 
 
 @dataclass(frozen=True)
@@ -101,7 +112,7 @@ class PolicyExecutor:
             if step == budget:
                 break
             try:
-                self._motion.move_to_keypoint(pred.keypoint, linear=step > 0)
+                self._motion.move_to_keypoint(pred.keypoint, linear=linear_move(action.name, step))
             except MotionFailure as err:
                 return Outcome(False, err.cause, f"{action}: keypoint {step}: {err}", step, world.time - t0)
         return Outcome(False, KEYPOINT_BUDGET, f"{action}: not done after {budget} keypoints", budget,

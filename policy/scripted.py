@@ -11,8 +11,8 @@ the evaluation, as `integration.interfaces.ExpertExecutor` measures the loop).
 
 What the closed-loop executor cannot express is lost, by design, so that this row measures what a
 learned policy predicting the same keypoints could reach: the expert's grasp checks (`slipped`)
-and its `undo` retrace. (Move kinds are the expert's: the executor moves by a transit to an
-action's first keypoint and in straight lines after, as every expert generator does.) An optional
+and its `undo` retrace. (Move kinds are the expert's: `policy.executor.linear_move`, checked against the expert's
+traces.) An optional
 segment (a pour's last roll) that is not reachable now is skipped, as the expert skips it.
 """
 from __future__ import annotations

@@ -70,6 +70,7 @@ class Trace:
 
     keypoints: list[Keypoint] = field(default_factory=list)
     keypoint_actions: list[int] = field(default_factory=list)
+    keypoint_linear: list[bool] = field(default_factory=list)   # each keypoint's move: straight line or transit
     steps: list[tuple] = field(default_factory=list)
 
 
@@ -708,6 +709,7 @@ class Expert:
                 k = len(trace.keypoints)
                 trace.keypoints.append(seg.keypoint)
                 trace.keypoint_actions.append(a)
+                trace.keypoint_linear.append(seg.linear)
                 try:
                     self.motion.move_to_keypoint(seg.keypoint, seg.linear, samples=self.config.samples if self.record else 0,
                                                  on_sample=lambda a=a, k=k: self._observe(trace, a, k, False))
@@ -715,6 +717,7 @@ class Expert:
                     if seg.optional:
                         trace.keypoints.pop()
                         trace.keypoint_actions.pop()
+                        trace.keypoint_linear.pop()
                         continue
                     if seg.undo is not None and seg.undo < len(reached):
                         self._retrace(reached[seg.undo:])

@@ -102,7 +102,7 @@ def test_a_failed_expert_prefix_is_retried_with_the_next_seed_and_counted_apart(
     assert s["prefix_failures"] == {"expert_slipped": 1, "no_plan": 2}
 
 
-@pytest.mark.parametrize("task, action", [("stack_blocks", "pick"), ("sweep_to_dustpan", "sweep")])
+@pytest.mark.parametrize("task, action", [("stack_blocks", "pick"), ("sweep_to_dustpan", "sweep"), ("open_drawer", "open-drawer")])
 def test_the_expert_policy_through_the_executor_succeeds(task, action):
     """The executor moves as the expert does (a transit to the first keypoint, straight lines after):
     with moves chosen by distance, a sweep's lowering of the broom was refused as a collision."""

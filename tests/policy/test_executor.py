@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from planner import Action, Atom
-from policy.executor import EXPERT_KEYPOINTS, ExecutorConfig, KeypointPolicy, PolicyExecutor, Prediction
+from policy.executor import EXPERT_KEYPOINTS, ExecutorConfig, KeypointPolicy, PolicyExecutor, Prediction, linear_move
 from sim.cameras import CameraConfig
 from sim.keypoint import Keypoint, matrix_to_quaternion
 from sim.predicates import true_atoms
@@ -96,3 +96,7 @@ def test_budget_table_covers_the_experts_keypoints(task):
     trace = Expert(world, seed=1000, record=False).execute(plan)
     for a, n in Counter(trace.keypoint_actions).items():
         assert n <= EXPERT_KEYPOINTS[plan[a].name], (plan[a], n)
+    # the executor moves as the expert did: transit or straight line, keypoint by keypoint
+    step = [trace.keypoint_actions[:i].count(a) for i, a in enumerate(trace.keypoint_actions)]
+    kinds = [linear_move(plan[a].name, k) for a, k in zip(trace.keypoint_actions, step)]
+    assert kinds == trace.keypoint_linear, [(str(plan[a]), k) for a, k in zip(trace.keypoint_actions, step)]
