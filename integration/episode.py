@@ -168,7 +168,7 @@ def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str |
     check_modes(spec)
     task, scene = resolve(spec)
     grounder_needs_images = spec.grounding == "learned"
-    if grounder_needs_images:
+    if grounder_needs_images or spec.policy == "learned":     # the dataset's cameras: what the models read
         cameras = CameraConfig()
     elif out is not None:
         cameras = CameraConfig(width=192, height=192, cameras=tuple(c for c in DEFAULT_CAMERAS if c.name == "front"))

@@ -129,3 +129,13 @@ def test_learned_grounding_plugs_into_the_loop_from_a_checkpoint(tmp_path, capsy
     assert result["false_success"] in (True, False) and result["task"] == "pick_and_lift"
     groundings = [e for e in read_log(tmp_path / "ep" / "log.jsonl") if e["event"] == "grounding"]
     assert groundings and all(0.0 <= p <= 1.0 for p in groundings[0]["probabilities"].values())
+
+
+def test_the_committed_learned_policy_runs_a_task_through_the_loop(capsys):
+    """`--policy learned` renders the cameras its network reads (it crashed on a world without
+    cameras) and the committed checkpoint executes pick_and_lift in physics."""
+    code = main(["--task", "pick_and_lift", "--policy", "learned", "--seed", "1", "--replans", "1", "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert result["task"] == "pick_and_lift" and not result["false_success"]
+    assert code == (0 if result["success"] else 1)
+    assert result["success"], result.get("reason")
