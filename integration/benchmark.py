@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import multiprocessing as mp
 import sys
 import time
@@ -29,19 +28,10 @@ import traceback
 from dataclasses import asdict
 from pathlib import Path
 
+from sim.stats import wilson
+
 SEED_BASE = 2_000_000
 REPORT_FILES = ("results.md", "results.json", "success.png", "success_after_k.png")
-
-
-def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95% Wilson score interval of k successes in n trials."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    d = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / d
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def mode_name(grounding: str, policy: str, replans: int, disturb: int | None) -> str:

@@ -33,12 +33,13 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import math
 import multiprocessing as mp
 import sys
 import time
 import traceback
 from pathlib import Path
+
+from sim.stats import wilson
 
 SEED_BASE = 3_000_000
 RETRY_STRIDE = 100_000
@@ -327,17 +328,6 @@ def quiet_drake() -> None:
 
 # ----------------------------------------------------------------------------------------------
 # Report
-
-def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95% Wilson score interval of k successes in n trials."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    d = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / d
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return max(0.0, centre - half), min(1.0, centre + half)
-
 
 def load_trials(out: Path) -> dict[str, list[dict]]:
     """action -> its trial results (by trial index), from OUT/trials."""

@@ -7,6 +7,8 @@ frame: every camera's RGB, depth and instance mask, and the canonical views).
 """
 from __future__ import annotations
 
+import math
+
 import argparse
 import json
 import sys
@@ -120,6 +122,17 @@ def main(argv: list[str] | None = None) -> int:
     print(to_markdown(s))
     print(f"wrote {out / 'stats.md'}, {out / 'stats.json'} and {len(pngs)} example PNG(s)")
     return 0
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95% Wilson score interval of k successes in n trials."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    d = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / d
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 if __name__ == "__main__":
