@@ -208,6 +208,14 @@ class FrameCache:
     """A finished cache, memory-mapped: `cache.episodes[e]` (objects, atoms, start, steps),
     `cache.array(name)`, `cache.state(m)` the atoms' truth at observation m, `cache.episode_of(m)`."""
 
+    def camera_index(self, cameras) -> list[int]:
+        """The cache's index of each of `cameras`; DatasetError naming the cache when one is missing."""
+        have = self.config.cameras
+        missing = [c for c in cameras if c not in have]
+        if missing:
+            raise DatasetError(f"{self.path}: cached without camera {', '.join(missing)} (it has {', '.join(have)})")
+        return [have.index(c) for c in cameras]
+
     def __init__(self, path: str | Path):
         self.path = Path(path)
         index = self.path / INDEX

@@ -71,11 +71,7 @@ class Batches:
 
     def __init__(self, cache: FrameCache, cameras: tuple[str, ...], converse: bool):
         self.cache = cache
-        have = cache.config.cameras
-        missing = [c for c in cameras if c not in have]
-        if missing:
-            raise DatasetError(f"{cache.path}: cached without camera {', '.join(missing)} (it has {', '.join(have)})")
-        self.camera_index = [have.index(c) for c in cameras]
+        self.camera_index = cache.camera_index(cameras)
         self.rows = [atom_rows([Atom.parse(a) for a in e["atoms"]], e["objects"], converse) for e in cache.episodes]
         self.episode = np.concatenate([np.full(e["steps"], i) for i, e in enumerate(cache.episodes)])
 

@@ -132,14 +132,10 @@ class Batches:
 
     def __init__(self, cache: FrameCache, cameras: tuple[str, ...], size: int):
         self.cache = cache
-        have = cache.config.cameras
-        missing = [c for c in cameras if c not in have]
-        if missing:
-            raise DatasetError(f"{cache.path}: cached without camera {', '.join(missing)} (it has {', '.join(have)})")
+        self.camera_index = cache.camera_index(cameras)
         if cache.config.size != size:
             raise DatasetError(f"{cache.path}: cached at {cache.config.size} px, the policy's encoder takes {size} px "
                                f"(rebuild the cache with --size {size} or set the encoder's size)")
-        self.camera_index = [have.index(c) for c in cameras]
         self.samples = policy_samples(cache)
 
     def get(self, idx: np.ndarray) -> tuple[np.ndarray, dict, torch.Tensor, torch.Tensor, dict]:
