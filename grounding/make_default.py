@@ -6,7 +6,8 @@ from a generated dataset: frame caches, training, calibration, evaluation, insta
 
 1. frame caches of DATA/train and DATA/test (`grounding.data`, under data/cache/, named by the
    dataset, split, size and episode count: a grown dataset gets new caches);
-2. `grounding.train` on the training cache for `--minutes` (validated on 5% of each task's
+2. `grounding.train` on the training cache for `--minutes`, or fine-tuning `--init` (the card then
+   adds its card's minutes and steps to the totals) (validated on 5% of each task's
    training episodes; resumed when RUNS/MODEL holds an unfinished run of the same data);
 3. `grounding.evaluate` of the last checkpoint on the test split, per-predicate temperature + bias
    fitted first on the held-out training episodes -> RUNS/MODEL/eval (metrics, plots);
@@ -43,6 +44,20 @@ def default_caches(data: Path, size: int, hard: str | None = None, progress: boo
     return caches
 
 
+def init_card(init: str | None, minutes: float, steps: int) -> dict:
+    """A card's training budget: `minutes` and `steps` of this run, and for a fine-tuned one where it
+    started (the checkpoint, its card's command) and the totals over both (when it has a card)."""
+    out = {"minutes": minutes, "steps": steps}
+    if not init:
+        return out
+    card = Path(init).with_suffix(".json")
+    prior = json.loads(card.read_text()) if card.is_file() else {}
+    before_m, before_s = prior.get("minutes_total", prior.get("minutes")), prior.get("steps_total", prior.get("steps"))
+    return {**out, "init": str(init), "init_command": prior.get("command"),
+            "minutes_total": None if before_m is None else before_m + minutes,
+            "steps_total": None if before_s is None else before_s + steps}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m grounding.make_default", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
@@ -53,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", default="runs", help="where the run goes (RUNS/MODEL)")
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--init", metavar="CHECKPOINT",
+                    help="fine-tune from this grounder (its card's minutes count towards the budget reported)")
     ap.add_argument("--hard", metavar="DATA", help="also score on DATA/test, a harder split (sim.generate --colors heldout ...)")
     ap.add_argument("--install", action="store_true", help="copy the result into grounding/checkpoints/")
     ap.add_argument("--as-default", action="store_true", help="with --install: also as grounder.safetensors")
@@ -73,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
             if extra.get("data") != str(caches["train"]):
                 raise DatasetError(f"{run}: a run on {extra.get('data')}, not {caches['train']}; move it away first")
         result = train(args.model, str(caches["train"]), str(run), None, args.minutes, TrainConfig(seed=args.seed),
-                       {"size": args.size}, resume=resume, progress=not args.no_progress, threads=args.threads)
+                       None if args.init else {"size": args.size}, resume=resume, progress=not args.no_progress,
+                       threads=args.threads, init=args.init)
         print(json.dumps(result))
         code = evaluate.main([str(run / "last.safetensors"), "--data", str(caches["test"]), "--out", str(run / "eval"),
                               "--calibrate-held-out", str(caches["train"])])
@@ -94,8 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         for target in targets:
             shutil.copyfile(run / "eval" / "calibrated.safetensors", target)
         card = {"model": args.model, "command": "python -m grounding.make_default " + " ".join(argv or sys.argv[1:]),
-                "train_cache": str(caches["train"]), "test_cache": str(caches["test"]), "minutes": args.minutes,
-                "seed": args.seed, "steps": result["step"],
+                "train_cache": str(caches["train"]), "test_cache": str(caches["test"]),
+                "seed": args.seed, **init_card(args.init, args.minutes, result["step"]),
                 "test": {k: metrics[k] for k in ("macro_f1", "precision", "exact_state", "ece")},
                 "test_per_predicate_f1": {p: round(v["f1"], 4) for p, v in metrics["per_predicate"].items()}}
         if args.hard:

@@ -9,7 +9,9 @@ separate `--val` cache; never the test split, which only scores the result. Ever
 `--eval-every` steps: validation macro-F1 (on a fixed subset), a line in
 OUT/log.csv, and an atomic checkpoint (OUT/last.safetensors + OUT/last.opt.pt); the best by
 validation macro-F1 is OUT/best.safetensors. `--resume` continues from the last checkpoint:
-model, optimiser, step and random state. CPU by default, CUDA when present.
+model, optimiser, step and random state; `--init CHECKPOINT` fine-tunes a grounder (its
+calibration reset, refitted after). Training batches are augmented (`grounding.augment`: colours
+and camera turns; `--no-augment`). CPU by default, CUDA when present.
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ import numpy as np
 import torch
 
 from grounding.atoms import atom_rows, predicates
+from grounding.augment import augment as augment_scene
 from grounding.data import FrameCache
 from grounding.inputs import scene_arrays
 from planner import Atom
@@ -48,6 +51,7 @@ class TrainConfig:
     val_observations: int = 512
     val_fraction: float = 0.05        # without a separate --val cache: this share of the training
                                       # cache's episodes (per task) is held out for validation
+    augment: bool = True              # colours and camera turns (grounding.augment) on training batches
     seed: int = 0
 
     def __post_init__(self):
@@ -75,9 +79,11 @@ class Batches:
         self.rows = [atom_rows([Atom.parse(a) for a in e["atoms"]], e["objects"], converse) for e in cache.episodes]
         self.episode = np.concatenate([np.full(e["steps"], i) for i, e in enumerate(cache.episodes)])
 
-    def get(self, index: np.ndarray) -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def get(self, index: np.ndarray, augment: np.random.Generator | None = None
+            ) -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(scene batch, rows (B, A, 3) padded with predicate -1, labels (B, A), positions (B, N, 3),
-        masks (B, C, S, S) uint8: object slot + 1 of each pixel). Positions and masks supervise only."""
+        masks (B, C, S, S) uint8: object slot + 1 of each pixel). Positions and masks supervise only.
+        `augment`: a generator for `grounding.augment` (training batches), None for none."""
         c = self.cache
         index = np.sort(np.asarray(index))
         cams = self.camera_index
@@ -96,6 +102,8 @@ class Batches:
             labels[k, :len(r)] = torch.from_numpy(c.state(int(m)).astype(np.float32))
         positions = torch.from_numpy(np.asarray(c.array("poses")[index, :n, :3, 3], np.float32))
         masks = torch.from_numpy(np.ascontiguousarray(c.array("mask")[index][:, cams]))
+        if augment is not None:
+            scene, masks = augment_scene(scene, masks, c.array("K")[index][:, cams], augment)
         return scene, rows, labels, positions, masks
 
     def class_weights(self) -> torch.Tensor:
@@ -283,10 +291,12 @@ def macro_f1(p: np.ndarray, y: np.ndarray, ids: np.ndarray) -> tuple[float, dict
 
 def train(model_name: str, data: str, out: str, val: str | None = None, minutes: float = 60.0,
           config: TrainConfig = TrainConfig(), model_config: dict | None = None, resume: bool = False,
-          progress: bool = True, max_steps: int | None = None, threads: int | None = None) -> dict:
+          progress: bool = True, max_steps: int | None = None, threads: int | None = None,
+          init: str | None = None) -> dict:
     """Train (or resume) and return the last step's summary; see the module doc. `threads`: torch's
     intra-op threads (default all cores; give 1 where other processes share the cores:
-    oversubscribed, a small model's step was 50x slower here)."""
+    oversubscribed, a small model's step was 50x slower here). `init`: start from the weights and
+    model config of this checkpoint (a new schedule and optimiser; ignored when resuming)."""
     if threads:
         torch.set_num_threads(threads)
     out_dir = Path(out)
@@ -299,6 +309,15 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
         model.train()
         state.update(extra.get("state", {}))
         config = TrainConfig(**extra.get("train", asdict(config)))
+    elif init:
+        model, _ = load_checkpoint(init, device)
+        if not isinstance(model, _models()[model_name][0]):
+            raise ValueError(f"--init {init}: not a {model_name} checkpoint")
+        if model_config:
+            raise ValueError("--init takes its checkpoint's model config: give no --config with it")
+        model.temperature.fill_(1.0)        # training learns uncalibrated logits; calibration is refitted after
+        model.bias.zero_()
+        model.train()
     else:
         torch.manual_seed(config.seed)
         model = build_model(model_name, model_config).to(device)
@@ -339,7 +358,8 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     running = []
 
     def checkpoint(val_f1):
-        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "train": asdict(config), "data": str(data)}
+        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "train": asdict(config), "data": str(data),
+                 "init": init}
         save_checkpoint(last, model, model_name, extra)
         _atomic_torch_save({"optimizer": opt.state_dict(), "rng": json.dumps(rng.bit_generator.state)}, opt_path)
         if val_f1 is not None and val_f1 > state["best"]:
@@ -353,7 +373,8 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
         for group in opt.param_groups:
             group["lr"] = config.lr_at(progress)
         index = rng.choice(pool, config.batch, replace=len(pool) < config.batch)
-        loss, parts = loss_fn(model, batches.get(index), weights, config, device)
+        aug = np.random.default_rng([config.seed, 11, state["step"]]) if config.augment else None
+        loss, parts = loss_fn(model, batches.get(index, aug), weights, config, device)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -397,6 +418,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--natural", action="store_true", help="natural class frequencies (default: balanced)")
     ap.add_argument("--config", default="{}", help='model config overrides as JSON, e.g. \'{"depth": false}\'')
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--init", metavar="CHECKPOINT", help="start from this grounder's weights and config (fine-tuning)")
+    ap.add_argument("--no-augment", action="store_true", help="no colour / camera-turn augmentation")
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -404,8 +427,8 @@ def main(argv: list[str] | None = None) -> int:
         overrides = json.loads(args.config)
         result = train(args.model, args.data, args.out, args.val, args.minutes,
                        TrainConfig(batch=args.batch, balance=not args.natural, seed=args.seed,
-                                   val_fraction=args.val_fraction), overrides,
-                       args.resume, not args.no_progress, args.max_steps, args.threads)
+                                   val_fraction=args.val_fraction, augment=not args.no_augment), overrides,
+                       args.resume, not args.no_progress, args.max_steps, args.threads, args.init)
     except (DatasetError, ValueError, TypeError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -6,7 +6,8 @@ generated dataset: frame caches, training, dataset losses, closed-loop evaluatio
 1. frame caches of DATA/train and DATA/test (shared with `grounding.make_default`: the same
    data/cache/ names, built only where missing);
 2. `policy.train` on the training cache for `--minutes`, the encoder started from
-   `--init-encoder` (default: the committed OOTAMP grounder), validated on 5% of each task's
+   `--init-encoder` (default: the committed OOTAMP grounder), or the whole policy fine-tuned from
+   `--init` (the card then adds its card's minutes and steps to the totals), validated on 5% of each task's
    training episodes; resumed when RUNS/policy holds an unfinished run of the same data;
 3. the best checkpoint (lowest validation loss at keypoints) scored on the test cache (the
    thesis's table 5.7 losses) and in closed loop (`policy.evaluate`, `--trials` per action,
@@ -27,6 +28,13 @@ CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
 GROUNDER = Path(__file__).resolve().parents[1] / "grounding" / "checkpoints" / "ootamp.safetensors"
 
 
+def relative(path: str) -> str:
+    """`path` relative to the repository when it lies inside it (a card must not name this machine's paths)."""
+    p = Path(path).resolve()
+    top = Path(__file__).resolve().parents[1]
+    return str(p.relative_to(top)) if p.is_relative_to(top) else path
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m policy.make_default", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
@@ -35,6 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", type=int, default=64, help="camera pixels of the caches and the encoder")
     ap.add_argument("--init-encoder", default=str(GROUNDER), metavar="GROUNDING_CHECKPOINT",
                     help="start the encoder from this grounder ('none': from scratch)")
+    ap.add_argument("--init", metavar="POLICY_CHECKPOINT",
+                    help="fine-tune this policy instead (its card's minutes count towards the budget reported)")
     ap.add_argument("--config", default="{}", help="policy config overrides as JSON")
     ap.add_argument("--trials", type=int, default=20, help="closed-loop trials per action (0: skip)")
     ap.add_argument("--workers", type=int, default=1, help="closed-loop evaluation processes")
@@ -44,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--install", action="store_true", help="copy the result into policy/checkpoints/")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    from grounding.make_default import default_caches
+    from grounding.make_default import default_caches, init_card
     from policy import evaluate
     from policy.train import TrainConfig, dataset_losses, load_checkpoint, train
     from policy.model import PolicyConfig
@@ -58,11 +68,13 @@ def main(argv: list[str] | None = None) -> int:
             _, info = load_checkpoint(run / "last.safetensors")
             if info.get("data") != str(caches["train"]):
                 raise DatasetError(f"{run}: a run on {info.get('data')}, not {caches['train']}; move it away first")
-        init = None if args.init_encoder == "none" else args.init_encoder
+        encoder = None if args.init_encoder == "none" or args.init else args.init_encoder
         overrides = json.loads(args.config)
+        if args.init and overrides:
+            raise ValueError("--init takes its checkpoint's policy config: give no --config with it")
         result = train(str(caches["train"]), str(run), args.minutes, TrainConfig(seed=args.seed),
                        PolicyConfig(**overrides), resume=resume, progress=not args.no_progress,
-                       threads=args.threads, init_encoder=None if resume else init)
+                       threads=args.threads, init_encoder=None if resume else encoder, init=args.init)
         print(json.dumps(result))
         best = run / ("best.safetensors" if (run / "best.safetensors").is_file() else "last.safetensors")
         net, _ = load_checkpoint(best)
@@ -85,8 +97,8 @@ def main(argv: list[str] | None = None) -> int:
         shutil.copyfile(best, CHECKPOINTS / "policy.safetensors")
         card = {"command": "python -m policy.make_default " + " ".join(argv if argv is not None else sys.argv[1:]),
                 "checkpoint": best.name, "train_cache": str(caches["train"]), "test_cache": str(caches["test"]),
-                "minutes": args.minutes, "seed": args.seed, "steps": result["step"],
-                "init_encoder": args.init_encoder, "dataset_losses": losses,
+                "seed": args.seed, **init_card(args.init, args.minutes, result["step"]),
+                "init_encoder": None if args.init else relative(args.init_encoder), "dataset_losses": losses,
                 "closed_loop": None if success is None else {"trials_per_action": args.trials,
                                                               "success": success["success"],
                                                               "mean_success": success["mean_success"]}}

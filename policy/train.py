@@ -11,7 +11,9 @@ keypoint, done = 0. The observation where an action ends (the first of the next 
 arrival at the action's last keypoint; and an episode's last observation, which is that arrival
 for its last action) is also (observation, the finished action, its arguments, step = its
 keypoint count) -> done = 1, without a keypoint loss. `keypoint_share` of every batch is drawn
-from samples at keypoints (what the closed loop sees), the rest from all.
+from samples at keypoints (what the closed loop sees: every action equally often, so that the two
+tasks' handle grasps weigh as much as the six tasks' picks), the rest from all. Training batches
+are augmented (`grounding.augment`: colours, camera turns).
 
 Loss: L1 of the translation (m, summed over x y z), squared error of the rotation matrix, BCE of
 the gripper and of done, plus the encoder's auxiliary losses on the argument slots (located
@@ -21,7 +23,7 @@ never inputs). Validation: `val_fraction` of each task's episodes held out
 keypoint observations (translation error m, rotation error deg, gripper and done accuracy,
 loss), a line in OUT/log.csv and an atomic checkpoint (OUT/last.safetensors + OUT/last.opt.pt);
 the lowest validation loss is OUT/best.safetensors. `--resume` continues from the last
-checkpoint: weights, optimiser, step and random state. Cosine learning rate over the time budget
+checkpoint: weights, optimiser, step and random state; `--init` fine-tunes a policy checkpoint. Cosine learning rate over the time budget
 (or `--max-steps`). `--init-encoder` starts the encoder from a grounding checkpoint (its model and
 config). CPU by default, CUDA when present.
 """
@@ -42,6 +44,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from grounding.augment import augment as augment_scene
 from grounding.data import FrameCache
 from grounding.inputs import scene_arrays
 from grounding.train import _atomic_torch_save, episode_observations, held_out_episodes, mask_targets
@@ -65,6 +68,8 @@ class TrainConfig:
     locate_weight: float = 5.0          # L1 (m) of each argument's located position (0: off)
     mask_weight: float = 0.5            # cross-entropy of each argument's soft segmentation (0: off)
     keypoint_share: float = 0.5         # share of each batch drawn from samples at keypoints
+    balance_actions: bool = True        # keypoint samples: every action equally often (False: as the data has them)
+    augment: bool = True                # colours and camera turns (grounding.augment) on training batches
     eval_every: int = 200
     val_observations: int = 512         # validation samples at keypoints (a fixed subset)
     val_fraction: float = 0.05          # held-out share of each task's episodes
@@ -123,6 +128,21 @@ def policy_samples(cache: FrameCache) -> Samples:
     return Samples(r[:, 0], r[:, 1], r[:, 2], r[:, 3:5], r[:, 5], r[:, 6].astype(bool), r[:, 7].astype(bool))
 
 
+def group_by_action(samples: Samples, index: np.ndarray) -> list[np.ndarray]:
+    """The samples `index` split by action (one array per action present)."""
+    a = samples.action[index]
+    return [index[a == k] for k in np.unique(a)]
+
+
+def draw(rng: np.random.Generator, groups: list[np.ndarray], n: int) -> np.ndarray:
+    """n samples: a group uniformly, then one of its samples (with one group: uniform sampling)."""
+    if not n or not groups:
+        return np.zeros(0, np.int64)
+    if len(groups) == 1:
+        return rng.choice(groups[0], n, replace=len(groups[0]) < n)
+    return np.array([rng.choice(groups[g]) for g in rng.integers(len(groups), size=n)], np.int64)
+
+
 def subset(samples: Samples, keep: np.ndarray) -> Samples:
     return Samples(*(getattr(samples, f)[keep] for f in Samples.__dataclass_fields__))
 
@@ -138,10 +158,12 @@ class Batches:
                                f"(rebuild the cache with --size {size} or set the encoder's size)")
         self.samples = policy_samples(cache)
 
-    def get(self, idx: np.ndarray) -> tuple[np.ndarray, dict, torch.Tensor, torch.Tensor, dict]:
+    def get(self, idx: np.ndarray, augment: np.random.Generator | None = None
+            ) -> tuple[np.ndarray, dict, torch.Tensor, torch.Tensor, dict]:
         """(the sample rows in batch order (sorted by observation), scene, action (B,), step (B,),
         targets: keypoint (B, 8), rotation (B, 3, 3), done (B,), and for supervision only the
-        arguments' positions (B, N, 3) and masks (B, C, S, S) (argument slot + 1 of each pixel))."""
+        arguments' positions (B, N, 3) and masks (B, C, S, S) (argument slot + 1 of each pixel)).
+        `augment`: a generator for `grounding.augment` (training batches), None for none."""
         from sim.keypoint import quaternion_to_matrix
         s, c, cams = self.samples, self.cache, self.camera_index
         idx = np.asarray(idx)[np.argsort(s.observation[idx], kind="stable")]
@@ -159,10 +181,13 @@ class Batches:
         masks = np.zeros(raw.shape, np.uint8)
         for k in range(N):
             masks[(raw == (slots[:, k] + 1)[:, None, None, None]) & have[:, k, None, None, None]] = k + 1
+        masks = torch.from_numpy(masks)
+        if augment is not None:
+            scene, masks = augment_scene(scene, masks, c.array("K")[m][:, cams], augment)
         targets = {"keypoint": torch.from_numpy(kp),
                    "rotation": torch.from_numpy(np.stack([quaternion_to_matrix(q) for q in kp[:, 3:7]]).astype(np.float32)),
                    "done": torch.from_numpy(s.done[idx].astype(np.float32)),
-                   "positions": torch.from_numpy(poses), "masks": torch.from_numpy(masks)}
+                   "positions": torch.from_numpy(poses), "masks": masks}
         return idx, scene, torch.from_numpy(s.action[idx]), torch.from_numpy(s.step[idx]), targets
 
 
@@ -329,9 +354,11 @@ def initial_net(config: PolicyConfig, init_encoder: str | Path | None = None) ->
 
 def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = TrainConfig(),
           policy_config: PolicyConfig = PolicyConfig(), resume: bool = False, progress: bool = True,
-          max_steps: int | None = None, threads: int | None = None, init_encoder: str | None = None) -> dict:
+          max_steps: int | None = None, threads: int | None = None, init_encoder: str | None = None,
+          init: str | None = None) -> dict:
     """Train (or resume) and return the last step's summary; see the module doc. `threads`: torch's
-    intra-op threads (give 1 where other processes share the cores)."""
+    intra-op threads (give 1 where other processes share the cores). `init`: start from this policy
+    checkpoint's weights and config (fine-tuning: a new schedule and optimiser; ignored when resuming)."""
     if threads:
         torch.set_num_threads(threads)
     out_dir = Path(out)
@@ -345,6 +372,11 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         net.train()
         state.update(info.get("state", {}))
         config = TrainConfig(**info["train"])
+    elif init:
+        if init_encoder:
+            raise ValueError("--init starts the whole policy: give no --init-encoder with it")
+        net, _ = load_checkpoint(init, device)
+        net.train()
     else:
         torch.manual_seed(config.seed)
         net = initial_net(policy_config, init_encoder).to(device).train()
@@ -382,6 +414,7 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
     budget = minutes * 60.0
     running: list[list[float]] = []
     n_kp = int(round(config.keypoint_share * config.batch)) if len(at_kp) else 0
+    by_action = group_by_action(s, at_kp) if config.balance_actions else [at_kp]
     lr = config.lr
 
     def validate() -> dict | None:
@@ -389,7 +422,7 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
 
     def checkpoint(val: dict | None) -> None:
         extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "data": str(data),
-                 "init_encoder": None if init_encoder is None else str(init_encoder)}
+                 "init_encoder": None if init_encoder is None else str(init_encoder), "init": init}
         save_checkpoint(last, net, config, extra)
         _atomic_torch_save({"optimizer": opt.state_dict(), "rng": json.dumps(rng.bit_generator.state)}, opt_path)
         if val is not None and math.isfinite(val["loss"]) and (state["best"] is None or val["loss"] < state["best"]):
@@ -404,9 +437,10 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         lr = config.lr_at(frac)
         for group in opt.param_groups:
             group["lr"] = lr
-        idx = np.concatenate([rng.choice(at_kp, n_kp, replace=len(at_kp) < n_kp),
+        idx = np.concatenate([draw(rng, by_action, n_kp),
                               rng.choice(pool, config.batch - n_kp, replace=len(pool) < config.batch - n_kp)])
-        _, scene, action, step, targets = batches.get(idx)
+        aug = np.random.default_rng([config.seed, 11, state["step"]]) if config.augment else None
+        _, scene, action, step, targets = batches.get(idx, aug)
         scene, targets = _to(scene, device), _to(targets, device)
         outputs = net(scene, action.to(device), step.to(device))
         terms = sample_losses(outputs, targets, config)
@@ -457,6 +491,10 @@ def main(argv: list[str] | None = None) -> int:
                     help='policy config overrides as JSON, e.g. \'{"translation": "regress", '
                          '"encoder_config": {"size": 32}}\'')
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors")
+    ap.add_argument("--init", metavar="POLICY_CHECKPOINT", help="start from this policy's weights and config (fine-tuning)")
+    ap.add_argument("--no-augment", action="store_true", help="no colour / camera-turn augmentation")
+    ap.add_argument("--natural-actions", action="store_true",
+                    help="keypoint samples as the data has them (default: every action equally often)")
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -468,9 +506,12 @@ def main(argv: list[str] | None = None) -> int:
             if args.init_encoder:
                 raise ValueError("--encoder and --init-encoder: the grounding checkpoint decides the encoder")
             overrides["encoder"] = args.encoder
-        cfg = TrainConfig(batch=args.batch, eval_every=args.eval_every, val_fraction=args.val_fraction, seed=args.seed)
+        if args.init and (overrides or args.encoder):
+            raise ValueError("--init takes its checkpoint's policy config: give no --config or --encoder with it")
+        cfg = TrainConfig(batch=args.batch, eval_every=args.eval_every, val_fraction=args.val_fraction, seed=args.seed,
+                          augment=not args.no_augment, balance_actions=not args.natural_actions)
         result = train(args.data, args.out, args.minutes, cfg, PolicyConfig(**overrides), args.resume,
-                       not args.no_progress, args.max_steps, args.threads, args.init_encoder)
+                       not args.no_progress, args.max_steps, args.threads, args.init_encoder, args.init)
     except (DatasetError, ValueError, TypeError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -77,7 +77,8 @@ def tiny_cache(tmp_path_factory):
 def test_a_tiny_model_overfits_a_tiny_dataset(tiny_cache, tmp_path):
     cache = FrameCache(tiny_cache)
     result = train("ootamp", str(tiny_cache), str(tmp_path / "run"), str(tiny_cache), minutes=10,
-                   config=TrainConfig(batch=len(cache), lr=1e-2, eval_every=200, val_observations=64, mask_weight=0.0),
+                   config=TrainConfig(batch=len(cache), lr=1e-2, eval_every=200, val_observations=64, mask_weight=0.0,
+                                      augment=False),
                    model_config=TINY, progress=False, max_steps=600, threads=1)
     model, _ = load_checkpoint(tmp_path / "run" / "last.safetensors")
     p, y, ids = predict(model, Batches(cache, model.config.cameras, model.config.converse), np.arange(len(cache)), "cpu")
@@ -142,6 +143,24 @@ def test_training_killed_and_resumed_continues_from_the_last_checkpoint(tiny_cac
     assert again["step"] == 15
     steps = [int(line.split(",")[0]) for line in (tmp_path / "log.csv").read_text().splitlines()[1:]]
     assert steps == [5, 10, 15]
+
+
+def test_init_fine_tunes_a_checkpoint_with_its_calibration_reset(tiny_cache, tmp_path):
+    torch.manual_seed(1)
+    start = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)}))
+    start.temperature.fill_(2.0)
+    save_checkpoint(tmp_path / "start.safetensors", start, "ootamp")
+    cfg = TrainConfig(batch=4, eval_every=1, val_observations=8, lr=0.0)     # lr 0: the weights stay as they start
+    train("ootamp", str(tiny_cache), str(tmp_path / "run"), str(tiny_cache), 10, cfg, None, progress=False,
+          max_steps=1, threads=1, init=str(tmp_path / "start.safetensors"))
+    model, extra = load_checkpoint(tmp_path / "run" / "last.safetensors")
+    assert extra["init"] == str(tmp_path / "start.safetensors")
+    theirs = start.state_dict()
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, torch.ones_like(v)) if k == "temperature" else torch.equal(v, theirs[k]), k
+    with pytest.raises(ValueError, match="not a pertamp"):
+        train("pertamp", str(tiny_cache), str(tmp_path / "b"), str(tiny_cache), 10, cfg, None, progress=False,
+              max_steps=1, threads=1, init=str(tmp_path / "start.safetensors"))
 
 
 def test_learned_grounder_grounds_a_live_observation_like_the_cache(tiny_cache, tmp_path):

@@ -41,7 +41,8 @@ def trained(tiny, tmp_path_factory):
     """A tiny policy trained to overfit the tiny dataset."""
     out = tmp_path_factory.mktemp("run")
     n = len(policy_samples(FrameCache(tiny / "cache")))
-    train(str(tiny / "cache"), str(out), 10, TrainConfig(batch=n, lr=3e-3, eval_every=100, val_fraction=0.0), POLICY,
+    train(str(tiny / "cache"), str(out), 10, TrainConfig(batch=n, lr=3e-3, eval_every=100, val_fraction=0.0, augment=False,
+                                                      balance_actions=False), POLICY,
           progress=False, max_steps=200, threads=1)
     return out / "last.safetensors"
 
@@ -117,6 +118,33 @@ def test_init_encoder_copies_a_grounding_checkpoint(tmp_path):
         assert torch.equal(v, theirs[k]), k
     with pytest.raises(ValueError, match="dim"):
         initial_net(PolicyConfig(encoder_config={"dim": 64}), tmp_path / "g.safetensors")
+
+
+def test_init_fine_tunes_a_policy_checkpoint(tiny, trained, tmp_path):
+    start, _ = load_checkpoint(trained)
+    cfg = TrainConfig(batch=4, eval_every=1, val_fraction=0.0, lr=0.0)     # lr 0: the weights must stay as they start
+    train(str(tiny / "cache"), str(tmp_path), 10, cfg, PolicyConfig(), progress=False, max_steps=1, threads=1,
+          init=str(trained))
+    net, info = load_checkpoint(tmp_path / "last.safetensors")
+    assert info["init"] == str(trained) and net.config == start.config       # its config, not the one passed
+    theirs = start.state_dict()
+    assert all(torch.equal(v, theirs[k]) for k, v in net.state_dict().items())
+    with pytest.raises(ValueError, match="init-encoder"):
+        train(str(tiny / "cache"), str(tmp_path / "b"), 10, cfg, POLICY, progress=False, max_steps=1, threads=1,
+              init=str(trained), init_encoder=str(trained))
+
+
+def test_balanced_drawing_gives_every_action_the_same_share():
+    from policy.train import Samples, draw, group_by_action
+    action = np.array([0] * 90 + [1] * 10)
+    s = Samples(*(np.arange(100) for _ in range(2)), action, np.zeros((100, 2), int), np.zeros(100, int),
+                np.zeros(100, bool), np.ones(100, bool))
+    rng = np.random.default_rng(0)
+    picked = draw(rng, group_by_action(s, np.arange(100)), 4000)
+    share = (action[picked] == 1).mean()
+    assert 0.45 < share < 0.55                                   # 10% of the samples, half of the draws
+    natural = draw(rng, [np.arange(100)], 4000)
+    assert 0.07 < (action[natural] == 1).mean() < 0.13
 
 
 def test_cli(tiny, tmp_path, capsys):
