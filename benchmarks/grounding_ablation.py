@@ -2,10 +2,11 @@
 budget for every row, scored on the test split.
 
     python benchmarks/grounding_ablation.py --data data/demos --minutes 20 --out runs/ablation \\
-        [--rows all|NAME,...] [--threads 1] [--report docs/grounding_ablation.md]
+        [--hard data/demos-hard] [--rows all|NAME,...] [--threads 1] [--report docs/grounding_ablation.md]
 
 Rows (each trained from scratch for `--minutes` on DATA/train less 5% of each task's episodes,
-validated on those, scored on all of DATA/test; frame caches built under OUT/caches as needed):
+validated on those, scored on all of DATA/test and with `--hard` on HARD/test; the frame caches
+are `grounding.make_default`'s, under `--caches` (data/cache/), built where missing):
 
     ootamp        the default: depth, 4 cameras, location + mask supervision, converse, balanced, 64 px
     pertamp       PerTAMP with the same switches
@@ -14,6 +15,7 @@ validated on those, scored on all of DATA/test; frame caches built under OUT/cac
     no_mask       location supervision without mask supervision
     front_only    the front camera alone
     natural       natural class frequencies instead of balanced ones
+    no_augment    no colour or camera-turn augmentation (grounding.augment)
     size_32       32 px cameras
     calibrated    the default row's checkpoint with per-predicate temperatures and biases fitted
                   on its held-out validation episodes (no training of its own)
@@ -50,29 +52,44 @@ ROWS = (
     Row("front_only", config={"cameras": ["front"]}, what="one camera (front)"),
     Row("natural", train={"balance": False}, what="natural class frequencies"),
     Row("size_32", config={"size": 32}, what="32 px cameras"),
+    Row("no_augment", train={"augment": False}, what="no colour / camera-turn augmentation"),
 )
 CALIBRATED = "calibrated"
 
 
-def caches(data: Path, out: Path, size: int) -> tuple[Path, Path]:
-    from grounding.data import CacheConfig, build
-    return tuple(build(data / split, out / "caches" / f"{split}-{size}", CacheConfig(size=size), progress=True)
-                 for split in ("train", "test"))
+@dataclass(frozen=True)
+class Data:
+    """What every row trains and scores on: a dataset, an optional harder split, where caches go."""
+    path: Path
+    hard: str | None = None
+    caches: Path = Path("data/cache")
+
+    def split(self, size: int) -> dict[str, Path]:
+        from grounding.make_default import default_caches
+        return default_caches(self.path, size, self.hard, root=self.caches)
 
 
-def run_row(row: Row, data: Path, out: Path, minutes: float, threads: int | None, seed: int) -> dict:
+def scores(model, split: dict[str, Path]) -> dict:
+    """The test split's metrics, with the harder split's macro-F1 as `hard_macro_f1` when there is one."""
     from grounding.data import FrameCache
     from grounding.evaluate import metrics, score
+    m = metrics(score(model, FrameCache(split["test"])))
+    if "hard" in split:
+        m["hard_macro_f1"] = metrics(score(model, FrameCache(split["hard"])))["macro_f1"]
+    return m
+
+
+def run_row(row: Row, data: Data, out: Path, minutes: float, threads: int | None, seed: int) -> dict:
     from grounding.train import TrainConfig, load_checkpoint, train
     done = out / row.name / "metrics.json"
     if done.is_file():
         return json.loads(done.read_text())
-    train_cache, test_cache = caches(data, out, row.config.get("size", 64))
-    train(row.model, str(train_cache), str(out / row.name), None, minutes,
+    split = data.split(row.config.get("size", 64))
+    train(row.model, str(split["train"]), str(out / row.name), None, minutes,
           TrainConfig(seed=seed, **row.train), row.config, resume=(out / row.name / "last.safetensors").is_file(),
           threads=threads)
     model, extra = load_checkpoint(out / row.name / "last.safetensors")
-    m = metrics(score(model, FrameCache(test_cache)))
+    m = scores(model, split)
     m.update(parameters=sum(p.numel() for p in model.parameters()), steps=extra["state"]["step"],
              seconds=extra["state"]["seconds"])
     from sim.scene import atomic_write_text
@@ -80,21 +97,21 @@ def run_row(row: Row, data: Path, out: Path, minutes: float, threads: int | None
     return m
 
 
-def run_calibrated(data: Path, out: Path) -> dict:
+def run_calibrated(data: Data, out: Path) -> dict:
     """The default row's checkpoint, temperatures fitted on the training episodes it held out for
     validation, scored on the whole test split."""
     from grounding.data import FrameCache
-    from grounding.evaluate import calibrate, held_out_scores, metrics, score
+    from grounding.evaluate import calibrate, held_out_scores
     from grounding.train import load_checkpoint
     done = out / CALIBRATED / "metrics.json"
     if done.is_file():
         return json.loads(done.read_text())
-    train_cache, test_cache = (FrameCache(c) for c in caches(data, out, 64))
+    split = data.split(64)
     model, extra = load_checkpoint(out / "ootamp" / "last.safetensors")
-    s, held = held_out_scores(model, extra, train_cache)
+    s, held = held_out_scores(model, extra, FrameCache(split["train"]))
     if held:
         calibrate(model, s)
-    m = metrics(score(model, test_cache))
+    m = scores(model, split)
     m.update(parameters=sum(p.numel() for p in model.parameters()), steps=extra["state"]["step"],
              seconds=extra["state"]["seconds"], calibrated_on=held)
     from sim.scene import atomic_write_text
@@ -106,12 +123,13 @@ def report(results: dict[str, dict], minutes: float, command: str) -> str:
     what = {r.name: r.what for r in ROWS} | {CALIBRATED: "the default, per-predicate temperature + bias fitted on its held-out training episodes"}
     lines = [f"# Grounding ablation ({minutes:g} min of training a row, this machine's CPU)", "",
              f"Regenerate: `{command}`", "",
-             "| row | what | macro-F1 | worst predicate F1 | precision | exact state | ECE | parameters | steps |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| row | what | macro-F1 | worst predicate F1 | precision | exact state | ECE | harder split macro-F1 | parameters | steps |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, m in results.items():
         worst = min(m["per_predicate"].items(), key=lambda kv: kv[1]["f1"])
+        hard = f"{m['hard_macro_f1']:.3f}" if "hard_macro_f1" in m else "-"
         lines.append(f"| {name} | {what.get(name, '')} | {m['macro_f1']:.3f} | {worst[0]} {worst[1]['f1']:.2f} | "
-                     f"{m['precision']:.3f} | {m['exact_state']:.3f} | {m['ece']:.3f} | {m['parameters']:,} | {m['steps']} |")
+                     f"{m['precision']:.3f} | {m['exact_state']:.3f} | {m['ece']:.3f} | {hard} | {m['parameters']:,} | {m['steps']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -121,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", required=True, help="a dataset of python -m sim.generate (with train/ and test/)")
     ap.add_argument("--out", required=True, help="runs and caches (resumed)")
     ap.add_argument("--minutes", type=float, default=20.0, help="training budget of every row")
+    ap.add_argument("--caches", default="data/cache", help="where the frame caches are built and found")
+    ap.add_argument("--hard", metavar="DATA", help="also score every row on DATA/test (a harder split)")
     ap.add_argument("--rows", default="all", help="all, or comma-separated row names")
     ap.add_argument("--threads", type=int, help="torch threads (1 where other jobs share the cores)")
     ap.add_argument("--seed", type=int, default=0)
@@ -133,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unknown row {', '.join(unknown)}; rows: {', '.join(names)}", file=sys.stderr)
         return 2
     from sim.dataset import DatasetError
-    data, out = Path(args.data), Path(args.out)
+    data, out = Data(Path(args.data), args.hard, Path(args.caches)), Path(args.out)
     results = {}
     try:
         for name in chosen:

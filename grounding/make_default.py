@@ -28,9 +28,10 @@ from pathlib import Path
 CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
 
 
-def default_caches(data: Path, size: int, hard: str | None = None, progress: bool = True) -> dict[str, Path]:
+def default_caches(data: Path, size: int, hard: str | None = None, progress: bool = True,
+                   root: Path = Path("data/cache")) -> dict[str, Path]:
     """Frame caches ("train", "test" and with `hard` "hard") of a dataset, built where missing, under
-    data/cache/ named by dataset, split, size and episode count (a grown dataset gets new ones)."""
+    `root` named by dataset, split, size and episode count (a grown dataset gets new ones)."""
     from grounding.data import CacheConfig, build
     from sim.dataset import DatasetError, episode_files
     caches = {}
@@ -39,7 +40,7 @@ def default_caches(data: Path, size: int, hard: str | None = None, progress: boo
         n = len(episode_files(where))
         if not n:
             raise DatasetError(f"{where}: no episode files (python -m sim.generate ... --out {where.parent})")
-        caches[split] = build(where, Path("data/cache") / f"{where.parent.name}-{where.name}-{size}-{n}",
+        caches[split] = build(where, Path(root) / f"{where.parent.name}-{where.name}-{size}-{n}",
                               CacheConfig(size=size), progress=progress)
     return caches
 

@@ -28,10 +28,12 @@ def demos(tmp_path_factory):
 def test_rows_train_score_report_and_resume(demos, tmp_path, capsys):
     ablation = _script()
     args = ["--data", str(demos), "--out", str(tmp_path / "runs"), "--minutes", "0.02", "--threads", "1",
-            "--rows", "ootamp,calibrated", "--report", str(tmp_path / "ablation.md")]
+            "--rows", "ootamp,calibrated", "--report", str(tmp_path / "ablation.md"), "--caches", str(tmp_path / "c"),
+            "--hard", str(demos)]
     assert ablation.main(args) == 0
     m = json.loads((tmp_path / "runs" / "ootamp" / "metrics.json").read_text())
     assert 0.0 <= m["macro_f1"] <= 1.0 and m["steps"] >= 1 and set(m["per_predicate"]) >= {"left", "on"}
+    assert 0.0 <= m["hard_macro_f1"] <= 1.0 and (tmp_path / "c").is_dir()
     table = (tmp_path / "ablation.md").read_text()
     assert "| ootamp |" in table and "| calibrated |" in table and "grounding_ablation.py" in table
     stamp = (tmp_path / "runs" / "ootamp" / "metrics.json").stat().st_mtime_ns
