@@ -104,7 +104,8 @@ def build(data: str | Path, out: str | Path, config: CacheConfig = CacheConfig()
                 raise DatasetError(f"{p}: schema 1 episode has no object poses; regenerate the dataset")
             episodes.append({"path": str(p.relative_to(data)), "task": ep.task, "seed": ep.seed,
                              "steps": len(ep), "objects": list(ep.objects), "types": list(ep.objects.values()),
-                             "atoms": [str(a) for a in ep.atoms], "ref_size": int(next(iter(ep.references.values())).shape[0])})
+                             "atoms": [str(a) for a in ep.atoms], "ref_size": int(next(iter(ep.references.values())).shape[0]),
+                             "success": bool(ep.success)})
     start = np.cumsum([0] + [e["steps"] for e in episodes])
     state_start = np.cumsum([0] + [e["steps"] * len(e["atoms"]) for e in episodes])
     for e, s, a in zip(episodes, start, state_start):
@@ -258,6 +259,68 @@ class FrameCache:
         a = len(e["atoms"])
         off = e["state_start"] + (m - e["start"]) * a
         return self.array("state")[off:off + a].astype(bool)
+
+
+class _Stacked:
+    """Read-only rows of several arrays stacked along axis 0 (trailing axes zero-padded to the
+    largest): what `ConcatCache.array` returns; indexing gives numpy arrays."""
+
+    def __init__(self, parts: list[np.ndarray]):
+        self.parts = parts
+        self.offsets = np.cumsum([0] + [len(p) for p in parts])
+        self.shape = (int(self.offsets[-1]), *np.max([p.shape[1:] for p in parts], axis=0).astype(int).tolist())
+        self.dtype = parts[0].dtype
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, index):
+        rows, rest = (index[0], index[1:]) if isinstance(index, tuple) else (index, ())
+        scalar = np.isscalar(rows) or isinstance(rows, (int, np.integer))
+        idx = np.arange(self.shape[0])[rows] if isinstance(rows, slice) else np.atleast_1d(np.asarray(rows, np.int64))
+        out = np.zeros((len(idx), *self.shape[1:]), self.dtype)
+        which = np.searchsorted(self.offsets, idx, side="right") - 1
+        for k in np.unique(which):
+            sel = which == k
+            part = np.asarray(self.parts[k][idx[sel] - self.offsets[k]])
+            out[(sel, *(slice(0, n) for n in part.shape[1:]))] = part
+        out = out[0] if scalar else out
+        return out[rest] if rest else out
+
+
+class ConcatCache(FrameCache):
+    """Several finished caches of one config read as one (episodes and observations in order):
+    the demonstrations' cache and DAgger's, say. `open_caches("A,B")` makes one."""
+
+    def __init__(self, paths):
+        self.parts = [FrameCache(p) for p in paths]
+        first = self.parts[0]
+        other = [str(c.path) for c in self.parts[1:] if c.config != first.config]
+        if other:
+            raise DatasetError(f"{', '.join(other)}: cached with another size or cameras than {first.path}")
+        self.path = Path(",".join(str(c.path) for c in self.parts))
+        self.config = first.config
+        self.episodes, m, a = [], 0, 0
+        for c in self.parts:
+            for e in c.episodes:
+                self.episodes.append({**e, "start": e["start"] + m, "state_start": e["state_start"] + a,
+                                      "path": f"{c.path.name}/{e['path']}"})
+            m += len(c)
+            a += len(c.array("state"))
+        self.observations = m
+        self._starts = np.array([e["start"] for e in self.episodes])
+        self._arrays = {}
+
+    def array(self, name: str):
+        if name not in self._arrays:
+            self._arrays[name] = _Stacked([c.array(name) for c in self.parts])
+        return self._arrays[name]
+
+
+def open_caches(spec: str | Path) -> FrameCache:
+    """A `FrameCache` of one path, or a `ConcatCache` of comma-separated ones."""
+    paths = [p for p in str(spec).split(",") if p]
+    return FrameCache(paths[0]) if len(paths) == 1 else ConcatCache(paths)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -154,7 +154,7 @@ def checkpoint_id(checkpoint: str) -> str:
 # ----------------------------------------------------------------------------------------------
 # One trial
 
-def _effects(domain, objects, before, action, after) -> tuple[list[str], list[str]]:
+def effects_gap(domain, objects, before, action, after) -> tuple[list[str], list[str]]:
     """(missing adds, present deletes) of `action` from `before` (atom sets) in `after`."""
     from planner.validator import apply_action
     b = frozenset((a.name, *a.args) for a in before)
@@ -236,7 +236,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
             expert.execute([a], then=plan[i + 1:])
         except MotionFailure as err:
             raise PrefixFailure("expert_" + err.cause, f"expert prefix {a}: {err}") from None
-        missing, unexpected = _effects(domain, objects, before, a, true_atoms(world.snapshot()))
+        missing, unexpected = effects_gap(domain, objects, before, a, true_atoms(world.snapshot()))
         if missing or unexpected:
             raise PrefixFailure("expert_effects", f"expert prefix {a}: missing {missing}, unexpected {unexpected}")
     before = true_atoms(world.snapshot())
@@ -260,7 +260,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
         completed, cause, message, keypoints = False, "error", f"{type(err).__name__}: {err}", None
         message += "\n" + traceback.format_exc()[-1500:]
     policy_seconds = time.perf_counter() - t1
-    missing, unexpected = _effects(domain, objects, before, action, true_atoms(world.snapshot()))
+    missing, unexpected = effects_gap(domain, objects, before, action, true_atoms(world.snapshot()))
     success = not missing and not unexpected
     if success:
         why = None

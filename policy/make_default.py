@@ -1,13 +1,15 @@
 """python -m policy.make_default: the one command that makes the committed policy checkpoint from a
 generated dataset: frame caches, training, dataset losses, closed-loop evaluation, installation.
 
-    python -m policy.make_default --data data/demos --minutes 180 [--threads 2] [--trials 20] [--install]
+    python -m policy.make_default --data data/demos --minutes 180 [--threads 2] [--trials 20] [--install] \
+        [--init policy/checkpoints/policy.safetensors --dagger data/dagger]
 
 1. frame caches of DATA/train and DATA/test (shared with `grounding.make_default`: the same
    data/cache/ names, built only where missing);
 2. `policy.train` on the training cache for `--minutes`, the encoder started from
    `--init-encoder` (default: the committed OOTAMP grounder), or the whole policy fine-tuned from
-   `--init` (the card then adds its card's minutes and steps to the totals), validated on 5% of each task's
+   `--init` (the card then adds its card's minutes and steps to the totals), on the demonstrations
+   and any `--dagger` episodes (`policy.dagger`), validated on 5% of each task's
    training episodes; resumed when RUNS/policy holds an unfinished run of the same data;
 3. the best checkpoint (lowest validation loss at keypoints) scored on the test cache (the
    thesis's table 5.7 losses) and in closed loop (`policy.evaluate`, `--trials` per action,
@@ -28,6 +30,15 @@ CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
 GROUNDER = Path(__file__).resolve().parents[1] / "grounding" / "checkpoints" / "ootamp.safetensors"
 
 
+def dagger_cache(root: Path, size: int, progress: bool) -> Path:
+    """The frame cache of policy.dagger's episodes under ROOT/train (data/cache/, named as the others)."""
+    from grounding.data import CacheConfig, build
+    from sim.dataset import episode_files
+    n = len(episode_files(root / "train"))
+    return build(root / "train", Path("data/cache") / f"{root.name}-train-{size}-{n}", CacheConfig(size=size),
+                 progress=progress)
+
+
 def relative(path: str) -> str:
     """`path` relative to the repository when it lies inside it (a card must not name this machine's paths)."""
     p = Path(path).resolve()
@@ -45,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="start the encoder from this grounder ('none': from scratch)")
     ap.add_argument("--init", metavar="POLICY_CHECKPOINT",
                     help="fine-tune this policy instead (its card's minutes count towards the budget reported)")
+    ap.add_argument("--dagger", metavar="DIR", action="append", default=[],
+                    help="also train on these policy.dagger episodes (DIR/train; repeatable)")
     ap.add_argument("--config", default="{}", help="policy config overrides as JSON")
     ap.add_argument("--trials", type=int, default=20, help="closed-loop trials per action (0: skip)")
     ap.add_argument("--workers", type=int, default=1, help="closed-loop evaluation processes")
@@ -63,16 +76,18 @@ def main(argv: list[str] | None = None) -> int:
     run = Path(args.runs) / "policy"
     try:
         caches = default_caches(Path(args.data), args.size, progress=not args.no_progress)
+        data = ",".join([str(caches["train"])] + [str(dagger_cache(Path(d), args.size, not args.no_progress))
+                                                  for d in args.dagger])
         resume = (run / "last.safetensors").is_file()
         if resume:
             _, info = load_checkpoint(run / "last.safetensors")
-            if info.get("data") != str(caches["train"]):
-                raise DatasetError(f"{run}: a run on {info.get('data')}, not {caches['train']}; move it away first")
+            if info.get("data") != data:
+                raise DatasetError(f"{run}: a run on {info.get('data')}, not {data}; move it away first")
         encoder = None if args.init_encoder == "none" or args.init else args.init_encoder
         overrides = json.loads(args.config)
         if args.init and overrides:
             raise ValueError("--init takes its checkpoint's policy config: give no --config with it")
-        result = train(str(caches["train"]), str(run), args.minutes, TrainConfig(seed=args.seed),
+        result = train(data, str(run), args.minutes, TrainConfig(seed=args.seed),
                        PolicyConfig(**overrides), resume=resume, progress=not args.no_progress,
                        threads=args.threads, init_encoder=None if resume else encoder, init=args.init)
         print(json.dumps(result))
@@ -96,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         CHECKPOINTS.mkdir(exist_ok=True)
         shutil.copyfile(best, CHECKPOINTS / "policy.safetensors")
         card = {"command": "python -m policy.make_default " + " ".join(argv if argv is not None else sys.argv[1:]),
-                "checkpoint": best.name, "train_cache": str(caches["train"]), "test_cache": str(caches["test"]),
+                "checkpoint": best.name, "train_cache": data, "test_cache": str(caches["test"]),
                 "seed": args.seed, **init_card(args.init, args.minutes, result["step"]),
                 "init_encoder": None if args.init else relative(args.init_encoder), "dataset_losses": losses,
                 "closed_loop": None if success is None else {"trials_per_action": args.trials,

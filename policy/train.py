@@ -45,7 +45,7 @@ import torch
 from torch.nn import functional as F
 
 from grounding.augment import augment as augment_scene
-from grounding.data import FrameCache
+from grounding.data import FrameCache, open_caches
 from grounding.inputs import scene_arrays
 from grounding.train import _atomic_torch_save, episode_observations, held_out_episodes, mask_targets
 from grounding.train import TrainConfig as _GroundingTrainConfig
@@ -116,10 +116,14 @@ def policy_samples(cache: FrameCache) -> Samples:
         k = np.asarray(isk[lo:lo + T], bool)
         if (a[:, 0] < 0).any() or (a[:, 1] < 0).any():
             raise DatasetError(f"{cache.path}: episode {e['path']} has observations without an action or argument")
-        t = np.arange(T - 1)
-        rows.append(np.column_stack([lo + t, np.full(T - 1, i), a[t], p[t, 0], np.zeros(T - 1), k[t]]))
+        # a finished episode's last observation is the done sample of its last action; an unfinished
+        # (DAgger) episode ends before a move, so its last observation is a keypoint sample like the rest
+        finished = e.get("success", True)
+        n = T - 1 if finished else T
+        t = np.arange(n)
+        rows.append(np.column_stack([lo + t, np.full(n, i), a[t], p[t, 0], np.zeros(n), k[t]]))
         ends = np.flatnonzero((a[1:] != a[:-1]).any(1) | (p[1:, 0] < p[:-1, 0])) + 1     # a new action starts
-        last = np.array([T - 1])
+        last = np.array([T - 1] if finished else [], np.int64)
         done_at = np.concatenate([ends, last])
         done_of = np.concatenate([ends - 1, last])                                        # the finished action
         rows.append(np.column_stack([lo + done_at, np.full(len(done_at), i), a[done_of], p[done_of, 1],
@@ -261,7 +265,7 @@ def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray |
     """Per action: {"loss": mean loss over its samples, "loss_keypoints": over those at keypoints,
     "n": samples} of a cache (only the samples of observations `index`, when given)."""
     device = next(net.parameters()).device
-    batches = Batches(FrameCache(cache_path), net.cameras, net.size)
+    batches = Batches(open_caches(cache_path), net.cameras, net.size)
     s = batches.samples
     idx = np.arange(len(s)) if index is None else np.flatnonzero(np.isin(s.observation, np.asarray(index)))
     names = actions()
@@ -380,10 +384,11 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
     else:
         torch.manual_seed(config.seed)
         net = initial_net(policy_config, init_encoder).to(device).train()
-    cache = FrameCache(data)
+    cache = open_caches(data)
     batches = Batches(cache, net.cameras, net.size)
     s = batches.samples
-    held = held_out_episodes(cache, config.val_fraction, config.seed) if config.val_fraction > 0 else []
+    demos = getattr(cache, "parts", [cache])[0]     # validation episodes come from the first cache only
+    held = held_out_episodes(demos, config.val_fraction, config.seed) if config.val_fraction > 0 else []
     is_val = np.isin(s.observation, episode_observations(cache, held))
     pool = np.flatnonzero(~is_val)
     if not len(pool):
@@ -476,7 +481,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m policy.train", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split("\n\n", 1)[1])
-    ap.add_argument("--data", required=True, help="frame cache of the training split (python -m grounding.data)")
+    ap.add_argument("--data", required=True,
+                    help="frame cache of the training split (python -m grounding.data); several: comma-separated "
+                         "(the demonstrations' first: validation episodes come from it), e.g. with policy.dagger's")
     ap.add_argument("--out", required=True, help="run directory (checkpoints, log.csv)")
     ap.add_argument("--minutes", type=float, default=60.0, help="time budget (the cosine schedule spans it)")
     ap.add_argument("--max-steps", type=int, help="stop after this many steps (the schedule spans them)")
