@@ -30,13 +30,12 @@ CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
 GROUNDER = Path(__file__).resolve().parents[1] / "grounding" / "checkpoints" / "ootamp.safetensors"
 
 
-def dagger_cache(root: Path, size: int, progress: bool) -> Path:
-    """The frame cache of policy.dagger's episodes under ROOT/train (data/cache/, named as the others)."""
+def dagger_cache(root: Path, size: int, progress: bool, caches: Path = Path("data/cache")) -> Path:
+    """The frame cache of policy.dagger's episodes under ROOT/train (under `caches`, named as the others)."""
     from grounding.data import CacheConfig, build
     from sim.dataset import episode_files
     n = len(episode_files(root / "train"))
-    return build(root / "train", Path("data/cache") / f"{root.name}-train-{size}-{n}", CacheConfig(size=size),
-                 progress=progress)
+    return build(root / "train", caches / f"{root.name}-train-{size}-{n}", CacheConfig(size=size), progress=progress)
 
 
 def relative(path: str) -> str:
