@@ -79,23 +79,33 @@ def pool_points(xyz: torch.Tensor, factor: int) -> tuple[torch.Tensor, torch.Ten
 
 
 def locate(queries: torch.Tensor, keys: torch.Tensor, xyz: torch.Tensor, valid: torch.Tensor,
-           temperature: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+           temperature: float = 1.0, window: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """queries (B, N, D), keys (B, P, D), xyz (B, P, 3), valid (B, P) ->
-    (position (B, N, 3), spread (B, N, 3): the weighted standard deviation, attention (B, N, P))."""
+    (position (B, N, 3), spread (B, N, 3): the weighted standard deviation, attention (B, N, P)).
+    `window` > 0 (m): position and spread from the attention within that distance of the most
+    attended point only (mode-seeking: attention that leaks onto other objects cannot pull the
+    position towards them); the attention returned is the whole one."""
     logits = torch.einsum("bnd,bpd->bnp", queries, keys) / (math.sqrt(queries.shape[-1]) * temperature)
     logits = logits.masked_fill(~valid[:, None, :], float("-inf"))
     att = logits.softmax(-1)
-    pos = torch.einsum("bnp,bpk->bnk", att, xyz)
-    var = torch.einsum("bnp,bpk->bnk", att, xyz.square()) - pos.square()
+    w = att
+    if window > 0 and att.shape[1] and att.shape[2]:
+        top = att.argmax(-1)                                                              # (B, N)
+        centre = torch.gather(xyz, 1, top[..., None].expand(-1, -1, 3))                 # (B, N, 3)
+        near = torch.cdist(centre, xyz) < window                                        # (B, N, P)
+        w = att * near
+        w = w / w.sum(-1, keepdim=True).clamp_min(1e-12)
+    pos = torch.einsum("bnp,bpk->bnk", w, xyz)
+    var = torch.einsum("bnp,bpk->bnk", w, xyz.square()) - pos.square()
     return pos, var.clamp_min(0).add(1e-8).sqrt(), att
 
 
 def locate_objects(model: nn.Module, objects: torch.Tensor, features: torch.Tensor, early: torch.Tensor,
-                   xyz: torch.Tensor, stride: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                   xyz: torch.Tensor, stride: int, window: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """A grounder's `locate` over its stem's maps: object tokens (B, N, d), features (B, C, d, S/4,
     S/4), early (B, C, 32, S/2, S/2), xyz (B, C, 3, S, S) -> (position (B, N, 3), spread (B, N, 3),
     attention (B, N, C, S/stride, S/stride)). Reads the model's `query`, `key` (1x1 conv on the
-    features) and, at stride 2, `fine` (1x1 conv on the early map)."""
+    features) and, at stride 2, `fine` (1x1 conv on the early map); `window`: as `locate`'s."""
     B, C = features.shape[:2]
     keys = model.key(features.flatten(0, 1))
     if stride == 2:
@@ -106,7 +116,7 @@ def locate_objects(model: nn.Module, objects: torch.Tensor, features: torch.Tens
     keys = keys.unflatten(0, (B, C)).permute(0, 1, 3, 4, 2).reshape(B, -1, keys.shape[1])
     pts, valid = pool_points(xyz, stride)
     pts = pts.permute(0, 1, 3, 4, 2).reshape(B, -1, 3)
-    pos, spread, att = locate(model.query(objects), keys, pts, valid.reshape(B, -1))
+    pos, spread, att = locate(model.query(objects), keys, pts, valid.reshape(B, -1), window=window)
     return pos, spread, att.unflatten(2, (C, *s))
 
 

@@ -38,6 +38,7 @@ class OOTAMPConfig:
     depth: bool = True
     locate: bool = True
     locate_stride: int = 2                 # pixels of the S/locate_stride cells `locate` attends over
+    locate_window: float = 0.0             # m: positions from the attention this near its peak (0: all of it)
     converse: bool = True
     dim: int = 64
     layers: int = 3
@@ -111,7 +112,7 @@ class OOTAMP(AtomModel):
         if c.locate:
             if c.depth:
                 pos, spread, enc["attention"] = locate_objects(self, enc["objects"], features, early, scene["xyz"],
-                                                               c.locate_stride)
+                                                               c.locate_stride, c.locate_window)
             else:
                 pos = self.where(enc["objects"])
                 spread = torch.zeros_like(pos)

@@ -56,6 +56,7 @@ class PerTAMPConfig:
     depth: bool = True
     locate: bool = True
     locate_stride: int = 2                 # pixels of the S/locate_stride cells `locate` attends over
+    locate_window: float = 0.0             # m: positions from the attention this near its peak (0: all of it)
     converse: bool = True
     dim: int = 64
     latents: int = 32                      # the first Perceiver's latent array
@@ -194,7 +195,7 @@ class PerTAMP(AtomModel):
         if c.locate:
             if c.depth:
                 pos, spread, enc["attention"] = locate_objects(self, objects, features, early, scene["xyz"],
-                                                               c.locate_stride)
+                                                               c.locate_stride, c.locate_window)
             else:
                 pos = self.where(objects)
                 spread = torch.zeros_like(pos)

@@ -176,7 +176,8 @@ class KeypointNet(nn.Module):
         if c.translation == "regress":
             out["position"] = self.translation(h)
             return out
-        pixel, _, heat = locate_objects(self.pixel, h[:, None], enc["features"], enc["early"], scene["xyz"], self.stride)
+        pixel, _, heat = locate_objects(self.pixel, h[:, None], enc["features"], enc["early"], scene["xyz"], self.stride,
+                                        getattr(self.encoder.config, "locate_window", 0.0))
         seen = torch.isfinite(pixel[:, 0]).all(-1)           # no depth return anywhere: no pixel anchor
         pixel = torch.where(seen[:, None, None], pixel, 0.0)
         anchors = torch.cat([gather_slots(geo["position"], slots), scene["ee"][:, None], pixel], 1)   # (B, 4, 3)

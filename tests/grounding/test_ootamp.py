@@ -1,6 +1,7 @@
 """OOTAMP: shapes and masking, converse consistency, overfitting a tiny dataset, checkpoints,
 resumed training."""
 import json
+import math
 
 import numpy as np
 import pytest
@@ -63,6 +64,19 @@ def test_positions_are_inside_the_lifted_points():
     scene = _scene()
     _, where = model(scene, torch.full((2, 1, 3), -1))
     assert (where >= 0).all() and (where <= 1).all()      # a convex combination of points in [0, 1]^3
+
+
+def test_a_located_window_ignores_attention_that_leaks_onto_another_object():
+    from grounding.encoders import locate
+    xyz = torch.tensor([[[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.5, 0.0, 0.0]]])          # two near points, one far
+    keys = torch.eye(3)[None] * torch.tensor([3.0, 3.0, 2.2]).log()[None, :, None] * math.sqrt(3)
+    query = torch.ones(1, 1, 3)                                                          # attention 0.36/0.36/0.27
+    valid = torch.ones(1, 3, dtype=torch.bool)
+    whole, _, att = locate(query, keys, xyz, valid)
+    near, spread, att2 = locate(query, keys, xyz, valid, window=0.05)
+    assert float(whole[0, 0, 0]) > 0.1                                                   # pulled towards the far point
+    assert float(near[0, 0, 0]) == pytest.approx(0.005, abs=1e-4) and float(spread[0, 0, 0]) < 0.01
+    assert torch.equal(att, att2)                                                        # the attention is the whole one
 
 
 @pytest.fixture(scope="module")
