@@ -59,31 +59,18 @@ def episode(task_name: str, seed: int, policy, config: DaggerConfig = DaggerConf
     from planner import load_domain
     from sim.dataset import EpisodeRecord, Step, software_versions
     from sim.expert import GENERATORS, Expert, _Context
-    from sim.generate import GenerationConfig
+    from sim.generate import GenerationConfig, start_episode
     from sim.motion import MotionFailure
-    from sim.predicates import all_ground_atoms, state_vector, true_atoms
+    from sim.predicates import state_vector, true_atoms
     from sim.references import canonical_views
-    from sim.tasks import TaskError, get_task, plan_for
-    from sim.world import World, WorldConfig
 
-    from policy.evaluate import camera_config, effects_gap
+    from policy.evaluate import effects_gap
     from policy.executor import EXPERT_KEYPOINTS, linear_move
 
-    gen = GenerationConfig()
-    task = get_task(task_name)
+    gen = GenerationConfig()                          # the dataset's cameras, sizes and settling
+    start = start_episode(task_name, seed, gen)
+    scene, world, objects, atoms, plan = start.scene, start.world, start.objects, start.atoms, start.plan
     domain = load_domain("tabletop")
-    try:
-        scene = task.scene(seed, gen.variation())
-    except TaskError as err:
-        raise MotionFailure("error", str(err)) from None
-    world = World(scene, WorldConfig(cameras=camera_config(None)))
-    world.step(gen.settle)
-    objects = task.objects(scene)
-    atoms = all_ground_atoms(objects)
-    try:
-        plan = plan_for(task, scene, world.snapshot())
-    except TaskError as err:
-        raise MotionFailure("no_plan", str(err)) from None
     refs = canonical_views(scene, gen.reference_size, seed)
     expert = Expert(world, atoms, seed=seed, record=False)
     rng = np.random.default_rng([seed, 17])

@@ -77,13 +77,23 @@ def episode_seed(base: int, split: str, task: str, index: int, attempt: int) -> 
     return int(digest[:15], 16)
 
 
-def make_episode(task_name: str, seed: int, config: GenerationConfig = GenerationConfig()) -> EpisodeRecord:
-    """Build the task's scene for `seed`, plan from its grounded state, run the expert, check success.
-    MotionFailure (with a cause) when the episode fails."""
+@dataclass
+class EpisodeStart:
+    """What every episode starts from: the task, its scene for the seed with the config's cameras,
+    settled, its objects, candidate atoms and a plan from the true symbolic state."""
+    task: object
+    scene: object
+    world: object
+    objects: dict[str, str]
+    atoms: list
+    plan: list
+
+
+def start_episode(task_name: str, seed: int, config: GenerationConfig = GenerationConfig()) -> EpisodeStart:
+    """The start of an episode (`make_episode`'s, and `policy.dagger`'s); MotionFailure (with a
+    cause) when the scene cannot be built or planned."""
     from sim.cameras import DEFAULT_CAMERAS, CameraConfig
-    from sim.expert import Expert, ExpertConfig
     from sim.predicates import all_ground_atoms
-    from sim.references import canonical_views
     from sim.tasks import TaskError, get_task, plan_for
     from sim.world import World, WorldConfig
 
@@ -105,6 +115,18 @@ def make_episode(task_name: str, seed: int, config: GenerationConfig = Generatio
         plan = plan_for(task, scene, world.snapshot())
     except TaskError as err:
         raise MotionFailure("no_plan", str(err)) from None
+    return EpisodeStart(task, scene, world, objects, atoms, plan)
+
+
+def make_episode(task_name: str, seed: int, config: GenerationConfig = GenerationConfig()) -> EpisodeRecord:
+    """Build the task's scene for `seed`, plan from its grounded state, run the expert, check success.
+    MotionFailure (with a cause) when the episode fails."""
+    from sim.expert import Expert, ExpertConfig
+    from sim.references import canonical_views
+
+    start = start_episode(task_name, seed, config)
+    task, scene, world, objects, atoms, plan = (start.task, start.scene, start.world, start.objects, start.atoms,
+                                                start.plan)
     trace = Expert(world, atoms, ExpertConfig(samples=config.samples), seed=seed).execute(plan)
     if not task.success(world):
         raise MotionFailure("success_false", f"{task_name}(seed={seed}): the goal does not hold after the plan")

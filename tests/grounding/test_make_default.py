@@ -4,21 +4,12 @@ import json
 import pytest
 
 
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    from sim.generate import main as generate
-    out = tmp_path_factory.mktemp("default") / "demos"
-    assert generate(["--tasks", "pick_and_lift", "--episodes", "2", "--test-episodes", "1", "--samples", "0",
-                     "--size", "32", "--no-progress", "--out", str(out)]) == 0
-    return out
-
-
-def test_one_command_makes_and_installs_a_calibrated_checkpoint(demos, tmp_path, monkeypatch, capsys):
+def test_one_command_makes_and_installs_a_calibrated_checkpoint(tiny_demos, tmp_path, monkeypatch, capsys):
     import grounding.make_default as make
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(make, "CHECKPOINTS", tmp_path / "checkpoints")
-    args = ["--data", str(demos), "--minutes", "0.03", "--size", "16", "--threads", "1", "--install", "--as-default",
-            "--hard", str(demos), "--no-progress"]
+    args = ["--data", str(tiny_demos), "--minutes", "0.03", "--size", "16", "--threads", "1", "--install", "--as-default",
+            "--hard", str(tiny_demos), "--no-progress"]
     assert make.main(args) == 0
     card = json.loads((tmp_path / "checkpoints" / "ootamp.json").read_text())
     assert card["steps"] >= 1 and 0.0 <= card["test"]["macro_f1"] <= 1.0 and "make_default" in card["command"]

@@ -4,23 +4,14 @@ import json
 import pytest
 
 
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    from sim.generate import main as generate
-    out = tmp_path_factory.mktemp("default") / "demos"
-    assert generate(["--tasks", "pick_and_lift", "--episodes", "2", "--test-episodes", "1", "--samples", "0",
-                     "--size", "32", "--no-progress", "--out", str(out)]) == 0
-    return out
-
-
-def test_one_command_makes_and_installs_a_policy_checkpoint(demos, tmp_path, monkeypatch, capsys):
+def test_one_command_makes_and_installs_a_policy_checkpoint(tiny_demos, tmp_path, monkeypatch, capsys):
     import torch
     import policy.make_default as make
     threads = torch.get_num_threads()
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(make, "CHECKPOINTS", tmp_path / "checkpoints")
     config = json.dumps({"encoder_config": {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2}})
-    args = ["--data", str(demos), "--minutes", "0.03", "--size", "16", "--threads", "1", "--init-encoder", "none",
+    args = ["--data", str(tiny_demos), "--minutes", "0.03", "--size", "16", "--threads", "1", "--init-encoder", "none",
             "--config", config, "--trials", "0", "--install", "--no-progress"]
     try:
         assert make.main(args) == 0
@@ -36,7 +27,7 @@ def test_one_command_makes_and_installs_a_policy_checkpoint(demos, tmp_path, mon
     assert "no such dataset directory" in capsys.readouterr().err
 
 
-def test_fine_tuning_on_demonstrations_and_dagger_episodes_sums_the_budgets(demos, tmp_path, monkeypatch):
+def test_fine_tuning_on_demonstrations_and_dagger_episodes_sums_the_budgets(tiny_demos, tmp_path, monkeypatch):
     import torch
     import policy.make_default as make
     from policy.dagger import DaggerConfig, episode
@@ -56,9 +47,9 @@ def test_fine_tuning_on_demonstrations_and_dagger_episodes_sums_the_budgets(demo
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(make, "CHECKPOINTS", tmp_path / "checkpoints")
     config = json.dumps({"encoder_config": {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2}})
-    first = ["--data", str(demos), "--minutes", "0.02", "--size", "16", "--threads", "1", "--init-encoder", "none",
+    first = ["--data", str(tiny_demos), "--minutes", "0.02", "--size", "16", "--threads", "1", "--init-encoder", "none",
              "--config", config, "--trials", "0", "--install", "--no-progress", "--runs", "r1"]
-    second = ["--data", str(demos), "--minutes", "0.02", "--size", "16", "--threads", "1", "--trials", "0",
+    second = ["--data", str(tiny_demos), "--minutes", "0.02", "--size", "16", "--threads", "1", "--trials", "0",
               "--init", str(tmp_path / "checkpoints" / "policy.safetensors"), "--dagger", str(tmp_path / "dagger"),
               "--install", "--no-progress", "--runs", "r2"]
     try:

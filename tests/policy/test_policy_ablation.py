@@ -1,36 +1,15 @@
 """benchmarks/policy_ablation.py: rows train, score in closed loop, report, and are not rerun."""
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import pytest
 import torch
 
 
-def _script():
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "policy_ablation.py"
-    spec = importlib.util.spec_from_file_location("policy_ablation", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module        # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    from sim.generate import main as generate
-    out = tmp_path_factory.mktemp("policy-ablation") / "demos"
-    assert generate(["--tasks", "pick_and_lift", "--episodes", "2", "--test-episodes", "1", "--samples", "0",
-                     "--size", "32", "--no-progress", "--out", str(out)]) == 0
-    return out
-
-
-def test_rows_train_evaluate_report_and_resume(demos, tmp_path, capsys):
-    ablation = _script()
+def test_rows_train_evaluate_report_and_resume(tiny_demos, load_script, tmp_path, capsys):
+    ablation = load_script("policy_ablation")
     threads = torch.get_num_threads()
     config = json.dumps({"encoder_config": {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2}})
-    args = ["--data", str(demos), "--out", str(tmp_path / "runs"), "--minutes", "0.02", "--trials", "1",
+    args = ["--data", str(tiny_demos), "--out", str(tmp_path / "runs"), "--minutes", "0.02", "--trials", "1",
             "--actions", "lift", "--rows", "default,regress", "--init-encoder", "none", "--config", config,
             "--size", "16", "--caches", str(tmp_path / "c"), "--threads", "1", "--report", str(tmp_path / "a.md")]
     try:
@@ -50,4 +29,4 @@ def test_rows_train_evaluate_report_and_resume(demos, tmp_path, capsys):
     capsys.readouterr()
     assert ablation.main(args[:-2] + ["--rows", "dagger"]) == 2      # the dagger row needs --dagger
     assert "--dagger" in capsys.readouterr().err
-    assert ablation.main(["--data", str(demos), "--out", str(tmp_path / "x"), "--rows", "nope"]) == 2
+    assert ablation.main(["--data", str(tiny_demos), "--out", str(tmp_path / "x"), "--rows", "nope"]) == 2
