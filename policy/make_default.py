@@ -63,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", default="runs", help="where the run goes (RUNS/policy)")
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--lr", type=float, help="peak learning rate (default: the trainer's; lower it to fine-tune)")
     ap.add_argument("--install", action="store_true", help="copy the result into policy/checkpoints/")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -86,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         overrides = json.loads(args.config)
         if args.init and overrides:
             raise ValueError("--init takes its checkpoint's policy config: give no --config with it")
-        result = train(data, str(run), args.minutes, TrainConfig(seed=args.seed),
+        result = train(data, str(run), args.minutes, TrainConfig(seed=args.seed, **({"lr": args.lr} if args.lr else {})),
                        PolicyConfig(**overrides), resume=resume, progress=not args.no_progress,
                        threads=args.threads, init_encoder=None if resume else encoder, init=args.init)
         print(json.dumps(result))
