@@ -31,7 +31,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from grounding.encoders import GEOMETRY, fourier, gather_slots, locate_objects, pair_geometry
+from grounding.encoders import GEOMETRY, fourier, gather_slots, locate_objects, pair_geometry, pool_points
 
 ENCODERS = ("ootamp", "pertamp")
 TRANSLATIONS = ("anchored", "regress")
@@ -109,7 +109,9 @@ def rotation_error_deg(R: torch.Tensor, R_target: torch.Tensor) -> torch.Tensor:
 class KeypointNet(nn.Module):
     """forward(scene, action (B,) ids, step (B,)) -> {"position" (B, 3), "rotation" (B, 3, 3),
     "gripper" (B,) and "done" (B,) logits, "encoding" (the encoder's, for its auxiliary losses) and,
-    anchored, "anchors" (B, 4) weights (`ANCHORS` order) and "heat" (B, C, S/stride, S/stride)}."""
+    anchored, "anchors" (B, 4) weights (`ANCHORS` order), "heat" (B, C, S/stride, S/stride) and the
+    world points of its cells "cells" (B, C, S/stride, S/stride, 3) with "cells_valid" (B, C, S/stride,
+    S/stride) (what `policy.train.heat_loss` supervises the heat map with)}."""
 
     def __init__(self, config: PolicyConfig = PolicyConfig()):
         super().__init__()
@@ -186,6 +188,8 @@ class KeypointNet(nn.Module):
         out["position"] = (w[..., None] * anchors).sum(1) + c.offset * torch.tanh(self.offset(h))
         out["anchors"] = w
         out["heat"] = heat[:, 0]                              # (B, C, S/stride, S/stride)
+        cells, valid = pool_points(scene["xyz"], self.stride)
+        out["cells"], out["cells_valid"] = cells.permute(0, 1, 3, 4, 2), valid
         return out
 
 

@@ -16,7 +16,8 @@ tasks' handle grasps weigh as much as the six tasks' picks), the rest from all. 
 are augmented (`grounding.augment`: colours, camera turns).
 
 Loss: L1 of the translation (m, summed over x y z), squared error of the rotation matrix, BCE of
-the gripper and of done, plus the encoder's auxiliary losses on the argument slots (located
+the gripper and of done, the KL of the pixel anchor's heat map to the cells nearest the keypoint
+(`heat_loss`, as RVT-2 supervises its heat maps; the cells' world points come from depth), plus the encoder's auxiliary losses on the argument slots (located
 position L1 and soft-segmentation cross-entropy, as `grounding.train`: poses and masks are labels,
 never inputs). Validation: `val_fraction` of each task's episodes held out
 (`grounding.train.held_out_episodes`); every `--eval-every` steps the validation metrics at
@@ -67,6 +68,8 @@ class TrainConfig:
     done_weight: float = 1.0            # BCE of done
     locate_weight: float = 5.0          # L1 (m) of each argument's located position (0: off)
     mask_weight: float = 0.5            # cross-entropy of each argument's soft segmentation (0: off)
+    heat_weight: float = 0.1            # KL of the pixel anchor's heat map to the keypoint's nearest cells (0: off)
+    heat_sigma: float = 0.02            # m: width of that target (see `heat_loss`)
     keypoint_share: float = 0.5         # share of each batch drawn from samples at keypoints
     balance_actions: bool = True        # keypoint samples: every action equally often (False: as the data has them)
     augment: bool = True                # colours and camera turns (grounding.augment) on training batches
@@ -81,6 +84,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.keypoint_share: in [0, 1], got {self.keypoint_share}")
         if self.batch < 1 or self.eval_every < 1:
             raise ValueError("TrainConfig: batch and eval_every must be positive")
+        if not self.heat_weight >= 0 or not self.heat_sigma > 0:
+            raise ValueError(f"TrainConfig: heat_weight >= 0 and heat_sigma > 0, got {self.heat_weight}, {self.heat_sigma}")
 
     def lr_at(self, progress: float) -> float:
         return _GroundingTrainConfig(lr=self.lr, schedule=self.schedule).lr_at(progress)
@@ -206,9 +211,37 @@ def sample_losses(out: dict, targets: dict, cfg: TrainConfig) -> dict[str, torch
              "rotation": (out["rotation"] - targets["rotation"]).square().sum((-1, -2)) * move,
              "gripper": F.binary_cross_entropy_with_logits(out["gripper"], kp[:, 7], reduction="none") * move,
              "done": F.binary_cross_entropy_with_logits(out["done"], done, reduction="none")}
+    terms["heat"] = (heat_loss(out["heat"], out["cells"], out["cells_valid"], kp[:, :3], cfg.heat_sigma) * move
+                     if cfg.heat_weight > 0 and "heat" in out else torch.zeros_like(move))
     terms["loss"] = (cfg.translation_weight * terms["translation"] + cfg.rotation_weight * terms["rotation"]
-                     + cfg.gripper_weight * terms["gripper"] + cfg.done_weight * terms["done"])
+                     + cfg.gripper_weight * terms["gripper"] + cfg.done_weight * terms["done"]
+                     + cfg.heat_weight * terms["heat"])
     return terms
+
+
+def heat_target(cells: torch.Tensor, valid: torch.Tensor, target: torch.Tensor, sigma: float) -> torch.Tensor:
+    """The heat map a keypoint asks for, as RVT-2 supervises its heat maps: cells (B, ..., 3) world
+    points, valid (B, ...), target (B, 3) -> (B, ...) a distribution over the valid cells, a Gaussian
+    (`sigma` m) in how much farther each cell's point is from the target than the nearest one's (the
+    surface the keypoint is at, or above: an approach hovers over what it will touch)."""
+    B = cells.shape[0]
+    d = (cells.reshape(B, -1, 3) - target[:, None]).norm(dim=-1)
+    ok = valid.reshape(B, -1)
+    d = d.masked_fill(~ok, float("inf"))
+    excess = d - d.min(-1, keepdim=True).values
+    logits = (-0.5 * (excess / sigma).square()).masked_fill(~ok, float("-inf"))
+    t = torch.where(ok.any(-1, keepdim=True), logits, 0.0).softmax(-1) * ok
+    return t.reshape(valid.shape)
+
+
+def heat_loss(heat: torch.Tensor, cells: torch.Tensor, valid: torch.Tensor, target: torch.Tensor,
+              sigma: float) -> torch.Tensor:
+    """(B,) KL(heat_target || heat) of the policy's heat map (B, C, s, s) (0 for a sample without
+    any depth return)."""
+    t = heat_target(cells, valid, target, sigma).flatten(1)
+    h = heat.flatten(1)
+    kl = (t * (t.clamp_min(1e-12).log() - h.clamp_min(1e-12).log())).sum(-1)
+    return kl * valid.flatten(1).any(-1)
 
 
 def auxiliary_losses(enc: dict, scene: dict, targets: dict, cfg: TrainConfig) -> dict[str, torch.Tensor]:
@@ -409,7 +442,7 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
     new_log = not log.is_file() or not resuming
     logf = open(log, "w" if new_log else "a", newline="")
     writer = csv.writer(logf)
-    parts_names = ["translation", "rotation", "gripper", "done", "locate", "mask"]
+    parts_names = ["translation", "rotation", "gripper", "heat", "done", "locate", "mask"]
     val_names = ["loss", "translation_m", "rotation_deg", "gripper_acc", "done_acc"]
     if new_log:
         writer.writerow(["step", "seconds", "lr", "loss", *parts_names, *(f"val_{k}" for k in val_names)])
@@ -458,7 +491,7 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         opt.step()
         state["step"] += 1
         move = (1 - targets["done"]).sum().clamp_min(1)
-        running.append([float(loss.detach())] + [float(terms[k].detach().sum() / move) for k in parts_names[:3]]
+        running.append([float(loss.detach())] + [float(terms[k].detach().sum() / move) for k in parts_names[:4]]
                        + [float(terms["done"].detach().mean())] + [float(aux[k].detach()) if k in aux else 0.0 for k in ("locate", "mask")])
         bar.update(1)
         bar.set_postfix(loss=f"{running[-1][0]:.3f}")
@@ -502,6 +535,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-augment", action="store_true", help="no colour / camera-turn augmentation")
     ap.add_argument("--natural-actions", action="store_true",
                     help="keypoint samples as the data has them (default: every action equally often)")
+    ap.add_argument("--heat-weight", type=float, default=TrainConfig.heat_weight,
+                    help="weight of the heat-map supervision (0: the heat map learns only through the translation)")
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -516,7 +551,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.init and (overrides or args.encoder):
             raise ValueError("--init takes its checkpoint's policy config: give no --config or --encoder with it")
         cfg = TrainConfig(batch=args.batch, eval_every=args.eval_every, val_fraction=args.val_fraction, seed=args.seed,
-                          augment=not args.no_augment, balance_actions=not args.natural_actions)
+                          augment=not args.no_augment, balance_actions=not args.natural_actions,
+                          heat_weight=args.heat_weight)
         result = train(args.data, args.out, args.minutes, cfg, PolicyConfig(**overrides), args.resume,
                        not args.no_progress, args.max_steps, args.threads, args.init_encoder, args.init)
     except (DatasetError, ValueError, TypeError) as err:

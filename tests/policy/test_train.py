@@ -147,6 +147,34 @@ def test_balanced_drawing_gives_every_action_the_same_share():
     assert 0.07 < (action[natural] == 1).mean() < 0.13
 
 
+def test_heat_target_peaks_on_the_nearest_surface_and_ignores_cells_without_depth():
+    from policy.train import heat_target
+    # cells on a table (z = 0) 1 cm apart along x, and a block top (z = 0.05) over x in [0.10, 0.12]
+    x = torch.arange(30) * 0.01
+    z = torch.where((x > 0.095) & (x < 0.125), 0.05, 0.0)
+    cells = torch.stack([x, torch.zeros(30), z], -1)[None]
+    valid = torch.ones(1, 30, dtype=torch.bool)
+    valid[0, 11] = False                                              # no depth return there
+    t = heat_target(cells, valid, torch.tensor([[0.11, 0.0, 0.15]]), 0.02)   # an approach 10 cm over the block
+    assert t[0, 11] == 0 and torch.isclose(t.sum(), torch.tensor(1.0))
+    assert t[0, [10, 12]].sum() > 0.5                                 # the block top under the approach
+    assert t[0, :5].sum() < 0.01 and t[0, 25:].sum() < 1e-3           # not the table far from it
+    none = heat_target(cells, torch.zeros_like(valid), torch.zeros(1, 3), 0.02)
+    assert torch.isfinite(none).all() and none.sum() == 0
+
+
+def test_heat_loss_is_zero_at_the_target_and_grows_away_from_it():
+    from policy.train import heat_loss, heat_target
+    cells = torch.stack([torch.arange(20) * 0.01, torch.zeros(20), torch.zeros(20)], -1).reshape(1, 1, 4, 5, 3)
+    valid = torch.ones(1, 1, 4, 5, dtype=torch.bool)
+    target = torch.tensor([[0.05, 0.0, 0.0]])
+    right = heat_target(cells, valid, target, 0.02)
+    wrong = heat_target(cells, valid, torch.tensor([[0.15, 0.0, 0.0]]), 0.02)
+    assert heat_loss(right, cells, valid, target, 0.02).abs().item() < 1e-5
+    assert heat_loss(wrong, cells, valid, target, 0.02).item() > 1.0
+    assert heat_loss(wrong, cells, torch.zeros_like(valid), target, 0.02).item() == 0
+
+
 def test_cli(tiny, tmp_path, capsys):
     from policy.train import main
     with pytest.raises(SystemExit) as e:
