@@ -186,9 +186,11 @@ def camera_config(policy):
     return CameraConfig(width=size, height=size, cameras=tuple(c for c in DEFAULT_CAMERAS if c.name in names))
 
 
-def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", record: bool = False) -> tuple[dict, object]:
+def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", record: bool = False,
+            refine: int = 0) -> tuple[dict, object]:
     """One attempt at a trial: (result, world). `checkpoint`: a file, `expert`, or a KeypointPolicy
-    object. PrefixFailure when the policy's action is not reached."""
+    object; `refine`: the executor's looks again per keypoint (`ExecutorConfig.refine`).
+    PrefixFailure when the policy's action is not reached."""
     from planner import load_domain
     from planner.validator import NotApplicable, apply_action
     from sim.expert import Expert
@@ -197,7 +199,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
     from sim.tasks import SETTLE, TaskError, get_task, plan_for
     from sim.world import World, WorldConfig
 
-    from policy.executor import PolicyExecutor
+    from policy.executor import ExecutorConfig, PolicyExecutor
 
     t0 = time.perf_counter()
     task = get_task(task_name)
@@ -251,7 +253,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
     else:
         from sim.references import canonical_views
         references = dict(canonical_views(scene, seed=seed))
-    executor = PolicyExecutor(policy, seed=seed)
+    executor = PolicyExecutor(policy, ExecutorConfig(refine=refine), seed=seed)
     t1 = time.perf_counter()
     try:
         outcome = executor.execute(world, action, upcoming, references)
@@ -288,7 +290,8 @@ def run_trial(job: dict) -> dict:
         rec = job["recordings"]
         want = rec is not None and not (Path(rec, "success.html").is_file() and Path(rec, "failure.html").is_file())
         try:
-            result, world = attempt(job["task"], job["action"], seed, job["checkpoint"], record=want)
+            result, world = attempt(job["task"], job["action"], seed, job["checkpoint"], record=want,
+                                    refine=job.get("refine", 0))
         except PrefixFailure as err:
             failures.append({"attempt": k, "seed": seed, "cause": err.cause, "message": str(err)[:400]})
             continue
@@ -391,7 +394,7 @@ def report(out: Path, config: dict, command: str, json_path: Path | None = None,
                   for a in ACTIONS}
     results = {"success": success, "mean_success": sum(rates) / len(rates) if rates else None,
                "checkpoint": config["checkpoint"], "checkpoint_sha256_16": config["checkpoint_id"],
-               "command": command, "seed_base": config["seed_base"], "target": TARGET,
+               "command": command, "seed_base": config["seed_base"], "refine": config.get("refine", 0), "target": TARGET,
                "not_used": [a for a in ACTIONS if not table.get(a)], "action_tasks": table,
                "per_action": per_action, "thesis_table_5_7": {a: thesis_cell(a).rstrip("¹") for a in ACTIONS},
                "recordings": {a: r for a, r in recordings.items() if r},
@@ -421,7 +424,9 @@ def markdown(results: dict) -> str:
              "the action through `PolicyExecutor`; success = the action's PDDL add and delete effects hold in "
              "the simulator's symbolic state afterwards. Tasks are taken round-robin; seeds "
              f"{results['seed_base']} + trial (+ 100,000 per retry of a failed expert prefix, counted apart). "
-             f"Target: {TARGET:.0%}. Interval: 95% Wilson.", "",
+             + (f"The executor looked again up to {results['refine']} time(s) on the way to each keypoint at least "
+                "5 cm away (`ExecutorConfig.refine`). " if results["refine"] else "")
+             + f"Target: {TARGET:.0%}. Interval: 95% Wilson.", "",
              "| action | tasks | successes / trials | rate | 95% interval | main failure causes | expert-prefix "
              "retries | thesis (table 5.7) |",
              "|---|---|---|---|---|---|---|---|"]
@@ -559,10 +564,10 @@ def select_tasks(text: str) -> list[str]:
     return names
 
 
-def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_attempts: int) -> dict:
+def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_attempts: int, refine: int = 0) -> dict:
     """OUT's configuration (`write_config` writes it; a rerun must match it)."""
     config = {"checkpoint": checkpoint, "checkpoint_id": checkpoint_id(checkpoint), "seed_base": seed_base,
-              "tasks": tasks, "max_attempts": max_attempts, "action_tasks": action_tasks(tasks)}
+              "tasks": tasks, "max_attempts": max_attempts, "refine": refine, "action_tasks": action_tasks(tasks)}
     path = out / CONFIG_FILE
     if path.is_file():
         try:
@@ -570,8 +575,8 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
         except json.JSONDecodeError:
             old = None
         if old is not None:
-            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts")
-            diff = [k for k in keys if old.get(k) != config[k]]
+            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "refine")
+            diff = [k for k in keys if old.get(k, 0 if k == "refine" else None) != config[k]]
             if diff:
                 raise BadInput(f"--out {out}: made with other {', '.join(diff)} "
                                f"({', '.join(f'{k}={old.get(k)!r}' for k in diff)}): use another --out")
@@ -601,6 +606,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-attempts", type=int, default=MAX_ATTEMPTS,
                     help=f"seeds tried per trial when the expert's prefix fails (default {MAX_ATTEMPTS})")
     ap.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    ap.add_argument("--refine", type=int, default=0, metavar="N",
+                    help="the executor looks again up to N times on the way to each far keypoint (ExecutorConfig.refine)")
     ap.add_argument("--no-record", dest="record", action="store_false",
                     help="no Meshcat recordings (default: the first success and failure per action)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -616,7 +623,7 @@ def main(argv: list[str] | None = None) -> int:
         tasks = select_tasks(args.tasks)
         actions = select_actions(args.actions)
         check_seeds(args.seed_base, max(args.trials, 1), args.max_attempts)
-        config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts)
+        config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, args.refine)
         dataset = dataset_metrics(args.checkpoint, args.data) if args.data else None
         write_config(out, config)
     except BadInput as err:
@@ -638,6 +645,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             jobs.append({"action": a, "trial": i, "task": users[i % len(users)], "seed_base": args.seed_base,
                          "max_attempts": args.max_attempts, "checkpoint": args.checkpoint, "path": str(path),
+                         "refine": args.refine,
                          "recordings": str(out / "recordings" / a) if args.record else None})
     print(f"{len(jobs)} trials to run ({done} already done), {args.workers} worker(s)", flush=True)
     from tqdm import tqdm

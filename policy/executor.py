@@ -14,6 +14,13 @@ unreachable keypoint ends the action as a failure with the motion planner's caus
 crash; a policy that never says done stops after a keypoint budget (`budget_factor` times the
 expert's keypoint count for that action) with cause `keypoint_budget`.
 
+Looking again (`refine` > 0): a keypoint predicted at least `refine_distance` from the hand is
+approached only `refine_fraction` of the way (same move kind, gripper unchanged), observed from
+there and predicted again for the same step, up to `refine` times; then the last prediction is
+executed. Predictions from nearer are sharper (the wrist camera sees the target larger; the
+policy learned from intermediate observations on the way to every keypoint), as visual servoing.
+These re-predictions do not count towards the keypoint budget: at most `refine` per keypoint.
+
 `PolicyExecutor` implements the loop's skill-executor interface (`integration.interfaces`)
 without importing it.
 """
@@ -66,12 +73,36 @@ class KeypointPolicy(Protocol):
         ...
 
 
+def partway(X_WE: np.ndarray, target: Keypoint, fraction: float, gripper_open: bool) -> Keypoint:
+    """The pose `fraction` of the way from the hand's pose X_WE (4x4) to `target` (straight in
+    position, slerp in rotation), with the gripper as `gripper_open`."""
+    from sim.keypoint import matrix_to_quaternion
+    q0, q1 = matrix_to_quaternion(X_WE[:3, :3]), target.quaternion
+    if q0 @ q1 < 0:
+        q1 = -q1
+    angle = math.acos(min(1.0, float(q0 @ q1)))
+    if angle < 1e-6:
+        q = q1
+    else:
+        q = (math.sin((1 - fraction) * angle) * q0 + math.sin(fraction * angle) * q1) / math.sin(angle)
+    p = X_WE[:3, 3] + fraction * (target.position - X_WE[:3, 3])
+    return Keypoint(p, q / np.linalg.norm(q), gripper_open)
+
+
 @dataclass(frozen=True)
 class ExecutorConfig:
     budget_factor: float = 2.0       # keypoint budget: this times EXPERT_KEYPOINTS[action]
     done_threshold: float = 0.5
+    refine: int = 0                  # re-predictions of a keypoint on the way to it (0: none)
+    refine_distance: float = 0.05    # m: only of keypoints at least this far from the hand
+    refine_fraction: float = 0.7     # share of the way moved before predicting again
 
     def __post_init__(self):
+        if not isinstance(self.refine, int) or self.refine < 0:
+            raise ValueError(f"refine must be a non-negative integer, got {self.refine!r}")
+        if not 0.0 < self.refine_fraction < 1.0 or not self.refine_distance > 0:
+            raise ValueError(f"refine_fraction in (0, 1) and refine_distance > 0, got "
+                             f"{self.refine_fraction}, {self.refine_distance}")
         if self.budget_factor < 1.0:
             raise ValueError(f"budget_factor must be >= 1, got {self.budget_factor}")
         if not 0.0 < self.done_threshold < 1.0:
@@ -111,9 +142,21 @@ class PolicyExecutor:
                 return Outcome(True, None, "", step, world.time - t0)
             if step == budget:
                 break
+            linear = linear_move(action.name, step)
             try:
-                self._motion.move_to_keypoint(pred.keypoint, linear=linear_move(action.name, step))
+                for _ in range(self.config.refine):
+                    here = world.ee_pose()
+                    if np.linalg.norm(pred.keypoint.position - here.translation()) < self.config.refine_distance:
+                        break
+                    self._motion.move_to_keypoint(partway(here.GetAsMatrix4(), pred.keypoint, self.config.refine_fraction,
+                                                          self._motion.gripper_open()), linear=linear)
+                    obs = world.observe() if self.policy.needs_observation else None
+                    pred = self.policy.predict(obs, action, refs, step)
+                self._motion.move_to_keypoint(pred.keypoint, linear=linear)
             except MotionFailure as err:
                 return Outcome(False, err.cause, f"{action}: keypoint {step}: {err}", step, world.time - t0)
+            except (ValueError, RuntimeError) as err:
+                return Outcome(False, "error", f"{action}: the policy failed at keypoint {step}: {err}", step,
+                               world.time - t0)
         return Outcome(False, KEYPOINT_BUDGET, f"{action}: not done after {budget} keypoints", budget,
                        world.time - t0)

@@ -100,3 +100,39 @@ def test_budget_table_covers_the_experts_keypoints(task):
     step = [trace.keypoint_actions[:i].count(a) for i, a in enumerate(trace.keypoint_actions)]
     kinds = [linear_move(plan[a].name, k) for a, k in zip(trace.keypoint_actions, step)]
     assert kinds == trace.keypoint_linear, [(str(plan[a]), k) for a, k in zip(trace.keypoint_actions, step)]
+
+
+def test_looking_again_on_the_way_corrects_a_far_prediction():
+    """A policy that is 3 cm off from afar and exact from near: with `refine` the executor stops 70%
+    of the way to a far keypoint (gripper unchanged), asks again for the same step, and goes where
+    the nearer look says; near keypoints (the gripper closing in place) are not looked at twice."""
+    world = _world()
+    truth = _top_down_pick(world, "block1")
+
+    class Sharper:
+        needs_observation = False
+
+        def __init__(self):
+            self.asked = []
+
+        def predict(self, observation, action, references, step):
+            here = world.ee_pose().translation()
+            self.asked.append((step, here.copy(), world.gripper_opening()))
+            if step >= len(truth):
+                return Prediction(truth[-1], 1.0)
+            k = truth[step]
+            off = np.array([0.0, 0.03, 0.0]) if np.linalg.norm(k.position - here) > 0.08 else 0.0
+            return Prediction(Keypoint(k.position + off, k.quaternion, k.gripper_open), 0.0)
+
+    policy = Sharper()
+    start = world.ee_pose().translation()
+    outcome = PolicyExecutor(policy, ExecutorConfig(refine=1)).execute(world, Action("pick", "block1"))
+    assert outcome.completed and outcome.keypoints == 4
+    assert Atom("holding", "block1") in true_atoms(world.snapshot())
+    steps = [s for s, _, _ in policy.asked]
+    assert steps[:2] == [0, 0] and steps.count(2) == 1         # step 0 asked twice, the in-place close once
+    step, there, opening = policy.asked[1]
+    aimed = truth[0].position + [0, 0.03, 0]
+    assert np.linalg.norm(there - (start + 0.7 * (aimed - start))) < 0.01 and opening > 0.03
+    with pytest.raises(ValueError, match="refine"):
+        ExecutorConfig(refine=-1)
