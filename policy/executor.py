@@ -131,13 +131,19 @@ class PolicyExecutor:
         refs = {name: references[name] for name in action.args} if references else {}
         budget = self.budget(action)
         t0 = world.time
-        for step in range(budget + 1):
+
+        def ask(step: int) -> Prediction | Outcome:
             obs = world.observe() if self.policy.needs_observation else None
             try:
-                pred = self.policy.predict(obs, action, refs, step)
+                return self.policy.predict(obs, action, refs, step)
             except (ValueError, RuntimeError) as err:
                 return Outcome(False, "error", f"{action}: the policy failed at keypoint {step}: {err}", step,
                                world.time - t0)
+
+        for step in range(budget + 1):
+            pred = ask(step)
+            if isinstance(pred, Outcome):
+                return pred
             if pred.done >= self.config.done_threshold:
                 return Outcome(True, None, "", step, world.time - t0)
             if step == budget:
@@ -150,13 +156,11 @@ class PolicyExecutor:
                         break
                     self._motion.move_to_keypoint(partway(here.GetAsMatrix4(), pred.keypoint, self.config.refine_fraction,
                                                           self._motion.gripper_open()), linear=linear)
-                    obs = world.observe() if self.policy.needs_observation else None
-                    pred = self.policy.predict(obs, action, refs, step)
+                    pred = ask(step)
+                    if isinstance(pred, Outcome):
+                        return pred
                 self._motion.move_to_keypoint(pred.keypoint, linear=linear)
             except MotionFailure as err:
                 return Outcome(False, err.cause, f"{action}: keypoint {step}: {err}", step, world.time - t0)
-            except (ValueError, RuntimeError) as err:
-                return Outcome(False, "error", f"{action}: the policy failed at keypoint {step}: {err}", step,
-                               world.time - t0)
         return Outcome(False, KEYPOINT_BUDGET, f"{action}: not done after {budget} keypoints", budget,
                        world.time - t0)
