@@ -13,6 +13,7 @@ validated on 5% of each task's episodes, then `--trials` closed-loop trials per 
                    a bounded offset), the heat map supervised (RVT-2's), step input, actions balanced,
                    augmented batches
     no_heat        the heat map learned only through the translation loss (no heat supervision)
+    anchor         the anchor choice supervised: cross-entropy to the anchor nearest the keypoint
     regress        translation regressed by an MLP (the thesis's head)
     no_step        without the step (progress) input
     natural        keypoint samples as frequent as the data has them (no action balance)
@@ -49,6 +50,7 @@ class Row:
 ROWS = (
     Row("default", what="anchored translation, supervised heat map, step input, balanced actions, augmentation"),
     Row("no_heat", train={"heat_weight": 0.0}, what="heat map unsupervised"),
+    Row("anchor", train={"anchor_weight": 0.1}, what="anchor choice supervised (nearest anchor)"),
     Row("regress", config={"translation": "regress"}, what="regressed translation (the thesis's head)"),
     Row("no_step", config={"step_input": False}, what="no step (progress) input"),
     Row("natural", train={"balance_actions": False}, what="natural action frequencies"),

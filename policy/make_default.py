@@ -64,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--lr", type=float, help="peak learning rate (default: the trainer's; lower it to fine-tune)")
+    ap.add_argument("--anchor-weight", type=float, help="weight of the anchor-choice cross-entropy "
+                    "(policy.train.anchor_loss; default: the trainer's)")
     ap.add_argument("--install", action="store_true", help="copy the result into policy/checkpoints/")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -87,7 +89,9 @@ def main(argv: list[str] | None = None) -> int:
         overrides = json.loads(args.config)
         if args.init and overrides:
             raise ValueError("--init takes its checkpoint's policy config: give no --config with it")
-        result = train(data, str(run), args.minutes, TrainConfig(seed=args.seed, **({"lr": args.lr} if args.lr else {})),
+        result = train(data, str(run), args.minutes, TrainConfig(seed=args.seed, **({"lr": args.lr} if args.lr else {}),
+                                                               **({} if args.anchor_weight is None else
+                                                                  {"anchor_weight": args.anchor_weight})),
                        PolicyConfig(**overrides), resume=resume, progress=not args.no_progress,
                        threads=args.threads, init_encoder=None if resume else encoder, init=args.init)
         print(json.dumps(result))

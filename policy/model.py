@@ -109,7 +109,8 @@ def rotation_error_deg(R: torch.Tensor, R_target: torch.Tensor) -> torch.Tensor:
 class KeypointNet(nn.Module):
     """forward(scene, action (B,) ids, step (B,)) -> {"position" (B, 3), "rotation" (B, 3, 3),
     "gripper" (B,) and "done" (B,) logits, "encoding" (the encoder's, for its auxiliary losses) and,
-    anchored, "anchors" (B, 4) weights (`ANCHORS` order), "heat" (B, C, S/stride, S/stride) and the
+    anchored, "anchors" (B, 4) weights (`ANCHORS` order) with their points "anchor_points" (B, 4, 3)
+    and which are there "anchor_present" (B, 4), "heat" (B, C, S/stride, S/stride) and the
     world points of its cells "cells" (B, C, S/stride, S/stride, 3) with "cells_valid" (B, C, S/stride,
     S/stride) (what `policy.train.heat_loss` supervises the heat map with)}."""
 
@@ -186,7 +187,7 @@ class KeypointNet(nn.Module):
         present = torch.cat([located, torch.ones(B, 1, dtype=torch.bool, device=dev), seen[:, None]], 1)
         w = self.anchor(h).masked_fill(~present, float("-inf")).softmax(-1)
         out["position"] = (w[..., None] * anchors).sum(1) + c.offset * torch.tanh(self.offset(h))
-        out["anchors"] = w
+        out["anchors"], out["anchor_points"], out["anchor_present"] = w, anchors, present
         out["heat"] = heat[:, 0]                              # (B, C, S/stride, S/stride)
         cells, valid = pool_points(scene["xyz"], self.stride)
         out["cells"], out["cells_valid"] = cells.permute(0, 1, 3, 4, 2), valid

@@ -17,7 +17,9 @@ are augmented (`grounding.augment`: colours, camera turns).
 
 Loss: L1 of the translation (m, summed over x y z), squared error of the rotation matrix, BCE of
 the gripper and of done, the KL of the pixel anchor's heat map to the cells nearest the keypoint
-(`heat_loss`, as RVT-2 supervises its heat maps; the cells' world points come from depth), plus the encoder's auxiliary losses on the argument slots (located
+(`heat_loss`, as RVT-2 supervises its heat maps; the cells' world points come from depth), with
+`--anchor-weight` the cross-entropy of the anchor choice to the anchor nearest the keypoint
+(`anchor_loss`), plus the encoder's auxiliary losses on the argument slots (located
 position L1 and soft-segmentation cross-entropy, as `grounding.train`: poses and masks are labels,
 never inputs). Validation: `val_fraction` of each task's episodes held out
 (`grounding.train.held_out_episodes`); every `--eval-every` steps the validation metrics at
@@ -70,6 +72,7 @@ class TrainConfig:
     mask_weight: float = 0.5            # cross-entropy of each argument's soft segmentation (0: off)
     heat_weight: float = 0.1            # KL of the pixel anchor's heat map to the keypoint's nearest cells (0: off)
     heat_sigma: float = 0.02            # m: width of that target (see `heat_loss`)
+    anchor_weight: float = 0.0          # cross-entropy of the anchor choice to the anchor nearest the keypoint (0: off)
     keypoint_share: float = 0.5         # share of each batch drawn from samples at keypoints
     balance_actions: bool = True        # keypoint samples: every action equally often (False: as the data has them)
     augment: bool = True                # colours and camera turns (grounding.augment) on training batches
@@ -84,6 +87,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.keypoint_share: in [0, 1], got {self.keypoint_share}")
         if self.batch < 1 or self.eval_every < 1:
             raise ValueError("TrainConfig: batch and eval_every must be positive")
+        if not self.anchor_weight >= 0:
+            raise ValueError(f"TrainConfig.anchor_weight: >= 0, got {self.anchor_weight}")
         if not self.heat_weight >= 0 or not self.heat_sigma > 0:
             raise ValueError(f"TrainConfig: heat_weight >= 0 and heat_sigma > 0, got {self.heat_weight}, {self.heat_sigma}")
 
@@ -213,9 +218,11 @@ def sample_losses(out: dict, targets: dict, cfg: TrainConfig) -> dict[str, torch
              "done": F.binary_cross_entropy_with_logits(out["done"], done, reduction="none")}
     terms["heat"] = (heat_loss(out["heat"], out["cells"], out["cells_valid"], kp[:, :3], cfg.heat_sigma) * move
                      if cfg.heat_weight > 0 and "heat" in out else torch.zeros_like(move))
+    terms["anchor"] = (anchor_loss(out["anchors"], out["anchor_points"], out["anchor_present"], kp[:, :3]) * move
+                       if cfg.anchor_weight > 0 and "anchors" in out else torch.zeros_like(move))
     terms["loss"] = (cfg.translation_weight * terms["translation"] + cfg.rotation_weight * terms["rotation"]
                      + cfg.gripper_weight * terms["gripper"] + cfg.done_weight * terms["done"]
-                     + cfg.heat_weight * terms["heat"])
+                     + cfg.heat_weight * terms["heat"] + cfg.anchor_weight * terms["anchor"])
     return terms
 
 
@@ -242,6 +249,15 @@ def heat_loss(heat: torch.Tensor, cells: torch.Tensor, valid: torch.Tensor, targ
     h = heat.flatten(1)
     kl = (t * (t.clamp_min(1e-12).log() - h.clamp_min(1e-12).log())).sum(-1)
     return kl * valid.flatten(1).any(-1)
+
+
+def anchor_loss(weights: torch.Tensor, points: torch.Tensor, present: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(B,) cross-entropy of the anchor weights (B, K) to the present anchor whose point (B, K, 3)
+    lies nearest the keypoint (B, 3): the translation commits to one frame (an argument, the hand,
+    the heat-map point) and the bounded offset says where in it. The points are not trained by it."""
+    d = (points.detach() - target[:, None]).norm(dim=-1).masked_fill(~present, float("inf"))
+    nearest = d.argmin(-1, keepdim=True)
+    return -weights.gather(-1, nearest)[:, 0].clamp_min(1e-12).log()
 
 
 def auxiliary_losses(enc: dict, scene: dict, targets: dict, cfg: TrainConfig) -> dict[str, torch.Tensor]:
@@ -442,7 +458,8 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
     new_log = not log.is_file() or not resuming
     logf = open(log, "w" if new_log else "a", newline="")
     writer = csv.writer(logf)
-    parts_names = ["translation", "rotation", "gripper", "heat", "done", "locate", "mask"]
+    per_sample = ["translation", "rotation", "gripper", "heat", "anchor"]    # keypoint terms, per moving sample
+    parts_names = [*per_sample, "done", "locate", "mask"]
     val_names = ["loss", "translation_m", "rotation_deg", "gripper_acc", "done_acc"]
     if new_log:
         writer.writerow(["step", "seconds", "lr", "loss", *parts_names, *(f"val_{k}" for k in val_names)])
@@ -491,7 +508,7 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         opt.step()
         state["step"] += 1
         move = (1 - targets["done"]).sum().clamp_min(1)
-        running.append([float(loss.detach())] + [float(terms[k].detach().sum() / move) for k in parts_names[:4]]
+        running.append([float(loss.detach())] + [float(terms[k].detach().sum() / move) for k in per_sample]
                        + [float(terms["done"].detach().mean())] + [float(aux[k].detach()) if k in aux else 0.0 for k in ("locate", "mask")])
         bar.update(1)
         bar.set_postfix(loss=f"{running[-1][0]:.3f}")
@@ -537,6 +554,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="keypoint samples as the data has them (default: every action equally often)")
     ap.add_argument("--heat-weight", type=float, default=TrainConfig.heat_weight,
                     help="weight of the heat-map supervision (0: the heat map learns only through the translation)")
+    ap.add_argument("--anchor-weight", type=float, default=TrainConfig.anchor_weight,
+                    help="weight of the anchor-choice cross-entropy (the anchor nearest the keypoint; 0: off)")
+    ap.add_argument("--lr", type=float, default=TrainConfig.lr, help="peak learning rate (lower it to fine-tune)")
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -552,7 +572,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--init takes its checkpoint's policy config: give no --config or --encoder with it")
         cfg = TrainConfig(batch=args.batch, eval_every=args.eval_every, val_fraction=args.val_fraction, seed=args.seed,
                           augment=not args.no_augment, balance_actions=not args.natural_actions,
-                          heat_weight=args.heat_weight)
+                          heat_weight=args.heat_weight, anchor_weight=args.anchor_weight, lr=args.lr)
         result = train(args.data, args.out, args.minutes, cfg, PolicyConfig(**overrides), args.resume,
                        not args.no_progress, args.max_steps, args.threads, args.init_encoder, args.init)
     except (DatasetError, ValueError, TypeError) as err:

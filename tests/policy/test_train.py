@@ -94,12 +94,13 @@ def test_training_killed_and_resumed_continues_from_the_last_checkpoint(tiny, tm
 
 
 def test_validation_metrics_on_held_out_episodes_and_a_best_checkpoint(tiny, tmp_path):
-    cfg = TrainConfig(batch=4, eval_every=2, val_fraction=0.5)          # one of the two episodes
+    cfg = TrainConfig(batch=4, eval_every=2, val_fraction=0.5, anchor_weight=0.1)   # one of the two episodes
     result = train(str(tiny / "cache"), str(tmp_path), 10, cfg, POLICY, progress=False, max_steps=2, threads=1)
     assert set(result["val"]) == {"loss", "translation_m", "rotation_deg", "gripper_acc", "done_acc"}
     assert (tmp_path / "best.safetensors").is_file()
     header, row = (tmp_path / "log.csv").read_text().splitlines()[:2]
     assert row.split(",")[header.split(",").index("val_done_acc")] != ""
+    assert float(row.split(",")[header.split(",").index("anchor")]) > 0          # the anchor term is trained
     with pytest.raises(DatasetError, match="no training samples"):
         train(str(tiny / "cache"), str(tmp_path / "all"), 10, TrainConfig(val_fraction=1.0), POLICY, progress=False,
               max_steps=2, threads=1)
@@ -173,6 +174,25 @@ def test_heat_loss_is_zero_at_the_target_and_grows_away_from_it():
     assert heat_loss(right, cells, valid, target, 0.02).abs().item() < 1e-5
     assert heat_loss(wrong, cells, valid, target, 0.02).item() > 1.0
     assert heat_loss(wrong, cells, torch.zeros_like(valid), target, 0.02).item() == 0
+
+
+def test_anchor_loss_asks_for_the_present_anchor_nearest_the_keypoint():
+    from policy.train import anchor_loss
+    points = torch.tensor([[[0.5, 0.0, 0.0], [0.0, 0.0, 0.0], [0.3, 0.3, 0.3], [0.12, 0.0, 0.0]]])
+    target = torch.tensor([[0.1, 0.0, 0.0]])
+    sure = torch.tensor([[0.01, 0.01, 0.01, 0.97]])
+    wrong = torch.tensor([[0.01, 0.97, 0.01, 0.01]])
+    everything = torch.ones(1, 4, dtype=torch.bool)
+    assert anchor_loss(sure, points, everything, target).item() < 0.05
+    assert anchor_loss(wrong, points, everything, target).item() > 4.0
+    # without the pixel anchor, the second argument's point (0, 0, 0) is the nearest
+    no_pixel = torch.tensor([[True, True, True, False]])
+    assert anchor_loss(wrong, points, no_pixel, target).item() < 0.05
+    # the gradient reaches the weights, not the anchors' points
+    w = torch.tensor([[0.0, 0.0, 0.0, 0.0]], requires_grad=True)
+    p = points.clone().requires_grad_(True)
+    anchor_loss(w.softmax(-1), p, everything, target).sum().backward()
+    assert w.grad[0, 3] < 0 and p.grad is None
 
 
 def test_cli(tiny, tmp_path, capsys):
