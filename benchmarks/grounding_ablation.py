@@ -16,6 +16,7 @@ are `grounding.make_default`'s, under `--caches` (data/cache/), built where miss
     front_only    the front camera alone
     natural       natural class frequencies instead of balanced ones
     no_augment    no colour or camera-turn augmentation (grounding.augment)
+    object_colour besides, each object its own colour half the time (AugmentConfig.object_colour)
     size_32       32 px cameras
     calibrated    the default row's checkpoint with per-predicate temperatures and biases fitted
                   on its held-out validation episodes (no training of its own)
@@ -53,6 +54,7 @@ ROWS = (
     Row("natural", train={"balance": False}, what="natural class frequencies"),
     Row("size_32", config={"size": 32}, what="32 px cameras"),
     Row("no_augment", train={"augment": False}, what="no colour / camera-turn augmentation"),
+    Row("object_colour", train={"object_colour": 0.5}, what="each object its own colour half the time"),
 )
 CALIBRATED = "calibrated"
 

@@ -7,6 +7,11 @@ them by their lifted world points rather than by memorised colours and pixel pos
 - **Colour**: per observation, one hue rotation (about RGB's grey axis), saturation and
   brightness change, applied alike to the cameras' images and the objects' reference images (an
   object keeps matching its reference: a red block and its reference both turn, say, salmon).
+- **Object colour** (`object_colour`, off by default): besides, each object on its own, with that
+  probability, one hue rotation (any, `object_hue_deg`) and saturation change, applied to its
+  pixels in every camera (by the supervision masks: training batches only) and to its reference
+  image (whose grey backdrop both leave as it is), so that colour combinations the training palette
+  never shows (the harder split's heldout colours) still match by reference.
 - **Viewpoint**: per camera, the image a camera turned about its eye by up to `turn_deg` in a random
   direction would see (the harder split's `sim.generate --camera-jitter`): the homography K R K^-1
   resamples RGB, depth, world points and masks (nearest neighbour; what the turned camera sees
@@ -32,31 +37,54 @@ class AugmentConfig:
     brightness: float = 0.2      # brightness scale, uniform in 1 +- brightness
     turn: float = 0.5            # probability that a camera is turned
     turn_deg: float = 6.0        # the turn's angle, uniform in [0, turn_deg]
+    object_colour: float = 0.0   # probability that an object gets a colour of its own (needs the masks)
+    object_hue_deg: float = 180.0
 
     def __post_init__(self):
-        for name in ("colour", "turn"):
+        for name in ("colour", "turn", "object_colour"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"AugmentConfig.{name}: a probability in [0, 1], got {getattr(self, name)}")
-        if not 0.0 <= self.turn_deg <= 30.0 or not 0.0 <= self.hue_deg <= 180.0:
+        if not 0.0 <= self.turn_deg <= 30.0 or not 0.0 <= self.hue_deg <= 180.0 or not 0.0 <= self.object_hue_deg <= 180.0:
             raise ValueError("AugmentConfig: turn_deg in [0, 30] and hue_deg in [0, 180]")
         if not 0.0 <= self.saturation < 1.0 or not 0.0 <= self.brightness < 1.0:
             raise ValueError("AugmentConfig: saturation and brightness in [0, 1)")
 
 
+def hue_saturation(rng: np.random.Generator, hue_deg: float, saturation: float) -> np.ndarray:
+    """(3, 3) a hue rotation about RGB's grey axis (uniform in +-hue_deg), then a saturation scale
+    (uniform in 1 +- saturation): every grey stays as it is."""
+    grey = np.full((3, 3), 1.0 / 3.0)
+    a = np.radians(rng.uniform(-hue_deg, hue_deg))
+    axis = np.ones(3) / np.sqrt(3.0)
+    cross = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    hue = np.cos(a) * np.eye(3) + np.sin(a) * cross + (1 - np.cos(a)) * np.outer(axis, axis)
+    s = rng.uniform(1 - saturation, 1 + saturation)
+    return (s * np.eye(3) + (1 - s) * grey) @ hue
+
+
 def colour_matrices(n: int, rng: np.random.Generator, cfg: AugmentConfig) -> np.ndarray:
     """(n, 3, 3) linear RGB maps: hue rotation about the grey axis, then saturation, then brightness;
     the identity for the observations not drawn (probability 1 - cfg.colour)."""
-    grey = np.full((3, 3), 1.0 / 3.0)
     out = np.tile(np.eye(3), (n, 1, 1))
     for k in np.flatnonzero(rng.random(n) < cfg.colour):
-        a = np.radians(rng.uniform(-cfg.hue_deg, cfg.hue_deg))
-        axis = np.ones(3) / np.sqrt(3.0)
-        cross = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        hue = np.cos(a) * np.eye(3) + np.sin(a) * cross + (1 - np.cos(a)) * np.outer(axis, axis)
-        s = rng.uniform(1 - cfg.saturation, 1 + cfg.saturation)
-        sat = s * np.eye(3) + (1 - s) * grey
-        out[k] = rng.uniform(1 - cfg.brightness, 1 + cfg.brightness) * sat @ hue
+        hs = hue_saturation(rng, cfg.hue_deg, cfg.saturation)
+        out[k] = rng.uniform(1 - cfg.brightness, 1 + cfg.brightness) * hs
     return out
+
+
+def object_colours(scene: dict, masks: torch.Tensor, rng: np.random.Generator, cfg: AugmentConfig) -> dict:
+    """`scene` with each object slot k drawn (probability cfg.object_colour) recoloured by its own
+    `hue_saturation` map: its pixels (masks == k + 1) in every camera and its reference image."""
+    B, N = scene["references"].shape[:2]
+    M = np.tile(np.eye(3), (B, N + 1, 1, 1))                                 # slot 0: background, unchanged
+    for b, k in zip(*np.nonzero(rng.random((B, N)) < cfg.object_colour)):
+        M[b, k + 1] = hue_saturation(rng, cfg.object_hue_deg, cfg.saturation)
+    M = torch.from_numpy(M.astype(np.float32)).to(scene["rgb"].device)
+    slot = masks.long().clamp(0, N).to(M.device)                             # (B, C, S, S)
+    per_pixel = M[torch.arange(B, device=M.device)[:, None, None, None], slot]    # (B, C, S, S, 3, 3)
+    rgb = torch.einsum("bchwij,bcjhw->bcihw", per_pixel, scene["rgb"]).clamp(0.0, 1.0)
+    refs = torch.einsum("bkij,bkjhw->bkihw", M[:, 1:], scene["references"]).clamp(0.0, 1.0)
+    return dict(scene, rgb=rgb, references=refs)
 
 
 def _recolour(images: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
@@ -115,6 +143,10 @@ def augment(scene: dict, masks: torch.Tensor | None, K: np.ndarray, rng: np.rand
     """A scene batch (and its supervision masks (B, C, S, S)) with colours and viewpoints changed
     (see the module doc); K: (B, C, 3, 3) intrinsics at the batch's resolution."""
     B, C = scene["rgb"].shape[:2]
+    if cfg.object_colour > 0:
+        if masks is None:
+            raise ValueError("AugmentConfig.object_colour needs the batch's object masks")
+        scene = object_colours(scene, masks, rng, cfg)
     if cfg.colour > 0:
         M = torch.from_numpy(colour_matrices(B, rng, cfg).astype(np.float32))
         scene = dict(scene, rgb=_recolour(scene["rgb"], M), references=_recolour(scene["references"], M))

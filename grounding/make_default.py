@@ -70,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--lr", type=float, help="peak learning rate (default: the trainer's; lower it to fine-tune)")
+    ap.add_argument("--object-colour", type=float, metavar="P",
+                    help="probability that an object gets a colour of its own in a training batch (default: the trainer's)")
     ap.add_argument("--init", metavar="CHECKPOINT",
                     help="fine-tune from this grounder (its card's minutes count towards the budget reported)")
     ap.add_argument("--hard", metavar="DATA", help="also score on DATA/test, a harder split (sim.generate --colors heldout ...)")
@@ -91,7 +93,10 @@ def main(argv: list[str] | None = None) -> int:
             _, extra = load_checkpoint(run / "last.safetensors")
             if extra.get("data") != str(caches["train"]):
                 raise DatasetError(f"{run}: a run on {extra.get('data')}, not {caches['train']}; move it away first")
-        result = train(args.model, str(caches["train"]), str(run), None, args.minutes, TrainConfig(seed=args.seed, **({"lr": args.lr} if args.lr else {})),
+        overrides = {**({"lr": args.lr} if args.lr else {}),
+                     **({} if args.object_colour is None else {"object_colour": args.object_colour})}
+        result = train(args.model, str(caches["train"]), str(run), None, args.minutes,
+                       TrainConfig(seed=args.seed, **overrides),
                        None if args.init else {"size": args.size}, resume=resume, progress=not args.no_progress,
                        threads=args.threads, init=args.init)
         print(json.dumps(result))

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from grounding.atoms import atom_rows, predicates
-from grounding.augment import augment as augment_scene
+from grounding.augment import AugmentConfig, augment as augment_scene
 from grounding.data import FrameCache
 from grounding.inputs import scene_arrays
 from planner import Atom
@@ -52,9 +52,12 @@ class TrainConfig:
     val_fraction: float = 0.05        # without a separate --val cache: this share of the training
                                       # cache's episodes (per task) is held out for validation
     augment: bool = True              # colours and camera turns (grounding.augment) on training batches
+    object_colour: float = 0.0        # with augment: probability of an object's own colour (AugmentConfig.object_colour)
     seed: int = 0
 
     def __post_init__(self):
+        if not 0.0 <= self.object_colour <= 1.0:
+            raise ValueError(f"TrainConfig.object_colour: a probability in [0, 1], got {self.object_colour}")
         if self.schedule not in ("cosine", "constant"):
             raise ValueError(f"TrainConfig.schedule: 'cosine' or 'constant', got {self.schedule!r}")
 
@@ -79,7 +82,8 @@ class Batches:
         self.rows = [atom_rows([Atom.parse(a) for a in e["atoms"]], e["objects"], converse) for e in cache.episodes]
         self.episode = np.concatenate([np.full(e["steps"], i) for i, e in enumerate(cache.episodes)])
 
-    def get(self, index: np.ndarray, augment: np.random.Generator | None = None
+    def get(self, index: np.ndarray, augment: np.random.Generator | None = None,
+            augment_config: AugmentConfig = AugmentConfig()
             ) -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(scene batch, rows (B, A, 3) padded with predicate -1, labels (B, A), positions (B, N, 3),
         masks (B, C, S, S) uint8: object slot + 1 of each pixel). Positions and masks supervise only.
@@ -103,7 +107,7 @@ class Batches:
         positions = torch.from_numpy(np.asarray(c.array("poses")[index, :n, :3, 3], np.float32))
         masks = torch.from_numpy(np.ascontiguousarray(c.array("mask")[index][:, cams]))
         if augment is not None:
-            scene, masks = augment_scene(scene, masks, c.array("K")[index][:, cams], augment)
+            scene, masks = augment_scene(scene, masks, c.array("K")[index][:, cams], augment, augment_config)
         return scene, rows, labels, positions, masks
 
     def class_weights(self) -> torch.Tensor:
@@ -334,6 +338,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     else:
         val_batches, val_pool = None, None
     weights = batches.class_weights().to(device) if config.balance else None
+    augment_config = AugmentConfig(object_colour=config.object_colour)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     rng = np.random.default_rng([config.seed, 3])
     if resume and opt_path.is_file():
@@ -374,7 +379,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
             group["lr"] = config.lr_at(progress)
         index = rng.choice(pool, config.batch, replace=len(pool) < config.batch)
         aug = np.random.default_rng([config.seed, 11, state["step"]]) if config.augment else None
-        loss, parts = loss_fn(model, batches.get(index, aug), weights, config, device)
+        loss, parts = loss_fn(model, batches.get(index, aug, augment_config), weights, config, device)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -420,6 +425,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--init", metavar="CHECKPOINT", help="start from this grounder's weights and config (fine-tuning)")
     ap.add_argument("--no-augment", action="store_true", help="no colour / camera-turn augmentation")
+    ap.add_argument("--object-colour", type=float, default=TrainConfig.object_colour, metavar="P",
+                    help="probability that an object gets a colour of its own in a training batch (default 0)")
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -427,7 +434,8 @@ def main(argv: list[str] | None = None) -> int:
         overrides = json.loads(args.config)
         result = train(args.model, args.data, args.out, args.val, args.minutes,
                        TrainConfig(batch=args.batch, balance=not args.natural, seed=args.seed,
-                                   val_fraction=args.val_fraction, augment=not args.no_augment), overrides,
+                                   val_fraction=args.val_fraction, augment=not args.no_augment,
+                                   object_colour=args.object_colour), overrides,
                        args.resume, not args.no_progress, args.max_steps, args.threads, args.init)
     except (DatasetError, ValueError, TypeError) as err:
         print(f"error: {err}", file=sys.stderr)

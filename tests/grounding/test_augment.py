@@ -83,6 +83,34 @@ def test_colour_changes_scene_and_references_alike():
     assert out["rgb"].min() >= 0 and out["rgb"].max() <= 1
 
 
+def test_an_object_colour_changes_that_object_and_its_reference_alone():
+    red, blue, table = torch.tensor([0.85, 0.12, 0.12]), torch.tensor([0.1, 0.2, 0.9]), torch.tensor([0.6, 0.5, 0.4])
+    B = 8
+    rgb = table.view(1, 1, 3, 1, 1).repeat(B, 1, 1, 4, 4)
+    rgb[..., :2, :2] = red.view(3, 1, 1)                         # object slot 0: the top-left corner
+    rgb[..., 2:, 2:] = blue.view(3, 1, 1)                        # object slot 1: the bottom-right corner
+    masks = torch.zeros(B, 1, 4, 4, dtype=torch.uint8)
+    masks[..., :2, :2], masks[..., 2:, 2:] = 1, 2
+    refs = torch.full((B, 2, 3, 3, 3), 0.5)                      # the grey backdrop
+    refs[:, 0, :, 1, 1], refs[:, 1, :, 1, 1] = red, blue         # each object in the middle
+    scene = {"rgb": rgb, "references": refs, "depth": torch.ones(B, 1, 1, 4, 4), "xyz": torch.zeros(B, 1, 3, 4, 4)}
+    out, out_masks = augment(scene, masks, np.tile(np.eye(3), (B, 1, 1, 1)), np.random.default_rng(2),
+                             AugmentConfig(colour=0.0, turn=0.0, object_colour=1.0))
+    assert torch.equal(out_masks, masks)
+    for k in range(2):                                           # pixels and reference turn alike
+        corner = (slice(None, 2), slice(None, 2)) if k == 0 else (slice(2, None), slice(2, None))
+        assert torch.allclose(out["rgb"][:, 0, :, corner[0], corner[1]][..., 0, 0], out["references"][:, k, :, 1, 1],
+                              atol=1e-6)
+    assert torch.allclose(out["rgb"][..., 0, 3], scene["rgb"][..., 0, 3])                 # the table stays
+    assert torch.allclose(out["references"][..., 0, 0], refs[..., 0, 0], atol=1e-6)       # so does the backdrop
+    changed = (out["rgb"][:, 0, :, 0, 0] - red).abs().amax(-1) > 0.05
+    assert changed.sum() >= B - 1                                # (a hue turn near 0 may leave one alike)
+    # the two objects turn independently
+    assert not torch.allclose(out["rgb"][:, 0, :, 0, 0] - red, out["rgb"][:, 0, :, 3, 3] - blue, atol=0.05)
+    with pytest.raises(ValueError, match="masks"):
+        augment(scene, None, np.tile(np.eye(3), (B, 1, 1, 1)), np.random.default_rng(2), AugmentConfig(object_colour=1.0))
+
+
 def test_bad_configs_are_refused():
     with pytest.raises(ValueError, match="colour"):
         AugmentConfig(colour=1.5)

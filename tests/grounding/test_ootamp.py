@@ -146,7 +146,7 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
 
 
 def test_training_killed_and_resumed_continues_from_the_last_checkpoint(tiny_cache, tmp_path):
-    cfg = TrainConfig(batch=4, eval_every=5, val_observations=8)
+    cfg = TrainConfig(batch=4, eval_every=5, val_observations=8, object_colour=0.5)
     first = train("ootamp", str(tiny_cache), str(tmp_path), str(tiny_cache), 10, cfg, TINY, progress=False, max_steps=10,
                   threads=1)
     assert first["step"] == 10
