@@ -19,7 +19,7 @@ validated on 5% of each task's episodes, then `--trials` closed-loop trials per 
     natural        keypoint samples as frequent as the data has them (no action balance)
     no_augment     no colour / camera-turn augmentation
     thesis         regress + natural + no augmentation + no step input: the thesis's recipe on our encoder
-    pertamp        the PerTAMP encoder, from scratch (no PerTAMP grounder to start from)
+    pertamp        the PerTAMP encoder, started from the committed PerTAMP grounder
     dagger         the default on the demonstrations + `--dagger` episodes (`policy.dagger`)
 
 Every row is resumable (a finished one is read back; training and trials resume); OUT/<row>/row.json
@@ -43,6 +43,7 @@ class Row:
     config: dict = field(default_factory=dict)      # PolicyConfig overrides
     train: dict = field(default_factory=dict)       # TrainConfig overrides
     encoder: bool = True                            # start the encoder from --init-encoder
+    grounder: str | None = None                     # ... or from this grounding checkpoint
     dagger: bool = False
     what: str = ""
 
@@ -57,7 +58,8 @@ ROWS = (
     Row("no_augment", train={"augment": False}, what="no augmentation"),
     Row("thesis", config={"translation": "regress", "step_input": False},
         train={"balance_actions": False, "augment": False}, what="the thesis's recipe on our encoder"),
-    Row("pertamp", config={"encoder": "pertamp"}, encoder=False, what="PerTAMP encoder, from scratch"),
+    Row("pertamp", grounder="grounding/checkpoints/pertamp.safetensors",
+        what="PerTAMP encoder, started from the committed PerTAMP grounder"),
     Row("dagger", dagger=True, what="the default + DAgger episodes"),
 )
 
@@ -83,6 +85,8 @@ def run_row(row: Row, args, base: dict) -> dict:
     config = {**base["config"], **row.config}
     train_cfg = TrainConfig(seed=args.seed, **row.train)
     init = args.init_encoder if row.encoder and args.init_encoder != "none" else None
+    if row.grounder:
+        init = str(Path(__file__).resolve().parents[1] / row.grounder)
     resume = (out / "last.safetensors").is_file()
     train(data, str(out), args.minutes, train_cfg, PolicyConfig(**config), resume=resume,
           threads=args.threads, init_encoder=None if resume else init)
