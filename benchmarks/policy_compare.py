@@ -1,0 +1,116 @@
+"""Closed-loop evaluations side by side: successes per action of several `policy.evaluate` runs
+(the same seeds, say, for two checkpoints or two executor settings), as a Markdown table and a PNG.
+
+    python benchmarks/policy_compare.py --run before=out/val-old --run after=out/val-new \\
+        --out docs/policy/compare.md [--png docs/policy/compare.png] [--title TEXT]
+
+Each RUN is an output directory of `python -m policy.evaluate` (its results.json). Runs on
+different seed bases are refused: a comparison only means something on the same scenes.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def load(runs: list[tuple[str, Path]]) -> dict[str, dict]:
+    out = {}
+    for label, path in runs:
+        f = Path(path) / "results.json"
+        if not f.is_file():
+            raise ValueError(f"{f}: no results.json (run python -m policy.evaluate ... --out {path} first)")
+        try:
+            out[label] = json.loads(f.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{f}: not JSON: {err}") from None
+    bases = {r["seed_base"] for r in out.values()}
+    if len(bases) > 1:
+        raise ValueError(f"the runs use different seed bases {sorted(bases)}: compare runs on the same scenes")
+    return out
+
+
+def markdown(results: dict[str, dict], title: str, command: str) -> str:
+    from policy.evaluate import ACTIONS
+    labels = list(results)
+    actions = [a for a in ACTIONS if any(a in r["per_action"] for r in results.values())]
+    lines = [f"# {title}", "", f"Regenerate: `{command}`", "",
+             "Runs: " + "; ".join(f"{k} = `{r['checkpoint']}` (sha256 {r['checkpoint_sha256_16']}, refine "
+                                  f"{r.get('refine', 0)})" for k, r in results.items())
+             + f". Seeds {next(iter(results.values()))['seed_base']:,} + trial.", "",
+             "| action | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+    totals = {k: [0, 0] for k in labels}
+    for a in actions:
+        cells = []
+        for k in labels:
+            s = results[k]["per_action"].get(a)
+            if not s or not s["trials"]:
+                cells.append("-")
+                continue
+            totals[k][0] += s["successes"]
+            totals[k][1] += s["trials"]
+            cells.append(f"{s['successes']}/{s['trials']}")
+        lines.append(f"| {a} | " + " | ".join(cells) + " |")
+    lines.append("| **all** | " + " | ".join(f"**{k}/{n}** ({results[l]['mean_success']:.1%} mean)"
+                                             for l, (k, n) in totals.items()) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(results: dict[str, dict], path: Path, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from policy.evaluate import ACTIONS
+    from sim.figures import save_figure
+    actions = [a for a in ACTIONS if any(a in r["per_action"] for r in results.values())]
+    fig, ax = plt.subplots(figsize=(max(8, 0.7 * len(actions) * len(results) ** 0.5 + 2), 4))
+    width = 0.8 / len(results)
+    x = np.arange(len(actions))
+    for i, (label, r) in enumerate(results.items()):
+        rates = [r["success"].get(a, np.nan) for a in actions]
+        ax.bar(x + (i - (len(results) - 1) / 2) * width, rates, width, label=f"{label} ({r['mean_success']:.0%})")
+    ax.axhline(0.9, color="k", lw=0.8, ls="--")
+    ax.set_xticks(x, actions, rotation=40, ha="right")
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("closed-loop success")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run", action="append", required=True, metavar="LABEL=DIR", help="a policy.evaluate output")
+    ap.add_argument("--out", required=True, help="the Markdown table")
+    ap.add_argument("--png", help="also a bar chart here")
+    ap.add_argument("--title", default="Closed-loop success, side by side")
+    args = ap.parse_args(argv)
+    from sim.scene import atomic_write_text
+    try:
+        runs = []
+        for item in args.run:
+            label, sep, path = item.partition("=")
+            if not sep or not label or not path:
+                raise ValueError(f"--run {item!r}: LABEL=DIR")
+            runs.append((label, Path(path)))
+        results = load(runs)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    command = "python benchmarks/policy_compare.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    text = markdown(results, args.title, command)
+    atomic_write_text(Path(args.out), text)
+    if args.png:
+        plot(results, Path(args.png), args.title)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

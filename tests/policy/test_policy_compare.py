@@ -1,0 +1,37 @@
+"""benchmarks/policy_compare.py: evaluations side by side, totals right, mismatched seeds refused."""
+import json
+
+
+def _results(path, seed_base, per):
+    path.mkdir(parents=True)
+    rates = {a: k / n for a, (k, n) in per.items()}
+    data = {"seed_base": seed_base, "checkpoint": str(path / "x.safetensors"), "checkpoint_sha256_16": "ab" * 8,
+            "refine": 0, "success": rates, "mean_success": sum(rates.values()) / len(rates),
+            "per_action": {a: {"successes": k, "trials": n, "rate": k / n} for a, (k, n) in per.items()}}
+    (path / "results.json").write_text(json.dumps(data))
+
+
+def test_two_runs_side_by_side_with_totals_and_a_plot(load_script, tmp_path, capsys):
+    compare = load_script("policy_compare")
+    _results(tmp_path / "a", 5, {"pick": (9, 10), "grasp": (4, 10)})
+    _results(tmp_path / "b", 5, {"pick": (10, 10), "grasp": (7, 10)})
+    out = tmp_path / "c.md"
+    args = ["--run", f"old={tmp_path / 'a'}", "--run", f"new={tmp_path / 'b'}", "--out", str(out),
+            "--png", str(tmp_path / "c.png")]
+    assert compare.main(args) == 0
+    text = out.read_text()
+    assert "| pick | 9/10 | 10/10 |" in text and "| grasp | 4/10 | 7/10 |" in text
+    assert "**13/20** (65.0% mean)" in text and "**17/20** (85.0% mean)" in text
+    assert text.index("| pick |") < text.index("| grasp |")          # policy.evaluate's action order
+    assert (tmp_path / "c.png").stat().st_size > 1000
+
+
+def test_runs_on_other_seeds_or_missing_results_are_refused(load_script, tmp_path, capsys):
+    compare = load_script("policy_compare")
+    _results(tmp_path / "a", 5, {"pick": (9, 10)})
+    _results(tmp_path / "b", 6, {"pick": (9, 10)})
+    assert compare.main(["--run", f"a={tmp_path / 'a'}", "--run", f"b={tmp_path / 'b'}", "--out", str(tmp_path / "o.md")]) == 2
+    assert "seed bases" in capsys.readouterr().err
+    assert compare.main(["--run", f"a={tmp_path / 'nope'}", "--out", str(tmp_path / "o.md")]) == 2
+    assert "results.json" in capsys.readouterr().err
+    assert compare.main(["--run", "nolabel", "--out", str(tmp_path / "o.md")]) == 2
