@@ -187,9 +187,10 @@ def camera_config(policy):
 
 
 def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", record: bool = False,
-            refine: int = 0) -> tuple[dict, object]:
+            refine: int = 0, relax: int = 0) -> tuple[dict, object]:
     """One attempt at a trial: (result, world). `checkpoint`: a file, `expert`, or a KeypointPolicy
-    object; `refine`: the executor's looks again per keypoint (`ExecutorConfig.refine`).
+    object; `refine`: the executor's looks again per keypoint (`ExecutorConfig.refine`); `relax`: its
+    tries of an unreachable rotation turned part of the way (`ExecutorConfig.relax`).
     PrefixFailure when the policy's action is not reached."""
     from planner import load_domain
     from planner.validator import NotApplicable, apply_action
@@ -253,7 +254,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
     else:
         from sim.references import canonical_views
         references = dict(canonical_views(scene, seed=seed))
-    executor = PolicyExecutor(policy, ExecutorConfig(refine=refine), seed=seed)
+    executor = PolicyExecutor(policy, ExecutorConfig(refine=refine, relax=relax), seed=seed)
     t1 = time.perf_counter()
     try:
         outcome = executor.execute(world, action, upcoming, references)
@@ -291,7 +292,7 @@ def run_trial(job: dict) -> dict:
         want = rec is not None and not (Path(rec, "success.html").is_file() and Path(rec, "failure.html").is_file())
         try:
             result, world = attempt(job["task"], job["action"], seed, job["checkpoint"], record=want,
-                                    refine=job.get("refine", 0))
+                                    refine=job.get("refine", 0), relax=job.get("relax", 0))
         except PrefixFailure as err:
             failures.append({"attempt": k, "seed": seed, "cause": err.cause, "message": str(err)[:400]})
             continue
@@ -394,7 +395,8 @@ def report(out: Path, config: dict, command: str, json_path: Path | None = None,
                   for a in ACTIONS}
     results = {"success": success, "mean_success": sum(rates) / len(rates) if rates else None,
                "checkpoint": config["checkpoint"], "checkpoint_sha256_16": config["checkpoint_id"],
-               "command": command, "seed_base": config["seed_base"], "refine": config.get("refine", 0), "target": TARGET,
+               "command": command, "seed_base": config["seed_base"], "refine": config.get("refine", 0),
+               "relax": config.get("relax", 0), "target": TARGET,
                "not_used": [a for a in ACTIONS if not table.get(a)], "action_tasks": table,
                "per_action": per_action, "thesis_table_5_7": {a: thesis_cell(a).rstrip("¹") for a in ACTIONS},
                "recordings": {a: r for a, r in recordings.items() if r},
@@ -426,6 +428,8 @@ def markdown(results: dict) -> str:
              f"{results['seed_base']} + trial (+ 100,000 per retry of a failed expert prefix, counted apart). "
              + (f"The executor looked again up to {results['refine']} time(s) on the way to each keypoint at least "
                 "5 cm away (`ExecutorConfig.refine`). " if results["refine"] else "")
+             + (f"An unreachable rotation was tried turned part of the way, up to {results['relax']} time(s) "
+                "(`ExecutorConfig.relax`). " if results.get("relax") else "")
              + f"Target: {TARGET:.0%}. Interval: 95% Wilson.", "",
              "| action | tasks | successes / trials | rate | 95% interval | main failure causes | expert-prefix "
              "retries | thesis (table 5.7) |",
@@ -564,10 +568,12 @@ def select_tasks(text: str) -> list[str]:
     return names
 
 
-def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_attempts: int, refine: int = 0) -> dict:
+def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_attempts: int, refine: int = 0,
+            relax: int = 0) -> dict:
     """OUT's configuration (`write_config` writes it; a rerun must match it)."""
     config = {"checkpoint": checkpoint, "checkpoint_id": checkpoint_id(checkpoint), "seed_base": seed_base,
-              "tasks": tasks, "max_attempts": max_attempts, "refine": refine, "action_tasks": action_tasks(tasks)}
+              "tasks": tasks, "max_attempts": max_attempts, "refine": refine, "relax": relax,
+              "action_tasks": action_tasks(tasks)}
     path = out / CONFIG_FILE
     if path.is_file():
         try:
@@ -575,8 +581,8 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
         except json.JSONDecodeError:
             old = None
         if old is not None:
-            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "refine")
-            diff = [k for k in keys if old.get(k, 0 if k == "refine" else None) != config[k]]
+            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "refine", "relax")
+            diff = [k for k in keys if old.get(k, 0 if k in ("refine", "relax") else None) != config[k]]
             if diff:
                 raise BadInput(f"--out {out}: made with other {', '.join(diff)} "
                                f"({', '.join(f'{k}={old.get(k)!r}' for k in diff)}): use another --out")
@@ -608,6 +614,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     ap.add_argument("--refine", type=int, default=0, metavar="N",
                     help="the executor looks again up to N times on the way to each far keypoint (ExecutorConfig.refine)")
+    ap.add_argument("--relax", type=int, default=0, metavar="N",
+                    help="an unreachable rotation is tried turned part of the way, up to N times (ExecutorConfig.relax)")
     ap.add_argument("--no-record", dest="record", action="store_false",
                     help="no Meshcat recordings (default: the first success and failure per action)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -623,7 +631,7 @@ def main(argv: list[str] | None = None) -> int:
         tasks = select_tasks(args.tasks)
         actions = select_actions(args.actions)
         check_seeds(args.seed_base, max(args.trials, 1), args.max_attempts)
-        config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, args.refine)
+        config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, args.refine, args.relax)
         dataset = dataset_metrics(args.checkpoint, args.data) if args.data else None
         write_config(out, config)
     except BadInput as err:
@@ -645,7 +653,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             jobs.append({"action": a, "trial": i, "task": users[i % len(users)], "seed_base": args.seed_base,
                          "max_attempts": args.max_attempts, "checkpoint": args.checkpoint, "path": str(path),
-                         "refine": args.refine,
+                         "refine": args.refine, "relax": args.relax,
                          "recordings": str(out / "recordings" / a) if args.record else None})
     print(f"{len(jobs)} trials to run ({done} already done), {args.workers} worker(s)", flush=True)
     from tqdm import tqdm

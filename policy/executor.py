@@ -21,6 +21,12 @@ executed. Predictions from nearer are sharper (the wrist camera sees the target 
 policy learned from intermediate observations on the way to every keypoint), as visual servoing.
 These re-predictions do not count towards the keypoint budget: at most `refine` per keypoint.
 
+Reaching as near as the arm can (`relax` > 0): when the motion planner finds no IK solution for a
+predicted keypoint (`ik_infeasible`), the executor tries the same position with the rotation turned
+only part of the way from the hand's (fractions k / (relax + 1), from the largest down, `toward`),
+as a real arm's controller settles for the nearest reachable pose; where none is reachable the
+action fails with the planner's cause, as without it.
+
 `PolicyExecutor` implements the loop's skill-executor interface (`integration.interfaces`)
 without importing it.
 """
@@ -89,6 +95,13 @@ def partway(X_WE: np.ndarray, target: Keypoint, fraction: float, gripper_open: b
     return Keypoint(p, q / np.linalg.norm(q), gripper_open)
 
 
+def toward(X_WE: np.ndarray, target: Keypoint, fraction: float) -> Keypoint:
+    """`target` with its rotation only `fraction` of the way from the hand's (X_WE, 4x4): its
+    position and gripper as they are."""
+    turned = partway(X_WE, target, fraction, target.gripper_open)
+    return Keypoint(np.asarray(target.position, float), turned.quaternion, target.gripper_open)
+
+
 @dataclass(frozen=True)
 class ExecutorConfig:
     budget_factor: float = 2.0       # keypoint budget: this times EXPERT_KEYPOINTS[action]
@@ -96,8 +109,11 @@ class ExecutorConfig:
     refine: int = 0                  # re-predictions of a keypoint on the way to it (0: none)
     refine_distance: float = 0.05    # m: only of keypoints at least this far from the hand
     refine_fraction: float = 0.7     # share of the way moved before predicting again
+    relax: int = 0                   # an unreachable rotation: tries turned part of the way (0: none)
 
     def __post_init__(self):
+        if not isinstance(self.relax, int) or self.relax < 0:
+            raise ValueError(f"relax must be a non-negative integer, got {self.relax!r}")
         if not isinstance(self.refine, int) or self.refine < 0:
             raise ValueError(f"refine must be a non-negative integer, got {self.refine!r}")
         if not 0.0 < self.refine_fraction < 1.0 or not self.refine_distance > 0:
@@ -159,8 +175,29 @@ class PolicyExecutor:
                     pred = ask(step)
                     if isinstance(pred, Outcome):
                         return pred
-                self._motion.move_to_keypoint(pred.keypoint, linear=linear)
+                self._reach(pred.keypoint, linear)
             except MotionFailure as err:
                 return Outcome(False, err.cause, f"{action}: keypoint {step}: {err}", step, world.time - t0)
         return Outcome(False, KEYPOINT_BUDGET, f"{action}: not done after {budget} keypoints", budget,
                        world.time - t0)
+
+    def _reach(self, keypoint: Keypoint, linear: bool) -> None:
+        """Move to `keypoint`; with `relax`, an unreachable rotation is turned less (module doc)."""
+        from sim.motion import MotionFailure
+        try:
+            self._motion.move_to_keypoint(keypoint, linear=linear)
+            return
+        except MotionFailure as err:
+            if err.cause != "ik_infeasible" or not self.config.relax:
+                raise
+            first = err
+        X_WE = self._motion.world.ee_pose().GetAsMatrix4()
+        n = self.config.relax
+        for k in range(n, 0, -1):
+            try:
+                self._motion.move_to_keypoint(toward(X_WE, keypoint, k / (n + 1)), linear=linear)
+                return
+            except MotionFailure as err:
+                if err.cause != "ik_infeasible":
+                    raise
+        raise first

@@ -136,3 +136,29 @@ def test_looking_again_on_the_way_corrects_a_far_prediction():
     assert np.linalg.norm(there - (start + 0.7 * (aimed - start))) < 0.01 and opening > 0.03
     with pytest.raises(ValueError, match="refine"):
         ExecutorConfig(refine=-1)
+
+
+def test_relax_reaches_an_unreachable_rotation_part_of_the_way_but_not_an_unreachable_place():
+    """A keypoint over the block with the hand turned 150 degrees from top-down (pointing up): no IK
+    solution. With `relax` the executor turns it only part of the way from the hand's rotation,
+    at the same position; a keypoint out of the arm's reach still fails with the planner's cause."""
+    from pydrake.math import RotationMatrix
+
+    from sim.keypoint import quaternion_to_matrix
+    k = _top_down_pick(_world(), "block1")[0]
+    R = quaternion_to_matrix(k.quaternion) @ RotationMatrix.MakeXRotation(np.radians(150)).matrix()
+    upturned = Keypoint(k.position, matrix_to_quaternion(R), True)
+    plain = PolicyExecutor(Scripted([upturned])).execute(_world(), Action("lift", "block1"))
+    assert not plain.completed and plain.cause == "ik_infeasible"
+    world = _world()
+    relaxed = PolicyExecutor(Scripted([upturned]), ExecutorConfig(relax=2)).execute(world, Action("lift", "block1"))
+    assert relaxed.completed and relaxed.keypoints == 1
+    X = world.ee_pose()
+    assert np.linalg.norm(X.translation() - k.position) < 0.01
+    turned = np.degrees(RotationMatrix(R).InvertAndCompose(X.rotation()).ToAngleAxis().angle())
+    assert 40 < turned < 140                                   # part of the way, not all of it
+    far = Keypoint(np.array([1.6, 0.0, 0.3]), k.quaternion, True)
+    outcome = PolicyExecutor(Scripted([far]), ExecutorConfig(relax=2)).execute(_world(), Action("pick", "block1"))
+    assert not outcome.completed and outcome.cause == "ik_infeasible"
+    with pytest.raises(ValueError, match="relax"):
+        ExecutorConfig(relax=-1)
