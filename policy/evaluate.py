@@ -466,11 +466,14 @@ def markdown(results: dict) -> str:
         if isinstance(d, str):
             lines += [d, ""]
         else:
-            lines += ["| action | loss | keypoint loss | n |", "|---|---|---|---|"]
+            lines += ["| action | loss | keypoint loss | n | median error at keypoints: translation (cm) | "
+                      "of it vertical (cm) | rotation (deg) |", "|---|---|---|---|---|---|---|"]
             for a in ACTIONS:
                 if a in d:
                     m = d[a]
-                    lines.append(f"| {a} | {m['loss']:.4f} | {m['loss_keypoints']:.4f} | {m['n']} |")
+                    errs = " | ".join(f"{m[k]:.2f}" if k in m else "-" for k in ("translation_cm", "height_cm",
+                                                                                 "rotation_deg"))
+                    lines.append(f"| {a} | {m['loss']:.4f} | {m['loss_keypoints']:.4f} | {m['n']} | {errs} |")
             lines.append("")
     lines += ["## Per task", "", "| action | task | successes / trials |", "|---|---|---|"]
     for a, s in per.items():
@@ -520,7 +523,7 @@ def plot(results: dict, path: Path) -> None:
 # Dataset metrics
 
 def dataset_metrics(checkpoint: str, cache: str) -> dict | str:
-    """{action: {loss, loss_keypoints, n}} on a test cache (`policy.train.dataset_losses`), or
+    """{action: {loss, loss_keypoints, n, median keypoint errors}} on a test cache (`policy.train.dataset_losses`), or
     the reason there are none."""
     if checkpoint == EXPERT:
         return "The expert has no network: no dataset metrics (--data is ignored for CHECKPOINT expert)."

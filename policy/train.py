@@ -312,23 +312,37 @@ def metrics(net: KeypointNet, batches: Batches, idx: np.ndarray, device, cfg: Tr
 def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray | None = None,
                    config: TrainConfig = TrainConfig()) -> dict[str, dict[str, float]]:
     """Per action: {"loss": mean loss over its samples, "loss_keypoints": over those at keypoints,
-    "n": samples} of a cache (only the samples of observations `index`, when given)."""
+    "n": samples, and over its moving samples at keypoints the median errors "translation_cm",
+    "height_cm" (its vertical part) and "rotation_deg"} of a cache (only the samples of observations
+    `index`, when given)."""
     device = next(net.parameters()).device
     batches = Batches(open_caches(cache_path), net.cameras, net.size)
     s = batches.samples
     idx = np.arange(len(s)) if index is None else np.flatnonzero(np.isin(s.observation, np.asarray(index)))
     names = actions()
     sums: dict[str, list[float]] = {}
-    for rows, _, _, losses in _run(net, batches, idx, device, config):
-        for r, loss in zip(rows, losses["loss"].cpu().numpy()):
-            a = sums.setdefault(names[s.action[r]], [0.0, 0, 0.0, 0])
+    errors: dict[str, list[tuple[float, float, float]]] = {}
+    for rows, out, t, losses in _run(net, batches, idx, device, config):
+        d = (out["position"] - t["keypoint"][:, :3]).cpu().numpy()
+        rot = rotation_error_deg(out["rotation"], t["rotation"]).cpu().numpy()
+        for r, loss, dr, dg in zip(rows, losses["loss"].cpu().numpy(), d, rot):
+            name = names[s.action[r]]
+            a = sums.setdefault(name, [0.0, 0, 0.0, 0])
             a[0] += float(loss)
             a[1] += 1
             if s.at_keypoint[r]:
                 a[2] += float(loss)
                 a[3] += 1
-    return {name: {"loss": a[0] / a[1], "loss_keypoints": a[2] / a[3] if a[3] else float("nan"), "n": a[1]}
-            for name, a in sorted(sums.items())}
+                if not s.done[r]:
+                    errors.setdefault(name, []).append((100 * float(np.linalg.norm(dr)), 100 * abs(float(dr[2])),
+                                                        float(dg)))
+    out = {}
+    for name, a in sorted(sums.items()):
+        e = np.asarray(errors.get(name, []), float).reshape(-1, 3)
+        med = np.median(e, axis=0) if len(e) else np.full(3, np.nan)
+        out[name] = {"loss": a[0] / a[1], "loss_keypoints": a[2] / a[3] if a[3] else float("nan"), "n": a[1],
+                     "translation_cm": float(med[0]), "height_cm": float(med[1]), "rotation_deg": float(med[2])}
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
