@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -33,11 +34,11 @@ def load(runs: list[tuple[str, Path]]) -> dict[str, dict]:
     return out
 
 
-def markdown(results: dict[str, dict], title: str, command: str) -> str:
+def markdown(results: dict[str, dict], title: str, command: str, note: str = "") -> str:
     from policy.evaluate import ACTIONS
     labels = list(results)
     actions = [a for a in ACTIONS if any(a in r["per_action"] for r in results.values())]
-    lines = [f"# {title}", "", f"Regenerate: `{command}`", "",
+    lines = [f"# {title}", ""] + ([note, ""] if note else []) + [f"Regenerate: `{command}`", "",
              "Runs: " + "; ".join(f"{k} = `{r['checkpoint']}` (sha256 {r['checkpoint_sha256_16']}, refine "
                                   f"{r.get('refine', 0)})" for k, r in results.items())
              + f". Seeds {next(iter(results.values()))['seed_base']:,} + trial.", "",
@@ -90,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="the Markdown table")
     ap.add_argument("--png", help="also a bar chart here")
     ap.add_argument("--title", default="Closed-loop success, side by side")
+    ap.add_argument("--note", default="", help="a paragraph under the title (how the runs were made)")
     args = ap.parse_args(argv)
     from sim.scene import atomic_write_text
     try:
@@ -103,8 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    command = "python benchmarks/policy_compare.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    text = markdown(results, args.title, command)
+    command = "python benchmarks/policy_compare.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    text = markdown(results, args.title, command, args.note)
     atomic_write_text(Path(args.out), text)
     if args.png:
         plot(results, Path(args.png), args.title)

@@ -17,12 +17,13 @@ def test_two_runs_side_by_side_with_totals_and_a_plot(load_script, tmp_path, cap
     _results(tmp_path / "b", 5, {"pick": (10, 10), "grasp": (7, 10)})
     out = tmp_path / "c.md"
     args = ["--run", f"old={tmp_path / 'a'}", "--run", f"new={tmp_path / 'b'}", "--out", str(out),
-            "--png", str(tmp_path / "c.png")]
+            "--png", str(tmp_path / "c.png"), "--note", "Made by two runs."]
     assert compare.main(args) == 0
     text = out.read_text()
     assert "| pick | 9/10 | 10/10 |" in text and "| grasp | 4/10 | 7/10 |" in text
     assert "**13/20** (65.0% mean)" in text and "**17/20** (85.0% mean)" in text
     assert text.index("| pick |") < text.index("| grasp |")          # policy.evaluate's action order
+    assert "Made by two runs." in text and "--note 'Made by two runs.'" in text
     assert (tmp_path / "c.png").stat().st_size > 1000
 
 
