@@ -68,7 +68,7 @@ def plot(results: dict[str, dict], path: Path, title: str) -> None:
     from policy.evaluate import ACTIONS
     from sim.figures import save_figure
     actions = [a for a in ACTIONS if any(a in r["per_action"] for r in results.values())]
-    fig, ax = plt.subplots(figsize=(max(8, 0.7 * len(actions) * len(results) ** 0.5 + 2), 4))
+    fig, ax = plt.subplots(figsize=(max(8.0, 0.45 * len(actions) * len(results) + 2), 4.5))
     width = 0.8 / len(results)
     x = np.arange(len(actions))
     for i, (label, r) in enumerate(results.items()):
@@ -78,8 +78,9 @@ def plot(results: dict[str, dict], path: Path, title: str) -> None:
     ax.set_xticks(x, actions, rotation=40, ha="right")
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("closed-loop success")
-    ax.set_title(title)
-    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
     save_figure(fig, path)
     plt.close(fig)
 
