@@ -34,10 +34,16 @@ def load(runs: list[tuple[str, Path]]) -> dict[str, dict]:
     return out
 
 
+def tried(results: dict[str, dict]) -> list[str]:
+    """The actions some run has trials of, in `policy.evaluate`'s order."""
+    from policy.evaluate import ACTIONS
+    return [a for a in ACTIONS if any((r["per_action"].get(a) or {}).get("trials") for r in results.values())]
+
+
 def markdown(results: dict[str, dict], title: str, command: str, note: str = "") -> str:
     from policy.evaluate import ACTIONS
     labels = list(results)
-    actions = [a for a in ACTIONS if any(a in r["per_action"] for r in results.values())]
+    actions = tried(results)
     lines = [f"# {title}", ""] + ([note, ""] if note else []) + [f"Regenerate: `{command}`", "",
              "Runs: " + "; ".join(f"{k} = `{r['checkpoint']}` (sha256 {r['checkpoint_sha256_16']}, refine "
                                   f"{r.get('refine', 0)})" for k, r in results.items())
@@ -67,7 +73,7 @@ def plot(results: dict[str, dict], path: Path, title: str) -> None:
     import numpy as np
     from policy.evaluate import ACTIONS
     from sim.figures import save_figure
-    actions = [a for a in ACTIONS if any(a in r["per_action"] for r in results.values())]
+    actions = tried(results)
     fig, ax = plt.subplots(figsize=(max(8.0, 0.45 * len(actions) * len(results) + 2), 4.5))
     width = 0.8 / len(results)
     x = np.arange(len(actions))

@@ -15,6 +15,10 @@ def test_two_runs_side_by_side_with_totals_and_a_plot(load_script, tmp_path, cap
     compare = load_script("policy_compare")
     _results(tmp_path / "a", 5, {"pick": (9, 10), "grasp": (4, 10)})
     _results(tmp_path / "b", 5, {"pick": (10, 10), "grasp": (7, 10)})
+    for run in ("a", "b"):                       # an action of the tasks that no trial ran
+        data = json.loads((tmp_path / run / "results.json").read_text())
+        data["per_action"]["sweep"] = {"successes": 0, "trials": 0, "rate": None}
+        (tmp_path / run / "results.json").write_text(json.dumps(data))
     out = tmp_path / "c.md"
     args = ["--run", f"old={tmp_path / 'a'}", "--run", f"new={tmp_path / 'b'}", "--out", str(out),
             "--png", str(tmp_path / "c.png"), "--note", "Made by two runs."]
@@ -23,6 +27,7 @@ def test_two_runs_side_by_side_with_totals_and_a_plot(load_script, tmp_path, cap
     assert "| pick | 9/10 | 10/10 |" in text and "| grasp | 4/10 | 7/10 |" in text
     assert "**13/20** (65.0% mean)" in text and "**17/20** (85.0% mean)" in text
     assert text.index("| pick |") < text.index("| grasp |")          # policy.evaluate's action order
+    assert "| sweep |" not in text                                      # no run tried it
     assert "Made by two runs." in text and "--note 'Made by two runs.'" in text
     assert (tmp_path / "c.png").stat().st_size > 1000
 
