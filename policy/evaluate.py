@@ -187,10 +187,11 @@ def camera_config(policy):
 
 
 def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", record: bool = False,
-            refine: int = 0, relax: int = 0) -> tuple[dict, object]:
+            refine: int = 0, relax: int = 0, turn_first: float = 0.0) -> tuple[dict, object]:
     """One attempt at a trial: (result, world). `checkpoint`: a file, `expert`, or a KeypointPolicy
     object; `refine`: the executor's looks again per keypoint (`ExecutorConfig.refine`); `relax`: its
-    tries of an unreachable rotation turned part of the way (`ExecutorConfig.relax`).
+    tries of an unreachable rotation turned part of the way (`ExecutorConfig.relax`); `turn_first`:
+    `ExecutorConfig.turn_first_deg`.
     PrefixFailure when the policy's action is not reached."""
     from planner import load_domain
     from planner.validator import NotApplicable, apply_action
@@ -254,7 +255,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
     else:
         from sim.references import canonical_views
         references = dict(canonical_views(scene, seed=seed))
-    executor = PolicyExecutor(policy, ExecutorConfig(refine=refine, relax=relax), seed=seed)
+    executor = PolicyExecutor(policy, ExecutorConfig(refine=refine, relax=relax, turn_first_deg=turn_first), seed=seed)
     t1 = time.perf_counter()
     try:
         outcome = executor.execute(world, action, upcoming, references)
@@ -292,7 +293,8 @@ def run_trial(job: dict) -> dict:
         want = rec is not None and not (Path(rec, "success.html").is_file() and Path(rec, "failure.html").is_file())
         try:
             result, world = attempt(job["task"], job["action"], seed, job["checkpoint"], record=want,
-                                    refine=job.get("refine", 0), relax=job.get("relax", 0))
+                                    refine=job.get("refine", 0), relax=job.get("relax", 0),
+                                    turn_first=job.get("turn_first", 0.0))
         except PrefixFailure as err:
             failures.append({"attempt": k, "seed": seed, "cause": err.cause, "message": str(err)[:400]})
             continue
@@ -396,7 +398,7 @@ def report(out: Path, config: dict, command: str, json_path: Path | None = None,
     results = {"success": success, "mean_success": sum(rates) / len(rates) if rates else None,
                "checkpoint": config["checkpoint"], "checkpoint_sha256_16": config["checkpoint_id"],
                "command": command, "seed_base": config["seed_base"], "refine": config.get("refine", 0),
-               "relax": config.get("relax", 0), "target": TARGET,
+               "relax": config.get("relax", 0), "turn_first": config.get("turn_first", 0.0), "target": TARGET,
                "not_used": [a for a in ACTIONS if not table.get(a)], "action_tasks": table,
                "per_action": per_action, "thesis_table_5_7": {a: thesis_cell(a).rstrip("¹") for a in ACTIONS},
                "recordings": {a: r for a, r in recordings.items() if r},
@@ -430,6 +432,8 @@ def markdown(results: dict) -> str:
                 "5 cm away (`ExecutorConfig.refine`). " if results["refine"] else "")
              + (f"An unreachable rotation was tried turned part of the way, up to {results['relax']} time(s) "
                 "(`ExecutorConfig.relax`). " if results.get("relax") else "")
+             + (f"An open hand turned in place before a straight move turning it more than {results['turn_first']:g} "
+                "degrees (`ExecutorConfig.turn_first_deg`). " if results.get("turn_first") else "")
              + f"Target: {TARGET:.0%}. Interval: 95% Wilson.", "",
              "| action | tasks | successes / trials | rate | 95% interval | main failure causes | expert-prefix "
              "retries | thesis (table 5.7) |",
@@ -572,10 +576,10 @@ def select_tasks(text: str) -> list[str]:
 
 
 def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_attempts: int, refine: int = 0,
-            relax: int = 0) -> dict:
+            relax: int = 0, turn_first: float = 0.0) -> dict:
     """OUT's configuration (`write_config` writes it; a rerun must match it)."""
     config = {"checkpoint": checkpoint, "checkpoint_id": checkpoint_id(checkpoint), "seed_base": seed_base,
-              "tasks": tasks, "max_attempts": max_attempts, "refine": refine, "relax": relax,
+              "tasks": tasks, "max_attempts": max_attempts, "refine": refine, "relax": relax, "turn_first": turn_first,
               "action_tasks": action_tasks(tasks)}
     path = out / CONFIG_FILE
     if path.is_file():
@@ -584,8 +588,8 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
         except json.JSONDecodeError:
             old = None
         if old is not None:
-            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "refine", "relax")
-            diff = [k for k in keys if old.get(k, 0 if k in ("refine", "relax") else None) != config[k]]
+            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "refine", "relax", "turn_first")
+            diff = [k for k in keys if old.get(k, 0 if k in ("refine", "relax", "turn_first") else None) != config[k]]
             if diff:
                 raise BadInput(f"--out {out}: made with other {', '.join(diff)} "
                                f"({', '.join(f'{k}={old.get(k)!r}' for k in diff)}): use another --out")
@@ -619,6 +623,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="the executor looks again up to N times on the way to each far keypoint (ExecutorConfig.refine)")
     ap.add_argument("--relax", type=int, default=0, metavar="N",
                     help="an unreachable rotation is tried turned part of the way, up to N times (ExecutorConfig.relax)")
+    ap.add_argument("--turn-first", type=float, default=0.0, metavar="DEG",
+                    help="an open hand turns in place before a straight move turning it more than DEG "
+                         "(ExecutorConfig.turn_first_deg; 0: off)")
     ap.add_argument("--no-record", dest="record", action="store_false",
                     help="no Meshcat recordings (default: the first success and failure per action)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -634,7 +641,8 @@ def main(argv: list[str] | None = None) -> int:
         tasks = select_tasks(args.tasks)
         actions = select_actions(args.actions)
         check_seeds(args.seed_base, max(args.trials, 1), args.max_attempts)
-        config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, args.refine, args.relax)
+        config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, args.refine, args.relax,
+                         args.turn_first)
         dataset = dataset_metrics(args.checkpoint, args.data) if args.data else None
         write_config(out, config)
     except BadInput as err:
@@ -656,7 +664,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             jobs.append({"action": a, "trial": i, "task": users[i % len(users)], "seed_base": args.seed_base,
                          "max_attempts": args.max_attempts, "checkpoint": args.checkpoint, "path": str(path),
-                         "refine": args.refine, "relax": args.relax,
+                         "refine": args.refine, "relax": args.relax, "turn_first": args.turn_first,
                          "recordings": str(out / "recordings" / a) if args.record else None})
     print(f"{len(jobs)} trials to run ({done} already done), {args.workers} worker(s)", flush=True)
     from tqdm import tqdm

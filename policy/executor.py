@@ -27,6 +27,12 @@ only part of the way from the hand's (fractions k / (relax + 1), from the larges
 as a real arm's controller settles for the nearest reachable pose; where none is reachable the
 action fails with the planner's cause, as without it.
 
+Turning first (`turn_first_deg` > 0): an open, empty hand whose next straight-line move also turns
+it by more than that angle turns in place first, then moves straight (an approach predicted from
+afar is the least precise keypoint: the descent from it then does not sweep the fingers sideways
+through what they are about to grasp). Moves with the gripper closed (carrying, turning a handle,
+pouring) are left as they are.
+
 `PolicyExecutor` implements the loop's skill-executor interface (`integration.interfaces`)
 without importing it.
 """
@@ -102,6 +108,13 @@ def toward(X_WE: np.ndarray, target: Keypoint, fraction: float) -> Keypoint:
     return Keypoint(np.asarray(target.position, float), turned.quaternion, target.gripper_open)
 
 
+def turn_angle_deg(R_WE: np.ndarray, target: Keypoint) -> float:
+    """The angle (degrees) between the hand's rotation R_WE (3x3) and `target`'s."""
+    from sim.keypoint import quaternion_to_matrix
+    R = R_WE.T @ quaternion_to_matrix(target.quaternion)
+    return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(R)) - 1) / 2))))
+
+
 @dataclass(frozen=True)
 class ExecutorConfig:
     budget_factor: float = 2.0       # keypoint budget: this times EXPERT_KEYPOINTS[action]
@@ -110,8 +123,11 @@ class ExecutorConfig:
     refine_distance: float = 0.05    # m: only of keypoints at least this far from the hand
     refine_fraction: float = 0.7     # share of the way moved before predicting again
     relax: int = 0                   # an unreachable rotation: tries turned part of the way (0: none)
+    turn_first_deg: float = 0.0      # an open hand's straight move turning more than this turns in place first (0: off)
 
     def __post_init__(self):
+        if not self.turn_first_deg >= 0:
+            raise ValueError(f"turn_first_deg must be >= 0, got {self.turn_first_deg!r}")
         if not isinstance(self.relax, int) or self.relax < 0:
             raise ValueError(f"relax must be a non-negative integer, got {self.relax!r}")
         if not isinstance(self.refine, int) or self.refine < 0:
@@ -182,8 +198,16 @@ class PolicyExecutor:
                        world.time - t0)
 
     def _reach(self, keypoint: Keypoint, linear: bool) -> None:
-        """Move to `keypoint`; with `relax`, an unreachable rotation is turned less (module doc)."""
+        """Move to `keypoint` (turning first, with `turn_first_deg`); with `relax`, an unreachable
+        rotation is turned less (module doc)."""
         from sim.motion import MotionFailure
+        c, motion = self.config, self._motion
+        X = motion.world.ee_pose().GetAsMatrix4()
+        if (c.turn_first_deg > 0 and linear and keypoint.gripper_open and motion.gripper_open()
+                and not motion.world.snapshot().held
+                and np.linalg.norm(keypoint.position - X[:3, 3]) > 0.01
+                and turn_angle_deg(X[:3, :3], keypoint) > c.turn_first_deg):
+            motion.move_to_keypoint(Keypoint(X[:3, 3].copy(), keypoint.quaternion, True), linear=True)
         try:
             self._motion.move_to_keypoint(keypoint, linear=linear)
             return

@@ -82,10 +82,10 @@ def test_a_failed_expert_prefix_is_retried_with_the_next_seed_and_counted_apart(
     from policy.evaluate import RETRY_STRIDE, PrefixFailure, run_trial, summarise
     real = evaluate.attempt
 
-    def flaky(task, action, seed, checkpoint, record=False, refine=0, relax=0):
+    def flaky(task, action, seed, checkpoint, record=False, refine=0, relax=0, turn_first=0.0):
         if seed == SEED_BASE:
             raise PrefixFailure("expert_slipped", "expert prefix (pick block2): slipped")
-        return real(task, action, seed, checkpoint, record, refine, relax)
+        return real(task, action, seed, checkpoint, record, refine, relax, turn_first)
 
     monkeypatch.setattr(evaluate, "attempt", flaky)
     job = {"action": "pick", "trial": 0, "task": "stack_blocks", "seed_base": SEED_BASE, "max_attempts": 2,
