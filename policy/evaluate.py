@@ -471,12 +471,13 @@ def markdown(results: dict) -> str:
             lines += [d, ""]
         else:
             lines += ["| action | loss | keypoint loss | n | median error at keypoints: translation (cm) | "
-                      "of it vertical (cm) | rotation (deg) |", "|---|---|---|---|---|---|---|"]
+                      "of it vertical (cm) | rotation (deg) | first keypoint: translation (cm) | rotation (deg) |",
+                      "|---|---|---|---|---|---|---|---|---|"]
             for a in ACTIONS:
                 if a in d:
                     m = d[a]
-                    errs = " | ".join(f"{m[k]:.2f}" if k in m else "-" for k in ("translation_cm", "height_cm",
-                                                                                 "rotation_deg"))
+                    errs = " | ".join(f"{m[k]:.2f}" if k in m else "-" for k in (
+                        "translation_cm", "height_cm", "rotation_deg", "first_translation_cm", "first_rotation_deg"))
                     lines.append(f"| {a} | {m['loss']:.4f} | {m['loss_keypoints']:.4f} | {m['n']} | {errs} |")
             lines.append("")
     lines += ["## Per task", "", "| action | task | successes / trials |", "|---|---|---|"]

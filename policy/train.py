@@ -313,7 +313,8 @@ def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray |
                    config: TrainConfig = TrainConfig()) -> dict[str, dict[str, float]]:
     """Per action: {"loss": mean loss over its samples, "loss_keypoints": over those at keypoints,
     "n": samples, and over its moving samples at keypoints the median errors "translation_cm",
-    "height_cm" (its vertical part) and "rotation_deg"} of a cache (only the samples of observations
+    "height_cm" (its vertical part) and "rotation_deg", and of its first keypoint alone (predicted
+    where the action starts) "first_translation_cm" and "first_rotation_deg"} of a cache (only the samples of observations
     `index`, when given)."""
     device = next(net.parameters()).device
     batches = Batches(open_caches(cache_path), net.cameras, net.size)
@@ -335,13 +336,16 @@ def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray |
                 a[3] += 1
                 if not s.done[r]:
                     errors.setdefault(name, []).append((100 * float(np.linalg.norm(dr)), 100 * abs(float(dr[2])),
-                                                        float(dg)))
+                                                        float(dg), float(s.step[r] == 0)))
     out = {}
     for name, a in sorted(sums.items()):
-        e = np.asarray(errors.get(name, []), float).reshape(-1, 3)
-        med = np.median(e, axis=0) if len(e) else np.full(3, np.nan)
+        e = np.asarray(errors.get(name, []), float).reshape(-1, 4)
+        med = np.median(e[:, :3], axis=0) if len(e) else np.full(3, np.nan)
+        first = e[e[:, 3] > 0]
+        med0 = np.median(first[:, [0, 2]], axis=0) if len(first) else np.full(2, np.nan)
         out[name] = {"loss": a[0] / a[1], "loss_keypoints": a[2] / a[3] if a[3] else float("nan"), "n": a[1],
-                     "translation_cm": float(med[0]), "height_cm": float(med[1]), "rotation_deg": float(med[2])}
+                     "translation_cm": float(med[0]), "height_cm": float(med[1]), "rotation_deg": float(med[2]),
+                     "first_translation_cm": float(med0[0]), "first_rotation_deg": float(med0[1])}
     return out
 
 

@@ -74,9 +74,11 @@ def test_a_tiny_policy_overfits_a_tiny_dataset(tiny, trained):
     assert m["gripper_acc"] == 1.0 and m["done_acc"] == 1.0, m
     losses = dataset_losses(net, tiny / "cache")
     assert set(losses) == {"pick", "lift"} and losses["pick"]["n"] == 10 and losses["lift"]["n"] == 4
-    assert all(set(v) == {"loss", "loss_keypoints", "n", "translation_cm", "height_cm", "rotation_deg"}
+    assert all(set(v) == {"loss", "loss_keypoints", "n", "translation_cm", "height_cm", "rotation_deg",
+                          "first_translation_cm", "first_rotation_deg"}
                and v["loss"] < 1.0 for v in losses.values())
-    assert all(0 <= v["height_cm"] <= v["translation_cm"] < 2.0 and 0 <= v["rotation_deg"] < 10 for v in losses.values())
+    assert all(0 <= v["height_cm"] <= v["translation_cm"] < 2.0 and 0 <= v["rotation_deg"] < 10
+               and 0 <= v["first_translation_cm"] < 5.0 for v in losses.values())
     only = dataset_losses(net, tiny / "cache", index=np.array([0]))
     assert list(only) == ["pick"] and only["pick"]["n"] == 1
 
