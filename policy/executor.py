@@ -27,7 +27,7 @@ only part of the way from the hand's (fractions k / (relax + 1), from the larges
 as a real arm's controller settles for the nearest reachable pose; where none is reachable the
 action fails with the planner's cause, as without it.
 
-Turning first (`turn_first_deg` > 0): an open, empty hand whose next straight-line move also turns
+Turning first (`turn_first_deg` > 0): an open hand (so an empty one) whose next straight-line move also turns
 it by more than that angle turns in place first, then moves straight (an approach predicted from
 afar is the least precise keypoint: the descent from it then does not sweep the fingers sideways
 through what they are about to grasp). Moves with the gripper closed (carrying, turning a handle,
@@ -204,7 +204,6 @@ class PolicyExecutor:
         c, motion = self.config, self._motion
         X = motion.world.ee_pose().GetAsMatrix4()
         if (c.turn_first_deg > 0 and linear and keypoint.gripper_open and motion.gripper_open()
-                and not motion.world.snapshot().held
                 and np.linalg.norm(keypoint.position - X[:3, 3]) > 0.01
                 and turn_angle_deg(X[:3, :3], keypoint) > c.turn_first_deg):
             motion.move_to_keypoint(Keypoint(X[:3, 3].copy(), keypoint.quaternion, True), linear=True)
