@@ -208,17 +208,16 @@ class PolicyExecutor:
                 and turn_angle_deg(X[:3, :3], keypoint) > c.turn_first_deg):
             motion.move_to_keypoint(Keypoint(X[:3, 3].copy(), keypoint.quaternion, True), linear=True)
         try:
-            self._motion.move_to_keypoint(keypoint, linear=linear)
+            motion.move_to_keypoint(keypoint, linear=linear)
             return
         except MotionFailure as err:
-            if err.cause != "ik_infeasible" or not self.config.relax:
+            if err.cause != "ik_infeasible" or not c.relax:
                 raise
             first = err
-        X_WE = self._motion.world.ee_pose().GetAsMatrix4()
-        n = self.config.relax
-        for k in range(n, 0, -1):
+        X_WE = motion.world.ee_pose().GetAsMatrix4()
+        for k in range(c.relax, 0, -1):
             try:
-                self._motion.move_to_keypoint(toward(X_WE, keypoint, k / (n + 1)), linear=linear)
+                motion.move_to_keypoint(toward(X_WE, keypoint, k / (c.relax + 1)), linear=linear)
                 return
             except MotionFailure as err:
                 if err.cause != "ik_infeasible":
