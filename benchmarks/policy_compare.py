@@ -40,13 +40,22 @@ def tried(results: dict[str, dict]) -> list[str]:
     return [a for a in ACTIONS if any((r["per_action"].get(a) or {}).get("trials") for r in results.values())]
 
 
+def options(result: dict) -> str:
+    """A run's executor options and fine stage, as ", refine 1, fine `PATH`" (empty for none)."""
+    from policy.evaluate import executor_options
+    parts = [f"{k} {v:g}" for k, v in sorted(executor_options(result).items())]
+    if result.get("fine"):
+        parts.append(f"fine `{result['fine']}`")
+    return "".join(f", {p}" for p in parts)
+
+
 def markdown(results: dict[str, dict], title: str, command: str, note: str = "") -> str:
     from policy.evaluate import ACTIONS
     labels = list(results)
     actions = tried(results)
     lines = [f"# {title}", ""] + ([note, ""] if note else []) + [f"Regenerate: `{command}`", "",
-             "Runs: " + "; ".join(f"{k} = `{r['checkpoint']}` (sha256 {r['checkpoint_sha256_16']}, refine "
-                                  f"{r.get('refine', 0)})" for k, r in results.items())
+             "Runs: " + "; ".join(f"{k} = `{r['checkpoint']}` (sha256 {r['checkpoint_sha256_16']}{options(r)})"
+                                  for k, r in results.items())
              + f". Seeds {next(iter(results.values()))['seed_base']:,} + trial.", "",
              "| action | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     totals = {k: [0, 0] for k in labels}

@@ -4,12 +4,14 @@
 the bare `KeypointPolicy`. Imports are lazy so that `import policy` stays light."""
 
 
-def load_policy(checkpoint, device: str = "cpu"):
+def load_policy(checkpoint, device: str = "cpu", fine=None):
+    """The `LearnedPolicy` of `checkpoint`; `fine`: a fine-stage checkpoint (`policy.fine`) that
+    refines its first keypoints."""
     from policy.learned import load_policy as load
-    return load(checkpoint, device)
+    return load(checkpoint, device, fine)
 
 
-def load_executor(checkpoint):
+def load_executor(checkpoint, fine=None):
     """A `PolicyExecutor` (the loop's skill executor) running the learned policy of `checkpoint`."""
     from policy.executor import PolicyExecutor
-    return PolicyExecutor(load_policy(checkpoint))
+    return PolicyExecutor(load_policy(checkpoint, fine=fine))

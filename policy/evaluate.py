@@ -120,11 +120,13 @@ def check_seeds(base: int, trials: int, attempts: int) -> None:
 _POLICIES: dict[str, object] = {}   # one loaded checkpoint per process
 
 
-def load(checkpoint: str):
-    """The policy of a checkpoint file (cached per process); BadInput naming the file when it
-    is missing or cannot be loaded."""
-    if checkpoint in _POLICIES:
-        return _POLICIES[checkpoint]
+def load(checkpoint: str, fine: str | None = None):
+    """The policy of a checkpoint file, with the fine stage of checkpoint `fine` when given (cached
+    per process); BadInput naming the file when it is missing or cannot be loaded."""
+    if (checkpoint, fine) in _POLICIES:
+        return _POLICIES[checkpoint, fine]
+    if fine is not None and not Path(fine).is_file():
+        raise BadInput(f"--fine {fine}: no such file (make one with python -m policy.fine train)")
     path = Path(checkpoint)
     if not path.is_file():
         raise BadInput(f"checkpoint {checkpoint}: no such file (make one with python -m policy.train, "
@@ -134,10 +136,11 @@ def load(checkpoint: str):
     except ImportError as err:
         raise BadInput(f"checkpoint {checkpoint}: policy.load_policy is not available ({err})") from None
     try:
-        policy = load_policy(path)
+        policy = load_policy(path, fine=fine)
     except Exception as err:   # a corrupt or foreign file: whatever the loader raises, named
-        raise BadInput(f"checkpoint {checkpoint}: cannot be loaded: {type(err).__name__}: {err}") from None
-    _POLICIES[checkpoint] = policy
+        raise BadInput(f"checkpoint {checkpoint}{f' with --fine {fine}' if fine else ''}: cannot be loaded: "
+                       f"{type(err).__name__}: {err}") from None
+    _POLICIES[checkpoint, fine] = policy
     return policy
 
 
@@ -187,11 +190,10 @@ def camera_config(policy):
 
 
 def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", record: bool = False,
-            refine: int = 0, relax: int = 0, turn_first: float = 0.0) -> tuple[dict, object]:
+            executor: dict | None = None, fine: str | None = None) -> tuple[dict, object]:
     """One attempt at a trial: (result, world). `checkpoint`: a file, `expert`, or a KeypointPolicy
-    object; `refine`: the executor's looks again per keypoint (`ExecutorConfig.refine`); `relax`: its
-    tries of an unreachable rotation turned part of the way (`ExecutorConfig.relax`); `turn_first`:
-    `ExecutorConfig.turn_first_deg`.
+    object; `executor`: `ExecutorConfig` fields (the defaults where absent); `fine`: a fine-stage
+    checkpoint the policy refines its first keypoints with (`policy.fine`).
     PrefixFailure when the policy's action is not reached."""
     from planner import load_domain
     from planner.validator import NotApplicable, apply_action
@@ -211,7 +213,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
     except TaskError as err:
         raise PrefixFailure("scene", str(err)) from None
     if isinstance(checkpoint, (str, Path)):
-        policy = None if checkpoint == EXPERT else load(str(checkpoint))
+        policy = None if checkpoint == EXPERT else load(str(checkpoint), fine)
     else:
         policy = checkpoint
     needs_obs = policy is not None and policy.needs_observation
@@ -255,10 +257,10 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
     else:
         from sim.references import canonical_views
         references = dict(canonical_views(scene, seed=seed))
-    executor = PolicyExecutor(policy, ExecutorConfig(refine=refine, relax=relax, turn_first_deg=turn_first), seed=seed)
+    runner = PolicyExecutor(policy, ExecutorConfig(**(executor or {})), seed=seed)
     t1 = time.perf_counter()
     try:
-        outcome = executor.execute(world, action, upcoming, references)
+        outcome = runner.execute(world, action, upcoming, references)
         completed, cause, message, keypoints = outcome.completed, outcome.cause, outcome.message, outcome.keypoints
     except Exception as err:   # a crash of the policy or the executor is the policy's failure, with its trace
         completed, cause, message, keypoints = False, "error", f"{type(err).__name__}: {err}", None
@@ -293,8 +295,7 @@ def run_trial(job: dict) -> dict:
         want = rec is not None and not (Path(rec, "success.html").is_file() and Path(rec, "failure.html").is_file())
         try:
             result, world = attempt(job["task"], job["action"], seed, job["checkpoint"], record=want,
-                                    refine=job.get("refine", 0), relax=job.get("relax", 0),
-                                    turn_first=job.get("turn_first", 0.0))
+                                    executor=job.get("executor"), fine=job.get("fine"))
         except PrefixFailure as err:
             failures.append({"attempt": k, "seed": seed, "cause": err.cause, "message": str(err)[:400]})
             continue
@@ -397,8 +398,8 @@ def report(out: Path, config: dict, command: str, json_path: Path | None = None,
                   for a in ACTIONS}
     results = {"success": success, "mean_success": sum(rates) / len(rates) if rates else None,
                "checkpoint": config["checkpoint"], "checkpoint_sha256_16": config["checkpoint_id"],
-               "command": command, "seed_base": config["seed_base"], "refine": config.get("refine", 0),
-               "relax": config.get("relax", 0), "turn_first": config.get("turn_first", 0.0), "target": TARGET,
+               "command": command, "seed_base": config["seed_base"], "executor": executor_options(config),
+               "fine": config.get("fine"), "target": TARGET,
                "not_used": [a for a in ACTIONS if not table.get(a)], "action_tasks": table,
                "per_action": per_action, "thesis_table_5_7": {a: thesis_cell(a).rstrip("¹") for a in ACTIONS},
                "recordings": {a: r for a, r in recordings.items() if r},
@@ -428,12 +429,7 @@ def markdown(results: dict) -> str:
              "the action through `PolicyExecutor`; success = the action's PDDL add and delete effects hold in "
              "the simulator's symbolic state afterwards. Tasks are taken round-robin; seeds "
              f"{results['seed_base']} + trial (+ 100,000 per retry of a failed expert prefix, counted apart). "
-             + (f"The executor looked again up to {results['refine']} time(s) on the way to each keypoint at least "
-                "5 cm away (`ExecutorConfig.refine`). " if results["refine"] else "")
-             + (f"An unreachable rotation was tried turned part of the way, up to {results['relax']} time(s) "
-                "(`ExecutorConfig.relax`). " if results.get("relax") else "")
-             + (f"An open hand turned in place before a straight move turning it more than {results['turn_first']:g} "
-                "degrees (`ExecutorConfig.turn_first_deg`). " if results.get("turn_first") else "")
+             + executor_text(results)
              + f"Target: {TARGET:.0%}. Interval: 95% Wilson.", "",
              "| action | tasks | successes / trials | rate | 95% interval | main failure causes | expert-prefix "
              "retries | thesis (table 5.7) |",
@@ -576,12 +572,45 @@ def select_tasks(text: str) -> list[str]:
     return names
 
 
-def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_attempts: int, refine: int = 0,
-            relax: int = 0, turn_first: float = 0.0) -> dict:
-    """OUT's configuration (`write_config` writes it; a rerun must match it)."""
+def executor_options(config: dict) -> dict:
+    """The `ExecutorConfig` fields a run set (older runs kept them as refine/relax/turn_first keys)."""
+    if "executor" in config:
+        return dict(config["executor"])
+    old = {"refine": config.get("refine", 0), "relax": config.get("relax", 0),
+           "turn_first_deg": config.get("turn_first", 0.0)}
+    return {k: v for k, v in old.items() if v}
+
+
+def executor_text(results: dict) -> str:
+    """The report's sentences on the executor's options and the fine stage."""
+    ex = executor_options(results)
+    text = ""
+    if ex.get("refine"):
+        text += (f"The executor looked again up to {ex['refine']} time(s) on the way to each keypoint at least "
+                 "5 cm away (`ExecutorConfig.refine`). ")
+    if ex.get("relax"):
+        text += f"An unreachable rotation was tried turned part of the way, up to {ex['relax']} time(s) (`ExecutorConfig.relax`). "
+    if ex.get("turn_first_deg"):
+        text += (f"An open hand turned in place before a straight move turning it more than {ex['turn_first_deg']:g} "
+                 "degrees (`ExecutorConfig.turn_first_deg`). ")
+    if results.get("fine"):
+        text += f"First keypoints were refined by the fine stage `{results['fine']}` (`policy.fine`). "
+    return text
+
+
+def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_attempts: int,
+            executor: dict | None = None, fine: str | None = None) -> dict:
+    """OUT's configuration (`write_config` writes it; a rerun must match it). `executor`: the
+    `ExecutorConfig` fields set (defaults left out); `fine`: a fine-stage checkpoint or None."""
+    from policy.executor import ExecutorConfig
+    executor = dict(executor or {})
+    try:
+        ExecutorConfig(**executor)
+    except (TypeError, ValueError) as err:
+        raise BadInput(f"executor options: {err}") from None
     config = {"checkpoint": checkpoint, "checkpoint_id": checkpoint_id(checkpoint), "seed_base": seed_base,
-              "tasks": tasks, "max_attempts": max_attempts, "refine": refine, "relax": relax, "turn_first": turn_first,
-              "action_tasks": action_tasks(tasks)}
+              "tasks": tasks, "max_attempts": max_attempts, "executor": executor, "fine": fine,
+              "fine_id": checkpoint_id(fine) if fine else None, "action_tasks": action_tasks(tasks)}
     path = out / CONFIG_FILE
     if path.is_file():
         try:
@@ -589,8 +618,9 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
         except json.JSONDecodeError:
             old = None
         if old is not None:
-            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "refine", "relax", "turn_first")
-            diff = [k for k in keys if old.get(k, 0 if k in ("refine", "relax", "turn_first") else None) != config[k]]
+            old = {**old, "executor": executor_options(old), "fine_id": old.get("fine_id")}
+            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "executor", "fine_id")
+            diff = [k for k in keys if old.get(k) != config[k]]
             if diff:
                 raise BadInput(f"--out {out}: made with other {', '.join(diff)} "
                                f"({', '.join(f'{k}={old.get(k)!r}' for k in diff)}): use another --out")
@@ -627,6 +657,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--turn-first", type=float, default=0.0, metavar="DEG",
                     help="an open hand turns in place before a straight move turning it more than DEG "
                          "(ExecutorConfig.turn_first_deg; 0: off)")
+    ap.add_argument("--fine", metavar="FINE_CHECKPOINT",
+                    help="refine the policy's first keypoints with this fine stage (python -m policy.fine)")
     ap.add_argument("--no-record", dest="record", action="store_false",
                     help="no Meshcat recordings (default: the first success and failure per action)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -638,12 +670,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.trials < 0 or args.workers < 1 or args.max_attempts < 1:
             raise BadInput("--trials must be >= 0, --workers and --max-attempts >= 1")
         if args.checkpoint != EXPERT:
-            load(args.checkpoint)
+            load(args.checkpoint, args.fine)
+        elif args.fine:
+            raise BadInput("--fine refines a learned policy's keypoints, not the expert's")
         tasks = select_tasks(args.tasks)
         actions = select_actions(args.actions)
         check_seeds(args.seed_base, max(args.trials, 1), args.max_attempts)
-        config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, args.refine, args.relax,
-                         args.turn_first)
+        executor = {k: v for k, v in (("refine", args.refine), ("relax", args.relax),
+                                       ("turn_first_deg", args.turn_first)) if v}
+        config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, executor, args.fine)
         dataset = dataset_metrics(args.checkpoint, args.data) if args.data else None
         write_config(out, config)
     except BadInput as err:
@@ -665,7 +700,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             jobs.append({"action": a, "trial": i, "task": users[i % len(users)], "seed_base": args.seed_base,
                          "max_attempts": args.max_attempts, "checkpoint": args.checkpoint, "path": str(path),
-                         "refine": args.refine, "relax": args.relax, "turn_first": args.turn_first,
+                         "executor": executor, "fine": args.fine,
                          "recordings": str(out / "recordings" / a) if args.record else None})
     print(f"{len(jobs)} trials to run ({done} already done), {args.workers} worker(s)", flush=True)
     from tqdm import tqdm

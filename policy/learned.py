@@ -5,7 +5,9 @@
 
 It sees only the observation (images, calibration, joint state), the action symbol, the
 reference images of the action's arguments (the first two, as the frame cache keeps them) and the
-step; inputs are made by `grounding.inputs.from_observation`, exactly as training's cache.
+step; inputs are made by `grounding.inputs.from_observation`, exactly as training's cache. With a
+fine stage (`policy.fine.FineStage`), the first keypoint of an action it knows is refined from a
+closer look at the full-resolution images around it.
 """
 from __future__ import annotations
 
@@ -25,9 +27,10 @@ from sim.keypoint import Keypoint, matrix_to_quaternion
 class LearnedPolicy:
     needs_observation = True
 
-    def __init__(self, net: KeypointNet, device: str = "cpu"):
+    def __init__(self, net: KeypointNet, device: str = "cpu", fine=None):
         self.net = net.to(device).eval()
         self.device = device
+        self.fine = fine
 
     @torch.no_grad()
     def predict(self, observation, action: Action, references: Mapping[str, np.ndarray], step: int) -> Prediction:
@@ -49,11 +52,19 @@ class LearnedPolicy:
         R = out["rotation"][0].double().cpu().numpy()
         keypoint = Keypoint(out["position"][0].double().cpu().numpy(), matrix_to_quaternion(R),
                             bool(out["gripper"][0] > 0))
-        return Prediction(keypoint, float(torch.sigmoid(out["done"][0])))
+        done = float(torch.sigmoid(out["done"][0]))
+        if self.fine is not None and step == 0 and action.name in self.fine.actions:
+            keypoint = self.fine.refine(observation, action.name, [references[a] for a in args], keypoint)
+        return Prediction(keypoint, done)
 
 
-def load_policy(path: str | Path, device: str = "cpu") -> LearnedPolicy:
-    """A `LearnedPolicy` from a checkpoint of `python -m policy.train` (DatasetError naming a bad file)."""
+def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None = None) -> LearnedPolicy:
+    """A `LearnedPolicy` from a checkpoint of `python -m policy.train`, with the fine stage of
+    checkpoint `fine` when given (DatasetError naming a bad file)."""
     from policy.train import load_checkpoint
     net, _ = load_checkpoint(path, device)
-    return LearnedPolicy(net, device)
+    stage = None
+    if fine is not None:
+        from policy.fine import load_fine
+        stage = load_fine(fine, device)
+    return LearnedPolicy(net, device, stage)

@@ -32,9 +32,16 @@ def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, 
     capsys.readouterr()
     assert main(args) == 0
     assert "0 trials to run (1 already done)" in capsys.readouterr().out
-    # another checkpoint into the same directory is refused
+    # another checkpoint into the same directory is refused, and so are other executor options
     assert main(["expert", "--seed-base", "3500000"] + args[1:]) == 2
     assert "seed_base" in capsys.readouterr().err
+    assert main(args + ["--refine", "1"]) == 2
+    assert "executor" in capsys.readouterr().err
+    # a directory of an older run (its options as refine/relax/turn_first keys) still resumes
+    config = json.loads((out / "config.json").read_text())
+    del config["executor"], config["fine"], config["fine_id"]
+    (out / "config.json").write_text(json.dumps({**config, "refine": 0, "relax": 0, "turn_first": 0.0}))
+    assert main(args) == 0
 
 
 class DoneAtOnce:
@@ -76,16 +83,23 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
     bad.write_bytes(b"not a checkpoint")
     assert main([str(bad), "--out", str(tmp_path)]) == 2
     assert "bad.safetensors" in capsys.readouterr().err
+    assert main(["expert", "--fine", str(bad), "--out", str(tmp_path)]) == 2
+    assert "--fine" in capsys.readouterr().err
+    assert main(["policy/checkpoints/policy.safetensors", "--fine", str(tmp_path / "nofine.safetensors"),
+                 "--out", str(tmp_path)]) == 2
+    assert "nofine.safetensors" in capsys.readouterr().err
+    assert main(["policy/checkpoints/policy.safetensors", "--fine", str(bad), "--out", str(tmp_path)]) == 2
+    assert "bad.safetensors" in capsys.readouterr().err
 
 
 def test_a_failed_expert_prefix_is_retried_with_the_next_seed_and_counted_apart(tmp_path, monkeypatch):
     from policy.evaluate import RETRY_STRIDE, PrefixFailure, run_trial, summarise
     real = evaluate.attempt
 
-    def flaky(task, action, seed, checkpoint, record=False, refine=0, relax=0, turn_first=0.0):
+    def flaky(task, action, seed, checkpoint, record=False, executor=None, fine=None):
         if seed == SEED_BASE:
             raise PrefixFailure("expert_slipped", "expert prefix (pick block2): slipped")
-        return real(task, action, seed, checkpoint, record, refine, relax, turn_first)
+        return real(task, action, seed, checkpoint, record, executor, fine)
 
     monkeypatch.setattr(evaluate, "attempt", flaky)
     job = {"action": "pick", "trial": 0, "task": "stack_blocks", "seed_base": SEED_BASE, "max_attempts": 2,

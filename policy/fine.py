@@ -1,0 +1,768 @@
+"""`FineNet`: a second, closer look at an action's first keypoint (coarse-to-fine, as RVT-2).
+
+The policy (`policy.model`) predicts an action's first keypoint from where the hand starts, at 64 px a
+camera, and every later keypoint of the action relative to the hand: the first one's error (median
+1.3-2 cm and 15-26 degrees, docs/policy/dataset_errors.md) is inherited by the rest. `FineNet` takes
+that coarse keypoint p (position and rotation) and looks again at the cameras' full resolution, in a
+`window` x `window` crop around p's projection in each camera: colour, the world points of the
+crop's pixels relative to p (depth lifted with the calibration) and which pixels have depth.
+Conditioned on the action, its arguments' reference images and the coarse rotation, it predicts
+
+    position = p + w_stay * 0 + w_heat * (heat-map point: the windows' cells, softmax-weighted) + offset * tanh(.)
+    rotation = gram_schmidt(coarse rotation's two columns + a learned residual)
+
+Inputs are only what the robot has (images, calibration, the action, reference images, the coarse
+keypoint); the keypoint supervises. It is trained on the first keypoints of the demonstrations (and
+of DAgger episodes) with the coarse keypoint drawn around the true one (`FineConfig.noise`,
+`rotation_noise_deg`). Only first keypoints of actions that start with a transit are refined
+(`REFINED`): at an action's start the hand is away from its target, so a window shows the target,
+not the hand; at later keypoints the hand in the window would say where the next keypoint is (the
+shortcut the coarse policy learned, which repeats its error).
+
+    python -m policy.fine build data/cache/demos-train-64-495 --out data/fine/demos-train
+    python -m policy.fine train data/fine/demos-train,data/fine/dagger3-train --out runs/fine --minutes 40
+    python -m policy.fine evaluate runs/fine/best.safetensors --policy policy/checkpoints/policy.safetensors \\
+        --data data/fine/demos-test --out out/fine
+
+A fine cache (`build`) holds the first-keypoint observations of a frame cache's episodes at the
+dataset's own resolution (read from its episode files): rgb (M, C, S, S, 3) uint8, depth (M, C, S, S)
+uint16 mm, K (M, C, 3, 3), X_WC (M, C, 4, 4), keypoint (M, 8), action (M,), references (M, 2, R, R, 3),
+count (M,), episode (M,), task names and the frame cache's observation index `frame` (M,) (so the
+coarse policy can be run on the same observation); `index.json` is written last.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from policy.executor import EXPERT_KEYPOINTS, STRAIGHT_FROM_START
+from policy.model import actions, gram_schmidt, rotation_error_deg
+from sim.dataset import DatasetError
+
+FORMAT = "tampil-fine"
+INDEX = "index.json"
+CHANNELS = 7                  # rgb (3), world point relative to p / scale (3), depth present (1)
+REFINED = tuple(sorted(a for a in EXPERT_KEYPOINTS if a not in STRAIGHT_FROM_START and a != "lift"))
+"""Actions whose first keypoint is reached by a transit from wherever the hand is (lift only rises)."""
+
+
+@dataclass(frozen=True)
+class FineConfig:
+    cameras: tuple[str, ...] = ("front", "left_shoulder", "right_shoulder", "wrist")
+    size: int = 128               # camera resolution it reads (the dataset's)
+    window: int = 32              # crop pixels per camera (even)
+    dim: int = 64                 # conditioning width
+    width: int = 48               # channels of the window maps
+    scale: float = 0.1            # m: relative points are given in these units (clipped at +-3)
+    offset: float = 0.1           # m: bound of the learned offset
+    noise: float = 0.025          # m: training coarse-position noise, per axis (normal)
+    noise_max: float = 0.08       # m: its norm clipped here
+    rotation_noise_deg: float = 15.0   # training coarse-rotation noise: normal angle about a random axis
+    rotation_noise_max: float = 45.0
+    actions: tuple[str, ...] = REFINED
+
+    def __post_init__(self):
+        object.__setattr__(self, "cameras", tuple(self.cameras))
+        object.__setattr__(self, "actions", tuple(self.actions))
+        if not self.cameras:
+            raise ValueError("FineConfig.cameras: at least one camera")
+        if self.window < 4 or self.window % 2 or self.window > self.size:
+            raise ValueError(f"FineConfig.window: an even number of pixels in [4, size], got {self.window}")
+        unknown = [a for a in self.actions if a not in actions()]
+        if unknown:
+            raise ValueError(f"FineConfig.actions: unknown {', '.join(unknown)}")
+        if self.width < 2 or self.width % 2 or self.dim < 1:
+            raise ValueError(f"FineConfig: width an even number >= 2 and dim >= 1, got {self.width}, {self.dim}")
+        for name in ("scale", "offset", "noise_max"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"FineConfig.{name}: positive, got {getattr(self, name)!r}")
+        if self.noise < 0 or self.rotation_noise_deg < 0:
+            raise ValueError("FineConfig: noise and rotation_noise_deg >= 0")
+
+
+@dataclass(frozen=True)
+class FineTrainConfig:
+    batch: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    translation_weight: float = 10.0    # L1 (m) summed over x y z
+    rotation_weight: float = 1.0        # squared error over the rotation matrix's entries
+    heat_weight: float = 0.1            # KL of the heat map to the cells nearest the keypoint
+    heat_sigma: float = 0.01            # m
+    eval_every: int = 200
+    val_fraction: float = 0.1           # episodes held out, per task
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.batch < 1 or self.lr <= 0 or self.eval_every < 1 or not 0 <= self.val_fraction < 1:
+            raise ValueError("FineTrainConfig: batch >= 1, lr > 0, eval_every >= 1, val_fraction in [0, 1)")
+
+
+# ----------------------------------------------------------------------------------------------
+# Windows: the one place where images become the fine stage's input (training and live alike)
+
+def window(rgb: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, X_WC: np.ndarray, p: np.ndarray,
+           size: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """One camera's (S, S, 3) uint8 colour, (S, S) uint16 depth (mm), K, X_WC and a world point p ->
+    ((CHANNELS, size, size) float32 input, (3, size, size) float32 world points relative to p (m, 0
+    where no depth)), centred on p's projection (zero outside the image or behind the camera)."""
+    from grounding.inputs import lift
+    x = np.zeros((CHANNELS, size, size), np.float32)
+    rel = np.zeros((3, size, size), np.float32)
+    R, t = X_WC[:3, :3], X_WC[:3, 3]
+    pc = R.T @ (np.asarray(p, float) - t)
+    if pc[2] <= 1e-3:
+        return x, rel
+    u = K[0, 0] * pc[0] / pc[2] + K[0, 2]
+    v = K[1, 1] * pc[1] / pc[2] + K[1, 2]
+    H, W = depth_mm.shape
+    if not (-size < u < W + size and -size < v < H + size):
+        return x, rel
+    u0, v0 = int(round(u - size / 2)), int(round(v - size / 2))
+    a0, a1 = max(v0, 0), min(v0 + size, H)
+    b0, b1 = max(u0, 0), min(u0 + size, W)
+    if a0 >= a1 or b0 >= b1:
+        return x, rel
+    d = np.zeros((size, size), np.float32)
+    d[a0 - v0:a1 - v0, b0 - u0:b1 - u0] = depth_mm[a0:a1, b0:b1] / 1000.0
+    x[:3, a0 - v0:a1 - v0, b0 - u0:b1 - u0] = rgb[a0:a1, b0:b1].transpose(2, 0, 1) / 255.0
+    Kc = np.array(K, float)
+    Kc[0, 2] -= u0
+    Kc[1, 2] -= v0
+    pts = lift(d, Kc, X_WC) - np.asarray(p, float)
+    ok = d > 0
+    rel[:] = np.where(ok, pts.transpose(2, 0, 1), 0.0)
+    x[3:6] = np.clip(rel / scale, -3.0, 3.0)
+    x[6] = ok
+    return x, rel
+
+
+def windows(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], p: np.ndarray,
+            config: FineConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Every camera's (rgb, depth_mm, K, X_WC) -> ((C, CHANNELS, W, W), (C, 3, W, W))."""
+    out = [window(*f, p, config.window, config.scale) for f in frames]
+    return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
+
+
+def random_rotation(rng: np.random.Generator, sigma_deg: float, max_deg: float) -> np.ndarray:
+    """A rotation about a uniformly random axis by a normal angle (sigma_deg, clipped at max_deg)."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = math.radians(min(abs(rng.normal(0.0, sigma_deg)), max_deg)) if sigma_deg > 0 else 0.0
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+
+
+# ----------------------------------------------------------------------------------------------
+# The model
+
+def _conv(i: int, o: int, stride: int = 1) -> nn.Module:
+    return nn.Sequential(nn.Conv2d(i, o, 3, stride, 1), nn.GELU())
+
+
+class FineNet(nn.Module):
+    """forward(inputs (B, C, CHANNELS, W, W), rel (B, C, 3, W, W), action (B,), references (B, 2, 3, R, R)
+    float, count (B,), rotation (B, 3, 3) coarse) -> {"delta" (B, 3) m (keypoint - p), "rotation"
+    (B, 3, 3), "heat" (B, C, W/2, W/2), "cells" (B, C, W/2, W/2, 3) relative points, "cells_valid"}."""
+
+    def __init__(self, config: FineConfig = FineConfig()):
+        super().__init__()
+        self.config = c = config
+        d = c.dim
+        self.action = nn.Linear(len(actions()), d, bias=False)
+        self.reference = nn.Sequential(_conv(3, 16, 2), _conv(16, 32, 2), _conv(32, d, 2), nn.AdaptiveAvgPool2d(1),
+                                       nn.Flatten())
+        self.coarse = nn.Linear(9, d)
+        self.condition = nn.Sequential(nn.Linear(4 * d, d), nn.GELU(), nn.Linear(d, d))
+        self.camera = nn.Embedding(len(c.cameras), d)
+        w = c.width
+        self.stem = nn.Sequential(_conv(CHANNELS, w // 2), _conv(w // 2, w, 2))
+        self.film = nn.Linear(d, 2 * w)
+        self.body = nn.Sequential(_conv(w, w), _conv(w, w))
+        self.heat = nn.Conv2d(w, 1, 1)
+        self.head = nn.Sequential(nn.Linear(2 * w + d, d), nn.GELU(), nn.Linear(d, 2 + 3 + 6))
+        nn.init.zeros_(self.head[-1].weight)
+        nn.init.zeros_(self.head[-1].bias)
+        with torch.no_grad():            # an untrained stage leans on staying (5% on the heat-map point)
+            self.head[-1].bias[0] = 3.0
+
+    def forward(self, inputs, rel, action, references, count, rotation) -> dict:
+        c = self.config
+        B, C = inputs.shape[:2]
+        refs = self.reference(references.flatten(0, 1)).unflatten(0, (B, 2))
+        refs = refs * (torch.arange(2, device=refs.device)[None] < count[:, None])[..., None]
+        g = self.condition(torch.cat([self.action(F.one_hot(action, len(actions())).float()), refs[:, 0], refs[:, 1],
+                                      self.coarse(rotation.flatten(1))], -1))
+        x = self.stem(inputs.flatten(0, 1))
+        gamma, beta = self.film(g[:, None] + self.camera.weight[None, :C]).flatten(0, 1)[..., None, None].chunk(2, 1)
+        x = self.body(x * (1 + gamma) + beta)                                   # (B*C, width, W/2, W/2)
+        valid = F.avg_pool2d(inputs[:, :, 6:7].flatten(0, 1), 2)                # share of pixels with depth
+        cells = F.avg_pool2d(rel.flatten(0, 1) * inputs[:, :, 6:7].flatten(0, 1), 2) / valid.clamp_min(1e-6)
+        ok = (valid[:, 0] > 0).unflatten(0, (B, C))                             # (B, C, s, s)
+        logits = self.heat(x)[:, 0].unflatten(0, (B, C)).masked_fill(~ok, float("-inf"))
+        seen = ok.flatten(1).any(-1)
+        heat = torch.where(seen[:, None], logits.flatten(1), 0.0).softmax(-1) * seen[:, None]
+        cells = cells.unflatten(0, (B, C)).permute(0, 1, 3, 4, 2)              # (B, C, s, s, 3)
+        point = (heat[..., None] * cells.flatten(1, 3)).sum(1)
+        feats = x.unflatten(0, (B, C)).permute(0, 1, 3, 4, 2).flatten(1, 3)    # (B, C*s*s, width)
+        pooled = (heat[..., None] * feats).sum(1)
+        out = self.head(torch.cat([pooled, feats.mean(1), g], -1))
+        w = out[:, :2].masked_fill(torch.stack([torch.zeros_like(seen), ~seen], -1), float("-inf")).softmax(-1)
+        delta = w[:, 1:2] * point + c.offset * torch.tanh(out[:, 2:5])
+        R = gram_schmidt(torch.cat([rotation[..., 0], rotation[..., 1]], -1) + out[:, 5:])
+        return {"delta": delta, "rotation": R, "heat": heat.unflatten(1, ok.shape[1:]), "cells": cells,
+                "cells_valid": ok, "weights": w}
+
+
+# ----------------------------------------------------------------------------------------------
+# Fine caches
+
+class FineCache:
+    """A built fine cache (see the module doc), its arrays memory-mapped."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        index = self.path / INDEX
+        if not index.is_file():
+            raise DatasetError(f"{self.path}: no fine cache here (python -m policy.fine build)")
+        try:
+            self.index = json.loads(index.read_text())
+        except json.JSONDecodeError as err:
+            raise DatasetError(f"{index}: not JSON: {err}") from None
+        if self.index.get("format") != FORMAT:
+            raise DatasetError(f"{index}: not a fine cache (format {self.index.get('format')!r})")
+        self.arrays = {}
+        for name in self.index["arrays"]:
+            try:
+                self.arrays[name] = np.load(self.path / f"{name}.npy", mmap_mode="r")
+            except (OSError, ValueError) as err:
+                raise DatasetError(f"{self.path / (name + '.npy')}: unreadable: {err}") from None
+        self.cameras = tuple(self.index["cameras"])
+        self.size = int(self.index["size"])
+
+    def __len__(self) -> int:
+        return len(self.arrays["keypoint"])
+
+
+def build_cache(frames: str | Path, out: str | Path, actions_: tuple[str, ...] = REFINED,
+                progress: bool = True) -> Path:
+    """The first keypoints (of `actions_`) of every episode of frame cache `frames`, read at the
+    dataset's resolution from the episode files it was built from (its index's `source`)."""
+    from grounding.data import FrameCache
+    from policy.train import policy_samples
+    from sim.dataset import EpisodeFile
+    from tqdm import tqdm
+    cache = FrameCache(frames)
+    out = Path(out)
+    if (out / INDEX).is_file():
+        return out
+    source = Path(json.loads((Path(frames) / "index.json").read_text())["source"])
+    names = actions()
+    keep = np.array([names.index(a) for a in actions_])
+    s = policy_samples(cache)
+    sel = np.flatnonzero((s.step == 0) & s.at_keypoint & ~s.done & np.isin(s.action, keep))
+    sel = sel[np.argsort(s.observation[sel], kind="stable")]
+    cams = tuple(cache.config.cameras)
+    refs_all = cache.array("references")
+    kp_all = cache.array("keypoint")
+    rows: dict[str, list] = {k: [] for k in ("rgb", "depth", "K", "X_WC", "keypoint", "action", "references",
+                                             "count", "episode", "frame")}
+    size = None
+    by_episode: dict[int, list[int]] = {}
+    for r in sel:
+        by_episode.setdefault(int(s.episode[r]), []).append(int(r))
+    for e, rs in tqdm(sorted(by_episode.items()), disable=not progress, desc="fine cache"):
+        info = cache.episodes[e]
+        path = source / info["path"]
+        with EpisodeFile(path) as ep:
+            for r in rs:
+                t = int(s.observation[r]) - info["start"]
+                ims = [ep.camera(t, c) for c in cams]
+                if size is None:
+                    size = ims[0].rgb.shape[0]
+                if any(im.rgb.shape[:2] != (size, size) for im in ims):
+                    raise DatasetError(f"{path}: cameras at another resolution than {size} px")
+                rows["rgb"].append(np.stack([im.rgb for im in ims]))
+                rows["depth"].append(np.stack([np.round(im.depth * 1000).clip(0, 65535).astype(np.uint16) for im in ims]))
+                rows["K"].append(np.stack([im.K for im in ims]).astype(np.float32))
+                rows["X_WC"].append(np.stack([im.X_WC for im in ims]).astype(np.float32))
+                slots = s.slots[r]
+                n = 1 + int(slots[1] >= 0)
+                ref = np.zeros((2, *refs_all.shape[2:]), np.uint8)
+                ref[:n] = refs_all[e][slots[:n]]
+                rows["references"].append(ref)
+                rows["count"].append(n)
+                rows["keypoint"].append(np.asarray(kp_all[s.observation[r]], np.float32))
+                rows["action"].append(int(s.action[r]))
+                rows["episode"].append(e)
+                rows["frame"].append(int(s.observation[r]))
+    if not sel.size:
+        raise DatasetError(f"{frames}: no first keypoints of {', '.join(actions_)}")
+    out.mkdir(parents=True, exist_ok=True)
+    for k, v in rows.items():
+        _atomic_npy(out / f"{k}.npy", np.asarray(v))
+    tasks = [cache.episodes[e]["task"] for e in rows["episode"]]
+    from sim.scene import atomic_write_text
+    atomic_write_text(out / INDEX, json.dumps({"format": FORMAT, "frames": str(frames), "source": str(source),
+                                               "cameras": list(cams), "size": int(size), "tasks": tasks,
+                                               "arrays": list(rows), "actions": list(actions_)}, indent=1))
+    return out
+
+
+def _atomic_npy(path: Path, array: np.ndarray) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".npy")
+    os.close(fd)
+    try:
+        np.save(tmp, array)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+class FineBatches:
+    """Samples of fine caches as model inputs: a coarse keypoint drawn around the true one
+    (`rng`), or given (`coarse`: positions (B, 3) and rotations (B, 3, 3))."""
+
+    def __init__(self, caches: list[FineCache], config: FineConfig):
+        for c in caches:
+            if c.size != config.size:
+                raise DatasetError(f"{c.path}: images at {c.size} px, the fine stage reads {config.size} px")
+            missing = [k for k in config.cameras if k not in c.cameras]
+            if missing:
+                raise DatasetError(f"{c.path}: no camera {', '.join(missing)}")
+        self.caches, self.config = caches, config
+        self.where = np.concatenate([np.column_stack([np.full(len(c), i), np.arange(len(c))])
+                                     for i, c in enumerate(caches)]).astype(np.int64)
+        self.action = np.concatenate([np.asarray(c.arrays["action"], np.int64) for c in caches])
+        self.task = sum((list(c.index["tasks"]) for c in caches), [])
+        self.episode = np.concatenate([np.asarray(c.arrays["episode"]) + 100_000 * i for i, c in enumerate(caches)])
+
+    def __len__(self) -> int:
+        return len(self.where)
+
+    def get(self, idx: np.ndarray, rng: np.random.Generator | None = None, coarse=None,
+            augment: bool = False) -> tuple[dict, dict]:
+        """(inputs of `FineNet.forward`, targets: delta (B, 3) keypoint - p, rotation (B, 3, 3), p)."""
+        from sim.keypoint import quaternion_to_matrix
+        c = self.config
+        B = len(idx)
+        out = {k: [] for k in ("inputs", "rel", "references", "count", "rotation", "p")}
+        kps = []
+        for j, i in enumerate(idx):
+            ci, r = self.where[i]
+            a = self.caches[ci].arrays
+            cam = [self.caches[ci].cameras.index(k) for k in c.cameras]
+            kp = np.asarray(a["keypoint"][r], float)
+            R_true = quaternion_to_matrix(kp[3:7])
+            if coarse is not None:
+                p, R0 = np.asarray(coarse[0][j], float), np.asarray(coarse[1][j], float)
+            else:
+                if rng is None:
+                    raise ValueError("FineBatches.get: a generator for the coarse keypoints, or the keypoints")
+                n = rng.normal(0.0, c.noise, 3) if c.noise > 0 else np.zeros(3)
+                norm = np.linalg.norm(n)
+                p = kp[:3] + (n * c.noise_max / norm if norm > c.noise_max else n)
+                R0 = random_rotation(rng, c.rotation_noise_deg, c.rotation_noise_max) @ R_true
+            frames = [(a["rgb"][r, k], a["depth"][r, k], np.asarray(a["K"][r, k], float), np.asarray(a["X_WC"][r, k], float))
+                      for k in cam]
+            x, rel = windows(frames, p, c)
+            if augment:                                  # colour jitter (training)
+                x[:, :3] = np.clip(x[:, :3] * rng.uniform(0.85, 1.15) + rng.uniform(-0.05, 0.05), 0, 1)
+            out["inputs"].append(x)
+            out["rel"].append(rel)
+            out["references"].append(np.asarray(a["references"][r]).transpose(0, 3, 1, 2) / 255.0)
+            out["count"].append(int(a["count"][r]))
+            out["rotation"].append(R0)
+            out["p"].append(p)
+            kps.append((kp, R_true))
+        inputs = {"inputs": torch.from_numpy(np.stack(out["inputs"])),
+                  "rel": torch.from_numpy(np.stack(out["rel"])),
+                  "action": torch.from_numpy(self.action[idx]),
+                  "references": torch.from_numpy(np.stack(out["references"]).astype(np.float32)),
+                  "count": torch.tensor(out["count"]),
+                  "rotation": torch.from_numpy(np.stack(out["rotation"]).astype(np.float32))}
+        targets = {"delta": torch.from_numpy(np.stack([k[0][:3] - p for k, p in zip(kps, out["p"])]).astype(np.float32)),
+                   "rotation": torch.from_numpy(np.stack([k[1] for k in kps]).astype(np.float32)),
+                   "p": torch.from_numpy(np.stack(out["p"]).astype(np.float32))}
+        return inputs, targets
+
+
+def losses(out: dict, t: dict, cfg: FineTrainConfig) -> dict[str, torch.Tensor]:
+    """Per-sample (B,) loss terms and their weighted sum "loss"."""
+    from policy.train import heat_target
+    terms = {"translation": (out["delta"] - t["delta"]).abs().sum(-1),
+             "rotation": ((out["rotation"] - t["rotation"]) ** 2).sum((-1, -2))}
+    if cfg.heat_weight > 0:
+        target = heat_target(out["cells"], out["cells_valid"], t["delta"], cfg.heat_sigma).flatten(1)
+        h = out["heat"].flatten(1)
+        kl = (target * (target.clamp_min(1e-12).log() - h.clamp_min(1e-12).log())).sum(-1)
+        terms["heat"] = kl * out["cells_valid"].flatten(1).any(-1)
+    else:
+        terms["heat"] = torch.zeros_like(terms["translation"])
+    terms["loss"] = (cfg.translation_weight * terms["translation"] + cfg.rotation_weight * terms["rotation"]
+                     + cfg.heat_weight * terms["heat"])
+    return terms
+
+
+# ----------------------------------------------------------------------------------------------
+# Checkpoints (safetensors, configs as JSON metadata)
+
+def save_checkpoint(path: str | Path, net: FineNet, train: FineTrainConfig | None = None, extra: dict | None = None) -> None:
+    from safetensors.torch import save
+    path = Path(path)
+    meta = {"format": FORMAT, "config": json.dumps(asdict(net.config)), "train": json.dumps(asdict(train) if train else {}),
+            "extra": json.dumps(extra or {})}
+    data = save({k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}, metadata=meta)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[FineNet, dict]:
+    """(net in eval mode, {"train": ..., **extra}); DatasetError naming the file when it is missing,
+    damaged or not a fine-stage checkpoint."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such fine-stage checkpoint")
+    try:
+        with safe_open(str(path), "pt") as f:
+            meta = f.metadata() or {}
+        state = load_file(str(path), device=device)
+    except Exception as err:  # safetensors raises its own error types for damaged files
+        raise DatasetError(f"{path}: not a readable safetensors checkpoint: {err}") from None
+    if meta.get("format") != FORMAT:
+        raise DatasetError(f"{path}: not a fine-stage checkpoint of python -m policy.fine (format {meta.get('format')!r})")
+    try:
+        net = FineNet(FineConfig(**json.loads(meta["config"])))
+        net.load_state_dict(state)
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise DatasetError(f"{path}: its weights or config do not make a fine stage: {err}") from None
+    return net.to(device).eval(), {"train": json.loads(meta.get("train", "{}")), **json.loads(meta.get("extra", "{}"))}
+
+
+# ----------------------------------------------------------------------------------------------
+# Training
+
+def split(batches: FineBatches, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(train, validation) sample indices: `fraction` of each task's episodes held out."""
+    rng = np.random.default_rng([seed, 7])
+    held = set()
+    by_task: dict[str, list[int]] = {}
+    for e, t in sorted(set(zip(batches.episode.tolist(), batches.task))):
+        by_task.setdefault(t, []).append(e)
+    for t, eps in sorted(by_task.items()):
+        k = int(round(fraction * len(eps)))
+        k = max(k, 1) if len(eps) >= 2 and fraction > 0 else k
+        held |= set(rng.choice(eps, k, replace=False).tolist())
+    val = np.isin(batches.episode, list(held))
+    return np.flatnonzero(~val), np.flatnonzero(val)
+
+
+def train(data: str, out: str | Path, minutes: float, config: FineTrainConfig = FineTrainConfig(),
+          model: FineConfig = FineConfig(), progress: bool = True, max_steps: int | None = None,
+          threads: int | None = None, resume: bool = True) -> dict:
+    """Train (or resume) a fine stage on fine caches `data` (comma-separated) for `minutes` (cosine
+    learning rate over the budget); atomic checkpoints last/best.safetensors, log.csv."""
+    from tqdm import tqdm
+    if threads:
+        torch.set_num_threads(threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    last, opt_path = out / "last.safetensors", out / "last.opt.pt"
+    state = {"step": 0, "best": None, "seconds": 0.0}
+    resuming = resume and last.is_file()
+    if resuming:
+        net, info = load_checkpoint(last, device)
+        state.update(info.get("state", {}))
+        config = FineTrainConfig(**info["train"])
+        model = net.config
+    else:
+        torch.manual_seed(config.seed)
+        net = FineNet(model).to(device)
+    net.train()
+    batches = FineBatches([FineCache(p) for p in str(data).split(",") if p], model)
+    pool, val = split(batches, config.val_fraction, config.seed)
+    if not len(pool):
+        raise DatasetError(f"{data}: no training samples")
+    groups = [pool[batches.action[pool] == a] for a in np.unique(batches.action[pool])]
+    opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    rng = np.random.default_rng([config.seed, 3])
+    if resuming and opt_path.is_file():
+        saved = torch.load(opt_path, weights_only=True)
+        opt.load_state_dict(saved["optimizer"])
+        rng.bit_generator.state = json.loads(saved["rng"])
+    log_path = out / "log.csv"
+    new = not log_path.is_file() or not resuming
+    logf = open(log_path, "w" if new else "a", newline="")
+    writer = csv.writer(logf)
+    if new:
+        writer.writerow(["step", "seconds", "lr", "loss", "translation_m", "rotation", "heat", "val_translation_cm",
+                         "val_rotation_deg", "val_coarse_cm", "val_coarse_deg"])
+    budget = minutes * 60.0
+    t0 = time.perf_counter() - state["seconds"]
+    bar = tqdm(total=max_steps, disable=not progress, desc="train fine", initial=state["step"])
+    running = []
+
+    def checkpoint(v: dict | None) -> None:
+        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "data": str(data)}
+        save_checkpoint(last, net, config, extra)
+        from grounding.train import _atomic_torch_save
+        _atomic_torch_save({"optimizer": opt.state_dict(), "rng": json.dumps(rng.bit_generator.state)}, opt_path)
+        if v is not None and (state["best"] is None or v["translation_cm"] < state["best"]):
+            state["best"] = v["translation_cm"]
+            extra["state"]["best"] = v["translation_cm"]
+            save_checkpoint(out / "best.safetensors", net, config, extra)
+
+    try:
+        while time.perf_counter() - t0 < budget and (max_steps is None or state["step"] < max_steps):
+            frac = (time.perf_counter() - t0) / budget
+            if max_steps is not None:
+                frac = max(frac, state["step"] / max_steps)
+            lr = config.lr * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+            for g in opt.param_groups:
+                g["lr"] = lr
+            idx = np.array([rng.choice(groups[k]) for k in rng.integers(len(groups), size=config.batch)])
+            inputs, t = batches.get(idx, rng, augment=True)
+            o = net(**{k: v.to(device) for k, v in inputs.items()})
+            terms = losses(o, {k: v.to(device) for k, v in t.items()}, config)
+            opt.zero_grad()
+            terms["loss"].mean().backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            opt.step()
+            state["step"] += 1
+            running.append([float(terms[k].detach().mean()) for k in ("loss", "translation", "rotation", "heat")])
+            bar.update(1)
+            if state["step"] % config.eval_every == 0:
+                v = validate(net, batches, val, config.seed) if len(val) else None
+                state["seconds"] = time.perf_counter() - t0
+                m = np.mean(running, 0)
+                running = []
+                writer.writerow([state["step"], round(state["seconds"], 1), f"{lr:.3g}", *np.round(m, 5),
+                                 *([round(v[k], 3) for k in ("translation_cm", "rotation_deg", "coarse_cm", "coarse_deg")]
+                                   if v else ["", "", "", ""])])
+                logf.flush()
+                checkpoint(v)
+                if v:
+                    bar.set_postfix(val_cm=f"{v['translation_cm']:.2f}", from_cm=f"{v['coarse_cm']:.2f}")
+        v = validate(net, batches, val, config.seed) if len(val) else None
+        state["seconds"] = time.perf_counter() - t0
+        checkpoint(v)
+    finally:
+        bar.close()
+        logf.close()
+    return {"steps": state["step"], "seconds": state["seconds"], "best": state["best"], **(v or {})}
+
+
+@torch.no_grad()
+def validate(net: FineNet, batches: FineBatches, idx: np.ndarray, seed: int, batch: int = 32) -> dict:
+    """Median translation (cm) and rotation (deg) errors over samples `idx`, each from a coarse
+    keypoint drawn with a fixed seed, refined and as given ("coarse_*")."""
+    return medians(*predict(net, batches, idx, np.random.default_rng([seed, 9]), batch=batch))
+
+
+def predict(net: FineNet, batches: FineBatches, idx: np.ndarray, rng=None, coarse=None, batch: int = 32):
+    """(refined position errors (cm), rotation errors (deg), coarse position errors, coarse rotation errors) of `idx`."""
+    was = net.training
+    net.eval()
+    device = next(net.parameters()).device
+    e = [[], [], [], []]
+    try:
+        with torch.no_grad():
+            for lo in range(0, len(idx), batch):
+                part = idx[lo:lo + batch]
+                given = None if coarse is None else (coarse[0][lo:lo + batch], coarse[1][lo:lo + batch])
+                inputs, t = batches.get(part, rng, given)
+                o = net(**{k: v.to(device) for k, v in inputs.items()})
+                e[0].append(100 * (o["delta"].cpu() - t["delta"]).norm(dim=-1))
+                e[1].append(rotation_error_deg(o["rotation"].cpu(), t["rotation"]))
+                e[2].append(100 * t["delta"].norm(dim=-1))
+                e[3].append(rotation_error_deg(inputs["rotation"], t["rotation"]))
+    finally:
+        net.train(was)
+    return tuple(torch.cat(x).numpy() for x in e)
+
+
+def medians(fine_cm, fine_deg, coarse_cm, coarse_deg) -> dict:
+    return {"translation_cm": float(np.median(fine_cm)), "rotation_deg": float(np.median(fine_deg)),
+            "coarse_cm": float(np.median(coarse_cm)), "coarse_deg": float(np.median(coarse_deg))}
+
+
+# ----------------------------------------------------------------------------------------------
+# Live refinement (what `policy.learned.LearnedPolicy` calls)
+
+class FineStage:
+    """A trained `FineNet` refining the coarse first keypoint of a live observation."""
+
+    def __init__(self, net: FineNet, device: str = "cpu"):
+        self.net = net.to(device).eval()
+        self.device = device
+
+    @property
+    def actions(self) -> tuple[str, ...]:
+        return self.net.config.actions
+
+    @torch.no_grad()
+    def refine(self, observation, action_name: str, references: list[np.ndarray], keypoint):
+        """The coarse `keypoint` (sim.keypoint.Keypoint) of `action_name` refined from `observation`
+        (its cameras at the fine stage's resolution) and the arguments' reference images (1 or 2)."""
+        from sim.keypoint import Keypoint, matrix_to_quaternion, quaternion_to_matrix
+        c = self.net.config
+        missing = [k for k in c.cameras if k not in observation.cameras]
+        if missing:
+            raise ValueError(f"the observation has no camera {', '.join(missing)}")
+        frames = []
+        for k in c.cameras:
+            im = observation.cameras[k]
+            if im.rgb.shape[:2] != (c.size, c.size):
+                raise ValueError(f"camera {k}: {im.rgb.shape[1]}x{im.rgb.shape[0]} px, the fine stage reads {c.size} px")
+            frames.append((im.rgb, np.round(im.depth * 1000).clip(0, 65535).astype(np.uint16), im.K, im.X_WC))
+        p = np.asarray(keypoint.position, float)
+        R0 = quaternion_to_matrix(keypoint.quaternion)
+        x, rel = windows(frames, p, c)
+        refs = np.zeros((2, *np.asarray(references[0]).shape), np.uint8)
+        n = min(len(references), 2)
+        refs[:n] = np.stack([np.asarray(r, np.uint8) for r in references[:n]])
+        o = self.net(torch.from_numpy(x)[None].to(self.device), torch.from_numpy(rel)[None].to(self.device),
+                     torch.tensor([actions().index(action_name)], device=self.device),
+                     torch.from_numpy(refs.transpose(0, 3, 1, 2)[None] / 255.0).float().to(self.device),
+                     torch.tensor([n], device=self.device), torch.from_numpy(R0[None].astype(np.float32)).to(self.device))
+        R = o["rotation"][0].double().cpu().numpy()
+        return Keypoint(p + o["delta"][0].double().cpu().numpy(), matrix_to_quaternion(R), keypoint.gripper_open)
+
+
+def load_fine(path: str | Path, device: str = "cpu") -> FineStage:
+    net, _ = load_checkpoint(path, device)
+    return FineStage(net, device)
+
+
+# ----------------------------------------------------------------------------------------------
+# Evaluation against the coarse policy
+
+def evaluate(checkpoint: str | Path, policy: str | Path, data: str, out: str | Path) -> dict:
+    """Per action: the coarse policy's first-keypoint errors on fine caches `data` (each built from
+    a frame cache: the policy reads those frames) and the refined ones; writes results.json/md."""
+    from grounding.data import open_caches
+    from policy.train import Batches, _run, TrainConfig, load_checkpoint as load_policy
+    net, _ = load_checkpoint(checkpoint)
+    pnet, _ = load_policy(policy)
+    names = actions()
+    rows = {}
+    for spec in [p for p in str(data).split(",") if p]:
+        fc = FineCache(spec)
+        fb = FineBatches([fc], net.config)
+        pb = Batches(open_caches(fc.index["frames"]), pnet.cameras, pnet.size)
+        s = pb.samples
+        key = {int(m): i for i, m in enumerate(s.observation) if s.step[i] == 0 and s.at_keypoint[i] and not s.done[i]}
+        prow = np.array([key[int(m)] for m in fc.arrays["frame"]])
+        if (np.diff(s.observation[prow]) < 0).any():
+            raise DatasetError(f"{spec}: first keypoints out of observation order (rebuild it)")
+        pos, rot = [], []          # _run keeps the order: its batches sort by observation, as these are
+        for _, o, _, _ in _run(pnet, pb, prow, "cpu", TrainConfig()):
+            pos.append(o["position"].numpy())
+            rot.append(o["rotation"].numpy())
+        idx = np.arange(len(fb))
+        f_cm, f_deg, c_cm, c_deg = predict(net, fb, idx, coarse=(np.concatenate(pos), np.concatenate(rot)))
+        for i in idx:
+            rows.setdefault(names[fb.action[i]], []).append((f_cm[i], f_deg[i], c_cm[i], c_deg[i]))
+    result = {}
+    for name, r in sorted(rows.items()):
+        a = np.asarray(r)
+        result[name] = {"n": len(a), "coarse_cm": float(np.median(a[:, 2])), "fine_cm": float(np.median(a[:, 0])),
+                        "coarse_cm_p90": float(np.percentile(a[:, 2], 90)), "fine_cm_p90": float(np.percentile(a[:, 0], 90)),
+                        "coarse_deg": float(np.median(a[:, 3])), "fine_deg": float(np.median(a[:, 1])),
+                        "coarse_deg_p90": float(np.percentile(a[:, 3], 90)), "fine_deg_p90": float(np.percentile(a[:, 1], 90))}
+    allr = np.concatenate([np.asarray(r) for r in rows.values()])
+    result["all"] = {"n": len(allr), **{k: float(f(allr[:, j])) for k, j, f in
+                                         [("coarse_cm", 2, np.median), ("fine_cm", 0, np.median),
+                                          ("coarse_cm_p90", 2, lambda x: np.percentile(x, 90)),
+                                          ("fine_cm_p90", 0, lambda x: np.percentile(x, 90)),
+                                          ("coarse_deg", 3, np.median), ("fine_deg", 1, np.median),
+                                          ("coarse_deg_p90", 3, lambda x: np.percentile(x, 90)),
+                                          ("fine_deg_p90", 1, lambda x: np.percentile(x, 90))]}}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    from sim.scene import atomic_write_text
+    atomic_write_text(out / "results.json", json.dumps({"checkpoint": str(checkpoint), "policy": str(policy),
+                                                        "data": str(data), "actions": result}, indent=1))
+    lines = ["| action | n | coarse: median cm (p90) | refined: median cm (p90) | coarse: median deg (p90) | refined: median deg (p90) |",
+             "|---|---|---|---|---|---|"]
+    for name, r in result.items():
+        lines.append(f"| {name} | {r['n']} | {r['coarse_cm']:.2f} ({r['coarse_cm_p90']:.2f}) | {r['fine_cm']:.2f} "
+                     f"({r['fine_cm_p90']:.2f}) | {r['coarse_deg']:.1f} ({r['coarse_deg_p90']:.1f}) | "
+                     f"{r['fine_deg']:.1f} ({r['fine_deg_p90']:.1f}) |")
+    atomic_write_text(out / "results.md", "\n".join(lines) + "\n")
+    return result
+
+
+# ----------------------------------------------------------------------------------------------
+# CLI
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m policy.fine", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="a fine cache: the first keypoints of a frame cache's episodes at full resolution")
+    b.add_argument("frames", help="a frame cache of python -m grounding.data (its episode files must be where it was built)")
+    b.add_argument("--out", required=True)
+    b.add_argument("--no-progress", action="store_true")
+    t = sub.add_parser("train", help="train (or resume) a fine stage")
+    t.add_argument("data", help="comma-separated fine caches")
+    t.add_argument("--out", required=True)
+    t.add_argument("--minutes", type=float, default=30.0)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--lr", type=float, default=FineTrainConfig.lr)
+    t.add_argument("--batch", type=int, default=FineTrainConfig.batch)
+    t.add_argument("--window", type=int, default=FineConfig.window)
+    t.add_argument("--noise", type=float, default=FineConfig.noise, help="m: training coarse-position noise per axis")
+    t.add_argument("--threads", type=int, default=None)
+    t.add_argument("--max-steps", type=int, default=None)
+    t.add_argument("--no-resume", action="store_true")
+    t.add_argument("--no-progress", action="store_true")
+    e = sub.add_parser("evaluate", help="first-keypoint errors: the coarse policy's, then refined")
+    e.add_argument("checkpoint")
+    e.add_argument("--policy", required=True, help="the coarse policy checkpoint")
+    e.add_argument("--data", required=True, help="comma-separated fine caches (built from frame caches the policy reads)")
+    e.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    try:
+        if args.command == "build":
+            path = build_cache(args.frames, args.out, progress=not args.no_progress)
+            print(f"{path}: {len(FineCache(path))} first keypoints")
+        elif args.command == "train":
+            summary = train(args.data, args.out, args.minutes, FineTrainConfig(seed=args.seed, lr=args.lr, batch=args.batch),
+                            FineConfig(window=args.window, noise=args.noise), progress=not args.no_progress,
+                            max_steps=args.max_steps, threads=args.threads, resume=not args.no_resume)
+            print(json.dumps(summary))
+        else:
+            evaluate(args.checkpoint, args.policy, args.data, args.out)
+            print((Path(args.out) / "results.md").read_text())
+    except (DatasetError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

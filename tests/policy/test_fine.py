@@ -1,0 +1,198 @@
+"""The fine stage (policy.fine): windows around a point, the model's shapes, a fine cache of the
+first keypoints, a tiny stage learning to correct a coarse keypoint, resume, checkpoints, and the
+learned policy refining only an action's first keypoint."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from grounding.data import CacheConfig, build
+from policy.fine import (CHANNELS, REFINED, FineBatches, FineCache, FineConfig, FineNet, FineStage, build_cache,
+                         load_checkpoint, main, predict, save_checkpoint, train, window)
+from sim.dataset import DatasetError
+
+TINY = FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """Two pick_and_lift episodes at 32 px, a frame cache at 16 px and the fine cache of its first keypoints."""
+    from sim.generate import main as generate
+    root = tmp_path_factory.mktemp("fine")
+    assert generate(["--tasks", "pick_and_lift", "--episodes", "2", "--samples", "0", "--size", "32",
+                     "--cameras", "front", "--no-progress", "--out", str(root / "demos")]) == 0
+    build(root / "demos", root / "frames", CacheConfig(size=16, cameras=("front",)), progress=False)
+    build_cache(root / "frames", root / "fine", progress=False)
+    return root
+
+
+def _camera(width=64):
+    from sim.cameras import intrinsics
+    K = intrinsics(width, width, np.deg2rad(50.0))
+    X_WC = np.eye(4)
+    X_WC[:3, :3] = np.diag([1.0, -1.0, -1.0])      # looking straight down from 1 m
+    X_WC[2, 3] = 1.0
+    return K, X_WC
+
+
+def test_a_window_centres_the_point_and_lifts_its_pixels_relative_to_it():
+    K, X_WC = _camera()
+    rgb = np.full((64, 64, 3), 200, np.uint8)
+    depth = np.full((64, 64), 1000, np.uint16)                   # the table plane z = 0
+    p = np.array([0.05, -0.03, 0.0])
+    x, rel = window(rgb, depth, K, X_WC, p, 16, 0.1)
+    assert x.shape == (CHANNELS, 16, 16) and rel.shape == (3, 16, 16)
+    assert x[6].all() and np.allclose(x[:3], 200 / 255)
+    centre = rel[:, 7:9, 7:9].reshape(3, -1)
+    assert np.abs(centre).max() < 0.02                          # the pixels around the centre are at p
+    assert np.abs(rel[2]).max() < 1e-6                          # all on the plane of p
+    up = window(rgb, depth, K, X_WC, p + [0, 0, 0.2], 16, 0.1)[1]
+    assert np.allclose(up[2], -0.2, atol=1e-6)                  # p above the table: the table is 20 cm below it
+    off, rel_off = window(rgb, depth, K, X_WC, np.array([3.0, 0, 0]), 16, 0.1)
+    assert not off.any() and not rel_off.any()                  # far outside the image: nothing
+    behind = window(rgb, depth, K, X_WC, np.array([0, 0, 2.0]), 16, 0.1)[0]
+    assert not behind.any()
+    edge = window(rgb, depth, K, X_WC, np.array([0.45, 0.0, 0.0]), 16, 0.1)[0]
+    assert 0 < edge[6].mean() < 1                                # half out of the image: zero-padded
+
+
+def test_the_model_gives_a_correction_and_a_rotation_even_without_depth():
+    torch.manual_seed(0)
+    net = FineNet(TINY)
+    B = 3
+    inputs = torch.rand(B, 1, CHANNELS, 8, 8)
+    inputs[:, :, 6] = 1.0
+    inputs[2] = 0.0                                             # no depth anywhere
+    rel = torch.randn(B, 1, 3, 8, 8) * 0.05
+    R = torch.eye(3).expand(B, 3, 3)
+    out = net(inputs, rel, torch.tensor([0, 1, 2]), torch.rand(B, 2, 3, 32, 32), torch.tensor([1, 2, 1]), R)
+    assert out["delta"].shape == (B, 3) and out["rotation"].shape == (B, 3, 3) and out["heat"].shape == (B, 1, 4, 4)
+    assert torch.isfinite(out["delta"]).all()
+    assert torch.allclose(out["heat"][:2].flatten(1).sum(-1), torch.ones(2)) and out["heat"][2].abs().sum() == 0
+    # an untrained head: the rotation stays the coarse one, and without depth the point stays where it was
+    assert torch.allclose(out["rotation"], R, atol=1e-5) and torch.equal(out["delta"][2], torch.zeros(3))
+    assert (out["weights"][:2, 1] < 0.1).all()                  # it leans on staying until trained
+
+
+def test_a_fine_cache_holds_each_first_keypoint_at_full_resolution(tiny):
+    from grounding.data import FrameCache
+    from policy.model import actions
+    cache = FineCache(tiny / "fine")
+    frames = FrameCache(tiny / "frames")
+    assert len(cache) == 2                                      # pick's first keypoint in each episode (lift is not refined)
+    assert cache.arrays["rgb"].shape[1:] == (1, 32, 32, 3) and cache.size == 32
+    assert {actions()[a] for a in cache.arrays["action"]} == {"pick"} and "pick" in REFINED and "lift" not in REFINED
+    for m, kp in zip(cache.arrays["frame"], cache.arrays["keypoint"]):
+        assert np.allclose(kp, frames.array("keypoint")[m])
+        assert frames.array("progress")[m][0] == 0 and frames.array("is_keypoint")[m]
+    with pytest.raises(DatasetError, match="no fine cache"):
+        FineCache(tiny)
+
+
+def test_a_tiny_stage_learns_to_correct_a_coarse_keypoint_and_resumes(tiny, tmp_path):
+    config = FineConfig(cameras=("front",), size=32, window=16, dim=32, width=16, noise=0.02, rotation_noise_deg=10.0)
+    from policy.fine import FineTrainConfig
+    tc = FineTrainConfig(batch=8, lr=3e-3, eval_every=50, val_fraction=0.0)
+    batches = FineBatches([FineCache(tiny / "fine")], config)
+    idx = np.repeat(np.arange(len(batches)), 20)
+    before = predict(FineNet(config), batches, idx, np.random.default_rng(1))
+    train(str(tiny / "fine"), tmp_path / "run", 10, tc, config, progress=False, max_steps=300, threads=1)
+    net, info = load_checkpoint(tmp_path / "run" / "last.safetensors")
+    assert info["state"]["step"] == 300
+    fine_cm, fine_deg, coarse_cm, coarse_deg = predict(net, batches, idx, np.random.default_rng(1))
+    assert np.allclose(coarse_cm, before[2])
+    assert np.median(fine_cm) < 0.6 * np.median(coarse_cm), (np.median(fine_cm), np.median(coarse_cm))
+    assert np.median(fine_deg) < np.median(coarse_deg)
+    train(str(tiny / "fine"), tmp_path / "run", 10, tc, config, progress=False, max_steps=320, threads=1)
+    assert load_checkpoint(tmp_path / "run" / "last.safetensors")[1]["state"]["step"] == 320
+    rows = (tmp_path / "run" / "log.csv").read_text().splitlines()
+    assert rows[0].startswith("step,") and [r.split(",")[0] for r in rows[1:]] == ["50", "100", "150", "200", "250", "300"]
+
+
+def test_checkpoints_round_trip_and_bad_files_are_named(tmp_path):
+    torch.manual_seed(1)
+    net = FineNet(TINY).eval()
+    for p in net.parameters():
+        p.data.normal_(0, 0.1)
+    path = tmp_path / "fine.safetensors"
+    save_checkpoint(path, net)
+    again, _ = load_checkpoint(path)
+    assert again.config == TINY
+    args = (torch.rand(2, 1, CHANNELS, 8, 8), torch.randn(2, 1, 3, 8, 8) * 0.05, torch.tensor([0, 3]),
+            torch.rand(2, 2, 3, 32, 32), torch.tensor([1, 2]), torch.eye(3).expand(2, 3, 3))
+    with torch.no_grad():
+        a, b = net(*args), again(*args)
+    assert torch.equal(a["delta"], b["delta"]) and torch.equal(a["rotation"], b["rotation"])
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\x00garbage")
+    with pytest.raises(DatasetError, match="bad.safetensors"):
+        load_checkpoint(bad)
+    from safetensors.torch import save_file
+    foreign = tmp_path / "policy.safetensors"
+    save_file({"w": torch.zeros(1)}, str(foreign), metadata={"format": "tampil-policy"})
+    with pytest.raises(DatasetError, match="not a fine-stage checkpoint"):
+        load_checkpoint(foreign)
+    with pytest.raises(DatasetError, match="no such"):
+        load_checkpoint(tmp_path / "missing.safetensors")
+    assert main(["evaluate", str(bad), "--policy", str(bad), "--data", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_the_learned_policy_refines_only_the_first_keypoint_of_an_action_it_knows(tiny):
+    from planner import Action
+    from policy.learned import LearnedPolicy
+    from policy.model import PolicyConfig
+    from policy.train import initial_net
+    from sim.dataset import EpisodeFile, episode_files
+    from sim.keypoint import Keypoint
+
+    class Recorder:
+        actions = ("pick",)
+
+        def __init__(self):
+            self.calls = []
+
+        def refine(self, observation, action_name, references, keypoint):
+            self.calls.append((action_name, len(references)))
+            return Keypoint(keypoint.position + [0.0, 0.0, 0.5], keypoint.quaternion, keypoint.gripper_open)
+
+    torch.manual_seed(0)
+    net = initial_net(PolicyConfig(encoder_config={"size": 16, "cameras": ["front"], "dim": 32, "layers": 1,
+                                                   "heads": 2, "patch": 8}, dim=32))
+    rec = Recorder()
+    plain, refined = LearnedPolicy(net), LearnedPolicy(net, fine=rec)
+    with EpisodeFile(episode_files(tiny / "demos")[0]) as ep:
+        obs, refs = ep.observation(0), ep.references
+    a = plain.predict(obs, Action("pick", "block1"), refs, 0)
+    b = refined.predict(obs, Action("pick", "block1"), refs, 0)
+    assert np.allclose(b.keypoint.position, a.keypoint.position + [0, 0, 0.5]) and b.done == a.done
+    assert rec.calls == [("pick", 1)]
+    for action, step in ((Action("pick", "block1"), 1), (Action("lift", "block1", "marker1"), 0)):
+        x, y = plain.predict(obs, action, refs, step), refined.predict(obs, action, refs, step)
+        assert np.allclose(x.keypoint.position, y.keypoint.position)
+    assert len(rec.calls) == 1
+
+    # the real stage on a live observation: a keypoint with the coarse gripper; another resolution is refused
+    stage = FineStage(FineNet(FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8)))
+    k = stage.refine(obs, "pick", [refs["block1"]], a.keypoint)
+    assert k.gripper_open == a.keypoint.gripper_open and abs(np.linalg.norm(k.quaternion) - 1) < 1e-6
+    with pytest.raises(ValueError, match="64 px"):
+        FineStage(FineNet(FineConfig(cameras=("front",), size=64, window=8, dim=16, width=8))).refine(
+            obs, "pick", [refs["block1"]], a.keypoint)
+
+
+def test_cli_help_and_build_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    assert main(["build", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")]) == 2
+    assert "nothing" in capsys.readouterr().err
+    assert json.dumps(REFINED)
