@@ -18,9 +18,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -129,33 +127,15 @@ class Batches:
 # Checkpoints (safetensors weights; config and training state as JSON metadata; no pickles)
 
 def save_checkpoint(path: Path, model, model_name: str, extra: dict | None = None) -> None:
-    from safetensors.torch import save_file
-    meta = {"format": "tampil-grounder", "model": model_name, "config": json.dumps(asdict(model.config)),
-            "extra": json.dumps(extra or {})}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    os.close(fd)
-    try:
-        save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, tmp, metadata=meta)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    from grounding import checkpoint
+    checkpoint.write(path, model.state_dict(), {"format": "tampil-grounder", "model": model_name,
+                                                "config": json.dumps(asdict(model.config)), "extra": json.dumps(extra or {})})
 
 
 def load_checkpoint(path: str | Path, device: str = "cpu"):
     """(model, metadata extra) from a checkpoint; DatasetError naming the file when it is not one."""
-    from safetensors import safe_open
-    from safetensors.torch import load_file
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: no such checkpoint")
-    try:
-        with safe_open(str(path), "pt") as f:
-            meta = f.metadata() or {}
-        state = load_file(str(path), device=device)
-    except Exception as err:  # safetensors raises its own error types for damaged files
-        raise DatasetError(f"{path}: not a readable safetensors checkpoint: {err}") from None
+    from grounding import checkpoint
+    state, meta = checkpoint.read(path, device)
     if meta.get("format") != "tampil-grounder":
         raise DatasetError(f"{path}: not a tampil grounder checkpoint (metadata {sorted(meta)})")
     config = json.loads(meta["config"])
@@ -191,14 +171,9 @@ def model_name(model) -> str:
 
 
 def _atomic_torch_save(obj, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    os.close(fd)
-    try:
+    from grounding.checkpoint import atomic
+    with atomic(path) as tmp:
         torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -38,7 +38,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -323,14 +322,9 @@ def build_cache(frames: str | Path, out: str | Path, actions_: tuple[str, ...] =
 
 
 def _atomic_npy(path: Path, array: np.ndarray) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".npy")
-    os.close(fd)
-    try:
+    from grounding.checkpoint import atomic
+    with atomic(path, ".npy") as tmp:
         np.save(tmp, array)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 class FineBatches:
@@ -422,36 +416,17 @@ def losses(out: dict, t: dict, cfg: FineTrainConfig) -> dict[str, torch.Tensor]:
 # Checkpoints (safetensors, configs as JSON metadata)
 
 def save_checkpoint(path: str | Path, net: FineNet, train: FineTrainConfig | None = None, extra: dict | None = None) -> None:
-    from safetensors.torch import save
-    path = Path(path)
-    meta = {"format": FORMAT, "config": json.dumps(asdict(net.config)), "train": json.dumps(asdict(train) if train else {}),
-            "extra": json.dumps(extra or {})}
-    data = save({k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}, metadata=meta)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    from grounding import checkpoint
+    checkpoint.write(path, net.state_dict(), {"format": FORMAT, "config": json.dumps(asdict(net.config)),
+                                              "train": json.dumps(asdict(train) if train else {}),
+                                              "extra": json.dumps(extra or {})})
 
 
 def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[FineNet, dict]:
     """(net in eval mode, {"train": ..., **extra}); DatasetError naming the file when it is missing,
     damaged or not a fine-stage checkpoint."""
-    from safetensors import safe_open
-    from safetensors.torch import load_file
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: no such fine-stage checkpoint")
-    try:
-        with safe_open(str(path), "pt") as f:
-            meta = f.metadata() or {}
-        state = load_file(str(path), device=device)
-    except Exception as err:  # safetensors raises its own error types for damaged files
-        raise DatasetError(f"{path}: not a readable safetensors checkpoint: {err}") from None
+    from grounding import checkpoint
+    state, meta = checkpoint.read(path, device, "fine-stage checkpoint")
     if meta.get("format") != FORMAT:
         raise DatasetError(f"{path}: not a fine-stage checkpoint of python -m policy.fine (format {meta.get('format')!r})")
     try:
@@ -714,7 +689,31 @@ def evaluate(checkpoint: str | Path, policy: str | Path, data: str, out: str | P
                      f"({r['fine_cm_p90']:.2f}) | {r['coarse_deg']:.1f} ({r['coarse_deg_p90']:.1f}) | "
                      f"{r['fine_deg']:.1f} ({r['fine_deg_p90']:.1f}) |")
     atomic_write_text(out / "results.md", "\n".join(lines) + "\n")
+    plot(result, out / "errors.png")
     return result
+
+
+def plot(result: dict, path: Path) -> None:
+    """Bars of the coarse and refined median first-keypoint errors per action (cm, degrees)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    names = list(result)
+    x = np.arange(len(names))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 3.8))
+    for ax, unit, label in ((axes[0], "cm", "translation (cm)"), (axes[1], "deg", "rotation (degrees)")):
+        ax.bar(x - 0.2, [result[n][f"coarse_{unit}"] for n in names], 0.4, label="coarse (the policy)")
+        ax.bar(x + 0.2, [result[n][f"fine_{unit}"] for n in names], 0.4, label="refined (fine stage)")
+        ax.set_xticks(x, names, rotation=45, ha="right")
+        ax.set_ylabel(f"median error, {label}")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend()
+    fig.suptitle("First keypoint of each action: the policy's, and after the fine stage's second look")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
 
 
 # ----------------------------------------------------------------------------------------------

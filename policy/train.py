@@ -36,9 +36,7 @@ import argparse
 import csv
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -355,36 +353,17 @@ def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray |
 def save_checkpoint(path: str | Path, net: KeypointNet, train: TrainConfig | None = None,
                     extra: dict | None = None) -> None:
     """Atomically write `net` with its config (+ the training config and `extra`) as metadata."""
-    from safetensors.torch import save
-    path = Path(path)
-    meta = {"format": FORMAT, "config": json.dumps(net.config.to_dict()),
-            "train": json.dumps(asdict(train) if train else {}), "extra": json.dumps(extra or {})}
-    data = save({k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}, metadata=meta)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    from grounding import checkpoint
+    checkpoint.write(path, net.state_dict(), {"format": FORMAT, "config": json.dumps(net.config.to_dict()),
+                                              "train": json.dumps(asdict(train) if train else {}),
+                                              "extra": json.dumps(extra or {})})
 
 
 def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[KeypointNet, dict]:
     """(net in eval mode, {"train": its training config, **extra}); DatasetError naming the file
     when it is missing, damaged, or not a policy checkpoint."""
-    from safetensors import safe_open
-    from safetensors.torch import load_file
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: no such policy checkpoint")
-    try:
-        with safe_open(str(path), "pt") as f:
-            meta = f.metadata() or {}
-        state = load_file(str(path), device=device)
-    except Exception as err:  # safetensors raises its own error types for damaged files
-        raise DatasetError(f"{path}: not a readable safetensors checkpoint: {err}") from None
+    from grounding import checkpoint
+    state, meta = checkpoint.read(path, device, "policy checkpoint")
     if meta.get("format") == "tampil-grounder":
         raise DatasetError(f"{path}: a grounding checkpoint (python -m grounding.train), not a tampil policy "
                            f"checkpoint (python -m policy.train)")

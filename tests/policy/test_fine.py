@@ -15,22 +15,12 @@ from sim.dataset import DatasetError
 TINY = FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """Two pick_and_lift episodes at 32 px, a frame cache at 16 px and the fine cache of its first keypoints."""
-    from sim.generate import main as generate
+def tiny(tiny_demos, tmp_path_factory):
+    """The tiny dataset's two training episodes (at 32 px): a frame cache of the front camera at 16 px
+    and the fine cache of its first keypoints."""
     root = tmp_path_factory.mktemp("fine")
-    assert generate(["--tasks", "pick_and_lift", "--episodes", "2", "--samples", "0", "--size", "32",
-                     "--cameras", "front", "--no-progress", "--out", str(root / "demos")]) == 0
-    build(root / "demos", root / "frames", CacheConfig(size=16, cameras=("front",)), progress=False)
+    build(tiny_demos / "train", root / "frames", CacheConfig(size=16, cameras=("front",)), progress=False)
     build_cache(root / "frames", root / "fine", progress=False)
     return root
 
@@ -146,7 +136,7 @@ def test_checkpoints_round_trip_and_bad_files_are_named(tmp_path):
     assert main(["evaluate", str(bad), "--policy", str(bad), "--data", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
 
 
-def test_the_learned_policy_refines_only_the_first_keypoint_of_an_action_it_knows(tiny):
+def test_the_learned_policy_refines_only_the_first_keypoint_of_an_action_it_knows(tiny, tiny_demos):
     from planner import Action
     from policy.learned import LearnedPolicy
     from policy.model import PolicyConfig
@@ -169,7 +159,7 @@ def test_the_learned_policy_refines_only_the_first_keypoint_of_an_action_it_know
                                                    "heads": 2, "patch": 8}, dim=32))
     rec = Recorder()
     plain, refined = LearnedPolicy(net), LearnedPolicy(net, fine=rec)
-    with EpisodeFile(episode_files(tiny / "demos")[0]) as ep:
+    with EpisodeFile(episode_files(tiny_demos / "train")[0]) as ep:
         obs, refs = ep.observation(0), ep.references
     a = plain.predict(obs, Action("pick", "block1"), refs, 0)
     b = refined.predict(obs, Action("pick", "block1"), refs, 0)

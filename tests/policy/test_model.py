@@ -11,15 +11,6 @@ TINY = {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2, "p
 TINY_PERTAMP = {"size": 16, "cameras": ["front"], "dim": 32, "latents": 8, "layers": 1, "heads": 2, "patch": 8}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny models on a shared CPU: one intra-op thread (oversubscribed, steps run 20x slower)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _scene(B=2, C=1, S=16, N=2):
     g = torch.Generator().manual_seed(0)
     return {"rgb": torch.rand(B, C, 3, S, S, generator=g), "depth": torch.rand(B, C, 1, S, S, generator=g) + 0.5,

@@ -16,15 +16,6 @@ TINY = {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2, "p
 POLICY = PolicyConfig(encoder_config=TINY, dim=64)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny models on a shared CPU: one intra-op thread (oversubscribed, steps run 20x slower)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     """Two pick_and_lift episodes (pick block1: 4 keypoints, lift block1 marker1: 1) at 32 px, cached at 16."""
