@@ -457,9 +457,10 @@ def split(batches: FineBatches, fraction: float, seed: int) -> tuple[np.ndarray,
 
 def train(data: str, out: str | Path, minutes: float, config: FineTrainConfig = FineTrainConfig(),
           model: FineConfig = FineConfig(), progress: bool = True, max_steps: int | None = None,
-          threads: int | None = None, resume: bool = True) -> dict:
+          threads: int | None = None, resume: bool = True, command: str | None = None) -> dict:
     """Train (or resume) a fine stage on fine caches `data` (comma-separated) for `minutes` (cosine
-    learning rate over the budget); atomic checkpoints last/best.safetensors, log.csv."""
+    learning rate over the budget); atomic checkpoints last/best.safetensors (with `command` and
+    the budget in their metadata), log.csv."""
     from tqdm import tqdm
     if threads:
         torch.set_num_threads(threads)
@@ -502,11 +503,14 @@ def train(data: str, out: str | Path, minutes: float, config: FineTrainConfig = 
     running = []
 
     def checkpoint(v: dict | None) -> None:
-        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "data": str(data)}
+        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "data": str(data), "minutes": minutes,
+                 "command": command}
         save_checkpoint(last, net, config, extra)
         from grounding.train import _atomic_torch_save
         _atomic_torch_save({"optimizer": opt.state_dict(), "rng": json.dumps(rng.bit_generator.state)}, opt_path)
-        if v is not None and (state["best"] is None or v["translation_cm"] < state["best"]):
+        if v is None:                    # no validation episodes: the latest is the best there is
+            save_checkpoint(out / "best.safetensors", net, config, extra)
+        elif state["best"] is None or v["translation_cm"] < state["best"]:
             state["best"] = v["translation_cm"]
             extra["state"]["best"] = v["translation_cm"]
             save_checkpoint(out / "best.safetensors", net, config, extra)
@@ -628,6 +632,31 @@ class FineStage:
         return Keypoint(p + o["delta"][0].double().cpu().numpy(), matrix_to_quaternion(R), keypoint.gripper_open)
 
 
+def install(run: str | Path, test: str, policy: str | Path, to: str | Path = "policy/checkpoints/fine.safetensors",
+            command: str | None = None) -> dict:
+    """Copy RUN/best.safetensors to `to` with its card (`to` .json): config, training, data, budget,
+    the command that made it and its first-keypoint errors on fine caches `test` against `policy`."""
+    import hashlib
+    import shutil
+    from grounding.checkpoint import atomic
+    from sim.scene import atomic_write_text
+    run, to = Path(run), Path(to)
+    best = run / "best.safetensors"
+    net, info = load_checkpoint(best)
+    result = evaluate(best, policy, test, run / "test")
+    with atomic(to) as tmp:
+        shutil.copyfile(best, tmp)
+    state = info.get("state", {})
+    made = command or info.get("command") or (f"python -m policy.fine train {info.get('data')} --out {run} "
+                                              f"--minutes {info.get('minutes', round(state.get('seconds', 0) / 60))}")
+    card = {"command": made, "data": info.get("data"), "config": asdict(net.config), "train": info["train"],
+            "steps": state.get("step"), "minutes": round(state.get("seconds", 0.0) / 60, 1),
+            "sha256_16": hashlib.sha256(to.read_bytes()).hexdigest()[:16], "test": str(test), "policy": str(policy),
+            "test_first_keypoint": result}
+    atomic_write_text(to.with_suffix(".json"), json.dumps(card, indent=1))
+    return card
+
+
 def load_fine(path: str | Path, device: str = "cpu") -> FineStage:
     net, _ = load_checkpoint(path, device)
     return FineStage(net, device)
@@ -744,6 +773,12 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--policy", required=True, help="the coarse policy checkpoint")
     e.add_argument("--data", required=True, help="comma-separated fine caches (built from frame caches the policy reads)")
     e.add_argument("--out", required=True)
+    i = sub.add_parser("install", help="commit a run's best checkpoint as the fine stage, with its card")
+    i.add_argument("run", help="a training directory of python -m policy.fine train")
+    i.add_argument("--test", required=True, help="comma-separated fine caches of the test split")
+    i.add_argument("--policy", default="policy/checkpoints/policy.safetensors", help="the coarse policy it refines")
+    i.add_argument("--to", default="policy/checkpoints/fine.safetensors")
+    i.add_argument("--command", help="the command that trained it (default: as the run recorded it)")
     args = ap.parse_args(argv)
     try:
         if args.command == "build":
@@ -752,8 +787,12 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "train":
             summary = train(args.data, args.out, args.minutes, FineTrainConfig(seed=args.seed, lr=args.lr, batch=args.batch),
                             FineConfig(window=args.window, noise=args.noise), progress=not args.no_progress,
-                            max_steps=args.max_steps, threads=args.threads, resume=not args.no_resume)
+                            max_steps=args.max_steps, threads=args.threads, resume=not args.no_resume,
+                            command="python -m policy.fine " + " ".join(argv if argv is not None else sys.argv[1:]))
             print(json.dumps(summary))
+        elif args.command == "install":
+            card = install(args.run, args.test, args.policy, args.to, args.command)
+            print(f"{args.to}: {card['sha256_16']}, {card['steps']} steps in {card['minutes']} min")
         else:
             evaluate(args.checkpoint, args.policy, args.data, args.out)
             print((Path(args.out) / "results.md").read_text())

@@ -107,6 +107,22 @@ def test_a_tiny_stage_learns_to_correct_a_coarse_keypoint_and_resumes(tiny, tmp_
     rows = (tmp_path / "run" / "log.csv").read_text().splitlines()
     assert rows[0].startswith("step,") and [r.split(",")[0] for r in rows[1:]] == ["50", "100", "150", "200", "250", "300"]
 
+    # installed beside a (tiny, untrained) coarse policy: the card holds both's first-keypoint errors
+    from policy.fine import install
+    from policy.model import PolicyConfig
+    from policy.train import initial_net, save_checkpoint as save_policy
+    torch.manual_seed(0)
+    coarse = tmp_path / "policy.safetensors"
+    save_policy(coarse, initial_net(PolicyConfig(encoder_config={"size": 16, "cameras": ["front"], "dim": 32,
+                                                                 "layers": 1, "heads": 2, "patch": 8}, dim=32)))
+    card = install(tmp_path / "run", str(tiny / "fine"), coarse, tmp_path / "ck" / "fine.safetensors", command="train it")
+    assert (tmp_path / "ck" / "fine.safetensors").is_file() and card["command"] == "train it"
+    saved = json.loads((tmp_path / "ck" / "fine.json").read_text())
+    assert saved["steps"] == 320 and saved["config"]["window"] == 16
+    first = saved["test_first_keypoint"]
+    assert set(first) == {"pick", "all"} and first["all"]["n"] == 2 and first["all"]["coarse_cm"] > 0
+    assert (tmp_path / "run" / "test" / "errors.png").stat().st_size > 1000
+
 
 def test_checkpoints_round_trip_and_bad_files_are_named(tmp_path):
     torch.manual_seed(1)
