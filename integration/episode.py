@@ -21,6 +21,8 @@ from integration.loop import Episode, EpisodeResult, LoopConfig
 
 GROUNDING_CHECKPOINT = Path(__file__).resolve().parents[1] / "grounding" / "checkpoints" / "grounder.safetensors"
 POLICY_CHECKPOINT = Path(__file__).resolve().parents[1] / "policy" / "checkpoints" / "policy.safetensors"
+FINE_CHECKPOINT = POLICY_CHECKPOINT.with_name("fine.safetensors")
+NO_FINE = "none"
 GROUNDINGS = ("oracle", "learned")
 POLICIES = ("expert", "learned")
 
@@ -45,6 +47,8 @@ class EpisodeSpec:
     policy: str = "expert"
     grounding_checkpoint: str | None = None   # learned grounding's checkpoint (default: the committed one)
     policy_checkpoint: str | None = None      # learned policy's checkpoint (default: the committed one)
+    fine_checkpoint: str | None = None        # its fine stage (policy.fine; default: the committed one when there
+                                              # is one; "none": without)
 
 
 def parse_goal(text: str, objects: dict[str, str]) -> list[Literal]:
@@ -138,8 +142,22 @@ def make_grounder(spec: EpisodeSpec, world) -> Grounder:
 def make_executor(spec: EpisodeSpec) -> SkillExecutor:
     if spec.policy == "expert":
         return ExpertExecutor(spec.seed)
-    import policy  # the policy package provides load_executor(checkpoint) -> SkillExecutor
-    return policy.load_executor(checkpoint("policy", spec.policy_checkpoint))
+    import policy  # the policy package provides load_executor(checkpoint, fine) -> SkillExecutor
+    return policy.load_executor(checkpoint("policy", spec.policy_checkpoint), fine_checkpoint(spec))
+
+
+def fine_checkpoint(spec: EpisodeSpec) -> Path | None:
+    """The learned policy's fine stage: `spec.fine_checkpoint`, else the committed one when there is
+    one; None for "none" (BadInput for a named file that is missing)."""
+    if spec.fine_checkpoint == NO_FINE:
+        return None
+    if spec.fine_checkpoint is None:
+        return FINE_CHECKPOINT if FINE_CHECKPOINT.is_file() else None
+    path = Path(spec.fine_checkpoint)
+    if not path.is_file():
+        raise BadInput(f"--fine-checkpoint {path}: no such file (made by python -m policy.fine train; "
+                       f"'{NO_FINE}' runs the policy without one)")
+    return path
 
 
 def check_modes(spec: EpisodeSpec) -> None:
@@ -152,6 +170,7 @@ def check_modes(spec: EpisodeSpec) -> None:
         checkpoint("grounding", spec.grounding_checkpoint)
     if spec.policy == "learned":
         checkpoint("policy", spec.policy_checkpoint)
+        fine_checkpoint(spec)
 
 
 def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str | Path | None = None,

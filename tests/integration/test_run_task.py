@@ -76,6 +76,7 @@ def test_unreachable_goal_is_a_clear_no_plan_failure(capsys):
     (["--disturb", "before=2"], "after=K"),
     (["--grounding", "learned", "--grounding-checkpoint", "no/such.safetensors"], "no checkpoint at no/such.safetensors"),
     (["--policy", "learned", "--policy-checkpoint", "no/such.safetensors"], "no checkpoint at no/such.safetensors"),
+    (["--policy", "learned", "--fine-checkpoint", "no/such.safetensors"], "--fine-checkpoint no/such.safetensors"),
 ])
 def test_bad_input_exits_2_with_a_message(args, message):
     out = run(*args, timeout=120)
@@ -129,6 +130,16 @@ def test_learned_grounding_plugs_into_the_loop_from_a_checkpoint(tmp_path, capsy
     assert result["false_success"] in (True, False) and result["task"] == "pick_and_lift"
     groundings = [e for e in read_log(tmp_path / "ep" / "log.jsonl") if e["event"] == "grounding"]
     assert groundings and all(0.0 <= p <= 1.0 for p in groundings[0]["probabilities"].values())
+
+
+def test_the_fine_stage_is_the_committed_one_unless_named_or_none(tmp_path):
+    from integration.episode import FINE_CHECKPOINT, EpisodeSpec, fine_checkpoint
+    committed = FINE_CHECKPOINT if FINE_CHECKPOINT.is_file() else None
+    assert fine_checkpoint(EpisodeSpec(policy="learned")) == committed
+    assert fine_checkpoint(EpisodeSpec(policy="learned", fine_checkpoint="none")) is None
+    mine = tmp_path / "fine.safetensors"
+    mine.write_bytes(b"x")
+    assert fine_checkpoint(EpisodeSpec(policy="learned", fine_checkpoint=str(mine))) == mine
 
 
 def test_the_committed_learned_policy_runs_a_task_through_the_loop(capsys):
