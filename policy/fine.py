@@ -633,24 +633,32 @@ class FineStage:
 
 
 def install(run: str | Path, test: str, policy: str | Path, to: str | Path = "policy/checkpoints/fine.safetensors",
-            command: str | None = None) -> dict:
-    """Copy RUN/best.safetensors to `to` with its card (`to` .json): config, training, data, budget,
-    the command that made it and its first-keypoint errors on fine caches `test` against `policy`."""
+            command: str | None = None, only: tuple[str, ...] | None = None, why: str = "") -> dict:
+    """Write RUN/best.safetensors to `to` with its card (`to` .json): config, training, data, budget,
+    the command that made it and its first-keypoint errors on fine caches `test` against `policy`.
+    `only`: the actions it is to refine (a subset of those it learned, `FineConfig.actions`; `why`
+    says how they were chosen, for the card)."""
+    import dataclasses
     import hashlib
-    import shutil
-    from grounding.checkpoint import atomic
     from sim.scene import atomic_write_text
     run, to = Path(run), Path(to)
     best = run / "best.safetensors"
     net, info = load_checkpoint(best)
-    result = evaluate(best, policy, test, run / "test")
-    with atomic(to) as tmp:
-        shutil.copyfile(best, tmp)
+    if only is not None:
+        extra_actions = [a for a in only if a not in net.config.actions]
+        if extra_actions or not only:
+            raise ValueError(f"--only: a non-empty subset of the actions it learned ({', '.join(net.config.actions)}); "
+                             f"got {', '.join(only) or 'none'}")
+        net.config = dataclasses.replace(net.config, actions=tuple(a for a in net.config.actions if a in only))
     state = info.get("state", {})
+    extra = {k: v for k, v in info.items() if k != "train"}
+    save_checkpoint(to, net, FineTrainConfig(**info["train"]), extra)
+    result = evaluate(to, policy, test, run / "test")
     made = command or info.get("command") or (f"python -m policy.fine train {info.get('data')} --out {run} "
                                               f"--minutes {info.get('minutes', round(state.get('seconds', 0) / 60))}")
     card = {"command": made, "data": info.get("data"), "config": asdict(net.config), "train": info["train"],
             "steps": state.get("step"), "minutes": round(state.get("seconds", 0.0) / 60, 1),
+            "refines": list(net.config.actions), "refines_chosen": why,
             "sha256_16": hashlib.sha256(to.read_bytes()).hexdigest()[:16], "test": str(test), "policy": str(policy),
             "test_first_keypoint": result}
     atomic_write_text(to.with_suffix(".json"), json.dumps(card, indent=1))
@@ -667,7 +675,8 @@ def load_fine(path: str | Path, device: str = "cpu") -> FineStage:
 
 def evaluate(checkpoint: str | Path, policy: str | Path, data: str, out: str | Path) -> dict:
     """Per action: the coarse policy's first-keypoint errors on fine caches `data` (each built from
-    a frame cache: the policy reads those frames) and the refined ones; writes results.json/md."""
+    a frame cache: the policy reads those frames) and the refined ones (as the policy's for an action
+    the stage does not refine); writes results.json/md and errors.png."""
     from grounding.data import open_caches
     from policy.train import Batches, _run, TrainConfig, load_checkpoint as load_policy
     net, _ = load_checkpoint(checkpoint)
@@ -689,6 +698,8 @@ def evaluate(checkpoint: str | Path, policy: str | Path, data: str, out: str | P
             rot.append(o["rotation"].numpy())
         idx = np.arange(len(fb))
         f_cm, f_deg, c_cm, c_deg = predict(net, fb, idx, coarse=(np.concatenate(pos), np.concatenate(rot)))
+        kept = ~np.isin(fb.action, [names.index(n) for n in net.config.actions])    # not refined: as the policy had it
+        f_cm, f_deg = np.where(kept, c_cm, f_cm), np.where(kept, c_deg, f_deg)
         for i in idx:
             rows.setdefault(names[fb.action[i]], []).append((f_cm[i], f_deg[i], c_cm[i], c_deg[i]))
     result = {}
@@ -779,6 +790,8 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("--policy", default="policy/checkpoints/policy.safetensors", help="the coarse policy it refines")
     i.add_argument("--to", default="policy/checkpoints/fine.safetensors")
     i.add_argument("--command", help="the command that trained it (default: as the run recorded it)")
+    i.add_argument("--only", help="comma-separated actions it is to refine (default: all it learned)")
+    i.add_argument("--why", default="", help="how --only was chosen (written to the card)")
     args = ap.parse_args(argv)
     try:
         if args.command == "build":
@@ -791,7 +804,8 @@ def main(argv: list[str] | None = None) -> int:
                             command="python -m policy.fine " + " ".join(argv if argv is not None else sys.argv[1:]))
             print(json.dumps(summary))
         elif args.command == "install":
-            card = install(args.run, args.test, args.policy, args.to, args.command)
+            card = install(args.run, args.test, args.policy, args.to, args.command,
+                           tuple(a for a in args.only.split(",") if a) if args.only is not None else None, args.why)
             print(f"{args.to}: {card['sha256_16']}, {card['steps']} steps in {card['minutes']} min")
         else:
             evaluate(args.checkpoint, args.policy, args.data, args.out)

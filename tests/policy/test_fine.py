@@ -122,6 +122,13 @@ def test_a_tiny_stage_learns_to_correct_a_coarse_keypoint_and_resumes(tiny, tmp_
     first = saved["test_first_keypoint"]
     assert set(first) == {"pick", "all"} and first["all"]["n"] == 2 and first["all"]["coarse_cm"] > 0
     assert (tmp_path / "run" / "test" / "errors.png").stat().st_size > 1000
+    # refining only some actions: the others keep the policy's keypoint
+    card = install(tmp_path / "run", str(tiny / "fine"), coarse, tmp_path / "ck2" / "fine.safetensors",
+                   only=("grasp",), why="a test")
+    assert card["refines"] == ["grasp"] and load_checkpoint(tmp_path / "ck2" / "fine.safetensors")[0].config.actions == ("grasp",)
+    assert card["test_first_keypoint"]["pick"]["fine_cm"] == card["test_first_keypoint"]["pick"]["coarse_cm"]
+    with pytest.raises(ValueError, match="subset"):
+        install(tmp_path / "run", str(tiny / "fine"), coarse, tmp_path / "ck3" / "fine.safetensors", only=("turn-on",))
 
 
 def test_checkpoints_round_trip_and_bad_files_are_named(tmp_path):
