@@ -1,6 +1,6 @@
 """policy: learned skills (observation + action + its arguments' references -> keypoints).
 
-`load_executor(checkpoint)` is what `integration` uses (`--policy learned`); `load_policy` gives
+`load_executor(checkpoint, fine)` is what `integration` uses (`--policy learned`, with the committed fine stage); `load_policy` gives
 the bare `KeypointPolicy`. Imports are lazy so that `import policy` stays light."""
 
 

@@ -634,7 +634,8 @@ class FineStage:
 
 def install(run: str | Path, test: str, policy: str | Path, to: str | Path = "policy/checkpoints/fine.safetensors",
             command: str | None = None, only: tuple[str, ...] | None = None, why: str = "") -> dict:
-    """Write RUN/best.safetensors to `to` with its card (`to` .json): config, training, data, budget,
+    """Write RUN/best.safetensors to `to` with its card (`to` .json): config, training, data, budget
+    (its steps and minutes, and the whole run's: "run_steps", "run_minutes"),
     the command that made it and its first-keypoint errors on fine caches `test` against `policy`.
     `only`: the actions it is to refine (a subset of those it learned, `FineConfig.actions`; `why`
     says how they were chosen, for the card)."""
@@ -651,6 +652,7 @@ def install(run: str | Path, test: str, policy: str | Path, to: str | Path = "po
                              f"got {', '.join(only) or 'none'}")
         net.config = dataclasses.replace(net.config, actions=tuple(a for a in net.config.actions if a in only))
     state = info.get("state", {})
+    ran = load_checkpoint(run / "last.safetensors")[1].get("state", {}) if (run / "last.safetensors").is_file() else state
     extra = {k: v for k, v in info.items() if k != "train"}
     save_checkpoint(to, net, FineTrainConfig(**info["train"]), extra)
     result = evaluate(to, policy, test, run / "test")
@@ -658,6 +660,7 @@ def install(run: str | Path, test: str, policy: str | Path, to: str | Path = "po
                                               f"--minutes {info.get('minutes', round(state.get('seconds', 0) / 60))}")
     card = {"command": made, "data": info.get("data"), "config": asdict(net.config), "train": info["train"],
             "steps": state.get("step"), "minutes": round(state.get("seconds", 0.0) / 60, 1),
+            "run_steps": ran.get("step"), "run_minutes": round(ran.get("seconds", 0.0) / 60, 1),
             "refines": list(net.config.actions), "refines_chosen": why,
             "sha256_16": hashlib.sha256(to.read_bytes()).hexdigest()[:16], "test": str(test), "policy": str(policy),
             "test_first_keypoint": result}
@@ -789,7 +792,7 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("--test", required=True, help="comma-separated fine caches of the test split")
     i.add_argument("--policy", default="policy/checkpoints/policy.safetensors", help="the coarse policy it refines")
     i.add_argument("--to", default="policy/checkpoints/fine.safetensors")
-    i.add_argument("--command", help="the command that trained it (default: as the run recorded it)")
+    i.add_argument("--command", dest="made_by", help="the command that trained it (default: as the run recorded it)")
     i.add_argument("--only", help="comma-separated actions it is to refine (default: all it learned)")
     i.add_argument("--why", default="", help="how --only was chosen (written to the card)")
     args = ap.parse_args(argv)
@@ -804,7 +807,7 @@ def main(argv: list[str] | None = None) -> int:
                             command="python -m policy.fine " + " ".join(argv if argv is not None else sys.argv[1:]))
             print(json.dumps(summary))
         elif args.command == "install":
-            card = install(args.run, args.test, args.policy, args.to, args.command,
+            card = install(args.run, args.test, args.policy, args.to, args.made_by,
                            tuple(a for a in args.only.split(",") if a) if args.only is not None else None, args.why)
             print(f"{args.to}: {card['sha256_16']}, {card['steps']} steps in {card['minutes']} min")
         else:

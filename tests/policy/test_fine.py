@@ -127,6 +127,9 @@ def test_a_tiny_stage_learns_to_correct_a_coarse_keypoint_and_resumes(tiny, tmp_
                    only=("grasp",), why="a test")
     assert card["refines"] == ["grasp"] and load_checkpoint(tmp_path / "ck2" / "fine.safetensors")[0].config.actions == ("grasp",)
     assert card["test_first_keypoint"]["pick"]["fine_cm"] == card["test_first_keypoint"]["pick"]["coarse_cm"]
+    assert main(["install", str(tmp_path / "run"), "--test", str(tiny / "fine"), "--policy", str(coarse),
+                 "--to", str(tmp_path / "ck4" / "fine.safetensors"), "--only", "pick", "--command", "made so"]) == 0
+    assert json.loads((tmp_path / "ck4" / "fine.json").read_text())["command"] == "made so"
     with pytest.raises(ValueError, match="subset"):
         install(tmp_path / "run", str(tiny / "fine"), coarse, tmp_path / "ck3" / "fine.safetensors", only=("turn-on",))
 

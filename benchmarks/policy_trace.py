@@ -1,0 +1,121 @@
+"""Closed-loop trials of one action with every keypoint the policy predicts set beside the expert's
+label for the same state (the expert's keypoints for the action, from the live world where it starts).
+
+    python benchmarks/policy_trace.py policy/checkpoints/policy.safetensors [--fine policy/checkpoints/fine.safetensors] \\
+        --action grasp --trials 6 [--seed-base 3000000] [--out FILE.md]
+
+A trial is `policy.evaluate`'s (the same task, seed and success); each line gives a step's error
+(cm, its x y z, degrees), the gripper (policy/expert) and how far the hand was from the label.
+The labels read the simulator (scoring only); the policy sees what it always sees.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+class Traced:
+    """A KeypointPolicy that predicts with `policy` and records each prediction beside the expert's label."""
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.needs_observation = policy.needs_observation
+        self.world = None
+        self.labels: list = []
+        self.rows: list[dict] = []
+
+    def predict(self, observation, action, references, step):
+        from sim.expert import GENERATORS, Expert, _Context
+        from sim.keypoint import quaternion_to_matrix
+        if step == 0:
+            expert = Expert(self.world, seed=0, record=False)
+            self.labels = [s.keypoint for s in GENERATORS[action.name](_Context(expert, []), action.args)]
+        pred = self.policy.predict(observation, action, references, step)
+        row = {"step": step, "done": pred.done, "gripper": pred.keypoint.gripper_open}
+        if step < len(self.labels):
+            label = self.labels[step]
+            d = np.asarray(pred.keypoint.position) - label.position
+            R, L = quaternion_to_matrix(pred.keypoint.quaternion), quaternion_to_matrix(label.quaternion)
+            row.update(error_cm=100 * float(np.linalg.norm(d)), delta_cm=(100 * d).round(2).tolist(),
+                       rotation_deg=float(np.degrees(np.arccos(np.clip((np.trace(R.T @ L) - 1) / 2, -1, 1)))),
+                       label_gripper=label.gripper_open,
+                       hand_cm=100 * float(np.linalg.norm(self.world.ee_pose().translation() - label.position)))
+        self.rows.append(row)
+        return pred
+
+
+def trace(policy, action: str, trials: range, seed_base: int) -> list[dict]:
+    """Per trial: task, seed, success, cause and the traced rows."""
+    from policy import evaluate
+    from policy.executor import PolicyExecutor
+    traced = Traced(policy)
+    execute = PolicyExecutor.execute
+
+    def watched(self, world, *args, **kwargs):
+        traced.world = world
+        return execute(self, world, *args, **kwargs)
+
+    table = evaluate.action_tasks(evaluate.select_tasks("tasks"))
+    users = table[action]
+    out = []
+    PolicyExecutor.execute = watched
+    try:
+        for i in trials:
+            traced.rows = []
+            task, seed = users[i % len(users)], evaluate.trial_seed(seed_base, i, 0)
+            result, _ = evaluate.attempt(task, action, seed, traced)
+            out.append({"trial": i, "task": task, "seed": seed, "success": result["success"], "cause": result["cause"],
+                        "rows": list(traced.rows)})
+    finally:
+        PolicyExecutor.execute = execute
+    return out
+
+
+def markdown(traces: list[dict], command: str) -> str:
+    lines = [f"Regenerate: `{command}`", ""]
+    for t in traces:
+        lines.append(f"- {t['task']} seed {t['seed']}: {'success' if t['success'] else 'failure (' + str(t['cause']) + ')'}")
+        for r in t["rows"]:
+            if "error_cm" in r:
+                lines.append(f"  - step {r['step']}: {r['error_cm']:.2f} cm {r['delta_cm']}, {r['rotation_deg']:.1f} deg, "
+                             f"gripper {'open' if r['gripper'] else 'closed'}/{'open' if r['label_gripper'] else 'closed'}, "
+                             f"done {r['done']:.2f}, hand {r['hand_cm']:.1f} cm from the label")
+            else:
+                lines.append(f"  - step {r['step']}: past the expert's keypoints, done {r['done']:.2f}")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoint")
+    ap.add_argument("--fine", help="a fine-stage checkpoint (policy.fine)")
+    ap.add_argument("--action", required=True)
+    ap.add_argument("--trials", type=int, default=6)
+    ap.add_argument("--seed-base", type=int, default=3_000_000)
+    ap.add_argument("--out", help="write the Markdown here (default: print it)")
+    args = ap.parse_args(argv)
+    from policy import evaluate, load_policy
+    from sim.dataset import DatasetError
+    if args.action not in evaluate.ACTIONS:
+        print(f"error: --action: one of {', '.join(evaluate.ACTIONS)}, got {args.action!r}", file=sys.stderr)
+        return 2
+    evaluate.quiet_drake()
+    try:
+        policy = load_policy(args.checkpoint, fine=args.fine)
+    except DatasetError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    text = markdown(trace(policy, args.action, range(args.trials), args.seed_base),
+                    "python benchmarks/policy_trace.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+    if args.out:
+        from sim.scene import atomic_write_text
+        atomic_write_text(Path(args.out), text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,44 @@
+"""benchmarks/policy_trace.py: a policy's keypoints beside the expert's labels in closed loop."""
+import numpy as np
+
+from planner import Action
+
+
+class Offset:
+    """A policy that goes where the expert's label is, 2 cm to the side (it reads the traced labels)."""
+
+    needs_observation = False
+
+    def __init__(self):
+        self.traced = None
+
+    def predict(self, observation, action: Action, references, step):
+        from policy.executor import Prediction
+        from sim.keypoint import Keypoint
+        labels = self.traced.labels
+        if step >= len(labels):
+            return Prediction(labels[-1], 1.0)
+        k = labels[step]
+        return Prediction(Keypoint(k.position + [0.0, 0.02, 0.0], k.quaternion, k.gripper_open), 0.0)
+
+
+def test_each_step_is_set_beside_the_experts_label(load_script, monkeypatch):
+    trace = load_script("policy_trace")
+    policy = Offset()
+    real = trace.Traced
+
+    def traced(p):
+        t = real(p)
+        policy.traced = t
+        return t
+
+    monkeypatch.setattr(trace, "Traced", traced)
+    (t,) = trace.trace(policy, "pick", range(1), 3_000_000)
+    assert t["task"] == "stack_blocks" and t["seed"] == 3_000_000
+    moves = [r for r in t["rows"] if "error_cm" in r]
+    assert len(moves) == 4 and all(abs(r["error_cm"] - 2.0) < 1e-6 and r["rotation_deg"] < 1e-3 for r in moves)
+    assert all(np.allclose(r["delta_cm"], [0, 2, 0]) for r in moves)
+    assert t["rows"][-1]["done"] == 1.0
+    text = trace.markdown([t], "cmd")
+    assert "step 0: 2.00 cm [0.0, 2.0, 0.0], 0.0 deg" in text
+    assert trace.main(["x.safetensors", "--action", "fly"]) == 2
