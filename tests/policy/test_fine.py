@@ -212,3 +212,14 @@ def test_cli_help_and_build_errors(tmp_path, capsys):
     assert main(["build", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")]) == 2
     assert "nothing" in capsys.readouterr().err
     assert json.dumps(REFINED)
+
+
+def test_the_committed_fine_stage_loads_and_matches_its_card():
+    from pathlib import Path
+    path = Path("policy/checkpoints/fine.safetensors")
+    card = json.loads(path.with_suffix(".json").read_text())
+    net, info = load_checkpoint(path)
+    assert path.stat().st_size < 30e6 and list(net.config.actions) == card["refines"]
+    assert set(card["refines"]) <= set(REFINED) and "slide-on" not in card["refines"]
+    assert card["config"] == {**json.loads(json.dumps(net.config.__dict__))} and info["train"] == card["train"]
+    assert card["test_first_keypoint"]["all"]["fine_cm"] < card["test_first_keypoint"]["all"]["coarse_cm"]
