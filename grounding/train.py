@@ -182,10 +182,16 @@ def _atomic_torch_save(obj, path: Path) -> None:
 def held_out_episodes(cache: FrameCache, fraction: float, seed: int) -> list[int]:
     """Episodes of `cache` held out for validation: `fraction` of each task's (at least one when
     a task has two or more), chosen by `seed`."""
+    return hold_out([(i, e["task"]) for i, e in enumerate(cache.episodes)], fraction, seed)
+
+
+def hold_out(episodes, fraction: float, seed: int) -> list[int]:
+    """Of (episode id, task) pairs in id order, the ids held out: `fraction` of each task's (at
+    least one when a task has two or more), chosen by `seed`."""
     rng = np.random.default_rng([seed, 7])
     by_task: dict[str, list[int]] = {}
-    for i, e in enumerate(cache.episodes):
-        by_task.setdefault(e["task"], []).append(i)
+    for i, task in episodes:
+        by_task.setdefault(task, []).append(i)
     out = []
     for task, eps in sorted(by_task.items()):
         k = int(round(fraction * len(eps)))

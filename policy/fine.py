@@ -442,16 +442,9 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[FineNet, dic
 
 def split(batches: FineBatches, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """(train, validation) sample indices: `fraction` of each task's episodes held out."""
-    rng = np.random.default_rng([seed, 7])
-    held = set()
-    by_task: dict[str, list[int]] = {}
-    for e, t in sorted(set(zip(batches.episode.tolist(), batches.task))):
-        by_task.setdefault(t, []).append(e)
-    for t, eps in sorted(by_task.items()):
-        k = int(round(fraction * len(eps)))
-        k = max(k, 1) if len(eps) >= 2 and fraction > 0 else k
-        held |= set(rng.choice(eps, k, replace=False).tolist())
-    val = np.isin(batches.episode, list(held))
+    from grounding.train import hold_out
+    held = hold_out(sorted(set(zip(batches.episode.tolist(), batches.task))), fraction, seed)
+    val = np.isin(batches.episode, held)
     return np.flatnonzero(~val), np.flatnonzero(val)
 
 
