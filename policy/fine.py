@@ -72,6 +72,8 @@ class FineConfig:
     rotation_noise_deg: float = 15.0   # training coarse-rotation noise: normal angle about a random axis
     rotation_noise_max: float = 45.0
     actions: tuple[str, ...] = REFINED
+    passes: int = 1               # at inference: refinements in turn, each window centred on the last
+                                  # one's point (chosen by `install --passes`, on validation seeds)
 
     def __post_init__(self):
         object.__setattr__(self, "cameras", tuple(self.cameras))
@@ -90,6 +92,8 @@ class FineConfig:
                 raise ValueError(f"FineConfig.{name}: positive, got {getattr(self, name)!r}")
         if self.noise < 0 or self.rotation_noise_deg < 0:
             raise ValueError("FineConfig: noise and rotation_noise_deg >= 0")
+        if not (isinstance(self.passes, int) and self.passes >= 1):
+            raise ValueError(f"FineConfig.passes: an integer >= 1, got {self.passes!r}")
 
 
 @dataclass(frozen=True)
@@ -555,8 +559,10 @@ def validate(net: FineNet, batches: FineBatches, idx: np.ndarray, seed: int, bat
     return medians(*predict(net, batches, idx, np.random.default_rng([seed, 9]), batch=batch))
 
 
-def predict(net: FineNet, batches: FineBatches, idx: np.ndarray, rng=None, coarse=None, batch: int = 32):
-    """(refined position errors (cm), rotation errors (deg), coarse position errors, coarse rotation errors) of `idx`."""
+def predict(net: FineNet, batches: FineBatches, idx: np.ndarray, rng=None, coarse=None, batch: int = 32,
+            passes: int = 1):
+    """(refined position errors (cm), rotation errors (deg), coarse position errors, coarse rotation errors) of `idx`;
+    `passes` > 1 refines again around each refined point (as `FineStage.refine`)."""
     was = net.training
     net.eval()
     device = next(net.parameters()).device
@@ -567,11 +573,15 @@ def predict(net: FineNet, batches: FineBatches, idx: np.ndarray, rng=None, coars
                 part = idx[lo:lo + batch]
                 given = None if coarse is None else (coarse[0][lo:lo + batch], coarse[1][lo:lo + batch])
                 inputs, t = batches.get(part, rng, given)
-                o = net(**{k: v.to(device) for k, v in inputs.items()})
-                e[0].append(100 * (o["delta"].cpu() - t["delta"]).norm(dim=-1))
-                e[1].append(rotation_error_deg(o["rotation"].cpu(), t["rotation"]))
                 e[2].append(100 * t["delta"].norm(dim=-1))
                 e[3].append(rotation_error_deg(inputs["rotation"], t["rotation"]))
+                o = net(**{k: v.to(device) for k, v in inputs.items()})
+                for _ in range(passes - 1):
+                    p = t["p"].double().numpy() + o["delta"].cpu().double().numpy()
+                    inputs, t = batches.get(part, None, (p, o["rotation"].cpu().numpy()))
+                    o = net(**{k: v.to(device) for k, v in inputs.items()})
+                e[0].append(100 * (o["delta"].cpu() - t["delta"]).norm(dim=-1))
+                e[1].append(rotation_error_deg(o["rotation"].cpu(), t["rotation"]))
     finally:
         net.train(was)
     return tuple(torch.cat(x).numpy() for x in e)
@@ -612,26 +622,29 @@ class FineStage:
                 raise ValueError(f"camera {k}: {im.rgb.shape[1]}x{im.rgb.shape[0]} px, the fine stage reads {c.size} px")
             frames.append((im.rgb, np.round(im.depth * 1000).clip(0, 65535).astype(np.uint16), im.K, im.X_WC))
         p = np.asarray(keypoint.position, float)
-        R0 = quaternion_to_matrix(keypoint.quaternion)
-        x, rel = windows(frames, p, c)
+        R = quaternion_to_matrix(keypoint.quaternion)
         refs = np.zeros((2, *np.asarray(references[0]).shape), np.uint8)
         n = min(len(references), 2)
         refs[:n] = np.stack([np.asarray(r, np.uint8) for r in references[:n]])
-        o = self.net(torch.from_numpy(x)[None].to(self.device), torch.from_numpy(rel)[None].to(self.device),
-                     torch.tensor([actions().index(action_name)], device=self.device),
-                     torch.from_numpy(refs.transpose(0, 3, 1, 2)[None] / 255.0).float().to(self.device),
-                     torch.tensor([n], device=self.device), torch.from_numpy(R0[None].astype(np.float32)).to(self.device))
-        R = o["rotation"][0].double().cpu().numpy()
-        return Keypoint(p + o["delta"][0].double().cpu().numpy(), matrix_to_quaternion(R), keypoint.gripper_open)
+        refs = torch.from_numpy(refs.transpose(0, 3, 1, 2)[None] / 255.0).float().to(self.device)
+        action = torch.tensor([actions().index(action_name)], device=self.device)
+        for _ in range(c.passes):
+            x, rel = windows(frames, p, c)
+            o = self.net(torch.from_numpy(x)[None].to(self.device), torch.from_numpy(rel)[None].to(self.device),
+                         action, refs, torch.tensor([n], device=self.device),
+                         torch.from_numpy(R[None].astype(np.float32)).to(self.device))
+            p = p + o["delta"][0].double().cpu().numpy()
+            R = o["rotation"][0].double().cpu().numpy()
+        return Keypoint(p, matrix_to_quaternion(R), keypoint.gripper_open)
 
 
 def install(run: str | Path, test: str, policy: str | Path, to: str | Path = "policy/checkpoints/fine.safetensors",
-            command: str | None = None, only: tuple[str, ...] | None = None, why: str = "") -> dict:
+            command: str | None = None, only: tuple[str, ...] | None = None, why: str = "", passes: int = 1) -> dict:
     """Write RUN/best.safetensors to `to` with its card (`to` .json): config, training, data, budget
     (its steps and minutes, and the whole run's: "run_steps", "run_minutes"),
     the command that made it and its first-keypoint errors on fine caches `test` against `policy`.
     `only`: the actions it is to refine (a subset of those it learned, `FineConfig.actions`; `why`
-    says how they were chosen, for the card)."""
+    says how they were chosen, for the card); `passes`: refinements in turn at inference (`FineConfig.passes`)."""
     import dataclasses
     import hashlib
     from sim.scene import atomic_write_text
@@ -644,6 +657,7 @@ def install(run: str | Path, test: str, policy: str | Path, to: str | Path = "po
             raise ValueError(f"--only: a non-empty subset of the actions it learned ({', '.join(net.config.actions)}); "
                              f"got {', '.join(only) or 'none'}")
         net.config = dataclasses.replace(net.config, actions=tuple(a for a in net.config.actions if a in only))
+    net.config = dataclasses.replace(net.config, passes=passes)
     state = info.get("state", {})
     ran = load_checkpoint(run / "last.safetensors")[1].get("state", {}) if (run / "last.safetensors").is_file() else state
     extra = {k: v for k, v in info.items() if k != "train"}
@@ -669,10 +683,11 @@ def load_fine(path: str | Path, device: str = "cpu") -> FineStage:
 # ----------------------------------------------------------------------------------------------
 # Evaluation against the coarse policy
 
-def evaluate(checkpoint: str | Path, policy: str | Path, data: str, out: str | Path) -> dict:
+def evaluate(checkpoint: str | Path, policy: str | Path, data: str, out: str | Path, passes: int | None = None) -> dict:
     """Per action: the coarse policy's first-keypoint errors on fine caches `data` (each built from
     a frame cache: the policy reads those frames) and the refined ones (as the policy's for an action
-    the stage does not refine); writes results.json/md and errors.png."""
+    the stage does not refine; `passes` refinements in turn, default the checkpoint's); writes
+    results.json/md and errors.png."""
     from grounding.data import open_caches
     from policy.train import Batches, _run, TrainConfig, load_checkpoint as load_policy
     net, _ = load_checkpoint(checkpoint)
@@ -693,7 +708,8 @@ def evaluate(checkpoint: str | Path, policy: str | Path, data: str, out: str | P
             pos.append(o["position"].numpy())
             rot.append(o["rotation"].numpy())
         idx = np.arange(len(fb))
-        f_cm, f_deg, c_cm, c_deg = predict(net, fb, idx, coarse=(np.concatenate(pos), np.concatenate(rot)))
+        f_cm, f_deg, c_cm, c_deg = predict(net, fb, idx, coarse=(np.concatenate(pos), np.concatenate(rot)),
+                                           passes=net.config.passes if passes is None else passes)
         kept = ~np.isin(fb.action, [names.index(n) for n in net.config.actions])    # not refined: as the policy had it
         f_cm, f_deg = np.where(kept, c_cm, f_cm), np.where(kept, c_deg, f_deg)
         for i in idx:
@@ -717,7 +733,8 @@ def evaluate(checkpoint: str | Path, policy: str | Path, data: str, out: str | P
     out.mkdir(parents=True, exist_ok=True)
     from sim.scene import atomic_write_text
     atomic_write_text(out / "results.json", json.dumps({"checkpoint": str(checkpoint), "policy": str(policy),
-                                                        "data": str(data), "actions": result}, indent=1))
+                                                        "data": str(data), "passes": passes or net.config.passes,
+                                                        "actions": result}, indent=1))
     lines = ["| action | n | coarse: median cm (p90) | refined: median cm (p90) | coarse: median deg (p90) | refined: median deg (p90) |",
              "|---|---|---|---|---|---|"]
     for name, r in result.items():
@@ -780,6 +797,7 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--policy", required=True, help="the coarse policy checkpoint")
     e.add_argument("--data", required=True, help="comma-separated fine caches (built from frame caches the policy reads)")
     e.add_argument("--out", required=True)
+    e.add_argument("--passes", type=int, default=None, help="refinements in turn (default: the checkpoint's)")
     i = sub.add_parser("install", help="commit a run's best checkpoint as the fine stage, with its card")
     i.add_argument("run", help="a training directory of python -m policy.fine train")
     i.add_argument("--test", required=True, help="comma-separated fine caches of the test split")
@@ -787,7 +805,8 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("--to", default="policy/checkpoints/fine.safetensors")
     i.add_argument("--command", dest="made_by", help="the command that trained it (default: as the run recorded it)")
     i.add_argument("--only", help="comma-separated actions it is to refine (default: all it learned)")
-    i.add_argument("--why", default="", help="how --only was chosen (written to the card)")
+    i.add_argument("--why", default="", help="how --only and --passes were chosen (written to the card)")
+    i.add_argument("--passes", type=int, default=1, help="refinements in turn at inference, each centred on the last")
     args = ap.parse_args(argv)
     try:
         if args.command == "build":
@@ -801,10 +820,11 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(summary))
         elif args.command == "install":
             card = install(args.run, args.test, args.policy, args.to, args.made_by,
-                           tuple(a for a in args.only.split(",") if a) if args.only is not None else None, args.why)
+                           tuple(a for a in args.only.split(",") if a) if args.only is not None else None, args.why,
+                           args.passes)
             print(f"{args.to}: {card['sha256_16']}, {card['steps']} steps in {card['minutes']} min")
         else:
-            evaluate(args.checkpoint, args.policy, args.data, args.out)
+            evaluate(args.checkpoint, args.policy, args.data, args.out, args.passes)
             print((Path(args.out) / "results.md").read_text())
     except (DatasetError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)

@@ -132,6 +132,12 @@ def test_a_tiny_stage_learns_to_correct_a_coarse_keypoint_and_resumes(tiny, tmp_
     assert json.loads((tmp_path / "ck4" / "fine.json").read_text())["command"] == "made so"
     with pytest.raises(ValueError, match="subset"):
         install(tmp_path / "run", str(tiny / "fine"), coarse, tmp_path / "ck3" / "fine.safetensors", only=("turn-on",))
+    # two passes: the stage refines again around its own point, offline as live
+    card = install(tmp_path / "run", str(tiny / "fine"), coarse, tmp_path / "ck5" / "fine.safetensors", passes=2)
+    assert card["config"]["passes"] == 2 and load_checkpoint(tmp_path / "ck5" / "fine.safetensors")[0].config.passes == 2
+    once = predict(net, batches, idx[:8], np.random.default_rng(2))
+    twice = predict(net, batches, idx[:8], np.random.default_rng(2), passes=2)
+    assert np.allclose(once[2], twice[2]) and not np.allclose(once[0], twice[0])
 
 
 def test_checkpoints_round_trip_and_bad_files_are_named(tmp_path):
@@ -197,9 +203,20 @@ def test_the_learned_policy_refines_only_the_first_keypoint_of_an_action_it_know
     assert len(rec.calls) == 1
 
     # the real stage on a live observation: a keypoint with the coarse gripper; another resolution is refused
+    torch.manual_seed(3)
     stage = FineStage(FineNet(FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8)))
     k = stage.refine(obs, "pick", [refs["block1"]], a.keypoint)
     assert k.gripper_open == a.keypoint.gripper_open and abs(np.linalg.norm(k.quaternion) - 1) < 1e-6
+    # passes = 2 is the stage applied to its own output
+    import dataclasses
+    twice = FineNet(dataclasses.replace(stage.net.config, passes=2))
+    twice.load_state_dict(stage.net.state_dict())
+    k2 = FineStage(twice).refine(obs, "pick", [refs["block1"]], a.keypoint)
+    again = stage.refine(obs, "pick", [refs["block1"]], k)
+    assert np.allclose(k2.position, again.position, atol=1e-6) and np.allclose(k2.quaternion, again.quaternion, atol=1e-6)
+    assert not np.allclose(k2.position, k.position)
+    with pytest.raises(ValueError, match="passes"):
+        FineConfig(passes=0)
     with pytest.raises(ValueError, match="64 px"):
         FineStage(FineNet(FineConfig(cameras=("front",), size=64, window=8, dim=16, width=8))).refine(
             obs, "pick", [refs["block1"]], a.keypoint)
@@ -221,5 +238,6 @@ def test_the_committed_fine_stage_loads_and_matches_its_card():
     net, info = load_checkpoint(path)
     assert path.stat().st_size < 30e6 and list(net.config.actions) == card["refines"]
     assert set(card["refines"]) <= set(REFINED) and "slide-on" not in card["refines"]
-    assert card["config"] == {**json.loads(json.dumps(net.config.__dict__))} and info["train"] == card["train"]
+    # (cards from before FineConfig.passes lack it: one pass)
+    assert {"passes": 1, **card["config"]} == json.loads(json.dumps(net.config.__dict__)) and info["train"] == card["train"]
     assert card["test_first_keypoint"]["all"]["fine_cm"] < card["test_first_keypoint"]["all"]["coarse_cm"]
