@@ -11,6 +11,11 @@ Conditioned on the action, its arguments' reference images and the coarse rotati
     position = p + w_stay * 0 + w_heat * (heat-map point: the windows' cells, softmax-weighted) + offset * tanh(.)
     rotation = gram_schmidt(coarse rotation's two columns + a learned residual)
 
+With `FineConfig.context` (the wrist camera), the hand camera's whole frame, pooled to `window` px with
+its points in the camera's own frame (`context_map`), conditions it too: what the hand holds and where
+in the hand, which decides where the hand must go for a place, put-in or pour and which no window
+around the target shows. With `passes` > 1 it refines again around its own point.
+
 Inputs are only what the robot has (images, calibration, the action, reference images, the coarse
 keypoint); the keypoint supervises. It is trained on the first keypoints of the demonstrations (and
 of DAgger episodes) with the coarse keypoint drawn around the true one (`FineConfig.noise`,
@@ -74,6 +79,8 @@ class FineConfig:
     actions: tuple[str, ...] = REFINED
     passes: int = 1               # at inference: refinements in turn, each window centred on the last
                                   # one's point (chosen by `install --passes`, on validation seeds)
+    context: str = ""             # a hand camera whose whole frame (pooled to `window` px, points in its own
+                                  # frame) also conditions the stage: what the hand holds and where ("" none)
 
     def __post_init__(self):
         object.__setattr__(self, "cameras", tuple(self.cameras))
@@ -94,6 +101,11 @@ class FineConfig:
             raise ValueError("FineConfig: noise and rotation_noise_deg >= 0")
         if not (isinstance(self.passes, int) and self.passes >= 1):
             raise ValueError(f"FineConfig.passes: an integer >= 1, got {self.passes!r}")
+        if self.context and self.context not in self.cameras:
+            raise ValueError(f"FineConfig.context: one of the cameras ({', '.join(self.cameras)}) or '', "
+                             f"got {self.context!r}")
+        if self.context and self.size % self.window:
+            raise ValueError(f"FineConfig: with a context, size ({self.size}) a multiple of window ({self.window})")
 
 
 @dataclass(frozen=True)
@@ -160,6 +172,27 @@ def windows(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
     return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
 
 
+def context_map(rgb: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, size: int, scale: float) -> np.ndarray:
+    """A hand camera's whole (S, S) frame -> (CHANNELS, size, size) float32, average-pooled: colour, the
+    points in the camera's own frame / scale (what the hand holds, and where, whatever the hand's pose)
+    and the share of pixels with depth."""
+    from grounding.inputs import lift
+    S = depth_mm.shape[0]
+    k = S // size
+    d = depth_mm.astype(np.float32) / 1000.0
+    ok = (d > 0).astype(np.float32)
+    pts = lift(d, np.asarray(K, float), np.eye(4)).astype(np.float32)          # (S, S, 3), camera frame
+
+    def pool(a):                                                                # (S, S, n) -> (size, size, n)
+        return a.reshape(size, k, size, k, -1).mean((1, 3))
+    valid = pool(ok[..., None])
+    x = np.empty((CHANNELS, size, size), np.float32)
+    x[:3] = pool(rgb.astype(np.float32) / 255.0).transpose(2, 0, 1)
+    x[3:6] = np.clip(pool(pts * ok[..., None]) / np.maximum(valid, 1e-6) / scale, -3.0, 3.0).transpose(2, 0, 1)
+    x[6] = valid[..., 0]
+    return x
+
+
 def random_rotation(rng: np.random.Generator, sigma_deg: float, max_deg: float) -> np.ndarray:
     """A rotation about a uniformly random axis by a normal angle (sigma_deg, clipped at max_deg)."""
     axis = rng.normal(size=3)
@@ -178,7 +211,8 @@ def _conv(i: int, o: int, stride: int = 1) -> nn.Module:
 
 class FineNet(nn.Module):
     """forward(inputs (B, C, CHANNELS, W, W), rel (B, C, 3, W, W), action (B,), references (B, 2, 3, R, R)
-    float, count (B,), rotation (B, 3, 3) coarse) -> {"delta" (B, 3) m (keypoint - p), "rotation"
+    float, count (B,), rotation (B, 3, 3) coarse[, context (B, CHANNELS, W, W): `context_map`, when
+    `FineConfig.context`]) -> {"delta" (B, 3) m (keypoint - p), "rotation"
     (B, 3, 3), "heat" (B, C, W/2, W/2), "cells" (B, C, W/2, W/2, 3) relative points, "cells_valid"}."""
 
     def __init__(self, config: FineConfig = FineConfig()):
@@ -189,7 +223,10 @@ class FineNet(nn.Module):
         self.reference = nn.Sequential(_conv(3, 16, 2), _conv(16, 32, 2), _conv(32, d, 2), nn.AdaptiveAvgPool2d(1),
                                        nn.Flatten())
         self.coarse = nn.Linear(9, d)
-        self.condition = nn.Sequential(nn.Linear(4 * d, d), nn.GELU(), nn.Linear(d, d))
+        if c.context:
+            self.context = nn.Sequential(_conv(CHANNELS, 16, 2), _conv(16, 32, 2), _conv(32, d, 2),
+                                         nn.AdaptiveAvgPool2d(1), nn.Flatten())
+        self.condition = nn.Sequential(nn.Linear((5 if c.context else 4) * d, d), nn.GELU(), nn.Linear(d, d))
         self.camera = nn.Embedding(len(c.cameras), d)
         w = c.width
         self.stem = nn.Sequential(_conv(CHANNELS, w // 2), _conv(w // 2, w, 2))
@@ -202,13 +239,18 @@ class FineNet(nn.Module):
         with torch.no_grad():            # an untrained stage leans on staying (5% on the heat-map point)
             self.head[-1].bias[0] = 3.0
 
-    def forward(self, inputs, rel, action, references, count, rotation) -> dict:
+    def forward(self, inputs, rel, action, references, count, rotation, context=None) -> dict:
         c = self.config
         B, C = inputs.shape[:2]
         refs = self.reference(references.flatten(0, 1)).unflatten(0, (B, 2))
         refs = refs * (torch.arange(2, device=refs.device)[None] < count[:, None])[..., None]
-        g = self.condition(torch.cat([self.action(F.one_hot(action, len(actions())).float()), refs[:, 0], refs[:, 1],
-                                      self.coarse(rotation.flatten(1))], -1))
+        parts = [self.action(F.one_hot(action, len(actions())).float()), refs[:, 0], refs[:, 1],
+                 self.coarse(rotation.flatten(1))]
+        if c.context:
+            if context is None:
+                raise ValueError(f"FineNet: this stage reads a context map of camera {c.context}")
+            parts.append(self.context(context))
+        g = self.condition(torch.cat(parts, -1))
         x = self.stem(inputs.flatten(0, 1))
         gamma, beta = self.film(g[:, None] + self.camera.weight[None, :C]).flatten(0, 1)[..., None, None].chunk(2, 1)
         x = self.body(x * (1 + gamma) + beta)                                   # (B*C, width, W/2, W/2)
@@ -358,7 +400,7 @@ class FineBatches:
         from sim.keypoint import quaternion_to_matrix
         c = self.config
         B = len(idx)
-        out = {k: [] for k in ("inputs", "rel", "references", "count", "rotation", "p")}
+        out = {k: [] for k in ("inputs", "rel", "references", "count", "rotation", "p", "context")}
         kps = []
         for j, i in enumerate(idx):
             ci, r = self.where[i]
@@ -378,8 +420,16 @@ class FineBatches:
             frames = [(a["rgb"][r, k], a["depth"][r, k], np.asarray(a["K"][r, k], float), np.asarray(a["X_WC"][r, k], float))
                       for k in cam]
             x, rel = windows(frames, p, c)
+            if c.context:
+                k = self.caches[ci].cameras.index(c.context)
+                ctx = context_map(a["rgb"][r, k], a["depth"][r, k], np.asarray(a["K"][r, k], float), c.window, c.scale)
             if augment:                                  # colour jitter (training)
-                x[:, :3] = np.clip(x[:, :3] * rng.uniform(0.85, 1.15) + rng.uniform(-0.05, 0.05), 0, 1)
+                gain, shift = rng.uniform(0.85, 1.15), rng.uniform(-0.05, 0.05)
+                x[:, :3] = np.clip(x[:, :3] * gain + shift, 0, 1)
+                if c.context:
+                    ctx[:3] = np.clip(ctx[:3] * gain + shift, 0, 1)
+            if c.context:
+                out["context"].append(ctx)
             out["inputs"].append(x)
             out["rel"].append(rel)
             out["references"].append(np.asarray(a["references"][r]).transpose(0, 3, 1, 2) / 255.0)
@@ -393,6 +443,8 @@ class FineBatches:
                   "references": torch.from_numpy(np.stack(out["references"]).astype(np.float32)),
                   "count": torch.tensor(out["count"]),
                   "rotation": torch.from_numpy(np.stack(out["rotation"]).astype(np.float32))}
+        if c.context:
+            inputs["context"] = torch.from_numpy(np.stack(out["context"]))
         targets = {"delta": torch.from_numpy(np.stack([k[0][:3] - p for k, p in zip(kps, out["p"])]).astype(np.float32)),
                    "rotation": torch.from_numpy(np.stack([k[1] for k in kps]).astype(np.float32)),
                    "p": torch.from_numpy(np.stack(out["p"]).astype(np.float32))}
@@ -628,11 +680,15 @@ class FineStage:
         refs[:n] = np.stack([np.asarray(r, np.uint8) for r in references[:n]])
         refs = torch.from_numpy(refs.transpose(0, 3, 1, 2)[None] / 255.0).float().to(self.device)
         action = torch.tensor([actions().index(action_name)], device=self.device)
+        context = None
+        if c.context:
+            rgb, depth, K, _ = frames[c.cameras.index(c.context)]
+            context = torch.from_numpy(context_map(rgb, depth, K, c.window, c.scale))[None].to(self.device)
         for _ in range(c.passes):
             x, rel = windows(frames, p, c)
             o = self.net(torch.from_numpy(x)[None].to(self.device), torch.from_numpy(rel)[None].to(self.device),
                          action, refs, torch.tensor([n], device=self.device),
-                         torch.from_numpy(R[None].astype(np.float32)).to(self.device))
+                         torch.from_numpy(R[None].astype(np.float32)).to(self.device), context)
             p = p + o["delta"][0].double().cpu().numpy()
             R = o["rotation"][0].double().cpu().numpy()
         return Keypoint(p, matrix_to_quaternion(R), keypoint.gripper_open)
@@ -788,6 +844,7 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--batch", type=int, default=FineTrainConfig.batch)
     t.add_argument("--window", type=int, default=FineConfig.window)
     t.add_argument("--noise", type=float, default=FineConfig.noise, help="m: training coarse-position noise per axis")
+    t.add_argument("--context", default="", help="a hand camera whose whole frame also conditions the stage (wrist)")
     t.add_argument("--threads", type=int, default=None)
     t.add_argument("--max-steps", type=int, default=None)
     t.add_argument("--no-resume", action="store_true")
@@ -814,7 +871,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{path}: {len(FineCache(path))} first keypoints")
         elif args.command == "train":
             summary = train(args.data, args.out, args.minutes, FineTrainConfig(seed=args.seed, lr=args.lr, batch=args.batch),
-                            FineConfig(window=args.window, noise=args.noise), progress=not args.no_progress,
+                            FineConfig(window=args.window, noise=args.noise, context=args.context), progress=not args.no_progress,
                             max_steps=args.max_steps, threads=args.threads, resume=not args.no_resume,
                             command="python -m policy.fine " + " ".join(argv if argv is not None else sys.argv[1:]))
             print(json.dumps(summary))

@@ -9,7 +9,7 @@ import torch
 
 from grounding.data import CacheConfig, build
 from policy.fine import (CHANNELS, REFINED, FineBatches, FineCache, FineConfig, FineNet, FineStage, build_cache,
-                         load_checkpoint, main, predict, save_checkpoint, train, window)
+                         context_map, load_checkpoint, main, predict, save_checkpoint, train, window)
 from sim.dataset import DatasetError
 
 TINY = FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8)
@@ -71,6 +71,36 @@ def test_the_model_gives_a_correction_and_a_rotation_even_without_depth():
     # an untrained head: the rotation stays the coarse one, and without depth the point stays where it was
     assert torch.allclose(out["rotation"], R, atol=1e-5) and torch.equal(out["delta"][2], torch.zeros(3))
     assert (out["weights"][:2, 1] < 0.1).all()                  # it leans on staying until trained
+
+
+def test_a_hand_camera_context_is_pooled_in_its_own_frame_and_conditions_the_stage(tiny):
+    K, X_WC = _camera(64)
+    rgb = np.zeros((64, 64, 3), np.uint8)
+    rgb[:, 32:] = 255
+    depth = np.full((64, 64), 250, np.uint16)
+    depth[:16] = 0                                              # no depth in the top quarter
+    x = context_map(rgb, depth, K, 16, 0.1)
+    assert x.shape == (CHANNELS, 16, 16)
+    assert np.allclose(x[:3, :, :8], 0) and np.allclose(x[:3, :, 8:], 1)
+    assert np.allclose(x[6, :4], 0) and np.allclose(x[6, 4:], 1)
+    assert np.allclose(x[5, 4:], 2.5) and np.allclose(x[3:6, :4], 0)   # 0.25 m along the optical axis, in units of 0.1 m
+    assert x[3, 8, 15] > 0 > x[3, 8, 0]                        # x to the right in the camera's own frame
+    with pytest.raises(ValueError, match="context"):
+        FineConfig(cameras=("front",), context="wrist")
+    config = FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8, context="front")
+    batches = FineBatches([FineCache(tiny / "fine")], config)
+    inputs, _ = batches.get(np.array([0, 1]), np.random.default_rng(0), augment=True)
+    assert inputs["context"].shape == (2, CHANNELS, 8, 8)
+    torch.manual_seed(0)
+    net = FineNet(config)
+    for p in net.head[-1].parameters():
+        p.data.normal_(0, 0.5)
+    a = net(**inputs)["delta"]
+    inputs["context"] = torch.rand_like(inputs["context"])
+    assert not torch.allclose(a, net(**inputs)["delta"])        # the context changes the correction
+    with pytest.raises(ValueError, match="context map"):
+        net(**{k: v for k, v in inputs.items() if k != "context"})
+    assert "context" not in FineBatches([FineCache(tiny / "fine")], TINY).get(np.array([0]), np.random.default_rng(0))[0]
 
 
 def test_a_fine_cache_holds_each_first_keypoint_at_full_resolution(tiny):
@@ -217,6 +247,8 @@ def test_the_learned_policy_refines_only_the_first_keypoint_of_an_action_it_know
     assert not np.allclose(k2.position, k.position)
     with pytest.raises(ValueError, match="passes"):
         FineConfig(passes=0)
+    hand = FineStage(FineNet(FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8, context="front")))
+    assert np.isfinite(hand.refine(obs, "pick", [refs["block1"]], a.keypoint).position).all()
     with pytest.raises(ValueError, match="64 px"):
         FineStage(FineNet(FineConfig(cameras=("front",), size=64, window=8, dim=16, width=8))).refine(
             obs, "pick", [refs["block1"]], a.keypoint)
@@ -238,6 +270,6 @@ def test_the_committed_fine_stage_loads_and_matches_its_card():
     net, info = load_checkpoint(path)
     assert path.stat().st_size < 30e6 and list(net.config.actions) == card["refines"]
     assert set(card["refines"]) <= set(REFINED) and "slide-on" not in card["refines"]
-    # (cards from before FineConfig.passes lack it: one pass)
-    assert {"passes": 1, **card["config"]} == json.loads(json.dumps(net.config.__dict__)) and info["train"] == card["train"]
+    # (cards from before FineConfig.passes and .context lack them: one pass, no context)
+    assert {"passes": 1, "context": "", **card["config"]} == json.loads(json.dumps(net.config.__dict__)) and info["train"] == card["train"]
     assert card["test_first_keypoint"]["all"]["fine_cm"] < card["test_first_keypoint"]["all"]["coarse_cm"]
