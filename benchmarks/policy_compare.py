@@ -5,7 +5,9 @@
         --out docs/policy/compare.md [--png docs/policy/compare.png] [--title TEXT]
 
 Each RUN is an output directory of `python -m policy.evaluate` (its results.json). Runs on
-different seed bases are refused: a comparison only means something on the same scenes.
+different seed bases are refused: a comparison only means something on the same scenes. With
+`--first N`, every run counts only its trials 0 to N-1 (read from its trials/ files), so a run of
+30 trials an action compares with one of 20 on the same 20 scenes.
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def load(runs: list[tuple[str, Path]]) -> dict[str, dict]:
+def load(runs: list[tuple[str, Path]], first: int | None = None) -> dict[str, dict]:
     out = {}
     for label, path in runs:
         f = Path(path) / "results.json"
@@ -28,10 +30,36 @@ def load(runs: list[tuple[str, Path]]) -> dict[str, dict]:
             out[label] = json.loads(f.read_text())
         except json.JSONDecodeError as err:
             raise ValueError(f"{f}: not JSON: {err}") from None
+        if first is not None:
+            out[label] = first_trials(out[label], Path(path), first)
     bases = {r["seed_base"] for r in out.values()}
     if len(bases) > 1:
         raise ValueError(f"the runs use different seed bases {sorted(bases)}: compare runs on the same scenes")
     return out
+
+
+def first_trials(result: dict, path: Path, n: int) -> dict:
+    """`result` recounted over trials 0 to n-1 of each action (trials/<action>/<i>.json; trials that
+    never reached the policy, status other than ok, do not count, as in policy.evaluate)."""
+    per_action, success = {}, {}
+    for action, summary in result["per_action"].items():
+        done = []
+        for i in range(n):
+            f = path / "trials" / action / f"{i:04d}.json"
+            if f.is_file():
+                try:
+                    done.append(json.loads(f.read_text()))
+                except json.JSONDecodeError as err:
+                    raise ValueError(f"{f}: not JSON: {err}") from None
+        ok = [t for t in done if t.get("status") == "ok"]
+        if summary.get("trials") and len(done) < n:
+            raise ValueError(f"{path}: {action} has {len(done)} trials, fewer than --first {n}")
+        wins = sum(bool(t.get("success")) for t in ok)
+        per_action[action] = {**summary, "trials": len(ok), "successes": wins}
+        if ok:
+            success[action] = wins / len(ok)
+    mean = sum(success.values()) / len(success) if success else 0.0
+    return {**result, "per_action": per_action, "success": success, "mean_success": mean}
 
 
 def tried(results: dict[str, dict]) -> list[str]:
@@ -108,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--png", help="also a bar chart here")
     ap.add_argument("--title", default="Closed-loop success, side by side")
     ap.add_argument("--note", default="", help="a paragraph under the title (how the runs were made)")
+    ap.add_argument("--first", type=int, default=None, metavar="N", help="count only each action's trials 0 to N-1")
     args = ap.parse_args(argv)
     from sim.scene import atomic_write_text
     try:
@@ -117,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
             if not sep or not label or not path:
                 raise ValueError(f"--run {item!r}: LABEL=DIR")
             runs.append((label, Path(path)))
-        results = load(runs)
+        results = load(runs, args.first)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -41,3 +41,16 @@ def test_runs_on_other_seeds_or_missing_results_are_refused(load_script, tmp_pat
     assert compare.main(["--run", f"a={tmp_path / 'nope'}", "--out", str(tmp_path / "o.md")]) == 2
     assert "results.json" in capsys.readouterr().err
     assert compare.main(["--run", "nolabel", "--out", str(tmp_path / "o.md")]) == 2
+
+
+def test_first_n_recounts_each_run_over_its_first_trials(load_script, tmp_path, capsys):
+    compare = load_script("policy_compare")
+    _results(tmp_path / "a", 5, {"pick": (2, 4)})
+    (tmp_path / "a" / "trials" / "pick").mkdir(parents=True)
+    for i, (status, ok) in enumerate([("ok", True), ("ok", False), ("prefix_failed", False), ("ok", True)]):
+        (tmp_path / "a" / "trials" / "pick" / f"{i:04d}.json").write_text(json.dumps({"status": status, "success": ok}))
+    out = tmp_path / "o.md"
+    assert compare.main(["--run", f"a={tmp_path / 'a'}", "--out", str(out), "--first", "3"]) == 0
+    assert "| pick | 1/2 |" in out.read_text()                         # trial 2 never reached the policy
+    assert compare.main(["--run", f"a={tmp_path / 'a'}", "--out", str(out), "--first", "6"]) == 2
+    assert "fewer than --first 6" in capsys.readouterr().err
