@@ -273,3 +273,19 @@ def test_the_committed_fine_stage_loads_and_matches_its_card():
     # (cards from before FineConfig.passes and .context lack them: one pass, no context)
     assert {"passes": 1, "context": "", **card["config"]} == json.loads(json.dumps(net.config.__dict__)) and info["train"] == card["train"]
     assert card["test_first_keypoint"]["all"]["fine_cm"] < card["test_first_keypoint"]["all"]["coarse_cm"]
+
+
+def test_fine_variants_puts_stages_side_by_side_on_held_out_episodes(tiny, tmp_path, load_script, capsys):
+    variants = load_script("fine_variants")
+    torch.manual_seed(4)
+    path = tmp_path / "stage.safetensors"
+    save_checkpoint(path, FineNet(FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8, actions=("grasp",))))
+    out = tmp_path / "v.md"
+    assert variants.main(["--data", str(tiny / "fine"), "--stage", f"one={path}", "--stage", f"two={path}:2",
+                          "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "| pick | 1 |" in text and "| all | 1 |" in text and "| one | two |" in text   # refined though it lists grasp only
+    e1, e2 = variants.errors(str(path), str(tiny / "fine")), variants.errors(str(path), str(tiny / "fine"), passes=2)
+    assert np.allclose(e1["coarse"], e2["coarse"]) and not np.allclose(e1["all"], e2["all"])
+    assert variants.main(["--data", str(tiny / "fine"), "--stage", f"bad={path}:0"]) == 2
+    assert "PASSES" in capsys.readouterr().err
