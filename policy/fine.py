@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -81,10 +82,14 @@ class FineConfig:
                                   # one's point (chosen by `install --passes`, on validation seeds)
     context: str = ""             # a hand camera whose whole frame (pooled to `window` px, points in its own
                                   # frame) also conditions the stage: what the hand holds and where ("" none)
+    steps: int = 1                # leading keypoints of an action it knows: 2 also the one after the approach
+                                  # (a step embedding conditions it; samples of `policy.descents`)
+    descents: tuple[str, ...] = ()   # actions whose keypoint after the approach (step 1) it refines (steps 2)
 
     def __post_init__(self):
         object.__setattr__(self, "cameras", tuple(self.cameras))
         object.__setattr__(self, "actions", tuple(self.actions))
+        object.__setattr__(self, "descents", tuple(self.descents))
         if not self.cameras:
             raise ValueError("FineConfig.cameras: at least one camera")
         if self.window < 4 or self.window % 2 or self.window > self.size:
@@ -101,6 +106,11 @@ class FineConfig:
             raise ValueError("FineConfig: noise and rotation_noise_deg >= 0")
         if not (isinstance(self.passes, int) and self.passes >= 1):
             raise ValueError(f"FineConfig.passes: an integer >= 1, got {self.passes!r}")
+        if self.steps not in (1, 2):
+            raise ValueError(f"FineConfig.steps: 1 or 2, got {self.steps!r}")
+        unknown = [a for a in self.descents if a not in actions()]
+        if unknown or (self.descents and self.steps < 2):
+            raise ValueError(f"FineConfig.descents: known actions, and only with steps 2; got {', '.join(self.descents)}")
         if self.context and self.context not in self.cameras:
             raise ValueError(f"FineConfig.context: one of the cameras ({', '.join(self.cameras)}) or '', "
                              f"got {self.context!r}")
@@ -212,8 +222,8 @@ def _conv(i: int, o: int, stride: int = 1) -> nn.Module:
 class FineNet(nn.Module):
     """forward(inputs (B, C, CHANNELS, W, W), rel (B, C, 3, W, W), action (B,), references (B, 2, 3, R, R)
     float, count (B,), rotation (B, 3, 3) coarse[, context (B, CHANNELS, W, W): `context_map`, when
-    `FineConfig.context`]) -> {"delta" (B, 3) m (keypoint - p), "rotation"
-    (B, 3, 3), "heat" (B, C, W/2, W/2), "cells" (B, C, W/2, W/2, 3) relative points, "cells_valid"}."""
+    `FineConfig.context`][, step (B,): the keypoint's index in its action, when `FineConfig.steps` > 1])
+    -> {"delta" (B, 3) m (keypoint - p), "rotation" (B, 3, 3), "heat" (B, C, W/2, W/2), "cells" (B, C, W/2, W/2, 3) relative points, "cells_valid"}."""
 
     def __init__(self, config: FineConfig = FineConfig()):
         super().__init__()
@@ -223,6 +233,9 @@ class FineNet(nn.Module):
         self.reference = nn.Sequential(_conv(3, 16, 2), _conv(16, 32, 2), _conv(32, d, 2), nn.AdaptiveAvgPool2d(1),
                                        nn.Flatten())
         self.coarse = nn.Linear(9, d)
+        if c.steps > 1:
+            self.step = nn.Embedding(c.steps, d)
+            nn.init.zeros_(self.step.weight)      # a stage warm-started from a one-step one starts as it was
         if c.context:
             self.context = nn.Sequential(_conv(CHANNELS, 16, 2), _conv(16, 32, 2), _conv(32, d, 2),
                                          nn.AdaptiveAvgPool2d(1), nn.Flatten())
@@ -239,13 +252,17 @@ class FineNet(nn.Module):
         with torch.no_grad():            # an untrained stage leans on staying (5% on the heat-map point)
             self.head[-1].bias[0] = 3.0
 
-    def forward(self, inputs, rel, action, references, count, rotation, context=None) -> dict:
+    def forward(self, inputs, rel, action, references, count, rotation, context=None, step=None) -> dict:
         c = self.config
         B, C = inputs.shape[:2]
         refs = self.reference(references.flatten(0, 1)).unflatten(0, (B, 2))
         refs = refs * (torch.arange(2, device=refs.device)[None] < count[:, None])[..., None]
-        parts = [self.action(F.one_hot(action, len(actions())).float()), refs[:, 0], refs[:, 1],
-                 self.coarse(rotation.flatten(1))]
+        a = self.action(F.one_hot(action, len(actions())).float())
+        if c.steps > 1:
+            a = a + self.step(torch.zeros_like(action) if step is None else step)
+        elif step is not None and bool((step > 0).any()):
+            raise ValueError("FineNet: this stage knows only an action's first keypoint (steps 1)")
+        parts = [a, refs[:, 0], refs[:, 1], self.coarse(rotation.flatten(1))]
         if c.context:
             if context is None:
                 raise ValueError(f"FineNet: this stage reads a context map of camera {c.context}")
@@ -390,6 +407,12 @@ class FineBatches:
         self.action = np.concatenate([np.asarray(c.arrays["action"], np.int64) for c in caches])
         self.task = sum((list(c.index["tasks"]) for c in caches), [])
         self.episode = np.concatenate([np.asarray(c.arrays["episode"]) + 100_000 * i for i, c in enumerate(caches)])
+        self.step = np.concatenate([np.asarray(c.arrays["step"], np.int64) if "step" in c.arrays
+                                    else np.zeros(len(c), np.int64) for c in caches])
+        if (self.step >= config.steps).any():
+            first = next(c for c in caches if "step" in c.arrays and (np.asarray(c.arrays["step"]) >= config.steps).any())
+            raise DatasetError(f"{first.path}: samples of keypoints after the first; the stage knows "
+                               f"{config.steps} (train it with --steps 2)")
 
     def __len__(self) -> int:
         return len(self.where)
@@ -445,6 +468,8 @@ class FineBatches:
                   "rotation": torch.from_numpy(np.stack(out["rotation"]).astype(np.float32))}
         if c.context:
             inputs["context"] = torch.from_numpy(np.stack(out["context"]))
+        if c.steps > 1:
+            inputs["step"] = torch.from_numpy(self.step[idx])
         targets = {"delta": torch.from_numpy(np.stack([k[0][:3] - p for k, p in zip(kps, out["p"])]).astype(np.float32)),
                    "rotation": torch.from_numpy(np.stack([k[1] for k in kps]).astype(np.float32)),
                    "p": torch.from_numpy(np.stack(out["p"]).astype(np.float32))}
@@ -506,10 +531,12 @@ def split(batches: FineBatches, fraction: float, seed: int) -> tuple[np.ndarray,
 
 def train(data: str, out: str | Path, minutes: float, config: FineTrainConfig = FineTrainConfig(),
           model: FineConfig = FineConfig(), progress: bool = True, max_steps: int | None = None,
-          threads: int | None = None, resume: bool = True, command: str | None = None) -> dict:
+          threads: int | None = None, resume: bool = True, command: str | None = None,
+          init: str | Path | None = None) -> dict:
     """Train (or resume) a fine stage on fine caches `data` (comma-separated) for `minutes` (cosine
     learning rate over the budget); atomic checkpoints last/best.safetensors (with `command` and
-    the budget in their metadata), log.csv."""
+    the budget in their metadata), log.csv. `init`: a stage of the same architecture whose weights
+    it starts from (a one-step stage into a two-step one: the step embedding starts at zero)."""
     from tqdm import tqdm
     if threads:
         torch.set_num_threads(threads)
@@ -524,15 +551,28 @@ def train(data: str, out: str | Path, minutes: float, config: FineTrainConfig = 
         state.update(info.get("state", {}))
         config = FineTrainConfig(**info["train"])
         model = net.config
-    else:
+    batches = FineBatches([FineCache(p) for p in str(data).split(",") if p], model)
+    if not resuming:
+        if model.steps > 1 and not model.descents:      # every action the data shows after its approach
+            names = actions()
+            model = dataclasses.replace(model, descents=tuple(sorted({names[a] for a in batches.action[batches.step == 1]})))
         torch.manual_seed(config.seed)
         net = FineNet(model).to(device)
+        if init is not None:
+            net0, _ = load_checkpoint(init, device)
+            shape = ("cameras", "size", "window", "dim", "width", "context")
+            if any(getattr(net0.config, k) != getattr(model, k) for k in shape):
+                raise ValueError(f"--init {init}: another architecture ("
+                                 + ", ".join(f"{k} {getattr(net0.config, k)!r}" for k in shape) + ")")
+            missing, unexpected = net.load_state_dict(net0.state_dict(), strict=False)
+            if unexpected or any(not k.startswith("step.") for k in missing):
+                raise ValueError(f"--init {init}: its weights do not fit ({missing + unexpected})")
     net.train()
-    batches = FineBatches([FineCache(p) for p in str(data).split(",") if p], model)
     pool, val = split(batches, config.val_fraction, config.seed)
     if not len(pool):
         raise DatasetError(f"{data}: no training samples")
-    groups = [pool[batches.action[pool] == a] for a in np.unique(batches.action[pool])]
+    kinds = batches.action[pool] * 2 + batches.step[pool]                      # one group an (action, step)
+    groups = [pool[kinds == k] for k in np.unique(kinds)]
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     rng = np.random.default_rng([config.seed, 3])
     if resuming and opt_path.is_file():
@@ -658,10 +698,16 @@ class FineStage:
     def actions(self) -> tuple[str, ...]:
         return self.net.config.actions
 
+    def refines(self, action_name: str, step: int) -> bool:
+        """Whether it refines keypoint `step` of `action_name` (the first: `FineConfig.actions`; the
+        one after the approach: `FineConfig.descents`)."""
+        c = self.net.config
+        return (step == 0 and action_name in c.actions) or (step == 1 and action_name in c.descents)
+
     @torch.no_grad()
-    def refine(self, observation, action_name: str, references: list[np.ndarray], keypoint):
-        """The coarse `keypoint` (sim.keypoint.Keypoint) of `action_name` refined from `observation`
-        (its cameras at the fine stage's resolution) and the arguments' reference images (1 or 2)."""
+    def refine(self, observation, action_name: str, references: list[np.ndarray], keypoint, step: int = 0):
+        """The coarse `keypoint` (sim.keypoint.Keypoint) number `step` of `action_name` refined from
+        `observation` (its cameras at the fine stage's resolution) and the arguments' reference images (1 or 2)."""
         from sim.keypoint import Keypoint, matrix_to_quaternion, quaternion_to_matrix
         c = self.net.config
         missing = [k for k in c.cameras if k not in observation.cameras]
@@ -680,6 +726,9 @@ class FineStage:
         refs[:n] = np.stack([np.asarray(r, np.uint8) for r in references[:n]])
         refs = torch.from_numpy(refs.transpose(0, 3, 1, 2)[None] / 255.0).float().to(self.device)
         action = torch.tensor([actions().index(action_name)], device=self.device)
+        if step >= c.steps:
+            raise ValueError(f"the fine stage knows the first {c.steps} keypoint(s) of an action, not number {step}")
+        steps = torch.tensor([int(step)], device=self.device) if c.steps > 1 else None
         context = None
         if c.context:
             rgb, depth, K, _ = frames[c.cameras.index(c.context)]
@@ -688,19 +737,21 @@ class FineStage:
             x, rel = windows(frames, p, c)
             o = self.net(torch.from_numpy(x)[None].to(self.device), torch.from_numpy(rel)[None].to(self.device),
                          action, refs, torch.tensor([n], device=self.device),
-                         torch.from_numpy(R[None].astype(np.float32)).to(self.device), context)
+                         torch.from_numpy(R[None].astype(np.float32)).to(self.device), context, steps)
             p = p + o["delta"][0].double().cpu().numpy()
             R = o["rotation"][0].double().cpu().numpy()
         return Keypoint(p, matrix_to_quaternion(R), keypoint.gripper_open)
 
 
 def install(run: str | Path, test: str, policy: str | Path, to: str | Path = "policy/checkpoints/fine.safetensors",
-            command: str | None = None, only: tuple[str, ...] | None = None, why: str = "", passes: int = 1) -> dict:
+            command: str | None = None, only: tuple[str, ...] | None = None, why: str = "", passes: int = 1,
+            only_descents: tuple[str, ...] | None = None) -> dict:
     """Write RUN/best.safetensors to `to` with its card (`to` .json): config, training, data, budget
     (its steps and minutes, and the whole run's: "run_steps", "run_minutes"),
     the command that made it and its first-keypoint errors on fine caches `test` against `policy`.
     `only`: the actions it is to refine (a subset of those it learned, `FineConfig.actions`; `why`
-    says how they were chosen, for the card); `passes`: refinements in turn at inference (`FineConfig.passes`)."""
+    says how they were chosen, for the card); `only_descents`: the same for the keypoint after the approach
+    (`FineConfig.descents`, may be empty); `passes`: refinements in turn at inference (`FineConfig.passes`)."""
     import dataclasses
     import hashlib
     from sim.scene import atomic_write_text
@@ -713,6 +764,12 @@ def install(run: str | Path, test: str, policy: str | Path, to: str | Path = "po
             raise ValueError(f"--only: a non-empty subset of the actions it learned ({', '.join(net.config.actions)}); "
                              f"got {', '.join(only) or 'none'}")
         net.config = dataclasses.replace(net.config, actions=tuple(a for a in net.config.actions if a in only))
+    if only_descents is not None:
+        extra_actions = [a for a in only_descents if a not in net.config.descents]
+        if extra_actions:
+            raise ValueError(f"--only-descents: a subset of the actions it learned after the approach "
+                             f"({', '.join(net.config.descents) or 'none'}); got {', '.join(extra_actions)}")
+        net.config = dataclasses.replace(net.config, descents=tuple(a for a in net.config.descents if a in only_descents))
     net.config = dataclasses.replace(net.config, passes=passes)
     state = info.get("state", {})
     ran = load_checkpoint(run / "last.safetensors")[1].get("state", {}) if (run / "last.safetensors").is_file() else state
@@ -724,7 +781,8 @@ def install(run: str | Path, test: str, policy: str | Path, to: str | Path = "po
     card = {"command": made, "data": info.get("data"), "config": asdict(net.config), "train": info["train"],
             "steps": state.get("step"), "minutes": round(state.get("seconds", 0.0) / 60, 1),
             "run_steps": ran.get("step"), "run_minutes": round(ran.get("seconds", 0.0) / 60, 1),
-            "refines": list(net.config.actions), "refines_chosen": why,
+            "refines": list(net.config.actions), "refines_after_approach": list(net.config.descents),
+            "refines_chosen": why,
             "sha256_16": hashlib.sha256(to.read_bytes()).hexdigest()[:16], "test": str(test), "policy": str(policy),
             "test_first_keypoint": result}
     atomic_write_text(to.with_suffix(".json"), json.dumps(card, indent=1))
@@ -746,6 +804,11 @@ def evaluate(checkpoint: str | Path, policy: str | Path, data: str, out: str | P
     results.json/md and errors.png."""
     from grounding.data import open_caches
     from policy.train import Batches, _run, TrainConfig, load_checkpoint as load_policy
+    for spec in [p for p in str(data).split(",") if p]:
+        fc = FineCache(spec)
+        if "step" in fc.arrays and (np.asarray(fc.arrays["step"]) > 0).any():
+            raise DatasetError(f"{spec}: samples after the approach (python -m policy.descents) have no coarse "
+                               f"policy frames; evaluate first keypoints (policy.fine build), or in closed loop")
     net, _ = load_checkpoint(checkpoint)
     pnet, _ = load_policy(policy)
     names = actions()
@@ -845,6 +908,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--window", type=int, default=FineConfig.window)
     t.add_argument("--noise", type=float, default=FineConfig.noise, help="m: training coarse-position noise per axis")
     t.add_argument("--context", default="", help="a hand camera whose whole frame also conditions the stage (wrist)")
+    t.add_argument("--steps", type=int, default=1, help="2: also the keypoint after the approach (caches of policy.descents)")
+    t.add_argument("--init", help="a fine stage of the same architecture to start from (warm start)")
     t.add_argument("--threads", type=int, default=None)
     t.add_argument("--max-steps", type=int, default=None)
     t.add_argument("--no-resume", action="store_true")
@@ -862,6 +927,8 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("--to", default="policy/checkpoints/fine.safetensors")
     i.add_argument("--command", dest="made_by", help="the command that trained it (default: as the run recorded it)")
     i.add_argument("--only", help="comma-separated actions it is to refine (default: all it learned)")
+    i.add_argument("--only-descents", help="comma-separated actions whose keypoint after the approach it is to refine "
+                                           "(default: all it learned; '' none)")
     i.add_argument("--why", default="", help="how --only and --passes were chosen (written to the card)")
     i.add_argument("--passes", type=int, default=1, help="refinements in turn at inference, each centred on the last")
     args = ap.parse_args(argv)
@@ -871,14 +938,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{path}: {len(FineCache(path))} first keypoints")
         elif args.command == "train":
             summary = train(args.data, args.out, args.minutes, FineTrainConfig(seed=args.seed, lr=args.lr, batch=args.batch),
-                            FineConfig(window=args.window, noise=args.noise, context=args.context), progress=not args.no_progress,
-                            max_steps=args.max_steps, threads=args.threads, resume=not args.no_resume,
+                            FineConfig(window=args.window, noise=args.noise, context=args.context, steps=args.steps),
+                            progress=not args.no_progress, max_steps=args.max_steps, threads=args.threads,
+                            resume=not args.no_resume, init=args.init,
                             command="python -m policy.fine " + " ".join(argv if argv is not None else sys.argv[1:]))
             print(json.dumps(summary))
         elif args.command == "install":
             card = install(args.run, args.test, args.policy, args.to, args.made_by,
                            tuple(a for a in args.only.split(",") if a) if args.only is not None else None, args.why,
-                           args.passes)
+                           args.passes, tuple(a for a in args.only_descents.split(",") if a)
+                           if args.only_descents is not None else None)
             print(f"{args.to}: {card['sha256_16']}, {card['steps']} steps in {card['minutes']} min")
         else:
             evaluate(args.checkpoint, args.policy, args.data, args.out, args.passes)

@@ -6,8 +6,8 @@
 It sees only the observation (images, calibration, joint state), the action symbol, the
 reference images of the action's arguments (the first two, as the frame cache keeps them) and the
 step; inputs are made by `grounding.inputs.from_observation`, exactly as training's cache. With a
-fine stage (`policy.fine.FineStage`), the first keypoint of an action it knows is refined from a
-closer look at the full-resolution images around it.
+fine stage (`policy.fine.FineStage`), the first keypoint of an action it knows (and, for a two-step
+stage, the one after the approach) is refined from a closer look at the full-resolution images around it.
 """
 from __future__ import annotations
 
@@ -53,8 +53,8 @@ class LearnedPolicy:
         keypoint = Keypoint(out["position"][0].double().cpu().numpy(), matrix_to_quaternion(R),
                             bool(out["gripper"][0] > 0))
         done = float(torch.sigmoid(out["done"][0]))
-        if self.fine is not None and step == 0 and action.name in self.fine.actions:
-            keypoint = self.fine.refine(observation, action.name, [references[a] for a in args], keypoint)
+        if self.fine is not None and self.fine.refines(action.name, step):
+            keypoint = self.fine.refine(observation, action.name, [references[a] for a in args], keypoint, step)
         return Prediction(keypoint, done)
 
 

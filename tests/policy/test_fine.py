@@ -207,12 +207,13 @@ def test_the_learned_policy_refines_only_the_first_keypoint_of_an_action_it_know
     from sim.keypoint import Keypoint
 
     class Recorder:
-        actions = ("pick",)
-
         def __init__(self):
             self.calls = []
 
-        def refine(self, observation, action_name, references, keypoint):
+        def refines(self, action_name, step):
+            return action_name == "pick" and step == 0
+
+        def refine(self, observation, action_name, references, keypoint, step):
             self.calls.append((action_name, len(references)))
             return Keypoint(keypoint.position + [0.0, 0.0, 0.5], keypoint.quaternion, keypoint.gripper_open)
 
@@ -270,9 +271,10 @@ def test_the_committed_fine_stage_loads_and_matches_its_card():
     net, info = load_checkpoint(path)
     assert path.stat().st_size < 30e6 and list(net.config.actions) == card["refines"]
     assert set(card["refines"]) <= set(REFINED) and "slide-on" not in card["refines"]
-    # (cards from before FineConfig.passes and .context lack them: one pass, no context)
-    assert {"passes": 1, "context": "", **card["config"]} == json.loads(json.dumps(net.config.__dict__)) and info["train"] == card["train"]
+    # (cards from before FineConfig.passes, .context and .steps lack them: one pass, no context, one step)
+    assert {"passes": 1, "context": "", "steps": 1, "descents": [], **card["config"]} == json.loads(json.dumps(net.config.__dict__)) and info["train"] == card["train"]
     assert card["test_first_keypoint"]["all"]["fine_cm"] < card["test_first_keypoint"]["all"]["coarse_cm"]
+    assert list(net.config.descents) == card.get("refines_after_approach", [])
 
 
 def test_fine_variants_puts_stages_side_by_side_on_held_out_episodes(tiny, tmp_path, load_script, capsys):
