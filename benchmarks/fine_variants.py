@@ -24,7 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def errors(checkpoint: str, data: str, passes: int = 1, val_fraction: float = 0.1, seed: int = 0) -> dict[str, np.ndarray]:
-    """action -> (n, 2) refined translation (cm) and rotation (deg) errors on the validation episodes;
+    """action (with " (after the approach)" for step-1 samples) -> (n, 2) refined translation (cm) and
+    rotation (deg) errors on the validation episodes;
     "coarse" -> the drawn coarse keypoints' errors (n, 2)."""
     import dataclasses
     import torch
@@ -33,13 +34,17 @@ def errors(checkpoint: str, data: str, passes: int = 1, val_fraction: float = 0.
     torch.set_num_threads(1)
     net, _ = load_checkpoint(checkpoint)
     net.config = dataclasses.replace(net.config, actions=tuple(actions()))
-    batches = FineBatches([FineCache(p) for p in data.split(",") if p], net.config)
+    # samples after the approach (policy.descents) given to a one-step stage: as if first keypoints
+    batches = FineBatches([FineCache(p) for p in data.split(",") if p], dataclasses.replace(net.config, steps=2))
     _, val = split(batches, val_fraction, seed)
     if not len(val):
         raise ValueError(f"{data}: no validation episodes")
     f_cm, f_deg, c_cm, c_deg = predict(net, batches, val, np.random.default_rng(seed), passes=passes)
     names = actions()
-    out = {names[a]: np.column_stack([f_cm, f_deg])[batches.action[val] == a] for a in sorted(set(batches.action[val]))}
+    kinds = sorted(set(zip(batches.action[val].tolist(), batches.step[val].tolist())))
+    both = np.column_stack([f_cm, f_deg])
+    out = {names[a] + (" (after the approach)" if s else ""): both[(batches.action[val] == a) & (batches.step[val] == s)]
+           for a, s in kinds}
     out["all"] = np.column_stack([f_cm, f_deg])
     out["coarse"] = np.column_stack([c_cm, c_deg])
     return out

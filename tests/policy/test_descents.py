@@ -20,7 +20,7 @@ STAGE = FineConfig(cameras=("front", "wrist"), size=32, window=8, dim=16, width=
 @pytest.fixture(scope="module")
 def descents(tmp_path_factory):
     out = tmp_path_factory.mktemp("descents") / "cache"
-    summary = collect(out, ["pick_and_lift"], 1, SMALL, progress=False)
+    summary = collect(out, ["pick_and_lift"], 2, SMALL, progress=False)
     return out, summary
 
 
@@ -43,20 +43,21 @@ def test_samples_are_the_experts_second_keypoint_seen_from_a_perturbed_approach(
     from sim.generate import GenerationConfig, episode_seed, start_episode
     out, summary = descents
     cache = FineCache(out)
-    assert summary["per_action"] == {"pick": 2} and len(cache) == 2        # lift has no second keypoint
+    assert summary["per_action"] == {"pick": 4} and len(cache) == 4        # lift has no second keypoint
     a = cache.arrays
     assert (np.asarray(a["step"]) == 1).all() and (np.asarray(a["frame"]) == -1).all()
     assert (np.asarray(a["action"]) == actions().index("pick")).all() and cache.cameras == ("front", "wrist")
-    assert a["rgb"].shape == (2, 2, 32, 32, 3) and a["depth"].dtype == np.uint16 and (np.asarray(a["count"]) == 1).all()
+    assert a["rgb"].shape == (4, 2, 32, 32, 3) and a["depth"].dtype == np.uint16 and (np.asarray(a["count"]) == 1).all()
     # the label: the expert's second pick keypoint of the same scene, recomputed
-    shard = json.loads(str(np.load(next((out / "shards").glob("*.npz")))["summary"]))
+    shard = json.loads(str(np.load(out / "shards" / "pick_and_lift_0000.npz")["summary"]))
     start = start_episode("pick_and_lift", shard["seed"], GenerationConfig(size=32, cameras=("front", "wrist")))
     expert = Expert(start.world, start.atoms, seed=shard["seed"], record=False)
     segs = GENERATORS["pick"](_Context(expert, list(start.plan[1:])), start.plan[0].args)
     assert np.allclose(a["keypoint"][0, :3], segs[1].keypoint.position, atol=1e-4)
-    assert np.allclose(a["keypoint"][:, :3], a["keypoint"][0, :3], atol=1e-4)
+    assert np.allclose(a["keypoint"][1, :3], a["keypoint"][0, :3], atol=1e-4)
+    assert np.asarray(a["episode"]).tolist() == [0, 0, 1, 1]
     # the wrist camera rides the hand: the two approaches differ, each near the expert's
-    wrist = np.asarray(a["X_WC"])[:, 1, :3, 3]
+    wrist = np.asarray(a["X_WC"])[:2, 1, :3, 3]
     assert np.linalg.norm(wrist[0] - wrist[1]) > 1e-3
     assert np.linalg.norm(wrist - segs[0].keypoint.position, axis=1).max() < 0.3
     assert shard["seed"] == episode_seed(0, "descents", "pick_and_lift", 0, 0)
@@ -66,7 +67,7 @@ def test_collection_resumes_and_the_cli_refuses_bad_input(descents, capsys):
     out, _ = descents
     shard = next((out / "shards").glob("*.npz"))
     stamp = shard.stat().st_mtime_ns
-    collect(out, ["pick_and_lift"], 1, SMALL, progress=False)
+    collect(out, ["pick_and_lift"], 2, SMALL, progress=False)
     assert shard.stat().st_mtime_ns == stamp
     with pytest.raises(SystemExit) as e:
         main(["--help"])
@@ -85,7 +86,7 @@ def test_a_two_step_stage_learns_from_both_and_refines_the_descent_live(descents
     two = dataclasses.replace(STAGE, steps=2)
     batches = FineBatches([FineCache(tmp_path / "first"), FineCache(out)], two)
     inputs, _ = batches.get(np.arange(len(batches)), np.random.default_rng(0))
-    assert inputs["step"].tolist() == [0] * (len(batches) - 2) + [1, 1]
+    assert inputs["step"].tolist() == [0] * (len(batches) - 4) + [1] * 4
     # a warm start from a one-step stage: the step embedding starts at zero, the first keypoint's answer kept
     torch.manual_seed(0)
     one = FineNet(STAGE)
@@ -125,3 +126,20 @@ def test_a_two_step_stage_learns_from_both_and_refines_the_descent_live(descents
         FineConfig(descents=("pick",))
     with pytest.raises(DatasetError, match="no coarse"):
         evaluate(tmp_path / "run" / "last.safetensors", tmp_path / "none", str(out), tmp_path / "ev")
+
+
+def test_descent_views_draws_the_three_points_in_every_camera(descents, tmp_path, load_script, capsys):
+    out, _ = descents
+    views = load_script("descent_views")
+    two = FineNet(dataclasses.replace(STAGE, steps=2, descents=("pick",)))
+    save_checkpoint(tmp_path / "two.safetensors", two)
+    save_checkpoint(tmp_path / "one.safetensors", FineNet(STAGE))
+    png = tmp_path / "views.png"
+    assert views.main([str(tmp_path / "two.safetensors"), "--data", str(out), "--actions", "pick", "--out", str(png)]) == 0
+    assert png.stat().st_size > 5000 and "2 samples" in capsys.readouterr().out       # the held-out episode's two
+    assert views.main([str(tmp_path / "two.safetensors"), "--data", str(out), "--actions", "push", "--out", str(png)]) == 2
+    assert "no validation samples of push" in capsys.readouterr().err
+    assert views.main([str(tmp_path / "one.safetensors"), "--data", str(out), "--out", str(png)]) == 2
+    assert "one-step" in capsys.readouterr().err
+    K = np.array([[100.0, 0, 50], [0, 100, 50], [0, 0, 1]])
+    assert views.project(K, np.eye(4), [0.0, 0.0, 1.0]) == (50.0, 50.0) and views.project(K, np.eye(4), [0, 0, -1.0]) is None
