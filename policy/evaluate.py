@@ -594,7 +594,8 @@ def executor_text(results: dict) -> str:
         text += (f"An open hand turned in place before a straight move turning it more than {ex['turn_first_deg']:g} "
                  "degrees (`ExecutorConfig.turn_first_deg`). ")
     if results.get("fine"):
-        text += f"First keypoints were refined by the fine stage `{results['fine']}` (`policy.fine`). "
+        text += (f"First keypoints (with a two-step stage, also those after the approach) were refined by the fine "
+                 f"stage `{results['fine']}` (`policy.fine`, its card says which actions). ")
     return text
 
 
