@@ -179,20 +179,12 @@ def collect(checkpoint: str, out: str | Path, tasks: list[str], episodes: int, c
             workers: int = 1, progress: bool = True) -> dict:
     """Collect `episodes` DAgger episodes of each task into OUT/train/<task>/ (resumable); writes
     OUT/summary.json (per task: episodes, their end causes, recorded observations, policy steps)."""
-    from tqdm import tqdm
+    from sim.parallel import map_jobs
     from sim.scene import atomic_write_text
     out = Path(out)
     jobs = [{"task": t, "index": i, "checkpoint": str(checkpoint), "config": asdict(config),
              "path": str(out / "train" / t / f"{SPLIT}_{i:04d}.h5")} for t in tasks for i in range(episodes)]
-    results = []
-    if workers > 1:
-        import multiprocessing as mp
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for r in tqdm(pool.imap_unordered(_run, jobs), total=len(jobs), desc="dagger", disable=not progress):
-                results.append(r)
-    else:
-        for job in tqdm(jobs, desc="dagger", disable=not progress):
-            results.append(_run(job))
+    results = map_jobs(_run, jobs, workers, "dagger", progress)
     per_task: dict[str, dict] = {}
     for r in results:
         t = Path(r["file"]).parent.name

@@ -228,24 +228,17 @@ def assemble(out: str | Path) -> Path:
 def collect(out: str | Path, tasks: list[str], episodes: int, config: DescentConfig = DescentConfig(),
             workers: int = 1, progress: bool = True) -> dict:
     """`episodes` episodes of each task into shards (resumable), then the fine cache; OUT/summary.json."""
-    from tqdm import tqdm
+    from sim.parallel import map_jobs
     from sim.scene import atomic_write_text
     out = Path(out)
     jobs = [{"task": t, "index": i, "config": asdict(config), "path": str(out / "shards" / f"{t}_{i:04d}.npz")}
             for t in tasks for i in range(episodes)]
-    results = []
-    if workers > 1:
-        import multiprocessing as mp
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for r in tqdm(pool.imap_unordered(_run, jobs), total=len(jobs), desc="descents", disable=not progress):
-                results.append(r)
-    else:
-        for job in tqdm(jobs, desc="descents", disable=not progress):
-            results.append(_run(job))
+    results = map_jobs(_run, jobs, workers, "descents", progress)
     assemble(out)
     from policy.fine import FineCache
+    from policy.model import actions
     cache = FineCache(out)
-    names = __import__("policy.model", fromlist=["actions"]).actions()
+    names = actions()
     per_action = {names[a]: int(n) for a, n in zip(*np.unique(cache.arrays["action"], return_counts=True))}
     summary = {"config": asdict(config), "episodes_per_task": episodes, "samples": len(cache), "per_action": per_action,
                "dropped": [r for r in results if r["status"] == "dropped"]}
