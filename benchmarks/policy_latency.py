@@ -1,0 +1,89 @@
+"""How long one prediction of the learned policy takes on this CPU: `LearnedPolicy.predict` on a live
+observation (a task's scene with the dataset's cameras, rendered once), the coarse network alone and
+with the fine stage's refinement (the first keypoint, the one after the approach, a later one that is
+not refined), median and 90th percentile over repeats; rendering the observation is not counted.
+
+    python benchmarks/policy_latency.py [--policy policy/checkpoints/policy.safetensors] \\
+        [--fine policy/checkpoints/fine.safetensors] [--task stack_blocks] [--repeats 30] [--threads 1] [--out FILE.md]
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def timings(policy, observation, action, references, step: int, repeats: int) -> np.ndarray:
+    """Milliseconds of `repeats` calls of policy.predict (after one warm-up call)."""
+    policy.predict(observation, action, references, step)
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        policy.predict(observation, action, references, step)
+        out.append(1000 * (time.perf_counter() - t0))
+    return np.asarray(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--policy", default="policy/checkpoints/policy.safetensors")
+    ap.add_argument("--fine", default="policy/checkpoints/fine.safetensors")
+    ap.add_argument("--task", default="stack_blocks")
+    ap.add_argument("--seed", type=int, default=5_000_000)
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (the closed loop's)")
+    ap.add_argument("--out", help="also write the Markdown table here")
+    args = ap.parse_args(argv)
+    import torch
+    from policy import load_policy
+    from policy.evaluate import camera_config, quiet_drake
+    from sim.dataset import DatasetError
+    from sim.references import canonical_views
+    from sim.tasks import SETTLE, TaskError, get_task, plan_for
+    from sim.world import World, WorldConfig
+    torch.set_num_threads(args.threads)
+    quiet_drake()
+    try:
+        if args.repeats < 1:
+            raise ValueError("--repeats: at least 1")
+        coarse = load_policy(args.policy)
+        fine = load_policy(args.policy, fine=args.fine)
+        task = get_task(args.task)
+        scene = task.scene(args.seed)
+    except (DatasetError, TaskError, ValueError, KeyError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    world = World(scene, WorldConfig(cameras=camera_config(coarse)))
+    world.step(SETTLE)
+    action = plan_for(task, scene, world.snapshot())[0]
+    refs = dict(canonical_views(scene, seed=args.seed))
+    obs = world.observe()
+    stage = fine.fine
+    rows = [("coarse network alone", coarse, 0)]
+    for step, what in ((0, "first keypoint"), (1, "after the approach"), (2, "a later keypoint")):
+        refined = stage.refines(action.name, step)
+        rows.append((f"with the fine stage, {what} ({'refined' if refined else 'not refined'})", fine, step))
+    lines = [f"# One prediction of the learned policy ({args.threads} torch thread(s), this machine's CPU)", "",
+             "Regenerate: `python benchmarks/policy_latency.py " + " ".join(map(shlex.quote, argv if argv is not None else sys.argv[1:])) + "`",
+             "", f"`{action}` in {args.task} (seed {args.seed}), {len(obs.cameras)} cameras at "
+             f"{next(iter(obs.cameras.values())).rgb.shape[0]} px, {args.repeats} repeats; rendering not counted.", "",
+             "| prediction | median ms | p90 ms |", "|---|---|---|"]
+    for label, policy, step in rows:
+        t = timings(policy, obs, action, refs, step, args.repeats)
+        lines.append(f"| {label} | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out:
+        from sim.scene import atomic_write_text
+        atomic_write_text(Path(args.out), text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,11 @@
+"""benchmarks/policy_latency.py: the committed policy's prediction times, one row per kind of call."""
+
+
+def test_latency_rows_for_the_coarse_network_and_each_refined_step(load_script, tmp_path, capsys):
+    latency = load_script("policy_latency")
+    out = tmp_path / "latency.md"
+    assert latency.main(["--repeats", "2", "--out", str(out)]) == 0
+    rows = [r for r in out.read_text().splitlines() if r.startswith("| ") and "ms" not in r]
+    assert len(rows) == 4 and "first keypoint (refined)" in rows[1] and "a later keypoint (not refined)" in rows[3]
+    assert all(float(r.split("|")[2]) > 0 for r in rows)
+    assert latency.main(["--task", "nope", "--repeats", "1"]) == 2
