@@ -47,8 +47,9 @@ class Traced:
         return pred
 
 
-def trace(policy, action: str, trials: range, seed_base: int) -> list[dict]:
-    """Per trial: task, seed, success, cause and the traced rows."""
+def trace(policy, action: str, trials: range, seed_base: int, attempts: int = 5) -> list[dict]:
+    """Per trial: task, seed, success, cause and the traced rows (a trial whose expert prefix fails
+    `attempts` times is left out)."""
     from policy import evaluate
     from policy.executor import PolicyExecutor
     traced = Traced(policy)
@@ -64,9 +65,17 @@ def trace(policy, action: str, trials: range, seed_base: int) -> list[dict]:
     PolicyExecutor.execute = watched
     try:
         for i in trials:
-            traced.rows = []
-            task, seed = users[i % len(users)], evaluate.trial_seed(seed_base, i, 0)
-            result, _ = evaluate.attempt(task, action, seed, traced)
+            task = users[i % len(users)]
+            for k in range(attempts):        # a failed expert prefix is retried on the next seed, as policy.evaluate does
+                traced.rows = []
+                seed = evaluate.trial_seed(seed_base, i, k)
+                try:
+                    result, _ = evaluate.attempt(task, action, seed, traced)
+                    break
+                except evaluate.PrefixFailure:
+                    continue
+            else:
+                continue
             out.append({"trial": i, "task": task, "seed": seed, "success": result["success"], "cause": result["cause"],
                         "rows": list(traced.rows)})
     finally:

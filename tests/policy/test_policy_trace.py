@@ -42,3 +42,21 @@ def test_each_step_is_set_beside_the_experts_label(load_script, monkeypatch):
     text = trace.markdown([t], "cmd")
     assert "step 0: 2.00 cm [0.0, 2.0, 0.0], 0.0 deg" in text
     assert trace.main(["x.safetensors", "--action", "fly"]) == 2
+
+
+def test_a_failed_expert_prefix_is_retried_on_the_next_seed(load_script, monkeypatch):
+    from policy import evaluate
+    trace = load_script("policy_trace")
+    seeds = []
+
+    def attempt(task, action, seed, policy):
+        seeds.append(seed)
+        if len(seeds) < 3:
+            raise evaluate.PrefixFailure("expert_ik_infeasible", "no")
+        return {"success": True, "cause": None}, None
+
+    monkeypatch.setattr(evaluate, "attempt", attempt)
+    (t,) = trace.trace(Offset(), "pick", range(1), 3_000_000)
+    assert seeds == [3_000_000, 3_100_000, 3_200_000] and t["seed"] == 3_200_000 and t["success"]
+    seeds.clear()
+    assert trace.trace(Offset(), "pick", range(1), 3_000_000, attempts=2) == []       # given up: left out
