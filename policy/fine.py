@@ -659,23 +659,22 @@ def predict(net: FineNet, batches: FineBatches, idx: np.ndarray, rng=None, coars
     net.eval()
     device = next(net.parameters()).device
     e = [[], [], [], []]
+
+    def run(inputs: dict) -> dict:        # a one-step stage takes later keypoints for first ones
+        return net(**{k: v.to(device) for k, v in inputs.items() if k != "step" or net.config.steps > 1})
     try:
         with torch.no_grad():
             for lo in range(0, len(idx), batch):
                 part = idx[lo:lo + batch]
                 given = None if coarse is None else (coarse[0][lo:lo + batch], coarse[1][lo:lo + batch])
                 inputs, t = batches.get(part, rng, given)
-                if net.config.steps == 1:           # a one-step stage takes later keypoints for first ones
-                    inputs.pop("step", None)
                 e[2].append(100 * t["delta"].norm(dim=-1))
                 e[3].append(rotation_error_deg(inputs["rotation"], t["rotation"]))
-                o = net(**{k: v.to(device) for k, v in inputs.items()})
+                o = run(inputs)
                 for _ in range(passes - 1):
                     p = t["p"].double().numpy() + o["delta"].cpu().double().numpy()
                     inputs, t = batches.get(part, None, (p, o["rotation"].cpu().numpy()))
-                    if net.config.steps == 1:
-                        inputs.pop("step", None)
-                    o = net(**{k: v.to(device) for k, v in inputs.items()})
+                    o = run(inputs)
                 e[0].append(100 * (o["delta"].cpu() - t["delta"]).norm(dim=-1))
                 e[1].append(rotation_error_deg(o["rotation"].cpu(), t["rotation"]))
     finally:
