@@ -593,6 +593,16 @@ def executor_text(results: dict) -> str:
     if ex.get("turn_first_deg"):
         text += (f"An open hand turned in place before a straight move turning it more than {ex['turn_first_deg']:g} "
                  "degrees (`ExecutorConfig.turn_first_deg`). ")
+    from policy.executor import ExecutorConfig
+    full = ExecutorConfig(**ex)
+    if full.grip_in_place:
+        text += ("A predicted gripper change happened where the hand was, only the fingers moving "
+                 "(`ExecutorConfig.grip_in_place`). ")
+    else:
+        text += "Gripper changes moved to the predicted pose first (`grip_in_place` off). "
+    if full.regrasp:
+        text += (f"A grasp gone wrong (the hand stopped short of its descent, or closed on nothing: its own joint "
+                 f"state) was undone and the action started over, up to {full.regrasp} time(s) (`ExecutorConfig.regrasp`). ")
     if results.get("fine"):
         text += (f"First keypoints (with a two-step stage, also those after the approach) were refined by the fine "
                  f"stage `{results['fine']}` (`policy.fine`, its card says which actions). ")
@@ -634,6 +644,7 @@ def write_config(out: Path, config: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from policy.executor import ExecutorConfig
     ap = argparse.ArgumentParser(prog="python -m policy.evaluate", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split("\n\n", 2)[2])
@@ -658,6 +669,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--turn-first", type=float, default=0.0, metavar="DEG",
                     help="an open hand turns in place before a straight move turning it more than DEG "
                          "(ExecutorConfig.turn_first_deg; 0: off)")
+    ap.add_argument("--no-grip-in-place", dest="grip_in_place", action="store_false",
+                    help="move to the predicted pose of a gripper change (default: it happens where the hand is, "
+                         "ExecutorConfig.grip_in_place)")
+    ap.add_argument("--regrasp", type=int, default=ExecutorConfig.regrasp, metavar="N",
+                    help="a grasp gone wrong (the hand stopped short, or closed on nothing) is undone and the action "
+                         f"started over, up to N times (ExecutorConfig.regrasp, default {ExecutorConfig.regrasp})")
     ap.add_argument("--fine", metavar="FINE_CHECKPOINT",
                     help="refine the policy's first keypoints with this fine stage (python -m policy.fine)")
     ap.add_argument("--no-record", dest="record", action="store_false",
@@ -677,8 +694,9 @@ def main(argv: list[str] | None = None) -> int:
         tasks = select_tasks(args.tasks)
         actions = select_actions(args.actions)
         check_seeds(args.seed_base, max(args.trials, 1), args.max_attempts)
-        executor = {k: v for k, v in (("refine", args.refine), ("relax", args.relax),
-                                       ("turn_first_deg", args.turn_first)) if v}
+        chosen = {"refine": args.refine, "relax": args.relax, "turn_first_deg": args.turn_first,
+                  "grip_in_place": args.grip_in_place, "regrasp": args.regrasp}
+        executor = {k: v for k, v in chosen.items() if v != getattr(ExecutorConfig, k)}
         config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, executor, args.fine)
         dataset = dataset_metrics(args.checkpoint, args.data) if args.data else None
         write_config(out, config)

@@ -33,6 +33,21 @@ afar is the least precise keypoint: the descent from it then does not sweep the 
 through what they are about to grasp). Moves with the gripper closed (carrying, turning a handle,
 pouring) are left as they are.
 
+Gripping in place (`grip_in_place`, on by default): a predicted keypoint after an action's first that
+opens or closes the gripper is executed where the hand is (only the fingers move), as every grasp
+and release of the expert is (`sim.expert`: the closing and the opening keypoints repeat the pose
+before them). The policy's own pose for it would move the hand off the pose it was just refined
+to. A first keypoint's gripper is set on arrival, as the expert's are (push and slide-on close
+the hand into a fist on the way to the button or the block).
+
+Grasping again (`regrasp` > 0, 1 by default): a grasp that went wrong, as the robot's own joint state tells, is
+undone and the action starts over from its first keypoint, up to `regrasp` times within the same
+keypoint budget (the retreat counts as a keypoint). It went wrong when the hand is about to close
+(after the action's first keypoint) but stopped more than `stall` short of where its last move went
+(the fingers came down on the object instead of around it), or when a closing caught nothing (the
+fingers' opening below `empty_width`).
+Undoing: the gripper opens, the hand backs off `retreat` along its approach axis.
+
 `PolicyExecutor` implements the loop's skill-executor interface (`integration.interfaces`)
 without importing it.
 """
@@ -124,6 +139,11 @@ class ExecutorConfig:
     refine_fraction: float = 0.7     # share of the way moved before predicting again
     relax: int = 0                   # an unreachable rotation: tries turned part of the way (0: none)
     turn_first_deg: float = 0.0      # an open hand's straight move turning more than this turns in place first (0: off)
+    grip_in_place: bool = True       # a predicted gripper change happens where the hand is
+    regrasp: int = 1                 # grasps gone wrong undone and the action started over (0: never)
+    empty_width: float = 0.005       # m: a closed gripper opening less than this holds nothing
+    stall: float = 0.01              # m: a hand about to close this far from its last move's target was stopped
+    retreat: float = 0.10            # m backed off along the hand's approach axis after an empty closing
 
     def __post_init__(self):
         if not self.turn_first_deg >= 0:
@@ -135,6 +155,11 @@ class ExecutorConfig:
         if not 0.0 < self.refine_fraction < 1.0 or not self.refine_distance > 0:
             raise ValueError(f"refine_fraction in (0, 1) and refine_distance > 0, got "
                              f"{self.refine_fraction}, {self.refine_distance}")
+        if not isinstance(self.regrasp, int) or self.regrasp < 0:
+            raise ValueError(f"regrasp must be a non-negative integer, got {self.regrasp!r}")
+        if not self.empty_width > 0 or not self.retreat > 0 or not self.stall > 0:
+            raise ValueError(f"empty_width, stall and retreat must be > 0, got {self.empty_width}, {self.stall}, "
+                             f"{self.retreat}")
         if self.budget_factor < 1.0:
             raise ValueError(f"budget_factor must be >= 1, got {self.budget_factor}")
         if not 0.0 < self.done_threshold < 1.0:
@@ -172,13 +197,15 @@ class PolicyExecutor:
                 return Outcome(False, "error", f"{action}: the policy failed at keypoint {step}: {err}", step,
                                world.time - t0)
 
-        for step in range(budget + 1):
+        step, used, regrasps = 0, 0, 0      # the policy's progress input; keypoints moved to; restarts
+        target = None                       # where the last move went
+        while True:
             pred = ask(step)
             if isinstance(pred, Outcome):
                 return pred
             if pred.done >= self.config.done_threshold:
-                return Outcome(True, None, "", step, world.time - t0)
-            if step == budget:
+                return Outcome(True, None, "", used, world.time - t0)
+            if used == budget:
                 break
             linear = linear_move(action.name, step)
             try:
@@ -191,11 +218,33 @@ class PolicyExecutor:
                     pred = ask(step)
                     if isinstance(pred, Outcome):
                         return pred
-                self._reach(pred.keypoint, linear)
+                change = step > 0 and pred.keypoint.gripper_open != self._motion.gripper_open()
+                closing = change and not pred.keypoint.gripper_open       # a grasp (not a push's fist on arrival)
+                again = closing and regrasps < self.config.regrasp and used < budget
+                if again and target is not None and np.linalg.norm(
+                        world.ee_pose().translation() - target) > self.config.stall:
+                    self._back_off()                    # stopped short: the fingers are on it, not around it
+                    used, step, regrasps, target = used + 1, 0, regrasps + 1, None
+                    continue
+                keypoint = pred.keypoint
+                if self.config.grip_in_place and change:
+                    keypoint = Keypoint.from_matrix(world.ee_pose().GetAsMatrix4(), keypoint.gripper_open)
+                self._reach(keypoint, linear)
+                used, step, target = used + 1, step + 1, np.asarray(keypoint.position, float)
+                if again and used < budget and world.gripper_opening() < self.config.empty_width:
+                    self._back_off()                    # closed on nothing
+                    used, step, regrasps, target = used + 1, 0, regrasps + 1, None
             except MotionFailure as err:
-                return Outcome(False, err.cause, f"{action}: keypoint {step}: {err}", step, world.time - t0)
+                return Outcome(False, err.cause, f"{action}: keypoint {used}: {err}", used, world.time - t0)
         return Outcome(False, KEYPOINT_BUDGET, f"{action}: not done after {budget} keypoints", budget,
                        world.time - t0)
+
+    def _back_off(self) -> None:
+        """Open where the hand is, then back off `retreat` along its approach axis (its z)."""
+        X = self._motion.world.ee_pose().GetAsMatrix4()
+        self._motion.move_to_keypoint(Keypoint.from_matrix(X, True), linear=True)
+        X[:3, 3] -= self.config.retreat * X[:3, 2]
+        self._motion.move_to_keypoint(Keypoint.from_matrix(X, True), linear=True)
 
     def _reach(self, keypoint: Keypoint, linear: bool) -> None:
         """Move to `keypoint` (turning first, with `turn_first_deg`); with `relax`, an unreachable

@@ -194,3 +194,99 @@ def test_turn_first_turns_an_open_hand_in_place_before_a_straight_move(monkeypat
     assert len(moves) == 4                                     # off: one move per keypoint
     with pytest.raises(ValueError, match="turn_first"):
         ExecutorConfig(turn_first_deg=-1.0)
+
+
+def _spy_moves(monkeypatch):
+    from sim.motion import MotionPlanner
+    moves = []
+    real = MotionPlanner.move_to_keypoint
+
+    def spy(self, keypoint, linear=None, samples=0, on_sample=None):
+        moves.append((keypoint, self.world.ee_pose().translation().copy()))
+        return real(self, keypoint, linear=linear, samples=samples, on_sample=on_sample)
+
+    monkeypatch.setattr(MotionPlanner, "move_to_keypoint", spy)
+    return moves
+
+
+def test_grip_in_place_closes_where_the_hand_is_not_where_the_policy_says(monkeypatch):
+    """The closing keypoint predicted 2 cm beside the grasp: with `grip_in_place` only the fingers
+    move (the hand stays where the descent left it) and the pick completes; without it the hand
+    moves the 2 cm first."""
+    truth = _top_down_pick(_world(), "block1")
+    off = list(truth)
+    off[2] = Keypoint(truth[2].position + [0.0, 0.02, 0.0], truth[2].quaternion, False)
+    moves = _spy_moves(monkeypatch)
+    world = _world()
+    outcome = PolicyExecutor(Scripted(off), ExecutorConfig(grip_in_place=True)).execute(world, Action("pick", "block1"))
+    assert outcome.completed and Atom("holding", "block1") in true_atoms(world.snapshot())
+    close, hand = moves[2]
+    assert not close.gripper_open and np.linalg.norm(close.position - hand) < 1e-6
+    moves.clear()
+    PolicyExecutor(Scripted(off), ExecutorConfig(grip_in_place=False)).execute(_world(), Action("pick", "block1"))
+    close, hand = moves[2]
+    assert np.linalg.norm(close.position - hand) > 0.015
+
+
+class MissesOnce:
+    """A pick whose first descent goes `offset` from the grasp (12 cm beside the block: it closes on
+    nothing); from the second start on, the truth."""
+
+    needs_observation = False
+
+    def __init__(self, truth, offset=(0.0, 0.12, 0.0)):
+        self.truth = truth
+        self.offset = np.asarray(offset)
+        self.starts = 0
+
+    def predict(self, observation, action, references, step):
+        if step == 0:
+            self.starts += 1
+        if step >= len(self.truth):
+            return Prediction(self.truth[-1], 1.0)
+        kp = self.truth[step]
+        if self.starts == 1 and step in (1, 2):
+            kp = Keypoint(kp.position + self.offset, kp.quaternion, kp.gripper_open)
+        return Prediction(kp, 0.0)
+
+
+def test_regrasp_undoes_a_closing_on_nothing_and_starts_the_action_over():
+    truth = _top_down_pick(_world(), "block1")
+    world = _world()
+    policy = MissesOnce(truth)
+    outcome = PolicyExecutor(policy, ExecutorConfig(regrasp=1)).execute(world, Action("pick", "block1"))
+    assert outcome.completed and Atom("holding", "block1") in true_atoms(world.snapshot())
+    assert policy.starts == 2 and outcome.keypoints == 8          # 3 + the retreat + 4, the budget
+    world = _world()
+    outcome = PolicyExecutor(MissesOnce(truth), ExecutorConfig(regrasp=0)).execute(world, Action("pick", "block1"))
+    assert Atom("holding", "block1") not in true_atoms(world.snapshot())   # without it: lifted nothing
+    with pytest.raises(ValueError, match="regrasp"):
+        ExecutorConfig(regrasp=-1)
+
+
+def test_regrasp_backs_off_a_descent_that_stopped_on_the_object_before_closing(monkeypatch):
+    """The first descent aims 5 cm into the block: the fingers land on it and the hand stops short.
+    With `regrasp` the hand does not close there; it backs off and starts over."""
+    truth = _top_down_pick(_world(), "block1")
+    moves = _spy_moves(monkeypatch)
+    world = _world()
+    policy = MissesOnce(truth, offset=(0.0, 0.0, -0.05))
+    outcome = PolicyExecutor(policy, ExecutorConfig(regrasp=1)).execute(world, Action("pick", "block1"))
+    assert outcome.completed and Atom("holding", "block1") in true_atoms(world.snapshot())
+    assert policy.starts == 2
+    assert all(kp.gripper_open for kp, _ in moves[:5])       # approach, descent, back off (open, up), approach
+
+
+def test_a_first_keypoint_that_closes_the_hand_moves_there_and_is_no_grasp(monkeypatch):
+    """As the expert's push: the fist closes on the way to the first keypoint. The hand goes there
+    (not gripping in place) and the empty fist is not taken for a failed grasp."""
+    truth = _top_down_pick(_world(), "block1")
+    fist = [Keypoint(truth[0].position, truth[0].quaternion, False),
+            Keypoint(truth[0].position - [0, 0, 0.03], truth[0].quaternion, False)]
+    moves = _spy_moves(monkeypatch)
+    world = _world()
+    policy = MissesOnce(fist, offset=(0.0, 0.0, 0.0))
+    outcome = PolicyExecutor(policy).execute(world, Action("push", "block1"))
+    assert outcome.completed and outcome.keypoints == 2 and policy.starts == 1
+    assert np.linalg.norm(world.ee_pose().translation() - fist[1].position) < 0.01
+    assert np.linalg.norm(moves[0][0].position - fist[0].position) < 1e-9 and not moves[0][0].gripper_open

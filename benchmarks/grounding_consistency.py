@@ -1,0 +1,117 @@
+"""What the domain's definitions buy a grounder (`grounding.consistency`), rule by rule.
+
+    python benchmarks/grounding_consistency.py grounding/checkpoints/grounder.safetensors \\
+        --data data/cache/val-64 --out docs/grounding/consistency_val.md [--rules 'none;clear;all']
+
+Scores every observation of the cache once (`grounding.evaluate.score`), then recomputes the
+metrics (`grounding.evaluate.metrics`) with each set of rules applied to every observation's state:
+macro-F1, the worst predicate's F1, exact state, precision and ECE. A set is `none`, `all`, one
+rule or rules joined by `+`. Choose on a validation cache; report the chosen set on the test split.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from grounding.consistency import RULES, consistent  # noqa: E402
+
+
+def rule_sets(text: str) -> list[tuple[str, tuple[str, ...]]]:
+    out = []
+    for item in [t.strip() for t in text.split(";") if t.strip()]:
+        rules = () if item == "none" else RULES if item == "all" else tuple(item.split("+"))
+        bad = [r for r in rules if r not in RULES]
+        if bad:
+            raise SystemExit(f"error: --rules {item!r}: unknown rule(s) {', '.join(bad)} (known: {', '.join(RULES)})")
+        out.append((item, rules))
+    return out
+
+
+def apply(s: dict[str, np.ndarray], cache, rules: tuple[str, ...]) -> np.ndarray:
+    """The probabilities of score rows `s` after `rules`, observation by observation."""
+    from planner import Atom
+    from grounding.atoms import predicates
+    if not rules:
+        return s["p"].copy()
+    names = predicates()
+    p = s["p"].copy()
+    templates = {}
+    bounds = np.flatnonzero(np.diff(s["obs"])) + 1
+    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(p)]):
+        e = int(s["episode"][lo])
+        if e not in templates:
+            ep = cache.episodes[e]
+            atoms = [Atom.parse(a) for a in ep["atoms"]]
+            objs = list(ep["objects"])
+            slot = {o: i for i, o in enumerate(objs)}
+            templates[e] = (len(objs), [(names.index(a.name), a.name, tuple(slot[x] for x in a.args)) for a in atoms])
+        n, rows = templates[e]
+        state: dict[str, np.ndarray] = {}
+        for (_, name, idx), q in zip(rows, p[lo:hi]):
+            a = state.get(name)
+            if a is None:
+                a = state[name] = np.full((n,) * len(idx), np.nan)
+            a[idx] = q
+        new = consistent(state, rules)
+        p[lo:hi] = [new[name][idx] for _, name, idx in rows]
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("checkpoint", help="a grounding checkpoint")
+    ap.add_argument("--data", required=True, help="a frame cache (python -m grounding.data)")
+    ap.add_argument("--out", help="the Markdown table (default: print it)")
+    ap.add_argument("--rules", default="none;" + ";".join(RULES) + ";all",
+                    help="';'-separated rule sets: none, all, a rule, or rules joined by '+' (default: none, each, all)")
+    ap.add_argument("--title", default="Consistency rules")
+    ap.add_argument("--note", default="")
+    args = ap.parse_args(argv)
+    sets = rule_sets(args.rules)
+
+    from grounding.data import FrameCache
+    from grounding.evaluate import metrics, score
+    from grounding.train import load_checkpoint
+    from sim.dataset import DatasetError
+    try:
+        model, _ = load_checkpoint(args.checkpoint)
+        cache = FrameCache(args.data)
+    except (DatasetError, OSError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    s = score(model, cache)
+    s["episode"] = np.array([cache.episode_of(int(m)) for m in range(len(cache))])[s["obs"]]
+    lines = [f"# {args.title}", ""] + ([args.note, ""] if args.note else [])
+    command = "python benchmarks/grounding_consistency.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    lines += [f"Regenerate: `{command}`", "",
+              f"Checkpoint `{args.checkpoint}`, cache `{args.data}` ({int(s['obs'].max()) + 1} observations, "
+              f"{len(s['p'])} atoms).", "",
+              "| rules | macro-F1 | worst F1 (predicate) | exact state | precision | ECE | on | ground | clear | free |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for label, rules in sets:
+        m = metrics({**s, "p": apply(s, cache, rules)})
+        per = m["per_predicate"]
+        worst = min(per, key=lambda k: per[k]["f1"])
+        f = lambda k: f"{per[k]['f1']:.3f}" if k in per else "-"   # noqa: E731
+        lines.append(f"| {label} | {m['macro_f1']:.4f} | {per[worst]['f1']:.3f} ({worst}) | {m['exact_state']:.3f} | "
+                     f"{m['precision']:.4f} | {m['ece']:.4f} | {f('on')} | {f('ground')} | {f('clear')} | {f('free')} |")
+        print(lines[-1], flush=True)
+    text = "\n".join(lines) + "\n"
+    if args.out:
+        from sim.scene import atomic_write_text
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(Path(args.out), text)
+        print(f"wrote {args.out}")
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

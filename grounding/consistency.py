@@ -1,0 +1,110 @@
+"""Making a grounded state consistent with the domain's own definitions (soft logic, no parameters).
+
+The simulator's predicates are not independent (`sim.predicates`): free is "holding nothing",
+clear(x) is "not held and nothing on x", ground(x) excludes being held, on or in anything,
+on(x, y) implies above(x, y), left/front exclude vertically related pairs, empty(c) excludes an
+object in c, and the hand holds at most one object. A grounder scores every atom on its own, so
+its state can break them. `consistent` applies the definitions to the probabilities, each rule
+a min/max (Goedel) combination that changes an atom only where the atoms it depends on say so:
+
+    p = consistent(state, rules=("clear", "above"))     # {predicate: array} -> the same, adjusted
+
+- `free`: free is the mean of the grounder's free and 1 - the largest holding (two estimates of one event);
+- `single`: every holding but the likeliest is at most 1 - the likeliest;
+- `clear`: clear(x) <= 1 - holding(x) and <= 1 - on(y, x) for every y;
+- `ground`: ground(x) <= 1 - holding(x), <= 1 - on(x, y) and <= 1 - in(x, y) for every y;
+- `above`: above(x, y) >= on(x, y);
+- `spatial`: left/front(x, y) <= 1 - above(x, y), 1 - above(y, x), 1 - in(x, y), 1 - in(y, x);
+- `empty`: empty(c) <= 1 - in(x, c) for every x.
+
+A state is the arrays of one observation's candidate atoms: nullary predicates a scalar, unary
+(n,), binary (n, n) over the observation's objects (`arrays` / `atoms_of` convert); missing
+entries (the diagonal) are NaN. It reads only the grounder's own probabilities.
+"""
+from __future__ import annotations
+
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from planner import Atom
+
+RULES = ("free", "single", "clear", "ground", "above", "spatial", "empty")
+
+
+def arrays(probabilities: Mapping[Atom, float], names: Sequence[str]) -> dict[str, np.ndarray]:
+    """{predicate: scalar, (n,) or (n, n) array} of an observation's atom probabilities (NaN where absent)."""
+    slot = {n: i for i, n in enumerate(names)}
+    n = len(names)
+    out: dict[str, np.ndarray] = {}
+    for atom, p in probabilities.items():
+        k = len(atom.args)
+        a = out.get(atom.name)
+        if a is None:
+            a = out[atom.name] = np.full((n,) * k, np.nan)
+        a[tuple(slot[x] for x in atom.args)] = p
+    return out
+
+
+def atoms_of(state: Mapping[str, np.ndarray], atoms: Iterable[Atom], names: Sequence[str]) -> dict[Atom, float]:
+    """The probabilities of `atoms` read back from `state` (the inverse of `arrays`)."""
+    slot = {n: i for i, n in enumerate(names)}
+    return {a: float(state[a.name][tuple(slot[x] for x in a.args)]) for a in atoms}
+
+
+def _rowmax(a: np.ndarray, axis: int) -> np.ndarray:
+    """Largest entry along `axis`, ignoring NaN (the diagonal); 0 where there is none."""
+    filled = np.where(np.isnan(a), 0.0, a)
+    return filled.max(axis=axis) if filled.size else np.zeros(a.shape[1 - axis])
+
+
+def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = RULES) -> dict[str, np.ndarray]:
+    """`state` with the domain's definitions applied (module doc), rules in the order of RULES."""
+    unknown = [r for r in rules if r not in RULES]
+    if unknown:
+        raise ValueError(f"unknown consistency rule(s) {', '.join(unknown)}; known: {', '.join(RULES)}")
+    s = {k: np.array(v, float) for k, v in state.items()}
+    has = s.__contains__
+    for rule in RULES:
+        if rule not in rules:
+            continue
+        if rule == "free" and has("free") and has("holding") and s["holding"].size:
+            s["free"] = np.asarray(0.5 * (s["free"] + 1.0 - np.nanmax(s["holding"])))
+        elif rule == "single" and has("holding") and s["holding"].size > 1:
+            h = s["holding"]
+            top = int(np.nanargmax(h))
+            cap = 1.0 - h[top]
+            others = np.arange(len(h)) != top
+            h[others] = np.minimum(h[others], cap)
+        elif rule == "clear" and has("clear"):
+            cap = np.ones_like(s["clear"])
+            if has("holding"):
+                cap = np.minimum(cap, 1.0 - s["holding"])
+            if has("on"):
+                cap = np.minimum(cap, 1.0 - _rowmax(s["on"], 0))
+            s["clear"] = np.minimum(s["clear"], cap)
+        elif rule == "ground" and has("ground"):
+            cap = np.ones_like(s["ground"])
+            if has("holding"):
+                cap = np.minimum(cap, 1.0 - s["holding"])
+            for rel in ("on", "in"):
+                if has(rel):
+                    cap = np.minimum(cap, 1.0 - _rowmax(s[rel], 1))
+            s["ground"] = np.minimum(s["ground"], cap)
+        elif rule == "above" and has("above") and has("on"):
+            s["above"] = np.where(np.isnan(s["above"]), np.nan, np.fmax(s["above"], s["on"]))
+        elif rule == "spatial":
+            vertical = np.zeros_like(next(iter(v for v in s.values() if v.ndim == 2)), float) \
+                if any(v.ndim == 2 for v in s.values()) else None
+            if vertical is None:
+                continue
+            for rel in ("above", "in"):
+                if has(rel):
+                    r = np.nan_to_num(s[rel], nan=0.0)
+                    vertical = np.maximum(vertical, np.maximum(r, r.T))
+            for rel in ("left", "right", "front", "behind"):
+                if has(rel):
+                    s[rel] = np.minimum(s[rel], 1.0 - vertical)
+        elif rule == "empty" and has("empty") and has("in"):
+            s["empty"] = np.minimum(s["empty"], 1.0 - _rowmax(s["in"], 0))
+    return s
