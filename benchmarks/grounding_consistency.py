@@ -14,11 +14,9 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from grounding.consistency import RULES, consistent  # noqa: E402
+from grounding.consistency import RULES, on_scores  # noqa: E402
 
 
 def rule_sets(text: str) -> list[tuple[str, tuple[str, ...]]]:
@@ -32,34 +30,12 @@ def rule_sets(text: str) -> list[tuple[str, tuple[str, ...]]]:
     return out
 
 
-def apply(s: dict[str, np.ndarray], cache, rules: tuple[str, ...]) -> np.ndarray:
-    """The probabilities of score rows `s` after `rules`, observation by observation."""
-    from planner import Atom
-    from grounding.atoms import predicates
-    if not rules:
-        return s["p"].copy()
-    names = predicates()
-    p = s["p"].copy()
-    templates = {}
-    bounds = np.flatnonzero(np.diff(s["obs"])) + 1
-    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(p)]):
-        e = int(s["episode"][lo])
-        if e not in templates:
-            ep = cache.episodes[e]
-            atoms = [Atom.parse(a) for a in ep["atoms"]]
-            objs = list(ep["objects"])
-            slot = {o: i for i, o in enumerate(objs)}
-            templates[e] = (len(objs), [(names.index(a.name), a.name, tuple(slot[x] for x in a.args)) for a in atoms])
-        n, rows = templates[e]
-        state: dict[str, np.ndarray] = {}
-        for (_, name, idx), q in zip(rows, p[lo:hi]):
-            a = state.get(name)
-            if a is None:
-                a = state[name] = np.full((n,) * len(idx), np.nan)
-            a[idx] = q
-        new = consistent(state, rules)
-        p[lo:hi] = [new[name][idx] for _, name, idx in rows]
-    return p
+def wrong_observations(s: dict, p) -> dict[int, float]:
+    """predicate id -> the share of observations with at least one of its atoms wrong at 0.5."""
+    import numpy as np
+    bad = (np.asarray(p) >= 0.5) != (s["y"] > 0.5)
+    n = int(s["obs"].max()) + 1
+    return {int(k): float(np.unique(s["obs"][bad & (s["pred"] == k)]).size / n) for k in np.unique(s["pred"])}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -75,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     sets = rule_sets(args.rules)
 
+    from grounding.atoms import predicates
     from grounding.data import FrameCache
     from grounding.evaluate import metrics, score
     from grounding.train import load_checkpoint
@@ -86,7 +63,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     s = score(model, cache)
-    s["episode"] = np.array([cache.episode_of(int(m)) for m in range(len(cache))])[s["obs"]]
     lines = [f"# {args.title}", ""] + ([args.note, ""] if args.note else [])
     command = "python benchmarks/grounding_consistency.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines += [f"Regenerate: `{command}`", "",
@@ -95,13 +71,20 @@ def main(argv: list[str] | None = None) -> int:
               "| rules | macro-F1 | worst F1 (predicate) | exact state | precision | ECE | on | ground | clear | free |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for label, rules in sets:
-        m = metrics({**s, "p": apply(s, cache, rules)})
+        m = metrics({**s, "p": on_scores(s, cache, rules)})
         per = m["per_predicate"]
         worst = min(per, key=lambda k: per[k]["f1"])
         f = lambda k: f"{per[k]['f1']:.3f}" if k in per else "-"   # noqa: E731
         lines.append(f"| {label} | {m['macro_f1']:.4f} | {per[worst]['f1']:.3f} ({worst}) | {m['exact_state']:.3f} | "
                      f"{m['precision']:.4f} | {m['ece']:.4f} | {f('on')} | {f('ground')} | {f('clear')} | {f('free')} |")
         print(lines[-1], flush=True)
+    lines += ["", "Where whole states go wrong: the share of observations with at least one wrong atom of each predicate "
+              "(a wrong observation can count under several).", "",
+              "| predicate | " + " | ".join(label for label, _ in sets) + " |", "|---|" + "---|" * len(sets)]
+    wrong = {label: wrong_observations(s, on_scores(s, cache, rules)) for label, rules in sets}
+    for k, name in enumerate(predicates()):
+        if (s["pred"] == k).any():
+            lines.append(f"| {name} | " + " | ".join(f"{wrong[label][k]:.3f}" for label, _ in sets) + " |")
     text = "\n".join(lines) + "\n"
     if args.out:
         from sim.scene import atomic_write_text

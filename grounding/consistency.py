@@ -5,10 +5,14 @@ clear(x) is "not held and nothing on x", ground(x) excludes being held, on or in
 on(x, y) implies above(x, y), left/front exclude vertically related pairs, empty(c) excludes an
 object in c, and the hand holds at most one object. A grounder scores every atom on its own, so
 its state can break them. `consistent` applies the definitions to the probabilities, each rule
-a min/max (Goedel) combination that changes an atom only where the atoms it depends on say so:
+a min/max (Goedel) combination that changes an atom only where the atoms it depends on say so
+(applied in the order of RULES, each reading the state the rules before it left):
 
     p = consistent(state, rules=("clear", "above"))     # {predicate: array} -> the same, adjusted
 
+- `on`: on(x, y) <= above(x, y), 1 - clear(y), 1 - ground(x) and 1 - holding(x) (what on implies,
+  read backwards: the unary predicates are the surer ones);
+- `in`: in(x, y) <= 1 - ground(x), 1 - holding(x) and 1 - empty(y);
 - `free`: free is the mean of the grounder's free and 1 - the largest holding (two estimates of one event);
 - `single`: every holding but the likeliest is at most 1 - the likeliest;
 - `clear`: clear(x) <= 1 - holding(x) and <= 1 - on(y, x) for every y;
@@ -29,7 +33,7 @@ import numpy as np
 
 from planner import Atom
 
-RULES = ("free", "single", "clear", "ground", "above", "spatial", "empty")
+RULES = ("on", "in", "free", "single", "clear", "ground", "above", "spatial", "empty")
 
 
 def arrays(probabilities: Mapping[Atom, float], names: Sequence[str]) -> dict[str, np.ndarray]:
@@ -68,7 +72,19 @@ def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = RULES) ->
     for rule in RULES:
         if rule not in rules:
             continue
-        if rule == "free" and has("free") and has("holding") and s["holding"].size:
+        if rule in ("on", "in") and has(rule):
+            cap = np.ones_like(s[rule])
+            if rule == "on" and has("above"):
+                cap = np.fmin(cap, s["above"])
+            if rule == "on" and has("clear"):
+                cap = np.minimum(cap, 1.0 - s["clear"][None, :])
+            if rule == "in" and has("empty"):
+                cap = np.minimum(cap, 1.0 - s["empty"][None, :])
+            for unary in ("ground", "holding"):
+                if has(unary):
+                    cap = np.minimum(cap, 1.0 - s[unary][:, None])
+            s[rule] = np.where(np.isnan(s[rule]), np.nan, np.minimum(s[rule], cap))
+        elif rule == "free" and has("free") and has("holding") and s["holding"].size:
             s["free"] = np.asarray(0.5 * (s["free"] + 1.0 - np.nanmax(s["holding"])))
         elif rule == "single" and has("holding") and s["holding"].size > 1:
             h = s["holding"]
@@ -108,3 +124,31 @@ def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = RULES) ->
         elif rule == "empty" and has("empty") and has("in"):
             s["empty"] = np.minimum(s["empty"], 1.0 - _rowmax(s["in"], 0))
     return s
+
+
+def on_scores(s: Mapping[str, np.ndarray], cache, rules: Sequence[str] = RULES) -> np.ndarray:
+    """The probabilities of score rows `s` (`grounding.evaluate.score` over frame cache `cache`) after
+    `rules`, observation by observation."""
+    p = np.array(s["p"], float)
+    if not rules:
+        return p
+    templates = {}
+    bounds = np.flatnonzero(np.diff(s["obs"])) + 1
+    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(p)]):
+        e = cache.episode_of(int(s["obs"][lo]))
+        if e not in templates:
+            ep = cache.episodes[e]
+            atoms = [Atom.parse(a) for a in ep["atoms"]]
+            objs = list(ep["objects"])
+            slot = {o: i for i, o in enumerate(objs)}
+            templates[e] = (len(objs), [(a.name, tuple(slot[x] for x in a.args)) for a in atoms])
+        n, rows = templates[e]
+        state: dict[str, np.ndarray] = {}
+        for (name, idx), q in zip(rows, p[lo:hi]):
+            a = state.get(name)
+            if a is None:
+                a = state[name] = np.full((n,) * len(idx), np.nan)
+            a[idx] = q
+        new = consistent(state, rules)
+        p[lo:hi] = [new[name][idx] for name, idx in rows]
+    return p

@@ -204,6 +204,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--json", help="also write the metrics here")
     ap.add_argument("--calibrate", metavar="VAL", help="fit per-predicate temperatures and biases on this cache first")
+    ap.add_argument("--consistency", default="none", metavar="RULES",
+                    help="apply grounding.consistency's rules to every observation's state first: none (default, the "
+                         "model's own probabilities), all (what the learned grounder does), or rules joined by '+'")
     ap.add_argument("--calibrate-held-out", metavar="TRAIN",
                     help="fit them on the training cache's episodes that training held out for validation")
     args = ap.parse_args(argv)
@@ -224,8 +227,13 @@ def main(argv: list[str] | None = None) -> int:
                 fitted_on = f"{args.calibrate_held_out} (held-out episodes {held})"
             calibrate(model, s)
             save_checkpoint(out / "calibrated.safetensors", model, model_name(model), {**extra, "calibrated_on": fitted_on})
+        from grounding.consistency import RULES, consistent, on_scores
+        rules = () if args.consistency == "none" else RULES if args.consistency == "all" else tuple(args.consistency.split("+"))
+        consistent({}, rules)
         cache = FrameCache(args.data)
         s = score(model, cache)
+        if rules:
+            s["p"] = on_scores(s, cache, rules).astype(s["p"].dtype)
     except (DatasetError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

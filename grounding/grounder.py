@@ -4,17 +4,20 @@
     probabilities = grounder.ground(observation, objects, references)   # {Atom: p} for every candidate
 
 One forward pass grounds a whole state. It sees only the observation (images, calibration, joint
-state) and the reference images: there is no parameter for masks, poses or true atoms.
+state) and the reference images: there is no parameter for masks, poses or true atoms. The state is
+then made consistent with the domain's definitions (`grounding.consistency`, every rule by default;
+`rules=()` gives the model's own probabilities).
 """
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 import torch
 
 from grounding.atoms import atom_rows
+from grounding.consistency import RULES, arrays, atoms_of, consistent
 from grounding.inputs import from_observation
 from planner import Atom
 
@@ -23,9 +26,11 @@ class LearnedGrounder:
     name = "learned"
     needs_observation = True
 
-    def __init__(self, model, device: str = "cpu"):
+    def __init__(self, model, device: str = "cpu", rules: Sequence[str] = RULES):
         self.model = model.eval()
         self.device = device
+        self.rules = tuple(rules)
+        consistent({}, self.rules)              # an unknown rule fails here, not at the first grounding
 
     @torch.no_grad()
     def ground(self, observation, objects: Mapping[str, str], references: Mapping[str, np.ndarray]) -> dict[Atom, float]:
@@ -43,12 +48,16 @@ class LearnedGrounder:
                  from_observation(observation, names, references, c.size, c.cameras).items()}
         logits, _ = self.model(scene, rows)
         p = torch.sigmoid(logits[0]).cpu().numpy()
-        return {a: float(x) for a, x in zip(atoms, p)}
+        out = {a: float(x) for a, x in zip(atoms, p)}
+        if self.rules:
+            out = atoms_of(consistent(arrays(out, names), self.rules), atoms, names)
+        return out
 
 
-def load_grounder(checkpoint: str | Path) -> LearnedGrounder:
-    """A `LearnedGrounder` from a checkpoint of `python -m grounding.train` (safetensors, no pickles)."""
+def load_grounder(checkpoint: str | Path, rules: Sequence[str] = RULES) -> LearnedGrounder:
+    """A `LearnedGrounder` from a checkpoint of `python -m grounding.train` (safetensors, no pickles),
+    applying the consistency `rules`."""
     from grounding.train import load_checkpoint
     device = "cuda" if torch.cuda.is_available() else "cpu"
     model, _ = load_checkpoint(checkpoint, device)
-    return LearnedGrounder(model, device)
+    return LearnedGrounder(model, device, rules)

@@ -600,6 +600,9 @@ def executor_text(results: dict) -> str:
                  "(`ExecutorConfig.grip_in_place`). ")
     else:
         text += "Gripper changes moved to the predicted pose first (`grip_in_place` off). "
+    if full.one_change:
+        text += ("After its first keypoint an action changed the gripper at most once; a later predicted change was "
+                 "not made (`ExecutorConfig.one_change`). ")
     if full.regrasp:
         text += (f"A grasp gone wrong (the hand stopped short of its descent, or closed on nothing: its own joint "
                  f"state) was undone and the action started over, up to {full.regrasp} time(s) (`ExecutorConfig.regrasp`). ")
@@ -672,6 +675,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-grip-in-place", dest="grip_in_place", action="store_false",
                     help="move to the predicted pose of a gripper change (default: it happens where the hand is, "
                          "ExecutorConfig.grip_in_place)")
+    ap.add_argument("--no-one-change", dest="one_change", action="store_false",
+                    help="make every predicted gripper change (default: at most one after an action's first keypoint, "
+                         "ExecutorConfig.one_change)")
     ap.add_argument("--regrasp", type=int, default=ExecutorConfig.regrasp, metavar="N",
                     help="a grasp gone wrong (the hand stopped short, or closed on nothing) is undone and the action "
                          f"started over, up to N times (ExecutorConfig.regrasp, default {ExecutorConfig.regrasp})")
@@ -695,7 +701,7 @@ def main(argv: list[str] | None = None) -> int:
         actions = select_actions(args.actions)
         check_seeds(args.seed_base, max(args.trials, 1), args.max_attempts)
         chosen = {"refine": args.refine, "relax": args.relax, "turn_first_deg": args.turn_first,
-                  "grip_in_place": args.grip_in_place, "regrasp": args.regrasp}
+                  "grip_in_place": args.grip_in_place, "one_change": args.one_change, "regrasp": args.regrasp}
         executor = {k: v for k, v in chosen.items() if v != getattr(ExecutorConfig, k)}
         config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, executor, args.fine)
         dataset = dataset_metrics(args.checkpoint, args.data) if args.data else None

@@ -40,6 +40,10 @@ before them). The policy's own pose for it would move the hand off the pose it w
 to. A first keypoint's gripper is set on arrival, as the expert's are (push and slide-on close
 the hand into a fist on the way to the button or the block).
 
+One gripper change (`one_change`, on by default): after its first keypoint an action opens or closes
+the hand at most once (every action of the expert: a grasp closes once, a release opens once); a
+later predicted change is not made (the hand keeps what it holds, or keeps off what it let go).
+
 Grasping again (`regrasp` > 0, 1 by default): a grasp that went wrong, as the robot's own joint state tells, is
 undone and the action starts over from its first keypoint, up to `regrasp` times within the same
 keypoint budget (the retreat counts as a keypoint). It went wrong when the hand is about to close
@@ -140,6 +144,7 @@ class ExecutorConfig:
     relax: int = 0                   # an unreachable rotation: tries turned part of the way (0: none)
     turn_first_deg: float = 0.0      # an open hand's straight move turning more than this turns in place first (0: off)
     grip_in_place: bool = True       # a predicted gripper change happens where the hand is
+    one_change: bool = True          # at most one gripper change after an action's first keypoint
     regrasp: int = 1                 # grasps gone wrong undone and the action started over (0: never)
     empty_width: float = 0.005       # m: a closed gripper opening less than this holds nothing
     stall: float = 0.01              # m: a hand about to close this far from its last move's target was stopped
@@ -199,6 +204,7 @@ class PolicyExecutor:
 
         step, used, regrasps = 0, 0, 0      # the policy's progress input; keypoints moved to; restarts
         target = None                       # where the last move went
+        changed = False                     # the gripper changed since the (re)start
         while True:
             pred = ask(step)
             if isinstance(pred, Outcome):
@@ -218,22 +224,26 @@ class PolicyExecutor:
                     pred = ask(step)
                     if isinstance(pred, Outcome):
                         return pred
-                change = step > 0 and pred.keypoint.gripper_open != self._motion.gripper_open()
-                closing = change and not pred.keypoint.gripper_open       # a grasp (not a push's fist on arrival)
+                keypoint = pred.keypoint
+                change = step > 0 and keypoint.gripper_open != self._motion.gripper_open()
+                if change and changed and self.config.one_change:
+                    keypoint = Keypoint(keypoint.position, keypoint.quaternion, self._motion.gripper_open())
+                    change = False
+                closing = change and not keypoint.gripper_open          # a grasp (not a push's fist on arrival)
                 again = closing and regrasps < self.config.regrasp and used < budget
                 if again and target is not None and np.linalg.norm(
                         world.ee_pose().translation() - target) > self.config.stall:
                     self._back_off()                    # stopped short: the fingers are on it, not around it
-                    used, step, regrasps, target = used + 1, 0, regrasps + 1, None
+                    used, step, regrasps, target, changed = used + 1, 0, regrasps + 1, None, False
                     continue
-                keypoint = pred.keypoint
                 if self.config.grip_in_place and change:
                     keypoint = Keypoint.from_matrix(world.ee_pose().GetAsMatrix4(), keypoint.gripper_open)
                 self._reach(keypoint, linear)
                 used, step, target = used + 1, step + 1, np.asarray(keypoint.position, float)
+                changed = changed or change
                 if again and used < budget and world.gripper_opening() < self.config.empty_width:
                     self._back_off()                    # closed on nothing
-                    used, step, regrasps, target = used + 1, 0, regrasps + 1, None
+                    used, step, regrasps, target, changed = used + 1, 0, regrasps + 1, None, False
             except MotionFailure as err:
                 return Outcome(False, err.cause, f"{action}: keypoint {used}: {err}", used, world.time - t0)
         return Outcome(False, KEYPOINT_BUDGET, f"{action}: not done after {budget} keypoints", budget,

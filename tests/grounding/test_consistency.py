@@ -21,7 +21,7 @@ def _state(**over):
 def test_an_object_on_another_makes_it_unclear_above_and_not_on_the_ground():
     on = _state()["on"].copy()
     on[0, 1] = 0.95                                       # a on b
-    s = consistent(_state(on=on))
+    s = consistent(_state(on=on), rules=("clear", "ground", "above", "spatial"))
     assert s["clear"][1] == pytest.approx(0.05)           # b is not clear
     assert s["clear"][0] == pytest.approx(0.9)            # a still is
     assert s["above"][0, 1] == pytest.approx(0.95)        # on implies above
@@ -54,3 +54,36 @@ def test_round_trip_and_unknown_rules():
     with pytest.raises(ValueError, match="unknown consistency rule"):
         consistent(s, ("nonsense",))
     assert set(RULES) >= {"clear", "above", "spatial"}
+
+
+def test_on_is_capped_by_what_it_implies():
+    on = _state()["on"].copy()
+    on[0, 1] = on[2, 1] = 0.7                              # a on b? c on b?
+    above = _state()["above"].copy()
+    above[0, 1] = 0.9
+    ground = np.array([0.1, 0.9, 0.95])                    # c is surely on the table
+    s = consistent(_state(on=on, above=above, ground=ground, clear=np.array([0.9, 0.2, 0.9])), rules=("on",))
+    assert s["on"][0, 1] == pytest.approx(0.7)             # nothing against it
+    assert s["on"][2, 1] == pytest.approx(0.05)            # c is on the ground and not above b
+    assert np.isnan(s["on"][0, 0])
+
+
+def test_the_simulators_true_states_satisfy_every_rule(tiny_demos, tmp_path):
+    """The rules are the simulator's own definitions: applied to true states (probabilities 0/1 of a
+    generated dataset's atoms) they change nothing; applied to a perturbed one they move it back."""
+    from grounding.consistency import on_scores
+    from grounding.data import CacheConfig, FrameCache, build
+    cache = FrameCache(build(tiny_demos / "train", tmp_path / "cache", CacheConfig(size=16), progress=False))
+    rows = [(m, cache.state(m).astype(float)) for m in range(len(cache))]
+    s = {"p": np.concatenate([y for _, y in rows]), "obs": np.concatenate([np.full(len(y), m) for m, y in rows])}
+    assert np.array_equal(on_scores(s, cache, RULES), s["p"])
+    e = cache.episodes[0]
+    clear = [i for i, a in enumerate(e["atoms"]) if a.startswith("(clear ")]
+    holding = [i for i, a in enumerate(e["atoms"]) if a.startswith("(holding ")]
+    p = s["p"].copy()
+    p[holding[0]] = 0.95                                   # believe the first object held in observation 0
+    out = on_scores({**s, "p": p}, cache, ("clear",))
+    name = e["atoms"][holding[0]].split()[1].rstrip(")")
+    k = next(i for i in clear if e["atoms"][i] == f"(clear {name})")
+    assert s["p"][k] == 1.0 and out[k] == pytest.approx(0.05)      # a held object is not clear
+

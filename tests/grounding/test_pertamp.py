@@ -165,7 +165,7 @@ def test_training_cli_runs_and_the_grounder_reads_its_checkpoint(tiny_cache, tmp
     model, extra = load_checkpoint(out / "last.safetensors")
     assert isinstance(model, PerTAMP) and extra["state"]["step"] == 2
     # the live path (an Observation) gives the probabilities of the training path (the cache)
-    grounder = load_grounder(out / "last.safetensors")
+    grounder = load_grounder(out / "last.safetensors", rules=())
     cache = FrameCache(tiny_cache)
     e = cache.episodes[0]
     path = next(p for p in episode_files(tiny_cache.parent / "demos") if p.name == e["path"].split("/")[-1])
@@ -174,3 +174,10 @@ def test_training_cli_runs_and_the_grounder_reads_its_checkpoint(tiny_cache, tmp
         atoms = list(ep.atoms)
     p, _, _ = predict(grounder.model, Batches(cache, model.config.cameras, True), np.array([e["start"] + 3]), "cpu")
     assert np.allclose([probs[a] for a in atoms], p, atol=1e-5)
+    # by default the state is made consistent with the domain's definitions (grounding.consistency)
+    from grounding.consistency import arrays, atoms_of, consistent
+    with EpisodeFile(path) as ep:
+        made = load_grounder(out / "last.safetensors").ground(ep.observation(3), ep.objects, ep.references)
+    names = list(ep.objects)
+    want = atoms_of(consistent(arrays(probs, names)), probs, names)
+    assert made.keys() == want.keys() and np.allclose([made[a] for a in atoms], [want[a] for a in atoms], atol=1e-5)

@@ -290,3 +290,16 @@ def test_a_first_keypoint_that_closes_the_hand_moves_there_and_is_no_grasp(monke
     assert outcome.completed and outcome.keypoints == 2 and policy.starts == 1
     assert np.linalg.norm(world.ee_pose().translation() - fist[1].position) < 0.01
     assert np.linalg.norm(moves[0][0].position - fist[0].position) < 1e-9 and not moves[0][0].gripper_open
+
+
+def test_one_change_keeps_a_grasp_through_a_lift_predicted_open():
+    """After the closing, a lift predicted with the hand open: by default the hand keeps the block
+    (an action changes the gripper at most once after its first keypoint); without, it drops it."""
+    truth = _top_down_pick(_world(), "block1")
+    wrong = truth[:3] + [Keypoint(truth[3].position, truth[3].quaternion, True)]
+    world = _world()
+    assert PolicyExecutor(Scripted(wrong)).execute(world, Action("pick", "block1")).completed
+    assert Atom("holding", "block1") in true_atoms(world.snapshot())
+    world = _world()
+    PolicyExecutor(Scripted(wrong), ExecutorConfig(one_change=False)).execute(world, Action("pick", "block1"))
+    assert Atom("holding", "block1") not in true_atoms(world.snapshot())
