@@ -188,7 +188,7 @@ def test_learned_grounder_grounds_a_live_observation_like_the_cache(tiny_cache, 
     torch.manual_seed(0)
     model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)})).eval()
     save_checkpoint(tmp_path / "g.safetensors", model, "ootamp")
-    grounder = load_grounder(tmp_path / "g.safetensors")
+    grounder = load_grounder(tmp_path / "g.safetensors", rules=())     # the model's own probabilities
     assert isinstance(grounder, Grounder) and list(inspect.signature(grounder.ground).parameters) == [
         "observation", "objects", "references"]
     cache = FrameCache(tiny_cache)
