@@ -894,12 +894,23 @@ def plot(result: dict, path: Path) -> None:
 # ----------------------------------------------------------------------------------------------
 # CLI
 
+def _names(text: str) -> tuple[str, ...]:
+    """Comma-separated action names, checked (ValueError naming the unknown ones)."""
+    names = tuple(a for a in text.split(",") if a)
+    unknown = [a for a in names if a not in actions()]
+    if unknown or not names:
+        raise ValueError(f"--actions: unknown {', '.join(unknown) or '(none given)'}; known: {', '.join(actions())}")
+    return names
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m policy.fine", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="a fine cache: the first keypoints of a frame cache's episodes at full resolution")
     b.add_argument("frames", help="a frame cache of python -m grounding.data (its episode files must be where it was built)")
     b.add_argument("--out", required=True)
+    b.add_argument("--actions", default=",".join(REFINED),
+                   help=f"comma-separated actions whose first keypoints it keeps (default: {','.join(REFINED)})")
     b.add_argument("--no-progress", action="store_true")
     t = sub.add_parser("train", help="train (or resume) a fine stage")
     t.add_argument("data", help="comma-separated fine caches")
@@ -913,6 +924,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--context", default="", help="a hand camera whose whole frame also conditions the stage (wrist)")
     t.add_argument("--steps", type=int, default=1, help="2: also the keypoint after the approach (caches of policy.descents)")
     t.add_argument("--init", help="a fine stage of the same architecture to start from (warm start)")
+    t.add_argument("--actions", default=",".join(REFINED),
+                   help=f"comma-separated actions it refines (FineConfig.actions; default: {','.join(REFINED)})")
     t.add_argument("--threads", type=int, default=None)
     t.add_argument("--max-steps", type=int, default=None)
     t.add_argument("--no-resume", action="store_true")
@@ -937,11 +950,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         if args.command == "build":
-            path = build_cache(args.frames, args.out, progress=not args.no_progress)
+            path = build_cache(args.frames, args.out, _names(args.actions), progress=not args.no_progress)
             print(f"{path}: {len(FineCache(path))} first keypoints")
         elif args.command == "train":
             summary = train(args.data, args.out, args.minutes, FineTrainConfig(seed=args.seed, lr=args.lr, batch=args.batch),
-                            FineConfig(window=args.window, noise=args.noise, context=args.context, steps=args.steps),
+                            FineConfig(window=args.window, noise=args.noise, context=args.context, steps=args.steps,
+                                       actions=_names(args.actions)),
                             progress=not args.no_progress, max_steps=args.max_steps, threads=args.threads,
                             resume=not args.no_resume, init=args.init,
                             command="python -m policy.fine " + " ".join(argv if argv is not None else sys.argv[1:]))

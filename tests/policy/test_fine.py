@@ -262,6 +262,10 @@ def test_cli_help_and_build_errors(tmp_path, capsys):
     assert main(["build", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")]) == 2
     assert "nothing" in capsys.readouterr().err
     assert json.dumps(REFINED)
+    assert main(["build", str(tmp_path / "nothing"), "--out", str(tmp_path / "o"), "--actions", "lift,fly"]) == 2
+    assert "unknown fly" in capsys.readouterr().err
+    assert main(["train", str(tmp_path / "nothing"), "--out", str(tmp_path / "r"), "--actions", ""]) == 2
+    assert "--actions" in capsys.readouterr().err
 
 
 def test_the_committed_fine_stage_loads_and_matches_its_card():
