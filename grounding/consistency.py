@@ -110,17 +110,12 @@ def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = RULES) ->
         elif rule == "above" and has("above") and has("on"):
             s["above"] = np.where(np.isnan(s["above"]), np.nan, np.fmax(s["above"], s["on"]))
         elif rule == "spatial":
-            vertical = np.zeros_like(next(iter(v for v in s.values() if v.ndim == 2)), float) \
-                if any(v.ndim == 2 for v in s.values()) else None
-            if vertical is None:
-                continue
-            for rel in ("above", "in"):
-                if has(rel):
-                    r = np.nan_to_num(s[rel], nan=0.0)
-                    vertical = np.maximum(vertical, np.maximum(r, r.T))
-            for rel in ("left", "right", "front", "behind"):
-                if has(rel):
-                    s[rel] = np.minimum(s[rel], 1.0 - vertical)
+            related = [np.nan_to_num(s[r], nan=0.0) for r in ("above", "in") if has(r)]
+            if related:
+                vertical = np.maximum.reduce([np.maximum(r, r.T) for r in related])
+                for rel in ("left", "right", "front", "behind"):
+                    if has(rel):
+                        s[rel] = np.minimum(s[rel], 1.0 - vertical)
         elif rule == "empty" and has("empty") and has("in"):
             s["empty"] = np.minimum(s["empty"], 1.0 - _rowmax(s["in"], 0))
     return s
