@@ -16,18 +16,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from grounding.consistency import RULES, on_scores  # noqa: E402
+from grounding.consistency import RULES, on_scores, parse_rules  # noqa: E402
 
 
 def rule_sets(text: str) -> list[tuple[str, tuple[str, ...]]]:
-    out = []
-    for item in [t.strip() for t in text.split(";") if t.strip()]:
-        rules = () if item == "none" else RULES if item == "all" else tuple(item.split("+"))
-        bad = [r for r in rules if r not in RULES]
-        if bad:
-            raise SystemExit(f"error: --rules {item!r}: unknown rule(s) {', '.join(bad)} (known: {', '.join(RULES)})")
-        out.append((item, rules))
-    return out
+    """(label, rules) of each ';'-separated set (`grounding.consistency.parse_rules`)."""
+    try:
+        return [(item, parse_rules(item)) for item in [t.strip() for t in text.split(";") if t.strip()]]
+    except ValueError as err:
+        raise SystemExit(f"error: --rules: {err}") from None
 
 
 def wrong_observations(s: dict, p) -> dict[int, float]:

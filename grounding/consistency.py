@@ -36,6 +36,16 @@ from planner import Atom
 RULES = ("on", "in", "free", "single", "clear", "ground", "above", "spatial", "empty")
 
 
+def parse_rules(text: str) -> tuple[str, ...]:
+    """A rule set from its text: `none`, `all`, or rules joined by `+` (ValueError naming unknown ones)."""
+    rules = () if text == "none" else RULES if text == "all" else tuple(r for r in text.split("+") if r)
+    unknown = [r for r in rules if r not in RULES]
+    if unknown or not (rules or text == "none"):
+        raise ValueError(f"unknown consistency rule(s) {', '.join(unknown) or repr(text)}; known: none, all, "
+                         f"{', '.join(RULES)}")
+    return rules
+
+
 def arrays(probabilities: Mapping[Atom, float], names: Sequence[str]) -> dict[str, np.ndarray]:
     """{predicate: scalar, (n,) or (n, n) array} of an observation's atom probabilities (NaN where absent)."""
     slot = {n: i for i, n in enumerate(names)}

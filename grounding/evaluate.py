@@ -227,9 +227,8 @@ def main(argv: list[str] | None = None) -> int:
                 fitted_on = f"{args.calibrate_held_out} (held-out episodes {held})"
             calibrate(model, s)
             save_checkpoint(out / "calibrated.safetensors", model, model_name(model), {**extra, "calibrated_on": fitted_on})
-        from grounding.consistency import RULES, consistent, on_scores
-        rules = () if args.consistency == "none" else RULES if args.consistency == "all" else tuple(args.consistency.split("+"))
-        consistent({}, rules)
+        from grounding.consistency import on_scores, parse_rules
+        rules = parse_rules(args.consistency)
         cache = FrameCache(args.data)
         s = score(model, cache)
         if rules:

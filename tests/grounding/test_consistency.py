@@ -54,6 +54,10 @@ def test_round_trip_and_unknown_rules():
     with pytest.raises(ValueError, match="unknown consistency rule"):
         consistent(s, ("nonsense",))
     assert set(RULES) >= {"clear", "above", "spatial"}
+    from grounding.consistency import parse_rules
+    assert parse_rules("none") == () and parse_rules("all") == RULES and parse_rules("on+clear") == ("on", "clear")
+    with pytest.raises(ValueError, match="fly"):
+        parse_rules("on+fly")
 
 
 def test_on_is_capped_by_what_it_implies():
