@@ -7,6 +7,8 @@ Scores every observation of the cache once (`grounding.evaluate.score`), then re
 metrics (`grounding.evaluate.metrics`) with each set of rules applied to every observation's state:
 macro-F1, the worst predicate's F1, exact state, precision and ECE. A set is `none`, `all`, one
 rule or rules joined by `+`. Choose on a validation cache; report the chosen set on the test split.
+`--sigmas`: the `geometry` rule's spread, each value with every rule (the NLL of left/right/front/
+behind says which value is calibrated: `grounding.consistency.GEOMETRY_SIGMA`).
 """
 from __future__ import annotations
 
@@ -43,10 +45,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", help="the Markdown table (default: print it)")
     ap.add_argument("--rules", default="none;" + ";".join(RULES) + ";all",
                     help="';'-separated rule sets: none, all, a rule, or rules joined by '+' (default: none, each, all)")
+    ap.add_argument("--sigmas", default="", help="comma-separated spreads (m) of the geometry rule to compare, "
+                                                 "every rule applied (default: none)")
     ap.add_argument("--title", default="Consistency rules")
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
     sets = rule_sets(args.rules)
+    try:
+        sigmas = [float(x) for x in args.sigmas.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"error: --sigmas: comma-separated numbers, got {args.sigmas!r}") from None
+    if any(x <= 0 for x in sigmas):
+        raise SystemExit("error: --sigmas: positive spreads (m)")
 
     from grounding.atoms import predicates
     from grounding.data import FrameCache
@@ -65,15 +75,16 @@ def main(argv: list[str] | None = None) -> int:
     lines += [f"Regenerate: `{command}`", "",
               f"Checkpoint `{args.checkpoint}`, cache `{args.data}` ({int(s['obs'].max()) + 1} observations, "
               f"{len(s['p'])} atoms).", "",
-              "| rules | macro-F1 | worst F1 (predicate) | exact state | precision | ECE | on | ground | clear | free |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "| rules | macro-F1 | worst F1 (predicate) | exact state | precision | ECE | on | left | front | ground | clear | free |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, rules in sets:
         m = metrics({**s, "p": on_scores(s, cache, rules)})
         per = m["per_predicate"]
         worst = min(per, key=lambda k: per[k]["f1"])
         f = lambda k: f"{per[k]['f1']:.3f}" if k in per else "-"   # noqa: E731
         lines.append(f"| {label} | {m['macro_f1']:.4f} | {per[worst]['f1']:.3f} ({worst}) | {m['exact_state']:.3f} | "
-                     f"{m['precision']:.4f} | {m['ece']:.4f} | {f('on')} | {f('ground')} | {f('clear')} | {f('free')} |")
+                     f"{m['precision']:.4f} | {m['ece']:.4f} | {f('on')} | {f('left')} | {f('front')} | {f('ground')} | "
+                     f"{f('clear')} | {f('free')} |")
         print(lines[-1], flush=True)
     lines += ["", "Where whole states go wrong: the share of observations with at least one wrong atom of each predicate "
               "(a wrong observation can count under several).", "",
@@ -82,6 +93,19 @@ def main(argv: list[str] | None = None) -> int:
     for k, name in enumerate(predicates()):
         if (s["pred"] == k).any():
             lines.append(f"| {name} | " + " | ".join(f"{wrong[label][k]:.3f}" for label, _ in sets) + " |")
+    if sigmas:
+        import numpy as np
+        horizontal = np.isin(s["pred"], [predicates().index(n) for n in ("left", "right", "front", "behind")])
+        y = s["y"][horizontal] > 0.5
+        lines += ["", "The geometry rule's spread, every rule applied (NLL: of the left/right/front/behind atoms).", "",
+                  "| sigma (m) | NLL | exact state | macro-F1 | ECE |", "|---|---|---|---|---|"]
+        for sigma in sigmas:
+            p = on_scores(s, cache, RULES, sigma)
+            q = np.clip(p[horizontal], 1e-6, 1 - 1e-6)
+            nll = float(-np.mean(np.where(y, np.log(q), np.log(1 - q))))
+            m = metrics({**s, "p": p})
+            lines.append(f"| {sigma:g} | {nll:.4f} | {m['exact_state']:.3f} | {m['macro_f1']:.4f} | {m['ece']:.4f} |")
+            print(lines[-1], flush=True)
     text = "\n".join(lines) + "\n"
     if args.out:
         from sim.scene import atomic_write_text

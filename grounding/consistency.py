@@ -18,22 +18,33 @@ a min/max (Goedel) combination that changes an atom only where the atoms it depe
 - `clear`: clear(x) <= 1 - holding(x) and <= 1 - on(y, x) for every y;
 - `ground`: ground(x) <= 1 - holding(x), <= 1 - on(x, y) and <= 1 - in(x, y) for every y;
 - `above`: above(x, y) >= on(x, y);
+- `geometry` (only with `positions`, each object's located centre (n, 3) in world metres: the
+  grounder's own `locate` output): left/right/front/behind are read off the positions by the
+  simulator's definition (`sim.predicates.direction_excess`), Phi(excess / GEOMETRY_SIGMA): the
+  classifier's own guesses near the dead band are coin flips, a metric comparison is not;
 - `spatial`: left/front(x, y) <= 1 - above(x, y), 1 - above(y, x), 1 - in(x, y), 1 - in(y, x);
 - `empty`: empty(c) <= 1 - in(x, c) for every x.
 
 A state is the arrays of one observation's candidate atoms: nullary predicates a scalar, unary
 (n,), binary (n, n) over the observation's objects (`arrays` / `atoms_of` convert); missing
-entries (the diagonal) are NaN. It reads only the grounder's own probabilities.
+entries (the diagonal) are NaN. It reads only the grounder's own outputs: its probabilities and, for
+`geometry`, its located positions.
 """
 from __future__ import annotations
 
+import math
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
 from planner import Atom
+from sim.predicates import direction_excess
 
-RULES = ("on", "in", "free", "single", "clear", "ground", "above", "spatial", "empty")
+RULES = ("on", "in", "free", "single", "clear", "ground", "above", "geometry", "spatial", "empty")
+GEOMETRY_SIGMA = 0.015
+"""m: the spread of the `geometry` rule's soft threshold: of the spreads tried on validation scenes
+(`benchmarks/grounding_consistency.py --sigmas`, docs/grounding/consistency_val.md), the committed
+grounder's lowest ECE, its left/right/front/behind NLL within 1.2% of the least (0.02 m)."""
 
 
 def parse_rules(text: str) -> tuple[str, ...]:
@@ -66,14 +77,22 @@ def atoms_of(state: Mapping[str, np.ndarray], atoms: Iterable[Atom], names: Sequ
     return {a: float(state[a.name][tuple(slot[x] for x in a.args)]) for a in atoms}
 
 
+def _phi(x: np.ndarray) -> np.ndarray:
+    """The standard normal CDF."""
+    return 0.5 * (1.0 + np.vectorize(math.erf)(np.asarray(x, float) / math.sqrt(2.0)))
+
+
 def _rowmax(a: np.ndarray, axis: int) -> np.ndarray:
     """Largest entry along `axis`, ignoring NaN (the diagonal); 0 where there is none."""
     filled = np.where(np.isnan(a), 0.0, a)
     return filled.max(axis=axis) if filled.size else np.zeros(a.shape[1 - axis])
 
 
-def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = RULES) -> dict[str, np.ndarray]:
-    """`state` with the domain's definitions applied (module doc), rules in the order of RULES."""
+def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = RULES,
+               positions: np.ndarray | None = None, sigma: float = GEOMETRY_SIGMA) -> dict[str, np.ndarray]:
+    """`state` with the domain's definitions applied (module doc), rules in the order of RULES;
+    `positions` (n, 3): where the grounder located each object (the `geometry` rule needs them),
+    `sigma` (m): the spread of that rule's soft threshold."""
     unknown = [r for r in rules if r not in RULES]
     if unknown:
         raise ValueError(f"unknown consistency rule(s) {', '.join(unknown)}; known: {', '.join(RULES)}")
@@ -119,6 +138,13 @@ def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = RULES) ->
             s["ground"] = np.minimum(s["ground"], cap)
         elif rule == "above" and has("above") and has("on"):
             s["above"] = np.where(np.isnan(s["above"]), np.nan, np.fmax(s["above"], s["on"]))
+        elif rule == "geometry" and positions is not None:
+            excess = direction_excess(np.asarray(positions, float))
+            for rel, axis, flip in (("left", "left", False), ("right", "left", True),
+                                    ("front", "front", False), ("behind", "front", True)):
+                if has(rel):
+                    x = excess[axis].T if flip else excess[axis]
+                    s[rel] = np.where(np.isnan(s[rel]), np.nan, _phi(x / sigma))
         elif rule == "spatial":
             related = [np.nan_to_num(s[r], nan=0.0) for r in ("above", "in") if has(r)]
             if related:
@@ -131,9 +157,11 @@ def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = RULES) ->
     return s
 
 
-def on_scores(s: Mapping[str, np.ndarray], cache, rules: Sequence[str] = RULES) -> np.ndarray:
+def on_scores(s: Mapping[str, np.ndarray], cache, rules: Sequence[str] = RULES,
+              sigma: float = GEOMETRY_SIGMA) -> np.ndarray:
     """The probabilities of score rows `s` (`grounding.evaluate.score` over frame cache `cache`) after
-    `rules`, observation by observation."""
+    `rules`, observation by observation (with `s["located"]`, (observations, N, 3) indexed by
+    observation, the `geometry` rule reads the grounder's positions; without it, that rule does nothing)."""
     p = np.array(s["p"], float)
     if not rules:
         return p
@@ -154,6 +182,7 @@ def on_scores(s: Mapping[str, np.ndarray], cache, rules: Sequence[str] = RULES) 
             if a is None:
                 a = state[name] = np.full((n,) * len(idx), np.nan)
             a[idx] = q
-        new = consistent(state, rules)
+        located = s.get("located")
+        new = consistent(state, rules, None if located is None else located[int(s["obs"][lo]), :n], sigma)
         p[lo:hi] = [new[name][idx] for name, idx in rows]
     return p

@@ -36,17 +36,23 @@ THESIS = {"accuracy": 0.62, "precision": 0.44, "f1": 0.61, "tp": 48_000, "fp": 5
 @torch.no_grad()
 def score(model, cache: FrameCache, batch: int = 32, device: str = "cpu", index: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per atom row of every observation (or of the observations `index`): probability, truth,
-    predicate id (the atom's own, right and behind included), observation index, and the atom's text."""
+    predicate id (the atom's own, right and behind included), observation index, and the atom's text;
+    "located": where the model located each object of each observation ((len(cache), N, 3), NaN where
+    unscored or where the model does not locate)."""
     batches = Batches(cache, model.config.cameras, model.config.converse)
     own = [torch.tensor([predicate_index(Atom.parse(a).name) for a in e["atoms"]]) for e in cache.episodes]
     out = {"p": [], "y": [], "pred": [], "obs": [], "atom": []}
     model.eval()
     observations = np.arange(len(cache)) if index is None else np.asarray(index)
+    located = np.full((len(cache), max(len(e["objects"]) for e in cache.episodes), 3), np.nan, np.float32)
     for lo in range(0, len(observations), batch):
         index = observations[lo:lo + batch]
         scene, rows, labels, *_ = batches.get(index)
-        logits, _ = model({k: v.to(device) for k, v in scene.items()}, rows.to(device))
+        logits, positions = model({k: v.to(device) for k, v in scene.items()}, rows.to(device))
         p = torch.sigmoid(logits).cpu()
+        if positions is not None:
+            n = min(positions.shape[1], located.shape[1])
+            located[index, :n] = positions[:, :n].cpu().numpy()
         for k, m in enumerate(index):
             e = int(batches.episode[m])
             n = len(own[e])
@@ -55,7 +61,7 @@ def score(model, cache: FrameCache, batch: int = 32, device: str = "cpu", index:
             out["pred"].append(own[e].numpy())
             out["obs"].append(np.full(n, m))
             out["atom"].append(np.arange(n))
-    return {k: np.concatenate(v) for k, v in out.items()}
+    return {**{k: np.concatenate(v) for k, v in out.items()}, "located": located}
 
 
 def metrics(s: dict[str, np.ndarray], bins: int = 15) -> dict:

@@ -5,8 +5,9 @@
 
 One forward pass grounds a whole state. It sees only the observation (images, calibration, joint
 state) and the reference images: there is no parameter for masks, poses or true atoms. The state is
-then made consistent with the domain's definitions (`grounding.consistency`, every rule by default;
-`rules=()` gives the model's own probabilities).
+then made consistent with the domain's definitions (`grounding.consistency`, every rule by default,
+left/right/front/behind read off where the model located each object; `rules=()` gives the model's
+own probabilities).
 """
 from __future__ import annotations
 
@@ -46,11 +47,12 @@ class LearnedGrounder:
         rows = atom_rows(atoms, names, c.converse)[None].to(self.device)
         scene = {k: v.to(self.device) for k, v in
                  from_observation(observation, names, references, c.size, c.cameras).items()}
-        logits, _ = self.model(scene, rows)
+        logits, located = self.model(scene, rows)
         p = torch.sigmoid(logits[0]).cpu().numpy()
         out = {a: float(x) for a, x in zip(atoms, p)}
         if self.rules:
-            out = atoms_of(consistent(arrays(out, names), self.rules), atoms, names)
+            positions = None if located is None else located[0, :len(names)].cpu().numpy()
+            out = atoms_of(consistent(arrays(out, names), self.rules, positions), atoms, names)
         return out
 
 

@@ -337,25 +337,37 @@ def rule_open(g: SceneGeometry, t: Truth, c: PredicateConfig) -> np.ndarray:
     return by_joint | ((kinds == "jar") & ~lid_on)
 
 
-def _viewer_axes(c: PredicateConfig) -> tuple[np.ndarray, np.ndarray]:
+def viewer_axes(c: PredicateConfig = PredicateConfig()) -> tuple[np.ndarray, np.ndarray]:
     """(towards the viewer, the viewer's left) as xy unit vectors; left = z x (viewing direction)."""
-    v = np.array(c.viewer_direction)
+    v = np.array(c.viewer_direction)    # a unit vector (PredicateConfig normalises it)
     return v, np.array([v[1], -v[0]])
 
 
-def _horizontal(g: SceneGeometry, t: Truth, c: PredicateConfig, axis: np.ndarray) -> np.ndarray:
-    """[i, j]: i's centre exceeds j's along `axis` by more than the dead band, and the two are not
-    vertically related (neither above nor inside the other)."""
-    s = g.centre[:, :2] @ axis
+def direction_excess(centres: np.ndarray, c: PredicateConfig = PredicateConfig()) -> dict[str, np.ndarray]:
+    """How far (m) each centre i (N, 2 or 3) lies beyond centre j along the viewer's axes, past the
+    dead band: {"left": [i, j], "front": [i, j]}; left(i, j) / front(i, j) hold where it is > 0 and
+    the two are not vertically related. The one definition of the horizontal relations."""
+    toward, left = viewer_axes(c)
+    xy = np.asarray(centres, float)[:, :2]
+    out = {}
+    for name, axis in (("left", left), ("front", toward)):
+        s = xy @ axis
+        out[name] = s[:, None] - s[None, :] - c.direction_margin
+    return out
+
+
+def _horizontal(g: SceneGeometry, t: Truth, c: PredicateConfig, name: str) -> np.ndarray:
+    """[i, j]: i's centre exceeds j's along the viewer's `name` axis by more than the dead band, and
+    the two are not vertically related (neither above nor inside the other)."""
     vertical = t["above"] | t["above"].T | t["in"] | t["in"].T
-    return (s[:, None] - s[None, :] > c.direction_margin) & ~vertical
+    return (direction_excess(g.centre, c)[name] > 0) & ~vertical
 
 
 def rule_left(g: SceneGeometry, t: Truth, c: PredicateConfig) -> np.ndarray:
     """left(x, y): for the viewer at `viewer_direction` (default +x, the front camera, facing the
     robot), x's centre is more than `direction_margin` further to the viewer's left than y's
     (default: y_x < y_y - margin, the robot's right), and x, y are not vertically related."""
-    return _horizontal(g, t, c, _viewer_axes(c)[1])
+    return _horizontal(g, t, c, "left")
 
 
 def rule_right(g: SceneGeometry, t: Truth, c: PredicateConfig) -> np.ndarray:
@@ -366,7 +378,7 @@ def rule_right(g: SceneGeometry, t: Truth, c: PredicateConfig) -> np.ndarray:
 def rule_front(g: SceneGeometry, t: Truth, c: PredicateConfig) -> np.ndarray:
     """front(x, y): x's centre is more than `direction_margin` nearer the viewer than y's
     (default: x_x > x_y + margin, further from the robot), and x, y are not vertically related."""
-    return _horizontal(g, t, c, _viewer_axes(c)[0])
+    return _horizontal(g, t, c, "front")
 
 
 def rule_behind(g: SceneGeometry, t: Truth, c: PredicateConfig) -> np.ndarray:

@@ -91,3 +91,35 @@ def test_the_simulators_true_states_satisfy_every_rule(tiny_demos, tmp_path):
     k = next(i for i in clear if e["atoms"][i] == f"(clear {name})")
     assert s["p"][k] == 1.0 and out[k] == pytest.approx(0.05)      # a held object is not clear
 
+
+
+def test_geometry_reads_the_horizontal_relations_off_the_located_positions():
+    """left = the viewer's left (-y for the default viewer at +x), front = nearer the viewer (+x),
+    a 3 cm dead band; right/behind are the converses; a vertical relation still excludes them."""
+    at = np.array([[0.5, -0.10, 0.05], [0.5, 0.0, 0.05], [0.7, 0.01, 0.05]])
+    s = consistent(_state(), ("geometry",), positions=at)
+    assert s["left"][0, 1] > 0.99 and s["right"][1, 0] > 0.99 and s["right"][0, 1] < 0.01
+    assert s["left"][1, 2] < 0.1 and s["right"][1, 2] < 0.1           # 1 cm apart: neither
+    assert s["front"][2, 0] > 0.99 and s["behind"][0, 2] > 0.99 and s["front"][0, 1] < 0.1
+    assert np.isnan(s["left"][0, 0])
+    assert consistent(_state(), ("geometry",))["left"][0, 1] == 0.5     # no positions: nothing read
+    pair = lambda v: np.where(np.eye(3, dtype=bool), np.nan, v)         # noqa: E731
+    above = pair(0.05)
+    above[0, 1] = 0.95
+    s = consistent(_state(above=above), ("geometry", "spatial"), positions=at)
+    assert s["left"][0, 1] <= 0.05 + 1e-12                               # a is above b: not beside it
+
+
+def test_geometry_on_true_positions_keeps_the_true_horizontal_relations(tiny_demos, tmp_path):
+    """Read off the objects' true positions, the rule decides left/right/front/behind as the simulator does."""
+    from grounding.consistency import on_scores
+    from grounding.data import CacheConfig, FrameCache, build
+    cache = FrameCache(build(tiny_demos / "train", tmp_path / "cache", CacheConfig(size=16), progress=False))
+    rows = [(m, cache.state(m).astype(float)) for m in range(len(cache))]
+    s = {"p": np.concatenate([y for _, y in rows]), "obs": np.concatenate([np.full(len(y), m) for m, y in rows]),
+         "located": np.asarray(cache.array("poses")[:, :, :3, 3], float)}
+    out = on_scores(s, cache, RULES)
+    horizontal = np.concatenate([[a.split()[0].strip("(") in ("left", "right", "front", "behind")
+                                  for a in cache.episodes[cache.episode_of(m)]["atoms"]] for m, _ in rows])
+    assert horizontal.any() and not np.array_equal(out[horizontal], s["p"][horizontal])   # soft, not copied
+    assert np.array_equal(out >= 0.5, s["p"] >= 0.5)

@@ -179,5 +179,10 @@ def test_training_cli_runs_and_the_grounder_reads_its_checkpoint(tiny_cache, tmp
     with EpisodeFile(path) as ep:
         made = load_grounder(out / "last.safetensors").ground(ep.observation(3), ep.objects, ep.references)
     names = list(ep.objects)
-    want = atoms_of(consistent(arrays(probs, names)), probs, names)
+    from grounding.atoms import atom_rows
+    from grounding.inputs import from_observation
+    with EpisodeFile(path) as ep, torch.no_grad():     # where the model located each object (the geometry rule)
+        scene = from_observation(ep.observation(3), names, ep.references, model.config.size, model.config.cameras)
+        _, located = grounder.model(scene, atom_rows(list(probs), names, model.config.converse)[None])
+    want = atoms_of(consistent(arrays(probs, names), positions=located[0].numpy()), probs, names)
     assert made.keys() == want.keys() and np.allclose([made[a] for a in atoms], [want[a] for a in atoms], atol=1e-5)
