@@ -4,11 +4,11 @@
 the bare `KeypointPolicy`. Imports are lazy so that `import policy` stays light."""
 
 
-def load_policy(checkpoint, device: str = "cpu", fine=None, locator=None):
+def load_policy(checkpoint, device: str = "cpu", fine=None):
     """The `LearnedPolicy` of `checkpoint`; `fine`: a fine-stage checkpoint (`policy.fine`) that
-    refines its first keypoints; `locator`: a grounding checkpoint that locates the arguments."""
+    refines its first keypoints."""
     from policy.learned import load_policy as load
-    return load(checkpoint, device, fine, locator)
+    return load(checkpoint, device, fine)
 
 
 def load_executor(checkpoint, fine=None):

@@ -21,18 +21,16 @@ from grounding.inputs import from_observation
 from planner import Action
 from policy.executor import Prediction
 from policy.model import ARGUMENTS, KeypointNet, actions
-from sim.dataset import DatasetError
 from sim.keypoint import Keypoint, matrix_to_quaternion
 
 
 class LearnedPolicy:
     needs_observation = True
 
-    def __init__(self, net: KeypointNet, device: str = "cpu", fine=None, locator=None):
+    def __init__(self, net: KeypointNet, device: str = "cpu", fine=None):
         self.net = net.to(device).eval()
         self.device = device
         self.fine = fine
-        self.locator = None if locator is None else locator.to(device).eval()
 
     @torch.no_grad()
     def predict(self, observation, action: Action, references: Mapping[str, np.ndarray], step: int) -> Prediction:
@@ -48,14 +46,9 @@ class LearnedPolicy:
         if missing:
             raise ValueError(f"{action}: no reference image of {', '.join(missing)}")
         scene = from_observation(observation, args, references, self.net.size, self.net.cameras)
-        located = None
-        if self.locator is not None:       # the grounder's own positions of the arguments
-            c = self.locator.config
-            seen = from_observation(observation, args, references, c.size, c.cameras)
-            located = self.locator.encode({k: v.to(self.device) for k, v in seen.items()})["position"]
         out = self.net({k: v.to(self.device) for k, v in scene.items()},
                        torch.tensor([names.index(action.name)], device=self.device),
-                       torch.tensor([int(step)], device=self.device), located)
+                       torch.tensor([int(step)], device=self.device))
         R = out["rotation"][0].double().cpu().numpy()
         keypoint = Keypoint(out["position"][0].double().cpu().numpy(), matrix_to_quaternion(R),
                             bool(out["gripper"][0] > 0))
@@ -65,21 +58,13 @@ class LearnedPolicy:
         return Prediction(keypoint, done)
 
 
-def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None = None,
-                locator: str | Path | None = None) -> LearnedPolicy:
+def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None = None) -> LearnedPolicy:
     """A `LearnedPolicy` from a checkpoint of `python -m policy.train`, with the fine stage of
-    checkpoint `fine` and the arguments located by grounding checkpoint `locator` when given
-    (DatasetError naming a bad file)."""
+    checkpoint `fine` when given (DatasetError naming a bad file)."""
     from policy.train import load_checkpoint
     net, _ = load_checkpoint(path, device)
     stage = None
     if fine is not None:
         from policy.fine import load_fine
         stage = load_fine(fine, device)
-    grounder = None
-    if locator is not None:
-        from grounding.train import load_checkpoint as load_grounder_checkpoint
-        grounder, _ = load_grounder_checkpoint(locator, device)
-        if not getattr(grounder.config, "locate", False):
-            raise DatasetError(f"{locator}: a grounder without `locate` cannot locate the arguments")
-    return LearnedPolicy(net, device, stage, grounder)
+    return LearnedPolicy(net, device, stage)
