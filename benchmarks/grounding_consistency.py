@@ -7,7 +7,7 @@ Scores every observation of the cache once (`grounding.evaluate.score`), then re
 metrics (`grounding.evaluate.metrics`) with each set of rules applied to every observation's state:
 macro-F1, the worst predicate's F1, exact state, precision and ECE. A set is `none`, `all`, one
 rule or rules joined by `+`. Choose on a validation cache; report the chosen set on the test split.
-`--sigmas`: the `geometry` rule's spread, each value with every rule (the NLL of left/right/front/
+`--sigmas`: the `geometry` rule's spread, each value with the default rules (the NLL of left/right/front/
 behind says which value is calibrated: `grounding.consistency.GEOMETRY_SIGMA`).
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from grounding.consistency import RULES, on_scores, parse_rules  # noqa: E402
+from grounding.consistency import DEFAULT_RULES, RULES, on_scores, parse_rules  # noqa: E402
 
 
 def rule_sets(text: str) -> list[tuple[str, tuple[str, ...]]]:
@@ -44,9 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", required=True, help="a frame cache (python -m grounding.data)")
     ap.add_argument("--out", help="the Markdown table (default: print it)")
     ap.add_argument("--rules", default="none;" + ";".join(RULES) + ";all",
-                    help="';'-separated rule sets: none, all, a rule, or rules joined by '+' (default: none, each, all)")
+                    help="';'-separated rule sets: none, all, default, a rule, or rules joined by '+' (default: none, each, all)")
     ap.add_argument("--sigmas", default="", help="comma-separated spreads (m) of the geometry rule to compare, "
-                                                 "every rule applied (default: none)")
+                                                 "the default rules applied (default: none)")
     ap.add_argument("--title", default="Consistency rules")
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
@@ -97,10 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         import numpy as np
         horizontal = np.isin(s["pred"], [predicates().index(n) for n in ("left", "right", "front", "behind")])
         y = s["y"][horizontal] > 0.5
-        lines += ["", "The geometry rule's spread, every rule applied (NLL: of the left/right/front/behind atoms).", "",
+        lines += ["", "The geometry rule's spread, the default rules applied (NLL: of the left/right/front/behind atoms).", "",
                   "| sigma (m) | NLL | exact state | macro-F1 | ECE |", "|---|---|---|---|---|"]
         for sigma in sigmas:
-            p = on_scores(s, cache, RULES, sigma)
+            p = on_scores(s, cache, DEFAULT_RULES, sigma)
             q = np.clip(p[horizontal], 1e-6, 1 - 1e-6)
             nll = float(-np.mean(np.where(y, np.log(q), np.log(1 - q))))
             m = metrics({**s, "p": p})

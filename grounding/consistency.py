@@ -41,6 +41,10 @@ from planner import Atom
 from sim.predicates import direction_excess
 
 RULES = ("on", "in", "free", "single", "clear", "ground", "above", "geometry", "spatial", "empty")
+DEFAULT_RULES = tuple(r for r in RULES if r not in ("on", "in"))
+"""What the learned grounder applies: every rule but `on` and `in`, the set with the best exact state,
+macro-F1 and on-F1 on validation scenes (docs/grounding/consistency_val.md; capping on and in by what
+they imply costs more true atoms than false ones)."""
 GEOMETRY_SIGMA = 0.015
 """m: the spread of the `geometry` rule's soft threshold: of the spreads tried on validation scenes
 (`benchmarks/grounding_consistency.py --sigmas`, docs/grounding/consistency_val.md), the committed
@@ -48,11 +52,13 @@ grounder's lowest ECE, its left/right/front/behind NLL within 1.2% of the least 
 
 
 def parse_rules(text: str) -> tuple[str, ...]:
-    """A rule set from its text: `none`, `all`, or rules joined by `+` (ValueError naming unknown ones)."""
-    rules = () if text == "none" else RULES if text == "all" else tuple(r for r in text.split("+") if r)
+    """A rule set from its text: `none`, `all`, `default` (DEFAULT_RULES), or rules joined by `+`
+    (ValueError naming unknown ones)."""
+    named = {"none": (), "all": RULES, "default": DEFAULT_RULES}
+    rules = named[text] if text in named else tuple(r for r in text.split("+") if r)
     unknown = [r for r in rules if r not in RULES]
     if unknown or not (rules or text == "none"):
-        raise ValueError(f"unknown consistency rule(s) {', '.join(unknown) or repr(text)}; known: none, all, "
+        raise ValueError(f"unknown consistency rule(s) {', '.join(unknown) or repr(text)}; known: none, all, default, "
                          f"{', '.join(RULES)}")
     return rules
 
@@ -88,7 +94,7 @@ def _rowmax(a: np.ndarray, axis: int) -> np.ndarray:
     return filled.max(axis=axis) if filled.size else np.zeros(a.shape[1 - axis])
 
 
-def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = RULES,
+def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = DEFAULT_RULES,
                positions: np.ndarray | None = None, sigma: float = GEOMETRY_SIGMA) -> dict[str, np.ndarray]:
     """`state` with the domain's definitions applied (module doc), rules in the order of RULES;
     `positions` (n, 3): where the grounder located each object (the `geometry` rule needs them),
@@ -157,7 +163,7 @@ def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = RULES,
     return s
 
 
-def on_scores(s: Mapping[str, np.ndarray], cache, rules: Sequence[str] = RULES,
+def on_scores(s: Mapping[str, np.ndarray], cache, rules: Sequence[str] = DEFAULT_RULES,
               sigma: float = GEOMETRY_SIGMA) -> np.ndarray:
     """The probabilities of score rows `s` (`grounding.evaluate.score` over frame cache `cache`) after
     `rules`, observation by observation (with `s["located"]`, (observations, N, 3) indexed by

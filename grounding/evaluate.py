@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--calibrate", metavar="VAL", help="fit per-predicate temperatures and biases on this cache first")
     ap.add_argument("--consistency", default="none", metavar="RULES",
                     help="apply grounding.consistency's rules to every observation's state first: none (default, the "
-                         "model's own probabilities), all (what the learned grounder does), or rules joined by '+'")
+                         "model's own probabilities), default (what the learned grounder does), all, or rules joined by '+'")
     ap.add_argument("--calibrate-held-out", metavar="TRAIN",
                     help="fit them on the training cache's episodes that training held out for validation")
     args = ap.parse_args(argv)

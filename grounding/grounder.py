@@ -5,7 +5,7 @@
 
 One forward pass grounds a whole state. It sees only the observation (images, calibration, joint
 state) and the reference images: there is no parameter for masks, poses or true atoms. The state is
-then made consistent with the domain's definitions (`grounding.consistency`, every rule by default,
+then made consistent with the domain's definitions (`grounding.consistency.DEFAULT_RULES` by default,
 left/right/front/behind read off where the model located each object; `rules=()` gives the model's
 own probabilities).
 """
@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from grounding.atoms import atom_rows
-from grounding.consistency import RULES, arrays, atoms_of, consistent
+from grounding.consistency import DEFAULT_RULES, arrays, atoms_of, consistent
 from grounding.inputs import from_observation
 from planner import Atom
 
@@ -27,7 +27,7 @@ class LearnedGrounder:
     name = "learned"
     needs_observation = True
 
-    def __init__(self, model, device: str = "cpu", rules: Sequence[str] = RULES):
+    def __init__(self, model, device: str = "cpu", rules: Sequence[str] = DEFAULT_RULES):
         self.model = model.eval()
         self.device = device
         self.rules = tuple(rules)
@@ -56,7 +56,7 @@ class LearnedGrounder:
         return out
 
 
-def load_grounder(checkpoint: str | Path, rules: Sequence[str] = RULES) -> LearnedGrounder:
+def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES) -> LearnedGrounder:
     """A `LearnedGrounder` from a checkpoint of `python -m grounding.train` (safetensors, no pickles),
     applying the consistency `rules`."""
     from grounding.train import load_checkpoint

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from grounding.consistency import RULES, arrays, atoms_of, consistent
+from grounding.consistency import DEFAULT_RULES, RULES, arrays, atoms_of, consistent
 from planner import Atom
 
 NAMES = ["a", "b", "c"]
@@ -55,7 +55,7 @@ def test_round_trip_and_unknown_rules():
         consistent(s, ("nonsense",))
     assert set(RULES) >= {"clear", "above", "spatial"}
     from grounding.consistency import parse_rules
-    assert parse_rules("none") == () and parse_rules("all") == RULES and parse_rules("on+clear") == ("on", "clear")
+    assert parse_rules("none") == () and parse_rules("all") == RULES and parse_rules("default") == DEFAULT_RULES and parse_rules("on+clear") == ("on", "clear")
     with pytest.raises(ValueError, match="fly"):
         parse_rules("on+fly")
 
