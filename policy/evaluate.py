@@ -603,6 +603,9 @@ def executor_text(results: dict) -> str:
     if full.one_change:
         text += ("After its first keypoint an action changed the gripper at most once; a later predicted change was "
                  "not made (`ExecutorConfig.one_change`). ")
+    if full.square_push:
+        text += ("An empty fist's level push turned its fingers across the push first, where it was "
+                 "(`ExecutorConfig.square_push`). ")
     if full.regrasp:
         text += (f"A grasp gone wrong (the hand stopped short of its descent, or closed on nothing: its own joint "
                  f"state) was undone and the action started over, up to {full.regrasp} time(s) (`ExecutorConfig.regrasp`). ")
@@ -681,6 +684,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--regrasp", type=int, default=ExecutorConfig.regrasp, metavar="N",
                     help="a grasp gone wrong (the hand stopped short, or closed on nothing) is undone and the action "
                          f"started over, up to N times (ExecutorConfig.regrasp, default {ExecutorConfig.regrasp})")
+    ap.add_argument("--no-square-push", dest="square_push", action="store_false",
+                    help="an empty fist pushes with the fingers as predicted (default: it turns them across the push "
+                         "first, ExecutorConfig.square_push)")
     ap.add_argument("--fine", metavar="FINE_CHECKPOINT",
                     help="refine the policy's first keypoints with this fine stage (python -m policy.fine)")
     ap.add_argument("--no-record", dest="record", action="store_false",
@@ -701,7 +707,8 @@ def main(argv: list[str] | None = None) -> int:
         actions = select_actions(args.actions)
         check_seeds(args.seed_base, max(args.trials, 1), args.max_attempts)
         chosen = {"refine": args.refine, "relax": args.relax, "turn_first_deg": args.turn_first,
-                  "grip_in_place": args.grip_in_place, "one_change": args.one_change, "regrasp": args.regrasp}
+                  "grip_in_place": args.grip_in_place, "one_change": args.one_change, "regrasp": args.regrasp,
+                  "square_push": args.square_push}
         executor = {k: v for k, v in chosen.items() if v != getattr(ExecutorConfig, k)}
         config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, executor, args.fine)
         dataset = dataset_metrics(args.checkpoint, args.data) if args.data else None

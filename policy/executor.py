@@ -33,6 +33,12 @@ afar is the least precise keypoint: the descent from it then does not sweep the 
 through what they are about to grasp). Moves with the gripper closed (carrying, turning a handle,
 pouring) are left as they are.
 
+Pushing square (`square_push`, on by default): a straight, level move of at least `push_distance` by an
+empty fist (the gripper closed on nothing, by its own opening: a slide's push) first turns the fist
+where it is so that its fingers lie across the move, the way the expert pushes (`sim.expert`: slide-on),
+then pushes. The policy's yaw for a fist is its least precise output, and a fist pushing with a
+corner first turns the block off its line.
+
 Gripping in place (`grip_in_place`, on by default): a predicted keypoint after an action's first that
 opens or closes the gripper is executed where the hand is (only the fingers move), as every grasp
 and release of the expert is (`sim.expert`: the closing and the opening keypoints repeat the pose
@@ -143,6 +149,8 @@ class ExecutorConfig:
     refine_fraction: float = 0.7     # share of the way moved before predicting again
     relax: int = 0                   # an unreachable rotation: tries turned part of the way (0: none)
     turn_first_deg: float = 0.0      # an open hand's straight move turning more than this turns in place first (0: off)
+    square_push: bool = True         # an empty fist pushing sideways turns its fingers across the push first
+    push_distance: float = 0.05      # m: a straight, level move of an empty fist at least this long is a push
     grip_in_place: bool = True       # a predicted gripper change happens where the hand is
     one_change: bool = True          # at most one gripper change after an action's first keypoint
     regrasp: int = 1                 # grasps gone wrong undone and the action started over (0: never)
@@ -249,6 +257,29 @@ class PolicyExecutor:
         return Outcome(False, KEYPOINT_BUDGET, f"{action}: not done after {budget} keypoints", budget,
                        world.time - t0)
 
+    def _squared(self, X_WE: np.ndarray, keypoint: Keypoint) -> Keypoint:
+        """`keypoint` with the fingers' axis turned across the move, when the move is a push of an
+        empty fist (closed, holding nothing by its own opening; level; at least `push_distance`),
+        after turning the fist so where it is; otherwise `keypoint` unchanged."""
+        from sim.keypoint import matrix_to_quaternion, quaternion_to_matrix
+        c, motion = self.config, self._motion
+        d = keypoint.position - X_WE[:3, 3]
+        flat = np.linalg.norm(d[:2])
+        if (keypoint.gripper_open or motion.gripper_open() or motion.world.gripper_opening() >= c.empty_width
+                or flat < c.push_distance or abs(d[2]) > 0.5 * flat):
+            return keypoint
+        R = quaternion_to_matrix(keypoint.quaternion)
+        z = R[:, 2]
+        across = np.array([-d[1], d[0], 0.0]) / flat
+        y = across - (across @ z) * z
+        y /= np.linalg.norm(y)
+        if y @ X_WE[:3, 1] < 0:            # the fingers are symmetric: the turn nearer the hand's own
+            y = -y
+        R = np.column_stack([np.cross(y, z), y, z])
+        squared = Keypoint(keypoint.position, matrix_to_quaternion(R), keypoint.gripper_open)
+        motion.move_to_keypoint(Keypoint(X_WE[:3, 3].copy(), squared.quaternion, False), linear=True)
+        return squared
+
     def _back_off(self) -> None:
         """Open where the hand is, then back off `retreat` along its approach axis (its z)."""
         X = self._motion.world.ee_pose().GetAsMatrix4()
@@ -262,6 +293,8 @@ class PolicyExecutor:
         from sim.motion import MotionFailure
         c, motion = self.config, self._motion
         X = motion.world.ee_pose().GetAsMatrix4()
+        if c.square_push and linear:
+            keypoint = self._squared(X, keypoint)
         if (c.turn_first_deg > 0 and linear and keypoint.gripper_open and motion.gripper_open()
                 and np.linalg.norm(keypoint.position - X[:3, 3]) > 0.01
                 and turn_angle_deg(X[:3, :3], keypoint) > c.turn_first_deg):

@@ -303,3 +303,39 @@ def test_one_change_keeps_a_grasp_through_a_lift_predicted_open():
     world = _world()
     PolicyExecutor(Scripted(wrong), ExecutorConfig(one_change=False)).execute(world, Action("pick", "block1"))
     assert Atom("holding", "block1") not in true_atoms(world.snapshot())
+
+
+def _fist_slide(world, finger_yaw):
+    """A fist behind block1, down, pushed 16 cm along +x, lifted: the fingers along `finger_yaw`."""
+    from sim.kinematics import PandaKinematics
+    q = matrix_to_quaternion(PandaKinematics(world.urdf, world.scene.table_height).top_down(finger_yaw, np.pi).matrix())
+    o = world.snapshot().objects["block1"]
+    low = world.scene.table_height + 0.02
+    start, end = o.position[:2] - [o.half_extents[0] + 0.035, 0.0], o.position[:2] + [0.16, 0.0]
+    return [Keypoint(np.array([*start, low + 0.1]), q, False), Keypoint(np.array([*start, low]), q, False),
+            Keypoint(np.array([*end, low]), q, False), Keypoint(np.array([*end, low + 0.1]), q, False)]
+
+
+def test_square_push_turns_an_empty_fist_across_its_push_first(monkeypatch):
+    """A fist whose fingers are 40 degrees off square to its push: with `square_push` it turns in place
+    behind the block, then pushes with its fingers' axis across the push; its approach, descent and
+    lift are as predicted; without the option every keypoint is one move, as predicted."""
+    from sim.keypoint import quaternion_to_matrix
+    moves = _spy_moves(monkeypatch)
+    world = _world()
+    plan = _fist_slide(world, np.pi / 2 + np.radians(40))
+    x0 = world.snapshot().objects["block1"].position[0]
+    outcome = PolicyExecutor(Scripted(plan)).execute(
+        world, Action("slide-on", "block1", "block2"))
+    assert outcome.completed and len(moves) == 5               # approach, descend, turn in place, push, lift
+    turn, push = moves[2][0], moves[3][0]
+    assert np.linalg.norm(turn.position - moves[2][1]) < 1e-9  # where the fist was
+    assert np.allclose(turn.quaternion, push.quaternion) and np.allclose(push.position, plan[2].position)
+    fingers = quaternion_to_matrix(push.quaternion)[:, 1]
+    assert abs(fingers[0]) < 0.02 and abs(fingers[2]) < 1e-6   # across the push from where the fist is (+x), level
+    assert np.allclose(moves[4][0].quaternion, plan[3].quaternion)  # the lift: vertical, as predicted
+    assert world.snapshot().objects["block1"].position[0] > x0 + 0.08   # pushed
+    moves.clear()
+    PolicyExecutor(Scripted(plan), ExecutorConfig(square_push=False)).execute(_world(), Action("slide-on", "block1", "block2"))
+    assert len(moves) == 4 and np.allclose(moves[2][0].quaternion, plan[2].quaternion)
+    assert ExecutorConfig().square_push                          # on by default
