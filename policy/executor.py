@@ -170,6 +170,8 @@ class ExecutorConfig:
                              f"{self.refine_fraction}, {self.refine_distance}")
         if not isinstance(self.regrasp, int) or self.regrasp < 0:
             raise ValueError(f"regrasp must be a non-negative integer, got {self.regrasp!r}")
+        if not self.push_distance > 0:
+            raise ValueError(f"push_distance must be > 0, got {self.push_distance!r}")
         if not self.empty_width > 0 or not self.retreat > 0 or not self.stall > 0:
             raise ValueError(f"empty_width, stall and retreat must be > 0, got {self.empty_width}, {self.stall}, "
                              f"{self.retreat}")
@@ -258,9 +260,9 @@ class PolicyExecutor:
                        world.time - t0)
 
     def _squared(self, X_WE: np.ndarray, keypoint: Keypoint) -> Keypoint:
-        """`keypoint` with the fingers' axis turned across the move, when the move is a push of an
+        """`keypoint` with the fingers' axis turned across the move when the move is a push of an
         empty fist (closed, holding nothing by its own opening; level; at least `push_distance`),
-        after turning the fist so where it is; otherwise `keypoint` unchanged."""
+        the fist turned so where it is first; otherwise `keypoint` unchanged."""
         from sim.keypoint import matrix_to_quaternion, quaternion_to_matrix
         c, motion = self.config, self._motion
         d = keypoint.position - X_WE[:3, 3]

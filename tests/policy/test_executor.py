@@ -339,3 +339,5 @@ def test_square_push_turns_an_empty_fist_across_its_push_first(monkeypatch):
     PolicyExecutor(Scripted(plan), ExecutorConfig(square_push=False)).execute(_world(), Action("slide-on", "block1", "block2"))
     assert len(moves) == 4 and np.allclose(moves[2][0].quaternion, plan[2].quaternion)
     assert ExecutorConfig().square_push                          # on by default
+    with pytest.raises(ValueError, match="push_distance"):
+        ExecutorConfig(push_distance=0.0)
