@@ -337,7 +337,7 @@ def rule_open(g: SceneGeometry, t: Truth, c: PredicateConfig) -> np.ndarray:
     return by_joint | ((kinds == "jar") & ~lid_on)
 
 
-def viewer_axes(c: PredicateConfig = PredicateConfig()) -> tuple[np.ndarray, np.ndarray]:
+def _viewer_axes(c: PredicateConfig) -> tuple[np.ndarray, np.ndarray]:
     """(towards the viewer, the viewer's left) as xy unit vectors; left = z x (viewing direction)."""
     v = np.array(c.viewer_direction)    # a unit vector (PredicateConfig normalises it)
     return v, np.array([v[1], -v[0]])
@@ -347,7 +347,7 @@ def direction_excess(centres: np.ndarray, c: PredicateConfig = PredicateConfig()
     """How far (m) each centre i (N, 2 or 3) lies beyond centre j along the viewer's axes, past the
     dead band: {"left": [i, j], "front": [i, j]}; left(i, j) / front(i, j) hold where it is > 0 and
     the two are not vertically related. The one definition of the horizontal relations."""
-    toward, left = viewer_axes(c)
+    toward, left = _viewer_axes(c)
     xy = np.asarray(centres, float)[:, :2]
     out = {}
     for name, axis in (("left", left), ("front", toward)):
