@@ -1,10 +1,13 @@
 """How long one prediction of the learned policy takes on this CPU: `LearnedPolicy.predict` on a live
 observation (a task's scene with the dataset's cameras, rendered once), the coarse network alone and
 with the fine stage's refinement (the first keypoint, the one after the approach, a later one that is
-not refined), median and 90th percentile over repeats; rendering the observation is not counted.
+not refined), and those again with the locator (a grounder placing the arguments from the whole
+scene, `policy.learned`; `--locator none`: without those rows), median and 90th percentile over
+repeats; rendering the observation is not counted.
 
     python benchmarks/policy_latency.py [--policy policy/checkpoints/policy.safetensors] \\
-        [--fine policy/checkpoints/fine.safetensors] [--task stack_blocks] [--repeats 30] [--threads 1] [--out FILE.md]
+        [--fine policy/checkpoints/fine.safetensors] [--locator grounding/checkpoints/grounder.safetensors|none] \\
+        [--task stack_blocks] [--repeats 30] [--threads 1] [--out FILE.md]
 """
 from __future__ import annotations
 
@@ -34,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy", default="policy/checkpoints/policy.safetensors")
     ap.add_argument("--fine", default="policy/checkpoints/fine.safetensors")
+    ap.add_argument("--locator", default="grounding/checkpoints/grounder.safetensors",
+                    help="a grounder that places the arguments (rows with it); none: no such rows")
     ap.add_argument("--task", default="stack_blocks")
     ap.add_argument("--seed", type=int, default=5_000_000)
     ap.add_argument("--repeats", type=int, default=30)
@@ -54,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--repeats: at least 1")
         coarse = load_policy(args.policy)
         fine = load_policy(args.policy, fine=args.fine)
+        locator = None if args.locator == "none" else load_policy(args.policy, fine=args.fine, locator=args.locator)
         task = get_task(args.task)
         scene = task.scene(args.seed)
     except (DatasetError, TaskError, ValueError, KeyError) as err:
@@ -69,10 +75,12 @@ def main(argv: list[str] | None = None) -> int:
     for step, what in ((0, "first keypoint"), (1, "after the approach"), (2, "a later keypoint")):
         refined = stage.refines(action.name, step)
         rows.append((f"with the fine stage, {what} ({'refined' if refined else 'not refined'})", fine, step))
+    if locator is not None:
+        rows += [(f"{label}, located by the grounder", locator, step) for label, _, step in rows[1:]]
     lines = [f"# One prediction of the learned policy ({args.threads} torch thread(s), this machine's CPU)", "",
              "Regenerate: `python benchmarks/policy_latency.py " + " ".join(map(shlex.quote, argv if argv is not None else sys.argv[1:])) + "`",
              "", f"`{action}` in {args.task} (seed {args.seed}), {len(obs.cameras)} cameras at "
-             f"{next(iter(obs.cameras.values())).rgb.shape[0]} px, {args.repeats} repeats; rendering not counted.", "",
+             f"{next(iter(obs.cameras.values())).rgb.shape[0]} px, {len(refs)} objects, {args.repeats} repeats; rendering not counted.", "",
              "| prediction | median ms | p90 ms |", "|---|---|---|"]
     for label, policy, step in rows:
         t = timings(policy, obs, action, refs, step, args.repeats)

@@ -2,7 +2,7 @@
 label for the same state (the expert's keypoints for the action, from the live world where it starts).
 
     python benchmarks/policy_trace.py policy/checkpoints/policy.safetensors [--fine policy/checkpoints/fine.safetensors] \\
-        --action grasp --trials 6 [--seed-base 3000000] [--out FILE.md]
+        [--locator grounding/checkpoints/grounder.safetensors] --action grasp --trials 6 [--seed-base 3000000] [--out FILE.md]
 
 A trial is `policy.evaluate`'s (the same task, seed and success); each line gives a step's error
 (cm, its x y z, degrees), the gripper (policy/expert) and how far the hand was from the label.
@@ -101,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint")
     ap.add_argument("--fine", help="a fine-stage checkpoint (policy.fine)")
+    ap.add_argument("--locator", help="a grounder that places the arguments from the whole scene (policy.learned)")
     ap.add_argument("--action", required=True)
     ap.add_argument("--trials", type=int, default=6)
     ap.add_argument("--seed-base", type=int, default=3_000_000)
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     evaluate.quiet_drake()
     try:
-        policy = load_policy(args.checkpoint, fine=args.fine)
+        policy = load_policy(args.checkpoint, fine=args.fine, locator=args.locator)
     except DatasetError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -23,6 +23,7 @@ GROUNDING_CHECKPOINT = Path(__file__).resolve().parents[1] / "grounding" / "chec
 POLICY_CHECKPOINT = Path(__file__).resolve().parents[1] / "policy" / "checkpoints" / "policy.safetensors"
 FINE_CHECKPOINT = POLICY_CHECKPOINT.with_name("fine.safetensors")
 NO_FINE = "none"
+NO_LOCATOR = "none"
 GROUNDINGS = ("oracle", "learned")
 POLICIES = ("expert", "learned")
 
@@ -49,6 +50,9 @@ class EpisodeSpec:
     policy_checkpoint: str | None = None      # learned policy's checkpoint (default: the committed one)
     fine_checkpoint: str | None = None        # its fine stage (policy.fine; default: the committed one when there
                                               # is one; "none": without)
+    locator_checkpoint: str | None = None     # the grounder that places its arguments (policy.learned; default:
+                                              # the learned grounding's, else the committed grounder when there is
+                                              # one; "none": the policy encoder's own positions)
 
 
 def parse_goal(text: str, objects: dict[str, str]) -> list[Literal]:
@@ -143,7 +147,8 @@ def make_executor(spec: EpisodeSpec) -> SkillExecutor:
     if spec.policy == "expert":
         return ExpertExecutor(spec.seed)
     import policy  # the policy package provides load_executor(checkpoint, fine) -> SkillExecutor
-    return policy.load_executor(checkpoint("policy", spec.policy_checkpoint), fine_checkpoint(spec))
+    return policy.load_executor(checkpoint("policy", spec.policy_checkpoint), fine_checkpoint(spec),
+                                locator_checkpoint(spec))
 
 
 def fine_checkpoint(spec: EpisodeSpec) -> Path | None:
@@ -160,6 +165,23 @@ def fine_checkpoint(spec: EpisodeSpec) -> Path | None:
     return path
 
 
+def locator_checkpoint(spec: EpisodeSpec) -> Path | None:
+    """The grounder that places the learned policy's arguments: `spec.locator_checkpoint`, else the
+    learned grounding's checkpoint, else the committed grounder when there is one; None for "none"
+    (BadInput for a named file that is missing)."""
+    if spec.locator_checkpoint == NO_LOCATOR:
+        return None
+    if spec.locator_checkpoint is None:
+        if spec.grounding == "learned":
+            return checkpoint("grounding", spec.grounding_checkpoint)
+        return GROUNDING_CHECKPOINT if GROUNDING_CHECKPOINT.is_file() else None
+    path = Path(spec.locator_checkpoint)
+    if not path.is_file():
+        raise BadInput(f"--locator-checkpoint {path}: no such file (a grounder, made by python -m grounding.train; "
+                       f"'{NO_LOCATOR}' lets the policy place the arguments itself)")
+    return path
+
+
 def check_modes(spec: EpisodeSpec) -> None:
     """BadInput now, before any world is built, for an unknown mode or a missing checkpoint."""
     if spec.grounding not in GROUNDINGS:
@@ -171,6 +193,7 @@ def check_modes(spec: EpisodeSpec) -> None:
     if spec.policy == "learned":
         checkpoint("policy", spec.policy_checkpoint)
         fine_checkpoint(spec)
+        locator_checkpoint(spec)
 
 
 def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str | Path | None = None,

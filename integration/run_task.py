@@ -52,6 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
     how.add_argument("--fine-checkpoint", metavar="FILE|none",
                      help="the learned policy's fine stage, which refines each action's first keypoint (policy.fine; "
                           "default: policy/checkpoints/fine.safetensors when there is one; none: without)")
+    how.add_argument("--locator-checkpoint", metavar="FILE|none",
+                     help="the grounder that places the learned policy's arguments, shown the whole scene (policy.learned; "
+                          "default: the learned grounding's checkpoint, else grounding/checkpoints/grounder.safetensors; "
+                          "none: the policy's own encoder)")
     how.add_argument("--replans", type=int, default=3, help="replanning budget (default 3)")
     how.add_argument("--disturb", metavar="after=K", help="after the K-th successful action, move a random "
                      "movable object to a free spot (or drop what is held)")
@@ -89,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     task = args.task if (args.task or kinds or args.scene) else DEFAULT_TASK
     spec = EpisodeSpec(task=task, kinds=kinds, goal=args.goal, scene_file=args.scene, seed=args.seed,
                        grounding=args.grounding, policy=args.policy, grounding_checkpoint=args.grounding_checkpoint,
-                       policy_checkpoint=args.policy_checkpoint, fine_checkpoint=args.fine_checkpoint)
+                       policy_checkpoint=args.policy_checkpoint, fine_checkpoint=args.fine_checkpoint,
+                       locator_checkpoint=args.locator_checkpoint)
     meshcat = None
     try:
         if args.viewer:

@@ -1,17 +1,19 @@
 """policy: learned skills (observation + action + its arguments' references -> keypoints).
 
-`load_executor(checkpoint, fine)` is what `integration` uses (`--policy learned`, with the committed fine stage); `load_policy` gives
+`load_executor(checkpoint, fine, locator)` is what `integration` uses (`--policy learned`, with the committed fine stage
+and the grounder as locator); `load_policy` gives
 the bare `KeypointPolicy`. Imports are lazy so that `import policy` stays light."""
 
 
-def load_policy(checkpoint, device: str = "cpu", fine=None):
+def load_policy(checkpoint, device: str = "cpu", fine=None, locator=None):
     """The `LearnedPolicy` of `checkpoint`; `fine`: a fine-stage checkpoint (`policy.fine`) that
-    refines its first keypoints."""
+    refines its first keypoints; `locator`: a grounding checkpoint that locates the arguments."""
     from policy.learned import load_policy as load
-    return load(checkpoint, device, fine)
+    return load(checkpoint, device, fine, locator)
 
 
-def load_executor(checkpoint, fine=None):
-    """A `PolicyExecutor` (the loop's skill executor) running the learned policy of `checkpoint`."""
+def load_executor(checkpoint, fine=None, locator=None):
+    """A `PolicyExecutor` (the loop's skill executor) running the learned policy of `checkpoint`
+    (`fine`, `locator`: as `load_policy`'s)."""
     from policy.executor import PolicyExecutor
-    return PolicyExecutor(load_policy(checkpoint, fine=fine))
+    return PolicyExecutor(load_policy(checkpoint, fine=fine, locator=locator))

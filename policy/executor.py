@@ -100,7 +100,8 @@ class Prediction:
 
 @runtime_checkable
 class KeypointPolicy(Protocol):
-    """Observation + action + its arguments' reference images + progress -> next keypoint."""
+    """Observation + action + the scene's reference images (every object's: the arguments' at least)
+    + progress -> next keypoint."""
 
     needs_observation: bool
 
@@ -200,7 +201,7 @@ class PolicyExecutor:
         from sim.motion import MotionFailure, MotionPlanner
         if self._motion is None or self._motion.world is not world:
             self._motion = MotionPlanner(world, seed=self.seed)
-        refs = {name: references[name] for name in action.args} if references else {}
+        refs = dict(references or {})    # every object's: a policy may look at the whole scene (policy.learned)
         budget = self.budget(action)
         t0 = world.time
 

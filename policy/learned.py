@@ -8,6 +8,10 @@ reference images of the action's arguments (the first two, as the frame cache ke
 step; inputs are made by `grounding.inputs.from_observation`, exactly as training's cache. With a
 fine stage (`policy.fine.FineStage`), the first keypoint of an action it knows (and, for a two-step
 stage, the one after the approach) is refined from a closer look at the full-resolution images around it.
+With a locator (a grounder with `locate`, `load_policy(..., locator=F)`), the arguments' positions that
+anchor its keypoints and make its pair geometry are the grounder's, which is shown every object of the
+scene that the references name, in place of the policy encoder's own (which sees only the arguments):
+the rest of the scene tells the grounder which object is which (docs/policy/locator.md).
 """
 from __future__ import annotations
 
@@ -21,16 +25,35 @@ from grounding.inputs import from_observation
 from planner import Action
 from policy.executor import Prediction
 from policy.model import ARGUMENTS, KeypointNet, actions
+from sim.dataset import DatasetError
 from sim.keypoint import Keypoint, matrix_to_quaternion
 
 
 class LearnedPolicy:
     needs_observation = True
 
-    def __init__(self, net: KeypointNet, device: str = "cpu", fine=None):
+    def __init__(self, net: KeypointNet, device: str = "cpu", fine=None, locator=None):
         self.net = net.to(device).eval()
         self.device = device
         self.fine = fine
+        if locator is not None and not getattr(locator.config, "locate", False):
+            raise ValueError("the locator is a grounder without `locate`: it cannot say where the arguments are")
+        self.locator = None if locator is None else locator.to(device).eval()
+
+    def _locate(self, observation, args: list[str], references: Mapping[str, np.ndarray]):
+        """(the policy's scene of the arguments, where the locator puts them (1, len(args), 3)): the
+        locator sees every object it has a reference of, which places each better than the
+        arguments alone (docs/policy/locator.md); one set of images when both read the same ones."""
+        c = self.locator.config
+        everything = list(references)
+        seen = from_observation(observation, everything, references, c.size, c.cameras)
+        position = self.locator.encode({k: v.to(self.device) for k, v in seen.items()})["position"]
+        take = [everything.index(a) for a in args]
+        if c.size == self.net.size and tuple(c.cameras) == self.net.cameras:
+            scene = {**seen, "references": seen["references"][:, take], "count": torch.tensor([len(args)])}
+        else:
+            scene = from_observation(observation, args, references, self.net.size, self.net.cameras)
+        return scene, position[:, take]
 
     @torch.no_grad()
     def predict(self, observation, action: Action, references: Mapping[str, np.ndarray], step: int) -> Prediction:
@@ -45,10 +68,14 @@ class LearnedPolicy:
         missing = [a for a in args if a not in references]
         if missing:
             raise ValueError(f"{action}: no reference image of {', '.join(missing)}")
-        scene = from_observation(observation, args, references, self.net.size, self.net.cameras)
+        located = None
+        if self.locator is None:
+            scene = from_observation(observation, args, references, self.net.size, self.net.cameras)
+        else:
+            scene, located = self._locate(observation, args, references)
         out = self.net({k: v.to(self.device) for k, v in scene.items()},
                        torch.tensor([names.index(action.name)], device=self.device),
-                       torch.tensor([int(step)], device=self.device))
+                       torch.tensor([int(step)], device=self.device), located)
         R = out["rotation"][0].double().cpu().numpy()
         keypoint = Keypoint(out["position"][0].double().cpu().numpy(), matrix_to_quaternion(R),
                             bool(out["gripper"][0] > 0))
@@ -58,13 +85,21 @@ class LearnedPolicy:
         return Prediction(keypoint, done)
 
 
-def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None = None) -> LearnedPolicy:
+def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None = None,
+                locator: str | Path | None = None) -> LearnedPolicy:
     """A `LearnedPolicy` from a checkpoint of `python -m policy.train`, with the fine stage of
-    checkpoint `fine` when given (DatasetError naming a bad file)."""
+    checkpoint `fine` and the arguments located by grounding checkpoint `locator` when given
+    (DatasetError naming a bad file)."""
     from policy.train import load_checkpoint
     net, _ = load_checkpoint(path, device)
     stage = None
     if fine is not None:
         from policy.fine import load_fine
         stage = load_fine(fine, device)
-    return LearnedPolicy(net, device, stage)
+    grounder = None
+    if locator is not None:
+        from grounding.train import load_checkpoint as load_grounder_checkpoint
+        grounder, _ = load_grounder_checkpoint(locator, device)
+        if not getattr(grounder.config, "locate", False):
+            raise DatasetError(f"{locator}: a grounder without `locate` cannot locate the arguments")
+    return LearnedPolicy(net, device, stage, grounder)

@@ -149,7 +149,9 @@ class KeypointNet(nn.Module):
     def size(self) -> int:
         return self.encoder.config.size
 
-    def forward(self, scene: dict, action: torch.Tensor, step: torch.Tensor) -> dict:
+    def forward(self, scene: dict, action: torch.Tensor, step: torch.Tensor, located: torch.Tensor | None = None) -> dict:
+        """`located` (B, N, 3): where the arguments are, from another model (a grounder's `locate`),
+        in place of the encoder's own positions (anchors and pair geometry alike)."""
         c = self.config
         B = action.shape[0]
         N = scene["references"].shape[1]
@@ -163,6 +165,11 @@ class KeypointNet(nn.Module):
         a, b = slots[:, :1], slots[:, 1:]
         objects = enc["objects"]
         geo = dict(enc)
+        if located is not None:
+            if "position" not in enc or located.shape != enc["position"].shape:
+                raise ValueError(f"located: the arguments' positions {tuple(enc.get('position', objects[..., :3]).shape)}, "
+                                 f"got {tuple(located.shape)}")
+            geo["position"] = located.to(enc["position"])
         if "position" in enc:
             located = slots >= 0
         else:                           # an encoder without `locate`: no located anchors

@@ -77,6 +77,7 @@ def test_unreachable_goal_is_a_clear_no_plan_failure(capsys):
     (["--grounding", "learned", "--grounding-checkpoint", "no/such.safetensors"], "no checkpoint at no/such.safetensors"),
     (["--policy", "learned", "--policy-checkpoint", "no/such.safetensors"], "no checkpoint at no/such.safetensors"),
     (["--policy", "learned", "--fine-checkpoint", "no/such.safetensors"], "--fine-checkpoint no/such.safetensors"),
+    (["--policy", "learned", "--locator-checkpoint", "no/such.safetensors"], "--locator-checkpoint no/such.safetensors"),
 ])
 def test_bad_input_exits_2_with_a_message(args, message):
     out = run(*args, timeout=120)
@@ -140,6 +141,19 @@ def test_the_fine_stage_is_the_committed_one_unless_named_or_none(tmp_path):
     mine = tmp_path / "fine.safetensors"
     mine.write_bytes(b"x")
     assert fine_checkpoint(EpisodeSpec(policy="learned", fine_checkpoint=str(mine))) == mine
+
+
+def test_the_locator_is_the_learned_grounders_else_the_committed_one_unless_named_or_none(tmp_path):
+    from integration.episode import GROUNDING_CHECKPOINT, BadInput, EpisodeSpec, locator_checkpoint
+    committed = GROUNDING_CHECKPOINT if GROUNDING_CHECKPOINT.is_file() else None
+    assert locator_checkpoint(EpisodeSpec(policy="learned")) == committed
+    assert locator_checkpoint(EpisodeSpec(policy="learned", locator_checkpoint="none")) is None
+    mine = tmp_path / "grounder.safetensors"
+    mine.write_bytes(b"x")
+    assert locator_checkpoint(EpisodeSpec(policy="learned", locator_checkpoint=str(mine))) == mine
+    assert locator_checkpoint(EpisodeSpec(grounding="learned", grounding_checkpoint=str(mine), policy="learned")) == mine
+    with pytest.raises(BadInput, match="no/such"):
+        locator_checkpoint(EpisodeSpec(policy="learned", locator_checkpoint="no/such.safetensors"))
 
 
 def test_the_committed_learned_policy_runs_a_task_through_the_loop(capsys):

@@ -52,7 +52,7 @@ def test_a_scripted_policy_completes_a_pick_in_physics():
     outcome = PolicyExecutor(policy).execute(world, Action("pick", "block1"), references=refs)
     assert outcome.completed and outcome.keypoints == 4 and outcome.sim_seconds > 1.0
     assert Atom("holding", "block1") in true_atoms(world.snapshot())
-    assert policy.seen[0] == (True, ["block1"], 0)      # observed, only the action's arguments' references
+    assert policy.seen[0] == (True, ["block1", "block2"], 0)   # observed, every object's reference (the whole scene)
     assert isinstance(policy, KeypointPolicy)
 
 

@@ -243,3 +243,42 @@ def test_learned_policy_on_live_observations_and_in_the_closed_loop(tiny, traine
     assert isinstance(outcome, Outcome)
     assert outcome.keypoints >= 1 or outcome.cause, outcome
     assert outcome.completed or outcome.cause, outcome
+
+
+def test_a_locator_places_the_arguments_from_the_whole_scene(tiny, trained, tmp_path):
+    """With a locator, the arguments' positions the policy anchors on are the grounder's, which sees
+    every referenced object: the prediction is the network's on exactly those positions, the same
+    whatever order the references come in, and unlike the policy's own; a grounder that does not
+    locate is refused, naming its file."""
+    import policy
+    from grounding.inputs import from_observation
+    from grounding.pertamp import PerTAMP, PerTAMPConfig
+    from grounding.train import save_checkpoint
+    from planner import Action
+    from sim.dataset import EpisodeFile, episode_files
+    torch.manual_seed(0)
+    grounder = PerTAMP(PerTAMPConfig(size=16, cameras=("front",), dim=32, latents=8, layers=1, heads=2, patch=8))
+    save_checkpoint(tmp_path / "g.safetensors", grounder, "pertamp")
+    plain, located = policy.load_policy(trained), policy.load_policy(trained, locator=tmp_path / "g.safetensors")
+    with EpisodeFile(episode_files(tiny / "demos")[0]) as ep:
+        obs, refs = ep.observation(0), ep.references
+    assert len(refs) >= 2
+    action = Action("lift", "block1", "marker1")
+    names = list(refs)
+    with torch.no_grad():
+        where = located.locator.encode(from_observation(obs, names, refs, 16, ["front"]))["position"]
+        expected = where[:, [names.index("block1"), names.index("marker1")]]
+        mine = from_observation(obs, ["block1", "marker1"], refs, 16, ["front"])
+        step = torch.tensor([0])
+        want = plain.net(mine, torch.tensor([actions().index("lift")]), step, expected)["position"][0].numpy()
+    got = located.predict(obs, action, refs, 0).keypoint.position
+    assert np.allclose(got, want, atol=1e-4)
+    backwards = dict(reversed(list(refs.items())))
+    assert np.allclose(located.predict(obs, action, backwards, 0).keypoint.position, got, atol=1e-4)
+    assert not np.allclose(plain.predict(obs, action, refs, 0).keypoint.position, got, atol=1e-3)
+    with pytest.raises(ValueError, match="located"):
+        plain.net(mine, torch.tensor([actions().index("lift")]), step, expected[:, :1])
+    blind = PerTAMP(PerTAMPConfig(size=16, cameras=("front",), dim=32, latents=8, layers=1, heads=2, patch=8, locate=False))
+    save_checkpoint(tmp_path / "blind.safetensors", blind, "pertamp")
+    with pytest.raises(DatasetError, match="blind.safetensors"):
+        policy.load_policy(trained, locator=tmp_path / "blind.safetensors")
