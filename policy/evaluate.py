@@ -588,18 +588,19 @@ def executor_options(config: dict) -> dict:
 
 def executor_text(results: dict) -> str:
     """The report's sentences on the executor's options and the fine stage."""
+    from policy.executor import ExecutorConfig
     ex = executor_options(results)
+    full = ExecutorConfig(**ex)
     text = ""
-    if ex.get("refine"):
-        text += (f"The executor looked again up to {ex['refine']} time(s) on the way to each keypoint at least "
-                 "5 cm away (`ExecutorConfig.refine`). ")
+    if full.refine:
+        which = "every action's" if full.refine_actions is None else "each " + ", ".join(full.refine_actions) + "'s"
+        text += (f"On the way to {which} keypoints at least 5 cm away the executor looked again up to {full.refine} "
+                 "time(s) (`ExecutorConfig.refine`, `refine_actions`). ")
     if ex.get("relax"):
         text += f"An unreachable rotation was tried turned part of the way, up to {ex['relax']} time(s) (`ExecutorConfig.relax`). "
     if ex.get("turn_first_deg"):
         text += (f"An open hand turned in place before a straight move turning it more than {ex['turn_first_deg']:g} "
                  "degrees (`ExecutorConfig.turn_first_deg`). ")
-    from policy.executor import ExecutorConfig
-    full = ExecutorConfig(**ex)
     if full.grip_in_place:
         text += ("A predicted gripper change happened where the hand was, only the fingers moving "
                  "(`ExecutorConfig.grip_in_place`). ")
@@ -679,8 +680,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-attempts", type=int, default=MAX_ATTEMPTS,
                     help=f"seeds tried per trial when the expert's prefix fails (default {MAX_ATTEMPTS})")
     ap.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
-    ap.add_argument("--refine", type=int, default=0, metavar="N",
-                    help="the executor looks again up to N times on the way to each far keypoint (ExecutorConfig.refine)")
+    ap.add_argument("--refine", type=int, default=ExecutorConfig.refine, metavar="N",
+                    help="the executor looks again up to N times on the way to each far keypoint of the --refine-actions "
+                         f"(ExecutorConfig.refine, default {ExecutorConfig.refine}; 0: never)")
+    ap.add_argument("--refine-actions", default=",".join(ExecutorConfig.refine_actions), metavar="A,B|all",
+                    help="the actions that look again (ExecutorConfig.refine_actions, default "
+                         f"{','.join(ExecutorConfig.refine_actions)}; all: every action)")
     ap.add_argument("--relax", type=int, default=0, metavar="N",
                     help="an unreachable rotation is tried turned part of the way, up to N times (ExecutorConfig.relax)")
     ap.add_argument("--turn-first", type=float, default=0.0, metavar="DEG",
@@ -720,10 +725,15 @@ def main(argv: list[str] | None = None) -> int:
         tasks = select_tasks(args.tasks)
         actions = select_actions(args.actions)
         check_seeds(args.seed_base, max(args.trials, 1), args.max_attempts)
-        chosen = {"refine": args.refine, "relax": args.relax, "turn_first_deg": args.turn_first,
+        looking = None if args.refine_actions == "all" else [a for a in args.refine_actions.split(",") if a]
+        unknown = [a for a in looking or [] if a not in ACTIONS]
+        if unknown:
+            raise BadInput(f"--refine-actions: unknown action(s) {', '.join(unknown)} (choose from {', '.join(ACTIONS)}, or all)")
+        chosen = {"refine": args.refine, "refine_actions": looking, "relax": args.relax, "turn_first_deg": args.turn_first,
                   "grip_in_place": args.grip_in_place, "one_change": args.one_change, "regrasp": args.regrasp,
                   "square_push": args.square_push}
-        executor = {k: v for k, v in chosen.items() if v != getattr(ExecutorConfig, k)}
+        default = lambda k: list(getattr(ExecutorConfig, k)) if k == "refine_actions" else getattr(ExecutorConfig, k)  # noqa: E731
+        executor = {k: v for k, v in chosen.items() if v != default(k)}
         config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, executor, args.fine,
                          args.locator)
         dataset = dataset_metrics(args.checkpoint, args.data) if args.data else None

@@ -19,7 +19,12 @@ approached only `refine_fraction` of the way (same move kind, gripper unchanged)
 there and predicted again for the same step, up to `refine` times; then the last prediction is
 executed. Predictions from nearer are sharper (the wrist camera sees the target larger; the
 policy learned from intermediate observations on the way to every keypoint), as visual servoing.
-These re-predictions do not count towards the keypoint budget: at most `refine` per keypoint.
+These re-predictions do not count towards the keypoint budget: at most `refine` per keypoint; where
+the pose on the way has no IK solution, the keypoint is approached without the second look. Only
+the actions in `refine_actions` look again (default: lift, whose one keypoint is a free-space target
+that only perception places; on validation seeds, with the grounder as locator, lift 28 -> 30 of 30,
+while a held bottle or block stopped near its goal is a state the policy did not learn from: put-in
+25 -> 12, docs/policy/locator.md).
 
 Reaching as near as the arm can (`relax` > 0): when the motion planner finds no IK solution for a
 predicted keypoint (`ik_infeasible`), the executor tries the same position with the rotation turned
@@ -145,7 +150,8 @@ def turn_angle_deg(R_WE: np.ndarray, target: Keypoint) -> float:
 class ExecutorConfig:
     budget_factor: float = 2.0       # keypoint budget: this times EXPERT_KEYPOINTS[action]
     done_threshold: float = 0.5
-    refine: int = 0                  # re-predictions of a keypoint on the way to it (0: none)
+    refine: int = 1                  # re-predictions of a keypoint on the way to it (0: none)
+    refine_actions: tuple[str, ...] | None = ("lift",)   # the actions that look again (None: every one)
     refine_distance: float = 0.05    # m: only of keypoints at least this far from the hand
     refine_fraction: float = 0.7     # share of the way moved before predicting again
     relax: int = 0                   # an unreachable rotation: tries turned part of the way (0: none)
@@ -166,6 +172,10 @@ class ExecutorConfig:
             raise ValueError(f"relax must be a non-negative integer, got {self.relax!r}")
         if not isinstance(self.refine, int) or self.refine < 0:
             raise ValueError(f"refine must be a non-negative integer, got {self.refine!r}")
+        if self.refine_actions is not None:
+            if isinstance(self.refine_actions, str) or not all(isinstance(a, str) for a in self.refine_actions):
+                raise ValueError(f"refine_actions must be action names (or None: every action), got {self.refine_actions!r}")
+            object.__setattr__(self, "refine_actions", tuple(self.refine_actions))    # a JSON list reads back
         if not 0.0 < self.refine_fraction < 1.0 or not self.refine_distance > 0:
             raise ValueError(f"refine_fraction in (0, 1) and refine_distance > 0, got "
                              f"{self.refine_fraction}, {self.refine_distance}")
@@ -192,6 +202,11 @@ class PolicyExecutor:
         self.config = config
         self.seed = seed
         self._motion = None
+
+    def looks_again(self, action_name: str) -> bool:
+        """Whether far keypoints of this action are approached part of the way and predicted again."""
+        only = self.config.refine_actions
+        return self.config.refine > 0 and (only is None or action_name in only)
 
     def budget(self, action: Action) -> int:
         return math.ceil(self.config.budget_factor * EXPERT_KEYPOINTS.get(action.name, 4))
@@ -226,12 +241,18 @@ class PolicyExecutor:
                 break
             linear = linear_move(action.name, step)
             try:
-                for _ in range(self.config.refine):
+                for _ in range(self.config.refine if self.looks_again(action.name) else 0):
                     here = world.ee_pose()
                     if np.linalg.norm(pred.keypoint.position - here.translation()) < self.config.refine_distance:
                         break
-                    self._motion.move_to_keypoint(partway(here.GetAsMatrix4(), pred.keypoint, self.config.refine_fraction,
-                                                          self._motion.gripper_open()), linear=linear)
+                    try:
+                        self._motion.move_to_keypoint(partway(here.GetAsMatrix4(), pred.keypoint,
+                                                              self.config.refine_fraction, self._motion.gripper_open()),
+                                                      linear=linear)
+                    except MotionFailure as err:
+                        if err.cause != "ik_infeasible":
+                            raise
+                        break                   # no look from an unreachable pose on the way: the keypoint as it is
                     pred = ask(step)
                     if isinstance(pred, Outcome):
                         return pred

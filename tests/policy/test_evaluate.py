@@ -35,7 +35,9 @@ def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, 
     # another checkpoint into the same directory is refused, and so are other executor options
     assert main(["expert", "--seed-base", "3500000"] + args[1:]) == 2
     assert "seed_base" in capsys.readouterr().err
-    assert main(args + ["--refine", "1"]) == 2
+    assert main(args + ["--refine", "2"]) == 2
+    assert "executor" in capsys.readouterr().err
+    assert main(args + ["--refine-actions", "all"]) == 2
     assert "executor" in capsys.readouterr().err
     # a directory of an older run (its options as refine/relax/turn_first keys) still resumes
     config = json.loads((out / "config.json").read_text())
@@ -92,6 +94,8 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
     assert "bad.safetensors" in capsys.readouterr().err
     assert main(["expert", "--locator", "grounding/checkpoints/grounder.safetensors", "--out", str(tmp_path)]) == 2
     assert "--locator" in capsys.readouterr().err
+    assert main(["expert", "--refine-actions", "lift,fly", "--out", str(tmp_path)]) == 2
+    assert "--refine-actions" in capsys.readouterr().err
     assert main(["policy/checkpoints/policy.safetensors", "--locator", str(tmp_path / "noloc.safetensors"),
                  "--out", str(tmp_path)]) == 2
     assert "noloc.safetensors" in capsys.readouterr().err

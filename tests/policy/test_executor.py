@@ -126,7 +126,7 @@ def test_looking_again_on_the_way_corrects_a_far_prediction():
 
     policy = Sharper()
     start = world.ee_pose().translation()
-    outcome = PolicyExecutor(policy, ExecutorConfig(refine=1)).execute(world, Action("pick", "block1"))
+    outcome = PolicyExecutor(policy, ExecutorConfig(refine=1, refine_actions=["pick"])).execute(world, Action("pick", "block1"))
     assert outcome.completed and outcome.keypoints == 4
     assert Atom("holding", "block1") in true_atoms(world.snapshot())
     steps = [s for s, _, _ in policy.asked]
@@ -136,6 +136,13 @@ def test_looking_again_on_the_way_corrects_a_far_prediction():
     assert np.linalg.norm(there - (start + 0.7 * (aimed - start))) < 0.01 and opening > 0.03
     with pytest.raises(ValueError, match="refine"):
         ExecutorConfig(refine=-1)
+    with pytest.raises(ValueError, match="refine_actions"):
+        ExecutorConfig(refine_actions="lift")
+    # by default only lift looks again; None: every action; refine 0: none
+    default, every, never = (PolicyExecutor(policy, ExecutorConfig(**kw)) for kw in
+                             ({}, {"refine_actions": None}, {"refine": 0, "refine_actions": None}))
+    assert default.looks_again("lift") and not default.looks_again("pick") and not default.looks_again("put-in")
+    assert every.looks_again("pick") and not never.looks_again("lift")
 
 
 def test_relax_reaches_an_unreachable_rotation_part_of_the_way_but_not_an_unreachable_place():
@@ -151,7 +158,7 @@ def test_relax_reaches_an_unreachable_rotation_part_of_the_way_but_not_an_unreac
     plain = PolicyExecutor(Scripted([upturned])).execute(_world(), Action("lift", "block1"))
     assert not plain.completed and plain.cause == "ik_infeasible"
     world = _world()
-    relaxed = PolicyExecutor(Scripted([upturned]), ExecutorConfig(relax=2)).execute(world, Action("lift", "block1"))
+    relaxed = PolicyExecutor(Scripted([upturned]), ExecutorConfig(relax=2, refine=0)).execute(world, Action("lift", "block1"))
     assert relaxed.completed and relaxed.keypoints == 1
     X = world.ee_pose()
     assert np.linalg.norm(X.translation() - k.position) < 0.01
