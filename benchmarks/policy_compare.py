@@ -71,9 +71,17 @@ def tried(results: dict[str, dict]) -> list[str]:
 def options(result: dict) -> str:
     """A run's executor options and fine stage, as ", refine 1, fine `PATH`" (empty for none)."""
     from policy.evaluate import executor_options
-    parts = [f"{k} {v:g}" for k, v in sorted(executor_options(result).items())]
+    def text(v):
+        if v is None:
+            return "all"
+        if isinstance(v, (list, tuple)):
+            return ",".join(map(str, v))
+        return f"{v:g}" if isinstance(v, (int, float)) else str(v)
+    parts = [f"{k} {text(v)}" for k, v in sorted(executor_options(result).items())]
     if result.get("fine"):
         parts.append(f"fine `{result['fine']}`")
+    if result.get("locator"):
+        parts.append(f"locator `{result['locator']}`")
     return "".join(f", {p}" for p in parts)
 
 
