@@ -22,8 +22,7 @@ from integration.loop import Episode, EpisodeResult, LoopConfig
 GROUNDING_CHECKPOINT = Path(__file__).resolve().parents[1] / "grounding" / "checkpoints" / "grounder.safetensors"
 POLICY_CHECKPOINT = Path(__file__).resolve().parents[1] / "policy" / "checkpoints" / "policy.safetensors"
 FINE_CHECKPOINT = POLICY_CHECKPOINT.with_name("fine.safetensors")
-NO_FINE = "none"
-NO_LOCATOR = "none"
+NONE = "none"                      # a part of the learned policy left out (--fine-checkpoint none, ...)
 GROUNDINGS = ("oracle", "learned")
 POLICIES = ("expert", "learned")
 
@@ -151,35 +150,33 @@ def make_executor(spec: EpisodeSpec) -> SkillExecutor:
                                 locator_checkpoint(spec))
 
 
+def optional_checkpoint(value: str | None, default: Path, flag: str, made_by: str, without: str) -> Path | None:
+    """A part of the learned policy: the file `value`, None for "none", else `default` when there is
+    one; BadInput naming `flag` for a named file that is missing."""
+    if value == NONE:
+        return None
+    if value is None:
+        return default if default.is_file() else None
+    path = Path(value)
+    if not path.is_file():
+        raise BadInput(f"{flag} {path}: no such file ({made_by}; '{NONE}' {without})")
+    return path
+
+
 def fine_checkpoint(spec: EpisodeSpec) -> Path | None:
     """The learned policy's fine stage: `spec.fine_checkpoint`, else the committed one when there is
-    one; None for "none" (BadInput for a named file that is missing)."""
-    if spec.fine_checkpoint == NO_FINE:
-        return None
-    if spec.fine_checkpoint is None:
-        return FINE_CHECKPOINT if FINE_CHECKPOINT.is_file() else None
-    path = Path(spec.fine_checkpoint)
-    if not path.is_file():
-        raise BadInput(f"--fine-checkpoint {path}: no such file (made by python -m policy.fine train; "
-                       f"'{NO_FINE}' runs the policy without one)")
-    return path
+    one; None for "none"."""
+    return optional_checkpoint(spec.fine_checkpoint, FINE_CHECKPOINT, "--fine-checkpoint",
+                               "made by python -m policy.fine train", "runs the policy without one")
 
 
 def locator_checkpoint(spec: EpisodeSpec) -> Path | None:
     """The grounder that places the learned policy's arguments: `spec.locator_checkpoint`, else the
-    learned grounding's checkpoint, else the committed grounder when there is one; None for "none"
-    (BadInput for a named file that is missing)."""
-    if spec.locator_checkpoint == NO_LOCATOR:
-        return None
-    if spec.locator_checkpoint is None:
-        if spec.grounding == "learned":
-            return checkpoint("grounding", spec.grounding_checkpoint)
-        return GROUNDING_CHECKPOINT if GROUNDING_CHECKPOINT.is_file() else None
-    path = Path(spec.locator_checkpoint)
-    if not path.is_file():
-        raise BadInput(f"--locator-checkpoint {path}: no such file (a grounder, made by python -m grounding.train; "
-                       f"'{NO_LOCATOR}' lets the policy place the arguments itself)")
-    return path
+    learned grounding's checkpoint, else the committed grounder when there is one; None for "none"."""
+    if spec.locator_checkpoint is None and spec.grounding == "learned":
+        return checkpoint("grounding", spec.grounding_checkpoint)
+    return optional_checkpoint(spec.locator_checkpoint, GROUNDING_CHECKPOINT, "--locator-checkpoint",
+                               "a grounder, made by python -m grounding.train", "lets the policy place the arguments itself")
 
 
 def check_modes(spec: EpisodeSpec) -> None:

@@ -133,27 +133,30 @@ def test_learned_grounding_plugs_into_the_loop_from_a_checkpoint(tmp_path, capsy
     assert groundings and all(0.0 <= p <= 1.0 for p in groundings[0]["probabilities"].values())
 
 
-def test_the_fine_stage_is_the_committed_one_unless_named_or_none(tmp_path):
-    from integration.episode import FINE_CHECKPOINT, EpisodeSpec, fine_checkpoint
-    committed = FINE_CHECKPOINT if FINE_CHECKPOINT.is_file() else None
-    assert fine_checkpoint(EpisodeSpec(policy="learned")) == committed
-    assert fine_checkpoint(EpisodeSpec(policy="learned", fine_checkpoint="none")) is None
-    mine = tmp_path / "fine.safetensors"
+@pytest.mark.parametrize("field, default, resolve", [
+    ("fine_checkpoint", "FINE_CHECKPOINT", "fine_checkpoint"),
+    ("locator_checkpoint", "GROUNDING_CHECKPOINT", "locator_checkpoint"),
+])
+def test_the_fine_stage_and_the_locator_are_the_committed_ones_unless_named_or_none(tmp_path, field, default, resolve):
+    import integration.episode as episode
+    from integration.episode import BadInput, EpisodeSpec
+    committed, resolve = getattr(episode, default), getattr(episode, resolve)
+    assert resolve(EpisodeSpec(policy="learned")) == (committed if committed.is_file() else None)
+    assert resolve(EpisodeSpec(policy="learned", **{field: "none"})) is None
+    mine = tmp_path / "mine.safetensors"
     mine.write_bytes(b"x")
-    assert fine_checkpoint(EpisodeSpec(policy="learned", fine_checkpoint=str(mine))) == mine
+    assert resolve(EpisodeSpec(policy="learned", **{field: str(mine)})) == mine
+    with pytest.raises(BadInput, match="no/such"):
+        resolve(EpisodeSpec(policy="learned", **{field: "no/such.safetensors"}))
 
 
-def test_the_locator_is_the_learned_grounders_else_the_committed_one_unless_named_or_none(tmp_path):
-    from integration.episode import GROUNDING_CHECKPOINT, BadInput, EpisodeSpec, locator_checkpoint
-    committed = GROUNDING_CHECKPOINT if GROUNDING_CHECKPOINT.is_file() else None
-    assert locator_checkpoint(EpisodeSpec(policy="learned")) == committed
-    assert locator_checkpoint(EpisodeSpec(policy="learned", locator_checkpoint="none")) is None
+def test_the_locator_is_the_learned_groundings_checkpoint_by_default(tmp_path):
+    from integration.episode import EpisodeSpec, locator_checkpoint
     mine = tmp_path / "grounder.safetensors"
     mine.write_bytes(b"x")
-    assert locator_checkpoint(EpisodeSpec(policy="learned", locator_checkpoint=str(mine))) == mine
     assert locator_checkpoint(EpisodeSpec(grounding="learned", grounding_checkpoint=str(mine), policy="learned")) == mine
-    with pytest.raises(BadInput, match="no/such"):
-        locator_checkpoint(EpisodeSpec(policy="learned", locator_checkpoint="no/such.safetensors"))
+    assert locator_checkpoint(EpisodeSpec(grounding="learned", grounding_checkpoint=str(mine), policy="learned",
+                                          locator_checkpoint="none")) is None
 
 
 def test_the_committed_learned_policy_runs_a_task_through_the_loop(capsys):
