@@ -42,8 +42,8 @@ class LearnedPolicy:
 
     def _locate(self, observation, args: list[str], references: Mapping[str, np.ndarray]):
         """(the policy's scene of the arguments, where the locator puts them (1, len(args), 3)): the
-        locator sees every object it has a reference of, which places each better than the
-        arguments alone (docs/policy/locator.md); one set of images when both read the same ones."""
+        locator sees every object it has a reference of, so the others tell it which one each argument
+        is (docs/policy/locator_errors.md); one set of images when both read the same ones."""
         c = self.locator.config
         everything = list(references)
         seen = from_observation(observation, everything, references, c.size, c.cameras)
@@ -100,6 +100,7 @@ def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None =
     if locator is not None:
         from grounding.train import load_checkpoint as load_grounder_checkpoint
         grounder, _ = load_grounder_checkpoint(locator, device)
-        if not getattr(grounder.config, "locate", False):
-            raise DatasetError(f"{locator}: a grounder without `locate` cannot locate the arguments")
-    return LearnedPolicy(net, device, stage, grounder)
+    try:
+        return LearnedPolicy(net, device, stage, grounder)
+    except ValueError as err:          # a locator that does not locate, named
+        raise DatasetError(f"{locator}: {err}") from None
