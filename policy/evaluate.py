@@ -629,14 +629,16 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
     """OUT's configuration (`write_config` writes it; a rerun must match it). `executor`: the
     `ExecutorConfig` fields set (defaults left out); `fine`: a fine-stage checkpoint or None;
     `locator`: a grounding checkpoint locating the arguments, or None."""
+    from dataclasses import asdict
+
     from policy.executor import ExecutorConfig
     executor = dict(executor or {})
     try:
-        ExecutorConfig(**executor)
+        full = json.loads(json.dumps(asdict(ExecutorConfig(**executor))))     # tuples as JSON lists
     except (TypeError, ValueError) as err:
         raise BadInput(f"executor options: {err}") from None
     config = {"checkpoint": checkpoint, "checkpoint_id": checkpoint_id(checkpoint), "seed_base": seed_base,
-              "tasks": tasks, "max_attempts": max_attempts, "executor": executor, "fine": fine,
+              "tasks": tasks, "max_attempts": max_attempts, "executor": executor, "executor_all": full, "fine": fine,
               "fine_id": checkpoint_id(fine) if fine else None, "action_tasks": action_tasks(tasks)}
     if locator:
         config.update(locator=locator, locator_id=checkpoint_id(locator))
@@ -649,6 +651,8 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
         if old is not None:
             old = {**old, "executor": executor_options(old), "fine_id": old.get("fine_id")}
             keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "executor", "fine_id", "locator_id")
+            if "executor_all" in old:          # every field: a default changed since the run counts too
+                keys += ("executor_all",)
             diff = [k for k in keys if old.get(k) != config.get(k)]
             if diff:
                 raise BadInput(f"--out {out}: made with other {', '.join(diff)} "

@@ -39,9 +39,13 @@ def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, 
     assert "executor" in capsys.readouterr().err
     assert main(args + ["--refine-actions", "all"]) == 2
     assert "executor" in capsys.readouterr().err
-    # a directory of an older run (its options as refine/relax/turn_first keys) still resumes
+    # a run made when a default was another (every field is recorded) is refused as well
     config = json.loads((out / "config.json").read_text())
-    del config["executor"], config["fine"], config["fine_id"]
+    (out / "config.json").write_text(json.dumps({**config, "executor_all": {**config["executor_all"], "refine": 0}}))
+    assert main(args) == 2
+    assert "executor_all" in capsys.readouterr().err
+    # a directory of an older run (its options as refine/relax/turn_first keys) still resumes
+    del config["executor"], config["executor_all"], config["fine"], config["fine_id"]
     (out / "config.json").write_text(json.dumps({**config, "refine": 0, "relax": 0, "turn_first": 0.0}))
     assert main(args) == 0
 
