@@ -5,7 +5,10 @@ label for the same state (the expert's keypoints for the action, from the live w
         [--locator grounding/checkpoints/grounder.safetensors] --action grasp --trials 6 [--seed-base 3000000] [--out FILE.md]
 
 A trial is `policy.evaluate`'s (the same task, seed and success); each line gives a step's error
-(cm, its x y z, degrees), the gripper (policy/expert) and how far the hand was from the label.
+(cm, its x y z, degrees), the gripper (policy/expert), how far the hand was from the label and, for an
+action of two or more arguments, where the label and the prediction lie horizontally from the last
+argument (the target: pour's cup, put-in's rack): the label's distance out, the prediction's along and
+across that direction (pour's two wrist rolls put the label 6 cm to one side or the other of the target).
 The labels read the simulator (scoring only); the policy sees what it always sees.
 """
 from __future__ import annotations
@@ -15,6 +18,18 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+
+def target_offsets(predicted, label, target) -> dict:
+    """Horizontal offsets (cm) from `target`: the label's distance out, and the prediction's along and
+    across the label's direction (left of it positive); empty when the label is over the target (< 1 mm)."""
+    out = (np.asarray(label, float) - target)[:2]
+    norm = float(np.linalg.norm(out))
+    if norm < 1e-3:
+        return {}
+    u = out / norm
+    d = (np.asarray(predicted, float) - target)[:2]
+    return {"out_cm": 100 * norm, "along_cm": 100 * float(d @ u), "across_cm": 100 * float(u[0] * d[1] - u[1] * d[0])}
 
 
 class Traced:
@@ -43,6 +58,9 @@ class Traced:
                        rotation_deg=float(np.degrees(np.arccos(np.clip((np.trace(R.T @ L) - 1) / 2, -1, 1)))),
                        label_gripper=label.gripper_open,
                        hand_cm=100 * float(np.linalg.norm(self.world.ee_pose().translation() - label.position)))
+            if len(action.args) >= 2:
+                target = np.asarray(self.world.object_pose(action.args[-1]).translation())
+                row.update(target_offsets(pred.keypoint.position, label.position, target))
         self.rows.append(row)
         return pred
 
@@ -91,7 +109,9 @@ def markdown(traces: list[dict], command: str) -> str:
             if "error_cm" in r:
                 lines.append(f"  - step {r['step']}: {r['error_cm']:.2f} cm {r['delta_cm']}, {r['rotation_deg']:.1f} deg, "
                              f"gripper {'open' if r['gripper'] else 'closed'}/{'open' if r['label_gripper'] else 'closed'}, "
-                             f"done {r['done']:.2f}, hand {r['hand_cm']:.1f} cm from the label")
+                             f"done {r['done']:.2f}, hand {r['hand_cm']:.1f} cm from the label"
+                             + (f"; from the target: label {r['out_cm']:.1f} cm out, predicted {r['along_cm']:.1f} along, "
+                                f"{r['across_cm']:.1f} across" if "out_cm" in r else ""))
             else:
                 lines.append(f"  - step {r['step']}: past the expert's keypoints, done {r['done']:.2f}")
     return "\n".join(lines) + "\n"

@@ -60,3 +60,13 @@ def test_a_failed_expert_prefix_is_retried_on_the_next_seed(load_script, monkeyp
     assert seeds == [3_000_000, 3_100_000, 3_200_000] and t["seed"] == 3_200_000 and t["success"]
     seeds.clear()
     assert trace.trace(Offset(), "pick", range(1), 3_000_000, attempts=2) == []       # given up: left out
+
+
+def test_target_offsets_split_the_prediction_along_and_across_the_labels_direction(load_script):
+    trace = load_script("policy_trace")
+    target = np.array([0.5, 0.0, 0.1])
+    got = trace.target_offsets([0.51, 0.02, 0.3], [0.56, 0.0, 0.2], target)      # label 6 cm out along +x
+    assert np.isclose(got["out_cm"], 6.0) and np.isclose(got["along_cm"], 1.0) and np.isclose(got["across_cm"], 2.0)
+    got = trace.target_offsets([0.5, -0.03, 0.0], [0.5, 0.05, 0.0], target)      # along +y: -3 cm along, 0 across
+    assert np.isclose(got["along_cm"], -3.0) and np.isclose(got["across_cm"], 0.0)
+    assert trace.target_offsets([0.6, 0.0, 0.0], [0.5, 0.0, 0.3], target) == {}   # label over the target
