@@ -17,7 +17,12 @@ action's arguments (1 or 2; `count` says which) as the only object slots. A head
   missing anchors are masked out;
 - rotation: 6D (two columns, Gram-Schmidt) -> rotation matrix (the quaternion is taken on the
   way out, `sim.keypoint.matrix_to_quaternion`);
-- gripper-open logit and done logit.
+- gripper-open logit and done logit;
+- with `hypotheses` K > 1, K (offset, rotation) pairs and a choice logit each (multiple-choice
+  learning: training fits the hypothesis nearest the label, `policy.train`), the keypoint being the
+  chosen one's. One regressed answer to a label with two modes lands between them: pour's cup is
+  tilted from one side of the target or the other, as the arm can reach, and a keypoint between
+  the sides pours on the table (docs/policy/trace_pour.md).
 
 Inputs are only what the robot has (images, calibration, joint state, the arguments' reference
 images, the step); masks and poses only supervise training (`policy.train`).
@@ -58,6 +63,7 @@ class PolicyConfig:
     max_steps: int = 16                  # step one-hot size (later steps share the last)
     dim: int = 128                       # head width
     offset: float = 0.3                  # bound (m) of the anchored translation's learned offset
+    hypotheses: int = 1                  # (offset, rotation) hypotheses with a choice logit each
 
     def __post_init__(self):
         cfg = self.encoder_config
@@ -73,7 +79,7 @@ class PolicyConfig:
             raise ValueError(f"PolicyConfig.encoder: one of {', '.join(ENCODERS)}, got {self.encoder!r}")
         if self.translation not in TRANSLATIONS:
             raise ValueError(f"PolicyConfig.translation: one of {', '.join(TRANSLATIONS)}, got {self.translation!r}")
-        for name in ("max_steps", "dim"):
+        for name in ("max_steps", "dim", "hypotheses"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"PolicyConfig.{name}: a positive integer, got {v!r}")
@@ -112,7 +118,9 @@ class KeypointNet(nn.Module):
     anchored, "anchors" (B, 4) weights (`ANCHORS` order) with their points "anchor_points" (B, 4, 3)
     and which are there "anchor_present" (B, 4), "heat" (B, C, S/stride, S/stride) and the
     world points of its cells "cells" (B, C, S/stride, S/stride, 3) with "cells_valid" (B, C, S/stride,
-    S/stride) (what `policy.train.heat_loss` supervises the heat map with)}."""
+    S/stride) (what `policy.train.heat_loss` supervises the heat map with); with K > 1 hypotheses
+    also "positions" (B, K, 3), "rotations" (B, K, 3, 3) and "choice" (B, K) logits, "position" and
+    "rotation" being the most likely one's}."""
 
     def __init__(self, config: PolicyConfig = PolicyConfig()):
         super().__init__()
@@ -126,14 +134,16 @@ class KeypointNet(nn.Module):
         self.step = nn.Linear(c.max_steps, d, bias=False) if c.step_input else None
         width = d * (2 if c.step_input else 1) + 3 * e + GEOMETRY + FOURIER + 1
         self.trunk = nn.Sequential(nn.Linear(width, 2 * d), nn.GELU(), nn.Linear(2 * d, d), nn.GELU())
-        self.rotation = nn.Linear(d, 6)
+        K = c.hypotheses
+        self.rotation = nn.Linear(d, 6 * K)
+        self.choice = nn.Linear(d, K) if K > 1 else None
         self.gripper = nn.Linear(d, 1)
         self.done = nn.Linear(d, 1)
         if c.translation == "regress":
-            self.translation = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, 3))
+            self.translation = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, 3 * K))
         else:
             self.anchor = nn.Linear(d, len(ANCHORS))
-            self.offset = nn.Linear(d, 3)
+            self.offset = nn.Linear(d, 3 * K)
             self.pixel = PixelLocator(d, e, self.stride)
 
     @property
@@ -181,11 +191,11 @@ class KeypointNet(nn.Module):
         parts += [enc["robot"], gather_slots(objects, a)[:, 0], gather_slots(objects, b)[:, 0],
                   pair_geometry(geo, a, b)[:, 0], fourier(scene["ee"]), 10 * scene["robot"][:, 7:8]]
         h = self.trunk(torch.cat(parts, -1))
-        out = {"rotation": gram_schmidt(self.rotation(h)), "gripper": self.gripper(h)[:, 0],
-               "done": self.done(h)[:, 0], "encoding": enc}
+        K = c.hypotheses
+        rotations = gram_schmidt(self.rotation(h).unflatten(-1, (K, 6)))                # (B, K, 3, 3)
+        out = {"gripper": self.gripper(h)[:, 0], "done": self.done(h)[:, 0], "encoding": enc}
         if c.translation == "regress":
-            out["position"] = self.translation(h)
-            return out
+            return self._choose(out, self.translation(h).unflatten(-1, (K, 3)), rotations, h)
         pixel, _, heat = locate_objects(self.pixel, h[:, None], enc["features"], enc["early"], scene["xyz"], self.stride,
                                         getattr(self.encoder.config, "locate_window", 0.0))
         seen = torch.isfinite(pixel[:, 0]).all(-1)           # no depth return anywhere: no pixel anchor
@@ -193,11 +203,23 @@ class KeypointNet(nn.Module):
         anchors = torch.cat([gather_slots(geo["position"], slots), scene["ee"][:, None], pixel], 1)   # (B, 4, 3)
         present = torch.cat([located, torch.ones(B, 1, dtype=torch.bool, device=dev), seen[:, None]], 1)
         w = self.anchor(h).masked_fill(~present, float("-inf")).softmax(-1)
-        out["position"] = (w[..., None] * anchors).sum(1) + c.offset * torch.tanh(self.offset(h))
+        positions = (w[..., None] * anchors).sum(1)[:, None] + c.offset * torch.tanh(self.offset(h).unflatten(-1, (K, 3)))
         out["anchors"], out["anchor_points"], out["anchor_present"] = w, anchors, present
         out["heat"] = heat[:, 0]                              # (B, C, S/stride, S/stride)
         cells, valid = pool_points(scene["xyz"], self.stride)
         out["cells"], out["cells_valid"] = cells.permute(0, 1, 3, 4, 2), valid
+        return self._choose(out, positions, rotations, h)
+
+    def _choose(self, out: dict, positions: torch.Tensor, rotations: torch.Tensor, h: torch.Tensor) -> dict:
+        """"position" and "rotation" of the most likely hypothesis (the only one when K = 1)."""
+        if self.choice is None:
+            out["position"], out["rotation"] = positions[:, 0], rotations[:, 0]
+            return out
+        choice = self.choice(h)
+        best = choice.argmax(-1)
+        rows = torch.arange(len(best), device=best.device)
+        out.update(positions=positions, rotations=rotations, choice=choice,
+                   position=positions[rows, best], rotation=rotations[rows, best])
         return out
 
 

@@ -19,7 +19,10 @@ Loss: L1 of the translation (m, summed over x y z), squared error of the rotatio
 the gripper and of done, the KL of the pixel anchor's heat map to the cells nearest the keypoint
 (`heat_loss`, as RVT-2 supervises its heat maps; the cells' world points come from depth), with
 `--anchor-weight` the cross-entropy of the anchor choice to the anchor nearest the keypoint
-(`anchor_loss`), plus the encoder's auxiliary losses on the argument slots (located
+(`anchor_loss`); a policy of K > 1 hypotheses (`PolicyConfig.hypotheses`) is scored on the one
+nearest the label (its weighted translation + rotation error; the others at `hypothesis_relax` of
+theirs, so none is left untrained) and its choice logits learn that one (cross-entropy,
+`choice_weight`; `hypothesis_terms`), plus the encoder's auxiliary losses on the argument slots (located
 position L1 and soft-segmentation cross-entropy, as `grounding.train`: poses and masks are labels,
 never inputs). Validation: `val_fraction` of each task's episodes held out
 (`grounding.train.held_out_episodes`); every `--eval-every` steps the validation metrics at
@@ -71,6 +74,8 @@ class TrainConfig:
     heat_weight: float = 0.1            # KL of the pixel anchor's heat map to the keypoint's nearest cells (0: off)
     heat_sigma: float = 0.02            # m: width of that target (see `heat_loss`)
     anchor_weight: float = 0.0          # cross-entropy of the anchor choice to the anchor nearest the keypoint (0: off)
+    choice_weight: float = 1.0          # K > 1 hypotheses: cross-entropy of the choice to the nearest hypothesis
+    hypothesis_relax: float = 0.05      # K > 1: weight of the other hypotheses' errors (relaxed winner-takes-all)
     keypoint_share: float = 0.5         # share of each batch drawn from samples at keypoints
     balance_actions: bool = True        # keypoint samples: every action equally often (False: as the data has them)
     augment: bool = True                # colours and camera turns (grounding.augment) on training batches
@@ -87,6 +92,9 @@ class TrainConfig:
             raise ValueError("TrainConfig: batch and eval_every must be positive")
         if not self.anchor_weight >= 0:
             raise ValueError(f"TrainConfig.anchor_weight: >= 0, got {self.anchor_weight}")
+        if not self.choice_weight >= 0 or not 0.0 <= self.hypothesis_relax < 1.0:
+            raise ValueError(f"TrainConfig: choice_weight >= 0 and hypothesis_relax in [0, 1), "
+                             f"got {self.choice_weight}, {self.hypothesis_relax}")
         if not self.heat_weight >= 0 or not self.heat_sigma > 0:
             raise ValueError(f"TrainConfig: heat_weight >= 0 and heat_sigma > 0, got {self.heat_weight}, {self.heat_sigma}")
 
@@ -210,8 +218,13 @@ def sample_losses(out: dict, targets: dict, cfg: TrainConfig) -> dict[str, torch
     """Per-sample (B,) loss terms and their weighted sum "loss" (keypoint terms only where not done)."""
     kp, done = targets["keypoint"], targets["done"]
     move = 1.0 - done
-    terms = {"translation": (out["position"] - kp[:, :3]).abs().sum(-1) * move,
-             "rotation": (out["rotation"] - targets["rotation"]).square().sum((-1, -2)) * move,
+    if "positions" in out:
+        translation, rotation, choice = hypothesis_terms(out, kp[:, :3], targets["rotation"], cfg)
+    else:
+        translation = (out["position"] - kp[:, :3]).abs().sum(-1)
+        rotation = (out["rotation"] - targets["rotation"]).square().sum((-1, -2))
+        choice = torch.zeros_like(move)
+    terms = {"translation": translation * move, "rotation": rotation * move, "choice": choice * move,
              "gripper": F.binary_cross_entropy_with_logits(out["gripper"], kp[:, 7], reduction="none") * move,
              "done": F.binary_cross_entropy_with_logits(out["done"], done, reduction="none")}
     terms["heat"] = (heat_loss(out["heat"], out["cells"], out["cells_valid"], kp[:, :3], cfg.heat_sigma) * move
@@ -220,8 +233,23 @@ def sample_losses(out: dict, targets: dict, cfg: TrainConfig) -> dict[str, torch
                        if cfg.anchor_weight > 0 and "anchors" in out else torch.zeros_like(move))
     terms["loss"] = (cfg.translation_weight * terms["translation"] + cfg.rotation_weight * terms["rotation"]
                      + cfg.gripper_weight * terms["gripper"] + cfg.done_weight * terms["done"]
-                     + cfg.heat_weight * terms["heat"] + cfg.anchor_weight * terms["anchor"])
+                     + cfg.heat_weight * terms["heat"] + cfg.anchor_weight * terms["anchor"]
+                     + cfg.choice_weight * terms["choice"])
     return terms
+
+
+def hypothesis_terms(out: dict, position: torch.Tensor, rotation: torch.Tensor, cfg: TrainConfig
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(B,) translation L1 and rotation squared error of the hypothesis nearest the label (by the
+    weighted sum of both) plus `hypothesis_relax` of the others' mean, and the choice cross-entropy
+    to the nearest one."""
+    t = (out["positions"] - position[:, None]).abs().sum(-1)                        # (B, K)
+    r = (out["rotations"] - rotation[:, None]).square().sum((-1, -2))
+    nearest = (cfg.translation_weight * t + cfg.rotation_weight * r).detach().argmin(-1, keepdim=True)
+    e = cfg.hypothesis_relax
+    def mix(x):
+        return (1 - e) * x.gather(-1, nearest)[:, 0] + e * x.mean(-1)
+    return mix(t), mix(r), F.cross_entropy(out["choice"], nearest[:, 0], reduction="none")
 
 
 def heat_target(cells: torch.Tensor, valid: torch.Tensor, target: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -455,7 +483,7 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
     new_log = not log.is_file() or not resuming
     logf = open(log, "w" if new_log else "a", newline="")
     writer = csv.writer(logf)
-    per_sample = ["translation", "rotation", "gripper", "heat", "anchor"]    # keypoint terms, per moving sample
+    per_sample = ["translation", "rotation", "gripper", "heat", "anchor", "choice"]    # keypoint terms, per moving sample
     parts_names = [*per_sample, "done", "locate", "mask"]
     val_names = ["loss", "translation_m", "rotation_deg", "gripper_acc", "done_acc"]
     if new_log:

@@ -50,6 +50,23 @@ def test_shapes_for_arity_one_and_two_and_a_masked_second_argument(encoder, opti
     assert torch.isfinite(net(one, action, step)["position"]).all()
 
 
+@pytest.mark.parametrize("translation", ["anchored", "regress"])
+def test_hypotheses_give_one_keypoint_per_hypothesis_and_the_chosen_one(translation):
+    torch.manual_seed(0)
+    net = KeypointNet(PolicyConfig(encoder_config=TINY, translation=translation, dim=32, hypotheses=3)).eval()
+    out = net(_scene(), *_inputs())
+    assert out["positions"].shape == (2, 3, 3) and out["rotations"].shape == (2, 3, 3, 3) and out["choice"].shape == (2, 3)
+    best = out["choice"].argmax(-1)
+    for b in range(2):
+        assert torch.equal(out["position"][b], out["positions"][b, best[b]])
+        assert torch.equal(out["rotation"][b], out["rotations"][b, best[b]])
+    assert not torch.allclose(out["positions"][:, 0], out["positions"][:, 1])        # they differ
+    one = KeypointNet(PolicyConfig(encoder_config=TINY, dim=32)).eval()
+    assert "positions" not in one(_scene(), *_inputs()) and one.choice is None       # K = 1: as before
+    with pytest.raises(ValueError, match="hypotheses"):
+        PolicyConfig(hypotheses=0)
+
+
 def test_step_input_switch_and_config_validation():
     net = KeypointNet(PolicyConfig(encoder_config=TINY, step_input=False, dim=32)).eval()
     action, _ = _inputs()

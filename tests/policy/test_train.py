@@ -192,6 +192,49 @@ def test_anchor_loss_asks_for_the_present_anchor_nearest_the_keypoint():
     assert w.grad[0, 3] < 0 and p.grad is None
 
 
+def test_hypotheses_fit_both_modes_of_a_label_where_one_answer_fits_neither():
+    """Labels at -6 and +6 cm, half each: two hypotheses trained by `hypothesis_terms` go one to
+    each mode; a single regressed answer sits between them, where pour spills."""
+    from policy.model import gram_schmidt
+    from policy.train import TrainConfig, hypothesis_terms
+    torch.manual_seed(0)
+    cfg = TrainConfig()
+    labels = torch.tensor([[0.06, 0, 0], [-0.06, 0, 0]]).repeat(8, 1)
+    R = torch.eye(3).expand(16, 3, 3)
+    offsets = torch.nn.Parameter(torch.randn(2, 3) * 0.01)
+    single = torch.nn.Parameter(torch.zeros(3))
+    six = torch.tensor([1.0, 0, 0, 0, 1, 0]).expand(16, 2, 6)
+    opt = torch.optim.Adam([offsets, single], lr=0.01)
+    for _ in range(600):
+        out = {"positions": offsets.expand(16, 2, 3), "rotations": gram_schmidt(six), "choice": torch.zeros(16, 2)}
+        t, r, c = hypothesis_terms(out, labels, R, cfg)
+        loss = t.mean() + (single - labels).abs().sum(-1).mean()
+        opt.zero_grad(), loss.backward(), opt.step()
+    xs = sorted(offsets[:, 0].tolist())
+    assert abs(xs[0] + 0.06) < 0.01 and abs(xs[1] - 0.06) < 0.01
+    assert abs(single[0].item()) < 0.03                 # one answer: between the modes
+    assert torch.allclose(r, torch.zeros(16), atol=1e-6)
+    # the choice is taught the nearest hypothesis
+    out = {"positions": torch.tensor([[[0.06, 0, 0], [-0.06, 0, 0]]]).expand(2, 2, 3),
+           "rotations": torch.eye(3).expand(2, 2, 3, 3), "choice": torch.tensor([[5.0, -5.0], [5.0, -5.0]])}
+    _, _, c = hypothesis_terms(out, torch.tensor([[0.06, 0, 0], [-0.06, 0, 0]]), torch.eye(3).expand(2, 3, 3), cfg)
+    assert c[0] < 0.01 and c[1] > 5
+
+
+def test_a_tiny_policy_of_two_hypotheses_trains_and_round_trips(tiny, tmp_path):
+    n = len(policy_samples(FrameCache(tiny / "cache")))
+    cfg = TrainConfig(batch=n, lr=3e-3, eval_every=100, val_fraction=0.0, augment=False, balance_actions=False)
+    train(str(tiny / "cache"), str(tmp_path), 10, cfg, PolicyConfig(encoder_config=TINY, dim=64, hypotheses=2),
+          progress=False, max_steps=120, threads=1)
+    net, _ = load_checkpoint(tmp_path / "last.safetensors")
+    assert net.config.hypotheses == 2
+    batches = Batches(FrameCache(tiny / "cache"), net.cameras, net.size)
+    m = metrics(net, batches, np.arange(len(batches.samples)), "cpu", cfg)
+    assert m["translation_m"] < 0.03 and m["gripper_acc"] == 1.0, m
+    log = (tmp_path / "log.csv").read_text().splitlines()
+    assert "choice" in log[0].split(",")
+
+
 def test_cli(tiny, tmp_path, capsys):
     from policy.train import main
     with pytest.raises(SystemExit) as e:
