@@ -30,7 +30,7 @@ def errors(net, locator, cache, actions: list[str] | None = None, batch: int = 3
     from policy.model import actions as action_names
     from policy.train import Batches
     names = action_names()
-    policy_batches = Batches(cache, net.cameras, net.size)
+    policy_batches = Batches.of(cache, net)
     scene_batches = SceneBatches(cache, locator.config.cameras, locator.config.converse)
     s = policy_batches.samples
     rows = np.flatnonzero((s.step == 0) & ~s.done)
@@ -50,7 +50,8 @@ def errors(net, locator, cache, actions: list[str] | None = None, batch: int = 3
                         continue
                     true = poses[m[k], j, :2, 3]
                     cell = out.setdefault((names[s.action[row]], slot), {"policy": [], "locator": []})
-                    cell["policy"].append(float(np.linalg.norm(own[k, slot, :2] - true)))
+                    mine = own[k, j if net.config.whole_scene else slot, :2]
+                    cell["policy"].append(float(np.linalg.norm(mine - true)))
                     cell["locator"].append(float(np.linalg.norm(whole[k, j, :2] - true)))
     return out
 

@@ -94,7 +94,7 @@ def run_row(row: Row, args, base: dict) -> dict:
     net, info = load_checkpoint(best)
     cache = open_caches(data)
     held = held_out_episodes(getattr(cache, "parts", [cache])[0], train_cfg.val_fraction, train_cfg.seed)
-    batches = Batches(cache, net.cameras, net.size)
+    batches = Batches.of(cache, net)
     s = batches.samples
     val = np.flatnonzero(np.isin(s.observation, episode_observations(cache, held)) & s.at_keypoint)
     m = metrics(net, batches, val, "cpu", train_cfg) if len(val) else {}

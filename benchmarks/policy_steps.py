@@ -23,7 +23,7 @@ def step_errors(checkpoint: str, data: str, actions: list[str] | None = None) ->
     from policy.model import actions as names, rotation_error_deg
     from policy.train import Batches, TrainConfig, _run, load_checkpoint
     net, _ = load_checkpoint(checkpoint)
-    b = Batches(open_caches(data), net.cameras, net.size)
+    b = Batches.of(open_caches(data), net)
     s = b.samples
     vocab = names()
     unknown = [a for a in actions or [] if a not in vocab]

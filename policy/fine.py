@@ -819,7 +819,7 @@ def evaluate(checkpoint: str | Path, policy: str | Path, data: str, out: str | P
     for spec in [p for p in str(data).split(",") if p]:
         fc = FineCache(spec)
         fb = FineBatches([fc], net.config)
-        pb = Batches(open_caches(fc.index["frames"]), pnet.cameras, pnet.size)
+        pb = Batches.of(open_caches(fc.index["frames"]), pnet)
         s = pb.samples
         key = {int(m): i for i, m in enumerate(s.observation) if s.step[i] == 0 and s.at_keypoint[i] and not s.done[i]}
         prow = np.array([key[int(m)] for m in fc.arrays["frame"]])

@@ -4,7 +4,8 @@
     prediction = policy.predict(observation, Action("pick", "block1"), references, step)
 
 It sees only the observation (images, calibration, joint state), the action symbol, the
-reference images of the action's arguments (the first two, as the frame cache keeps them) and the
+reference images of the action's arguments (the first two, as the frame cache keeps them; a
+whole-scene policy, `PolicyConfig.whole_scene`, those of every object it is given) and the
 step; inputs are made by `grounding.inputs.from_observation`, exactly as training's cache. With a
 fine stage (`policy.fine.FineStage`), the first keypoint of an action it knows (and, for a two-step
 stage, the one after the approach) is refined from a closer look at the full-resolution images around it.
@@ -40,14 +41,32 @@ class LearnedPolicy:
             raise ValueError("the locator is a grounder without `locate`: it cannot say where the arguments are")
         self.locator = None if locator is None else locator.to(device).eval()
 
+    def _scene(self, observation, args: list[str], references: Mapping[str, np.ndarray]) -> dict:
+        """The policy's scene: the arguments as its slots, or, whole-scene, every object that has a
+        reference, with `arguments` saying which slots the action's arguments are."""
+        if not self.net.config.whole_scene:
+            return from_observation(observation, args, references, self.net.size, self.net.cameras)
+        everything = list(references)
+        scene = from_observation(observation, everything, references, self.net.size, self.net.cameras)
+        return self._with_arguments(scene, everything, args)
+
+    @staticmethod
+    def _with_arguments(scene: dict, everything: list[str], args: list[str]) -> dict:
+        slots = [everything.index(a) for a in args] + [-1] * (ARGUMENTS - len(args))
+        return {**scene, "arguments": torch.tensor([slots])}
+
     def _locate(self, observation, args: list[str], references: Mapping[str, np.ndarray]):
-        """(the policy's scene of the arguments, where the locator puts them (1, len(args), 3)): the
-        locator sees every object it has a reference of, so the others tell it which one each argument
-        is (docs/policy/locator_errors.md); one set of images when both read the same ones."""
+        """(the policy's scene, where the locator puts its slots (1, slots, 3)): the locator sees
+        every object it has a reference of, so the others tell it which one each argument is
+        (docs/policy/locator_errors.md); one set of images when both read the same ones."""
         c = self.locator.config
         everything = list(references)
         seen = from_observation(observation, everything, references, c.size, c.cameras)
         position = self.locator.encode({k: v.to(self.device) for k, v in seen.items()})["position"]
+        if self.net.config.whole_scene:
+            same = c.size == self.net.size and tuple(c.cameras) == self.net.cameras
+            scene = self._with_arguments(seen, everything, args) if same else self._scene(observation, args, references)
+            return scene, position
         take = [everything.index(a) for a in args]
         if c.size == self.net.size and tuple(c.cameras) == self.net.cameras:
             scene = {**seen, "references": seen["references"][:, take], "count": torch.tensor([len(args)])}
@@ -70,7 +89,7 @@ class LearnedPolicy:
             raise ValueError(f"{action}: no reference image of {', '.join(missing)}")
         located = None
         if self.locator is None:
-            scene = from_observation(observation, args, references, self.net.size, self.net.cameras)
+            scene = self._scene(observation, args, references)
         else:
             scene, located = self._locate(observation, args, references)
         out = self.net({k: v.to(self.device) for k, v in scene.items()},

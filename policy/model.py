@@ -4,7 +4,10 @@
     out = net(scene, action, step)     # scene: `grounding.inputs` batch whose objects are the action's arguments
 
 The scene is encoded by a grounding model's `encode` (OOTAMP or PerTAMP, `encoder`) with the
-action's arguments (1 or 2; `count` says which) as the only object slots. A head reads
+action's arguments (1 or 2; `count` says which) as the only object slots, or, `whole_scene`, with
+every object of the scene that a reference names as slots and `scene["arguments"]` (B, 2) saying
+which slots the action's arguments are (-1: none): the other objects tell the encoder which one
+each argument is (a target among look-alikes), as they tell the grounder (docs/policy/locator_errors.md). A head reads
 [projected one-hot action, projected one-hot step (`step_input`), robot token, argument tokens
 (zero for a missing second argument), their located positions relative to the hand
 (`encoders.pair_geometry`), fourier(ee), gripper opening] and predicts:
@@ -64,6 +67,7 @@ class PolicyConfig:
     dim: int = 128                       # head width
     offset: float = 0.3                  # bound (m) of the anchored translation's learned offset
     hypotheses: int = 1                  # (offset, rotation) hypotheses with a choice logit each
+    whole_scene: bool = False            # every object a slot, scene["arguments"] naming the action's
 
     def __post_init__(self):
         cfg = self.encoder_config
@@ -165,13 +169,21 @@ class KeypointNet(nn.Module):
         c = self.config
         B = action.shape[0]
         N = scene["references"].shape[1]
-        if not 1 <= N <= ARGUMENTS:
+        dev = action.device
+        if c.whole_scene:
+            slots = scene.get("arguments")
+            if slots is None or slots.shape != (B, ARGUMENTS):
+                raise ValueError(f"a whole-scene policy needs scene['arguments'] ({B}, {ARGUMENTS}): which object "
+                                 f"slots the action's arguments are")
+            if ((slots >= scene["count"][:, None]) | (slots[:, 0] < 0)[:, None]).any():
+                raise ValueError("scene['arguments']: a first argument in every row, each one of the scene's objects")
+        elif not 1 <= N <= ARGUMENTS:
             raise ValueError(f"the policy takes 1 or {ARGUMENTS} argument slots, got {N}")
+        else:
+            slots = torch.arange(ARGUMENTS, device=dev)[None].expand(B, -1)
+            slots = torch.where(slots < scene["count"][:, None], slots, -1)            # (B, 2), -1: missing
         enc = self.encoder.encode(scene)
         enc["ee"] = scene["ee"]
-        dev = action.device
-        slots = torch.arange(ARGUMENTS, device=dev)[None].expand(B, -1)
-        slots = torch.where(slots < scene["count"][:, None], slots, -1)                # (B, 2), -1: missing
         a, b = slots[:, :1], slots[:, 1:]
         objects = enc["objects"]
         geo = dict(enc)

@@ -170,28 +170,43 @@ def subset(samples: Samples, keep: np.ndarray) -> Samples:
 class Batches:
     """Samples of a `FrameCache` as (scene, action, step) inputs and targets."""
 
-    def __init__(self, cache: FrameCache, cameras: tuple[str, ...], size: int):
+    def __init__(self, cache: FrameCache, cameras: tuple[str, ...], size: int, whole_scene: bool = False):
         self.cache = cache
+        self.whole_scene = whole_scene
         self.camera_index = cache.camera_index(cameras)
         if cache.config.size != size:
             raise DatasetError(f"{cache.path}: cached at {cache.config.size} px, the policy's encoder takes {size} px "
                                f"(rebuild the cache with --size {size} or set the encoder's size)")
         self.samples = policy_samples(cache)
 
+    @classmethod
+    def of(cls, cache: FrameCache, net: KeypointNet) -> "Batches":
+        """The batches `net` reads: its cameras, size and slots."""
+        return cls(cache, net.cameras, net.size, net.config.whole_scene)
+
     def get(self, idx: np.ndarray, augment: np.random.Generator | None = None
             ) -> tuple[np.ndarray, dict, torch.Tensor, torch.Tensor, dict]:
         """(the sample rows in batch order (sorted by observation), scene, action (B,), step (B,),
         targets: keypoint (B, 8), rotation (B, 3, 3), done (B,), and for supervision only the
-        arguments' positions (B, N, 3) and masks (B, C, S, S) (argument slot + 1 of each pixel)).
+        slots' positions (B, N, 3) and masks (B, C, S, S) (slot + 1 of each pixel)). The slots are
+        the action's arguments, or with `whole_scene` every object of the episode, the scene then
+        saying which are the arguments (`arguments` (B, 2), -1: none).
         `augment`: a generator for `grounding.augment` (training batches), None for none."""
         from sim.keypoint import quaternion_to_matrix
         s, c, cams = self.samples, self.cache, self.camera_index
         idx = np.asarray(idx)[np.argsort(s.observation[idx], kind="stable")]
         m, eps, slots = s.observation[idx], s.episode[idx], s.slots[idx]
-        count = 1 + (slots[:, 1] >= 0)
-        N = int(count.max())
-        have = (np.arange(N)[None] < count[:, None])
-        take = np.where(have, slots[:, :N], 0)
+        if self.whole_scene:
+            count = np.array([len(c.episodes[e]["objects"]) for e in eps])
+            N = int(count.max())
+            have = (np.arange(N)[None] < count[:, None])
+            take = np.where(have, np.arange(N)[None], 0)
+            slots = np.where(have[:, :1], slots, -1)          # (rows always have a first argument)
+        else:
+            count = 1 + (slots[:, 1] >= 0)
+            N = int(count.max())
+            have = (np.arange(N)[None] < count[:, None])
+            take = np.where(have, slots[:, :N], 0)
         refs = np.asarray(c.array("references")[eps])[np.arange(len(idx))[:, None], take] * have[..., None, None, None]
         scene = scene_arrays(c.array("rgb")[m][:, cams], c.array("depth")[m][:, cams], c.array("K")[m][:, cams],
                              c.array("X_WC")[m][:, cams], c.array("robot")[m], c.array("ee_pose")[m], refs, count)
@@ -200,10 +215,12 @@ class Batches:
         raw = np.asarray(c.array("mask")[m][:, cams]).astype(np.int64)
         masks = np.zeros(raw.shape, np.uint8)
         for k in range(N):
-            masks[(raw == (slots[:, k] + 1)[:, None, None, None]) & have[:, k, None, None, None]] = k + 1
+            masks[(raw == (take[:, k] + 1)[:, None, None, None]) & have[:, k, None, None, None]] = k + 1
         masks = torch.from_numpy(masks)
         if augment is not None:
             scene, masks = augment_scene(scene, masks, c.array("K")[m][:, cams], augment)
+        if self.whole_scene:
+            scene["arguments"] = torch.from_numpy(np.asarray(slots[:, :2], np.int64))
         targets = {"keypoint": torch.from_numpy(kp),
                    "rotation": torch.from_numpy(np.stack([quaternion_to_matrix(q) for q in kp[:, 3:7]]).astype(np.float32)),
                    "done": torch.from_numpy(s.done[idx].astype(np.float32)),
@@ -343,7 +360,7 @@ def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray |
     where the action starts) "first_translation_cm" and "first_rotation_deg"} of a cache (only the samples of observations
     `index`, when given)."""
     device = next(net.parameters()).device
-    batches = Batches(open_caches(cache_path), net.cameras, net.size)
+    batches = Batches.of(open_caches(cache_path), net)
     s = batches.samples
     idx = np.arange(len(s)) if index is None else np.flatnonzero(np.isin(s.observation, np.asarray(index)))
     names = actions()
@@ -459,7 +476,7 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         torch.manual_seed(config.seed)
         net = initial_net(policy_config, init_encoder).to(device).train()
     cache = open_caches(data)
-    batches = Batches(cache, net.cameras, net.size)
+    batches = Batches.of(cache, net)
     s = batches.samples
     demos = getattr(cache, "parts", [cache])[0]     # validation episodes come from the first cache only
     held = held_out_episodes(demos, config.val_fraction, config.seed) if config.val_fraction > 0 else []

@@ -325,3 +325,87 @@ def test_a_locator_places_the_arguments_from_the_whole_scene(tiny, trained, tmp_
     save_checkpoint(tmp_path / "blind.safetensors", blind, "pertamp")
     with pytest.raises(DatasetError, match="blind.safetensors"):
         policy.load_policy(trained, locator=tmp_path / "blind.safetensors")
+
+
+@pytest.fixture(scope="module")
+def whole(tiny, tmp_path_factory):
+    """A tiny whole-scene policy (every object a slot) trained briefly on the tiny dataset."""
+    out = tmp_path_factory.mktemp("whole")
+    n = len(policy_samples(FrameCache(tiny / "cache")))
+    cfg = TrainConfig(batch=n, lr=3e-3, eval_every=100, val_fraction=0.0, augment=False, balance_actions=False)
+    train(str(tiny / "cache"), str(out), 10, cfg, PolicyConfig(encoder_config=TINY, dim=64, whole_scene=True),
+          progress=False, max_steps=150, threads=1)
+    return out / "last.safetensors"
+
+
+def test_whole_scene_batches_give_every_object_and_say_which_are_the_arguments(tiny):
+    cache = FrameCache(tiny / "cache")
+    plain, whole = Batches(cache, ("front",), 16), Batches(cache, ("front",), 16, whole_scene=True)
+    s = whole.samples
+    rows = np.flatnonzero(s.action == actions().index("lift"))[:3]
+    _, a, *_ , ta = plain.get(rows)
+    order, b, *_, tb = whole.get(rows)
+    objects = cache.episodes[0]["objects"]
+    assert b["references"].shape[1] == len(objects) >= 2 and (b["count"] == len(objects)).all()
+    assert torch.equal(b["arguments"], torch.from_numpy(s.slots[order]))
+    args = b["arguments"][0]
+    assert torch.equal(b["references"][:, args], a["references"])                  # the same reference images
+    assert torch.allclose(tb["positions"][:, args], ta["positions"])
+    for k, j in enumerate(args.tolist()):                                           # masks: slot j + 1 there
+        assert torch.equal(tb["masks"] == j + 1, ta["masks"] == k + 1)
+
+
+def test_a_whole_scene_policy_learns_and_predicts_the_same_whatever_the_object_order(tiny, whole):
+    import policy
+    from grounding.inputs import from_observation
+    from planner import Action
+    from sim.dataset import EpisodeFile, episode_files
+    net, _ = load_checkpoint(whole)
+    assert net.config.whole_scene
+    batches = Batches.of(FrameCache(tiny / "cache"), net)
+    m = metrics(net, batches, np.arange(len(batches.samples)), "cpu", TrainConfig())
+    assert m["translation_m"] < 0.05 and m["gripper_acc"] == 1.0, m
+    learned = policy.load_policy(whole)
+    with EpisodeFile(episode_files(tiny / "demos")[0]) as ep:
+        obs, refs = ep.observation(0), ep.references
+    action = Action("lift", "block1", "marker1")
+    got = learned.predict(obs, action, refs, 0).keypoint.position
+    backwards = dict(reversed(list(refs.items())))
+    assert np.allclose(learned.predict(obs, action, backwards, 0).keypoint.position, got, atol=1e-4)
+    names = list(refs)
+    scene = from_observation(obs, names, refs, 16, ["front"])
+    with torch.no_grad():
+        direct = net({**scene, "arguments": torch.tensor([[names.index("block1"), names.index("marker1")]])},
+                     torch.tensor([actions().index("lift")]), torch.tensor([0]))["position"][0].numpy()
+        assert np.allclose(direct, got, atol=1e-4)
+        with pytest.raises(ValueError, match="arguments"):
+            net(scene, torch.tensor([actions().index("lift")]), torch.tensor([0]))
+        with pytest.raises(ValueError, match="arguments"):
+            net({**scene, "arguments": torch.tensor([[len(names), -1]])}, torch.tensor([0]), torch.tensor([0]))
+    # only the arguments' references: the other objects are not there to tell them apart, but it runs
+    assert np.isfinite(learned.predict(obs, action, {n: refs[n] for n in ("block1", "marker1")}, 0).keypoint.position).all()
+
+
+def test_a_whole_scene_policy_with_a_locator_anchors_on_the_grounders_positions_of_every_object(tiny, whole, tmp_path):
+    import policy
+    from grounding.inputs import from_observation
+    from grounding.pertamp import PerTAMP, PerTAMPConfig
+    from grounding.train import save_checkpoint
+    from planner import Action
+    from sim.dataset import EpisodeFile, episode_files
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "g.safetensors", PerTAMP(PerTAMPConfig(size=16, cameras=("front",), dim=32, latents=8,
+                                                                       layers=1, heads=2, patch=8)), "pertamp")
+    located = policy.load_policy(whole, locator=tmp_path / "g.safetensors")
+    with EpisodeFile(episode_files(tiny / "demos")[0]) as ep:
+        obs, refs = ep.observation(0), ep.references
+    names = list(refs)
+    scene = from_observation(obs, names, refs, 16, ["front"])
+    with torch.no_grad():
+        where = located.locator.encode(scene)["position"]
+        want = located.net({**scene, "arguments": torch.tensor([[names.index("block1"), names.index("marker1")]])},
+                           torch.tensor([actions().index("lift")]), torch.tensor([0]), where)["position"][0].numpy()
+    got = located.predict(obs, Action("lift", "block1", "marker1"), refs, 0).keypoint.position
+    assert np.allclose(got, want, atol=1e-4)
+    assert not np.allclose(policy.load_policy(whole).predict(obs, Action("lift", "block1", "marker1"), refs, 0).keypoint.position,
+                           got, atol=1e-3)
