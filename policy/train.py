@@ -395,6 +395,25 @@ def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray |
 # ----------------------------------------------------------------------------------------------
 # Checkpoints (safetensors weights; configs and training state as JSON metadata; no pickles)
 
+def open_log(path: Path, header: list[str], resuming: bool):
+    """The training log, open for appending rows of `header`: a fresh one, or a resumed run's,
+    whose rows are rewritten under `header` (blank where a column is new) if it had other columns."""
+    rows = []
+    if resuming and path.is_file():
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        with open(path, newline="") as f:
+            if next(csv.reader(f), None) == header:
+                return open(path, "a", newline="")
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows([[r.get(k, "") for k in header] for r in rows])
+    tmp.replace(path)
+    return open(path, "a", newline="")
+
+
 def save_checkpoint(path: str | Path, net: KeypointNet, train: TrainConfig | None = None,
                     extra: dict | None = None) -> None:
     """Atomically write `net` with its config (+ the training config and `extra`) as metadata."""
@@ -496,15 +515,13 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         saved = torch.load(opt_path, weights_only=True)
         opt.load_state_dict(saved["optimizer"])
         rng.bit_generator.state = json.loads(saved["rng"])
-    log = out_dir / "log.csv"
-    new_log = not log.is_file() or not resuming
-    logf = open(log, "w" if new_log else "a", newline="")
-    writer = csv.writer(logf)
     per_sample = ["translation", "rotation", "gripper", "heat", "anchor", "choice"]    # keypoint terms, per moving sample
     parts_names = [*per_sample, "done", "locate", "mask"]
     val_names = ["loss", "translation_m", "rotation_deg", "gripper_acc", "done_acc"]
-    if new_log:
-        writer.writerow(["step", "seconds", "lr", "loss", *parts_names, *(f"val_{k}" for k in val_names)])
+    header = ["step", "seconds", "lr", "loss", *parts_names, *(f"val_{k}" for k in val_names)]
+    log = out_dir / "log.csv"
+    logf = open_log(log, header, resuming)
+    writer = csv.writer(logf)
     from tqdm import tqdm
     bar = tqdm(total=max_steps, disable=not progress, desc="train policy", initial=state["step"])
     t0 = time.perf_counter() - state["seconds"]

@@ -409,3 +409,18 @@ def test_a_whole_scene_policy_with_a_locator_anchors_on_the_grounders_positions_
     assert np.allclose(got, want, atol=1e-4)
     assert not np.allclose(policy.load_policy(whole).predict(obs, Action("lift", "block1", "marker1"), refs, 0).keypoint.position,
                            got, atol=1e-3)
+
+
+def test_a_resumed_log_of_other_columns_is_rewritten_under_the_new_header(tmp_path):
+    from policy.train import open_log
+    log = tmp_path / "log.csv"
+    log.write_text("step,loss\n1,0.5\n2,0.4\n")
+    with open_log(log, ["step", "loss", "choice"], resuming=True) as f:
+        f.write("3,0.3,0.1\n")
+    assert log.read_text().splitlines() == ["step,loss,choice", "1,0.5,", "2,0.4,", "3,0.3,0.1"]
+    with open_log(log, ["step", "loss", "choice"], resuming=True) as f:       # the same columns: appended
+        f.write("4,0.2,0.1\n")
+    assert log.read_text().splitlines()[-1] == "4,0.2,0.1" and len(log.read_text().splitlines()) == 5
+    with open_log(log, ["step", "loss", "choice"], resuming=False):             # a new run: a new log
+        pass
+    assert log.read_text().splitlines() == ["step,loss,choice"]
