@@ -87,8 +87,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise DatasetError(f"{run}: a run on {info.get('data')}, not {data}; move it away first")
         encoder = None if args.init_encoder == "none" or args.init else args.init_encoder
         overrides = json.loads(args.config)
-        if args.init and overrides:
-            raise ValueError("--init takes its checkpoint's policy config: give no --config with it")
+        if args.init and set(overrides) - {"hypotheses"}:
+            raise ValueError("--init takes its checkpoint's policy config: give no --config (but hypotheses, "
+                             "to widen it) with it")
         result = train(data, str(run), args.minutes, TrainConfig(seed=args.seed, **({"lr": args.lr} if args.lr else {}),
                                                                **({} if args.anchor_weight is None else
                                                                   {"anchor_weight": args.anchor_weight})),

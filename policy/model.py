@@ -235,6 +235,35 @@ class KeypointNet(nn.Module):
         return out
 
 
+def widen_hypotheses(net: KeypointNet, hypotheses: int, seed: int = 0, noise: float = 0.05) -> KeypointNet:
+    """A copy of `net` with `hypotheses` K (more than its own): each new hypothesis starts as a copy
+    of the last one's head rows, its offset and rotation weights perturbed (`noise` of each row's
+    scale, seeded) so that multiple-choice training can pull the copies apart, and a fresh choice
+    head; every other weight as `net`'s. What fine-tuning a trained policy into K hypotheses starts from."""
+    k = net.config.hypotheses
+    if hypotheses <= k:
+        raise ValueError(f"widen_hypotheses: more than the net's {k} hypotheses, got {hypotheses}")
+    wide = KeypointNet(replace(net.config, hypotheses=hypotheses))
+    state = wide.state_dict()
+    old = net.state_dict()
+    gen = torch.Generator().manual_seed(seed)
+    rows = {"rotation": 6, "offset": 3, "translation.2": 3}     # rows per hypothesis of each head layer
+    for name, value in old.items():
+        layer = name.rsplit(".", 1)[0]
+        if layer not in rows:
+            state[name] = value
+            continue
+        per = rows[layer]
+        last = value[(k - 1) * per:k * per]
+        copies = [value]
+        for _ in range(hypotheses - k):
+            scale = last.abs().mean(-1, keepdim=True) if last.dim() > 1 else last.abs().mean()
+            copies.append(last + noise * scale * torch.randn(last.shape, generator=gen))
+        state[name] = torch.cat(copies, 0)
+    wide.load_state_dict(state)
+    return wide.to(next(net.parameters()).device).train(net.training)
+
+
 class PixelLocator(nn.Module):
     """The head's query, and keys over the stem's maps, as `encoders.locate_objects` reads them."""
 

@@ -29,7 +29,8 @@ never inputs). Validation: `val_fraction` of each task's episodes held out
 keypoint observations (translation error m, rotation error deg, gripper and done accuracy,
 loss), a line in OUT/log.csv and an atomic checkpoint (OUT/last.safetensors + OUT/last.opt.pt);
 the lowest validation loss is OUT/best.safetensors. `--resume` continues from the last
-checkpoint: weights, optimiser, step and random state; `--init` fine-tunes a policy checkpoint. Cosine learning rate over the time budget
+checkpoint: weights, optimiser, step and random state; `--init` fine-tunes a policy checkpoint
+(`--config '{"hypotheses": K}'` widens it to K hypotheses, `policy.model.widen_hypotheses`). Cosine learning rate over the time budget
 (or `--max-steps`). `--init-encoder` starts the encoder from a grounding checkpoint (its model and
 config). CPU by default, CUDA when present.
 """
@@ -53,7 +54,7 @@ from grounding.data import FrameCache, open_caches
 from grounding.inputs import scene_arrays
 from grounding.train import _atomic_torch_save, episode_observations, held_out_episodes, mask_targets
 from grounding.train import TrainConfig as _GroundingTrainConfig
-from policy.model import DECODER_ONLY, KeypointNet, PolicyConfig, actions, rotation_error_deg
+from policy.model import DECODER_ONLY, KeypointNet, PolicyConfig, actions, rotation_error_deg, widen_hypotheses
 from sim.dataset import DatasetError
 
 FORMAT = "tampil-policy"
@@ -491,6 +492,8 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
             raise ValueError("--init starts the whole policy: give no --init-encoder with it")
         net, _ = load_checkpoint(init, device)
         net.train()
+        if policy_config.hypotheses > net.config.hypotheses:
+            net = widen_hypotheses(net, policy_config.hypotheses, config.seed)
     else:
         torch.manual_seed(config.seed)
         net = initial_net(policy_config, init_encoder).to(device).train()
@@ -627,8 +630,9 @@ def main(argv: list[str] | None = None) -> int:
             if args.init_encoder:
                 raise ValueError("--encoder and --init-encoder: the grounding checkpoint decides the encoder")
             overrides["encoder"] = args.encoder
-        if args.init and (overrides or args.encoder):
-            raise ValueError("--init takes its checkpoint's policy config: give no --config or --encoder with it")
+        if args.init and (set(overrides) - {"hypotheses"} or args.encoder):
+            raise ValueError("--init takes its checkpoint's policy config: give no --config (but hypotheses, "
+                             "to widen it) or --encoder with it")
         cfg = TrainConfig(batch=args.batch, eval_every=args.eval_every, val_fraction=args.val_fraction, seed=args.seed,
                           augment=not args.no_augment, balance_actions=not args.natural_actions,
                           heat_weight=args.heat_weight, anchor_weight=args.anchor_weight, lr=args.lr)

@@ -67,6 +67,26 @@ def test_hypotheses_give_one_keypoint_per_hypothesis_and_the_chosen_one(translat
         PolicyConfig(hypotheses=0)
 
 
+@pytest.mark.parametrize("translation", ["anchored", "regress"])
+def test_widening_a_trained_policy_keeps_its_first_hypothesis_and_perturbs_the_new_ones(translation):
+    from policy.model import widen_hypotheses
+    torch.manual_seed(0)
+    net = KeypointNet(PolicyConfig(encoder_config=TINY, translation=translation, dim=32)).eval()
+    before = net(_scene(), *_inputs())
+    wide = widen_hypotheses(net, 3, seed=1)
+    assert wide.config.hypotheses == 3 and not wide.training
+    out = wide(_scene(), *_inputs())
+    assert torch.allclose(out["positions"][:, 0], before["position"], atol=1e-6)
+    assert torch.allclose(out["rotations"][:, 0], before["rotation"], atol=1e-6)
+    for k in ("gripper", "done"):
+        assert torch.equal(out[k], before[k])
+    gap = (out["positions"][:, 1:] - out["positions"][:, :1]).norm(dim=-1)
+    assert (gap > 0).all() and (gap < 0.05).all()          # near copies, apart enough to split
+    assert torch.equal(widen_hypotheses(net, 3, seed=1)(_scene(), *_inputs())["positions"], out["positions"])
+    with pytest.raises(ValueError, match="more than"):
+        widen_hypotheses(wide, 2)
+
+
 def test_step_input_switch_and_config_validation():
     net = KeypointNet(PolicyConfig(encoder_config=TINY, step_input=False, dim=32)).eval()
     action, _ = _inputs()

@@ -252,6 +252,9 @@ def test_cli(tiny, tmp_path, capsys):
                  "--batch", "2", "--threads", "1", "--no-progress"]) == 0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["step"] == 2
     assert load_checkpoint(tmp_path / "o" / "last.safetensors")[0].config.translation == "regress"
+    init = ["--init", str(tmp_path / "o" / "last.safetensors")]
+    assert main(["--data", str(tiny / "cache"), "--out", str(tmp_path / "w"), *init, "--config", '{"dim": 64}']) == 2
+    assert "but hypotheses" in capsys.readouterr().err
 
 
 def test_learned_policy_on_live_observations_and_in_the_closed_loop(tiny, trained):
@@ -424,3 +427,14 @@ def test_a_resumed_log_of_other_columns_is_rewritten_under_the_new_header(tmp_pa
     with open_log(log, ["step", "loss", "choice"], resuming=False):             # a new run: a new log
         pass
     assert log.read_text().splitlines() == ["step,loss,choice"]
+
+
+def test_fine_tuning_widens_a_one_hypothesis_policy(tiny, tmp_path):
+    n = len(policy_samples(FrameCache(tiny / "cache")))
+    cfg = TrainConfig(batch=n, lr=3e-3, eval_every=100, val_fraction=0.0, augment=False, balance_actions=False)
+    train(str(tiny / "cache"), str(tmp_path / "one"), 10, cfg, PolicyConfig(encoder_config=TINY, dim=64),
+          progress=False, max_steps=5, threads=1)
+    train(str(tiny / "cache"), str(tmp_path / "two"), 10, cfg, PolicyConfig(hypotheses=2), progress=False,
+          max_steps=5, threads=1, init=str(tmp_path / "one" / "last.safetensors"))
+    net, info = load_checkpoint(tmp_path / "two" / "last.safetensors")
+    assert net.config.hypotheses == 2 and net.config.dim == 64 and info["init"].endswith("last.safetensors")
