@@ -19,10 +19,11 @@ Loss: L1 of the translation (m, summed over x y z), squared error of the rotatio
 the gripper and of done, the KL of the pixel anchor's heat map to the cells nearest the keypoint
 (`heat_loss`, as RVT-2 supervises its heat maps; the cells' world points come from depth), with
 `--anchor-weight` the cross-entropy of the anchor choice to the anchor nearest the keypoint
-(`anchor_loss`); a policy of K > 1 hypotheses (`PolicyConfig.hypotheses`) is scored on the one
-nearest the label (its weighted translation + rotation error; the others at `hypothesis_relax` of
-theirs, so none is left untrained) and its choice logits learn that one (cross-entropy,
-`choice_weight`; `hypothesis_terms`), plus the encoder's auxiliary losses on the argument slots (located
+(`anchor_loss`); a policy of K > 1 hypotheses (`PolicyConfig.hypotheses`) is scored on each by its
+responsibility for the label (a soft winner-takes-all, `--hypothesis-temperature`: an error scale
+below which they stay one; `hypothesis_relax` of their plain mean, so none is left
+untrained) and its choice logits learn the responsibilities (cross-entropy, `choice_weight`;
+`hypothesis_terms`), plus the encoder's auxiliary losses on the argument slots (located
 position L1 and soft-segmentation cross-entropy, as `grounding.train`: poses and masks are labels,
 never inputs). Validation: `val_fraction` of each task's episodes held out
 (`grounding.train.held_out_episodes`); every `--eval-every` steps the validation metrics at
@@ -76,7 +77,8 @@ class TrainConfig:
     heat_sigma: float = 0.02            # m: width of that target (see `heat_loss`)
     anchor_weight: float = 0.0          # cross-entropy of the anchor choice to the anchor nearest the keypoint (0: off)
     choice_weight: float = 1.0          # K > 1 hypotheses: cross-entropy of the choice to the nearest hypothesis
-    hypothesis_relax: float = 0.05      # K > 1: weight of the other hypotheses' errors (relaxed winner-takes-all)
+    hypothesis_relax: float = 0.05      # K > 1: weight of the hypotheses' plain mean error (none left untrained)
+    hypothesis_temperature: float = 0.5  # K > 1: error scale of the responsibilities (0.5: 5 cm of L1; 0: nearest only)
     keypoint_share: float = 0.5         # share of each batch drawn from samples at keypoints
     balance_actions: bool = True        # keypoint samples: every action equally often (False: as the data has them)
     augment: bool = True                # colours and camera turns (grounding.augment) on training batches
@@ -93,9 +95,9 @@ class TrainConfig:
             raise ValueError("TrainConfig: batch and eval_every must be positive")
         if not self.anchor_weight >= 0:
             raise ValueError(f"TrainConfig.anchor_weight: >= 0, got {self.anchor_weight}")
-        if not self.choice_weight >= 0 or not 0.0 <= self.hypothesis_relax < 1.0:
-            raise ValueError(f"TrainConfig: choice_weight >= 0 and hypothesis_relax in [0, 1), "
-                             f"got {self.choice_weight}, {self.hypothesis_relax}")
+        if not self.choice_weight >= 0 or not 0.0 <= self.hypothesis_relax < 1.0 or not self.hypothesis_temperature >= 0:
+            raise ValueError(f"TrainConfig: choice_weight >= 0, hypothesis_relax in [0, 1) and hypothesis_temperature "
+                             f">= 0, got {self.choice_weight}, {self.hypothesis_relax}, {self.hypothesis_temperature}")
         if not self.heat_weight >= 0 or not self.heat_sigma > 0:
             raise ValueError(f"TrainConfig: heat_weight >= 0 and heat_sigma > 0, got {self.heat_weight}, {self.heat_sigma}")
 
@@ -258,16 +260,26 @@ def sample_losses(out: dict, targets: dict, cfg: TrainConfig) -> dict[str, torch
 
 def hypothesis_terms(out: dict, position: torch.Tensor, rotation: torch.Tensor, cfg: TrainConfig
                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(B,) translation L1 and rotation squared error of the hypothesis nearest the label (by the
-    weighted sum of both) plus `hypothesis_relax` of the others' mean, and the choice cross-entropy
-    to the nearest one."""
+    """(B,) translation L1 and rotation squared error of the hypotheses, each weighted by its
+    responsibility for the label, plus `hypothesis_relax` of their plain mean, and the choice's
+    cross-entropy to the responsibilities: softmax(-error / `hypothesis_temperature`), the error
+    being the weighted sum of both terms (a soft winner-takes-all; temperature 0: all on the
+    nearest). They are the fit's alone, not the choice's too as in EM: a confident wrong choice
+    would otherwise teach its own hypothesis the other mode, averaging them again. A temperature of a few centimetres' error splits the hypotheses only over labels whose
+    modes lie farther apart (pour's two sides, 12 cm) and keeps them one where the labels merely
+    scatter, where a choice between halves of the scatter would be a coin toss."""
     t = (out["positions"] - position[:, None]).abs().sum(-1)                        # (B, K)
     r = (out["rotations"] - rotation[:, None]).square().sum((-1, -2))
-    nearest = (cfg.translation_weight * t + cfg.rotation_weight * r).detach().argmin(-1, keepdim=True)
+    error = (cfg.translation_weight * t + cfg.rotation_weight * r).detach()
+    log_choice = out["choice"].log_softmax(-1)
+    if cfg.hypothesis_temperature > 0:
+        w = (-error / cfg.hypothesis_temperature).softmax(-1)
+    else:
+        w = F.one_hot(error.argmin(-1), error.shape[-1]).to(error)
     e = cfg.hypothesis_relax
     def mix(x):
-        return (1 - e) * x.gather(-1, nearest)[:, 0] + e * x.mean(-1)
-    return mix(t), mix(r), F.cross_entropy(out["choice"], nearest[:, 0], reduction="none")
+        return (1 - e) * (w * x).sum(-1) + e * x.mean(-1)
+    return mix(t), mix(r), -(w * log_choice).sum(-1)
 
 
 def heat_target(cells: torch.Tensor, valid: torch.Tensor, target: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -618,6 +630,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="weight of the heat-map supervision (0: the heat map learns only through the translation)")
     ap.add_argument("--anchor-weight", type=float, default=TrainConfig.anchor_weight,
                     help="weight of the anchor-choice cross-entropy (the anchor nearest the keypoint; 0: off)")
+    ap.add_argument("--hypothesis-temperature", type=float, default=TrainConfig.hypothesis_temperature,
+                    help="K > 1 hypotheses: error scale of their responsibilities (0: the nearest takes all)")
     ap.add_argument("--lr", type=float, default=TrainConfig.lr, help="peak learning rate (lower it to fine-tune)")
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--no-progress", action="store_true")
@@ -635,7 +649,8 @@ def main(argv: list[str] | None = None) -> int:
                              "to widen it) or --encoder with it")
         cfg = TrainConfig(batch=args.batch, eval_every=args.eval_every, val_fraction=args.val_fraction, seed=args.seed,
                           augment=not args.no_augment, balance_actions=not args.natural_actions,
-                          heat_weight=args.heat_weight, anchor_weight=args.anchor_weight, lr=args.lr)
+                          heat_weight=args.heat_weight, anchor_weight=args.anchor_weight, lr=args.lr,
+                          hypothesis_temperature=args.hypothesis_temperature)
         result = train(args.data, args.out, args.minutes, cfg, PolicyConfig(**overrides), args.resume,
                        not args.no_progress, args.max_steps, args.threads, args.init_encoder, args.init)
     except (DatasetError, ValueError, TypeError) as err:

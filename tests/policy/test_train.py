@@ -218,7 +218,36 @@ def test_hypotheses_fit_both_modes_of_a_label_where_one_answer_fits_neither():
     out = {"positions": torch.tensor([[[0.06, 0, 0], [-0.06, 0, 0]]]).expand(2, 2, 3),
            "rotations": torch.eye(3).expand(2, 2, 3, 3), "choice": torch.tensor([[5.0, -5.0], [5.0, -5.0]])}
     _, _, c = hypothesis_terms(out, torch.tensor([[0.06, 0, 0], [-0.06, 0, 0]]), torch.eye(3).expand(2, 3, 3), cfg)
-    assert c[0] < 0.01 and c[1] > 5
+    assert c[0] < 1 < 5 < c[1]
+    _, _, c = hypothesis_terms(out, torch.tensor([[0.06, 0, 0], [-0.06, 0, 0]]), torch.eye(3).expand(2, 3, 3),
+                               TrainConfig(hypothesis_temperature=0.0))
+    assert c[0] < 0.01 and c[1] > 5                  # winner takes all: exactly the nearest
+
+
+@pytest.mark.parametrize("temperature", [0.0, 0.5])
+def test_hypotheses_split_only_over_modes_farther_apart_than_the_temperature(temperature):
+    """Labels scattered +-1 cm about one point: winner-takes-all (temperature 0) splits two
+    hypotheses over the halves of the scatter, which no choice can tell apart; the default
+    temperature keeps them one. Labels at +-6 cm split either way (the test above)."""
+    from policy.model import gram_schmidt
+    from policy.train import TrainConfig, hypothesis_terms
+    torch.manual_seed(0)
+    cfg = TrainConfig(hypothesis_temperature=temperature)
+    labels = torch.zeros(64, 3)
+    labels[:, 0] = torch.linspace(-0.01, 0.01, 64)
+    R = torch.eye(3).expand(64, 3, 3)
+    offsets = torch.nn.Parameter(torch.randn(2, 3) * 0.001)
+    six = torch.tensor([1.0, 0, 0, 0, 1, 0]).expand(64, 2, 6)
+    opt = torch.optim.Adam([offsets], lr=0.001)
+    for _ in range(600):
+        out = {"positions": offsets.expand(64, 2, 3), "rotations": gram_schmidt(six), "choice": torch.zeros(64, 2)}
+        t, _, _ = hypothesis_terms(out, labels, R, cfg)
+        opt.zero_grad(), t.mean().backward(), opt.step()
+    gap = (offsets[0] - offsets[1]).abs()[0].item()
+    if temperature == 0:
+        assert gap > 0.006, gap
+    else:
+        assert gap < 0.002, gap
 
 
 def test_a_tiny_policy_of_two_hypotheses_trains_and_round_trips(tiny, tmp_path):
