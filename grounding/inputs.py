@@ -51,6 +51,7 @@ def scene_arrays(rgb: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, X_WC: np.
         "xyz": torch.from_numpy(xyz).permute(0, 1, 4, 2, 3).contiguous(),
         "robot": torch.from_numpy(np.asarray(robot, np.float32)),
         "ee": torch.from_numpy(np.asarray(ee_pose, np.float32)[:, :3, 3].copy()),
+        "ee_rotation": torch.from_numpy(np.asarray(ee_pose, np.float32)[:, :3, :3].copy()),
         "references": torch.from_numpy(np.ascontiguousarray(references)).permute(0, 1, 4, 2, 3).float() / 255.0,
         "count": torch.from_numpy(np.asarray(count, np.int64)),
     }

@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from grounding.make_default import default_caches, init_card
     from policy import evaluate
-    from policy.train import TrainConfig, dataset_losses, load_checkpoint, train
+    from policy.train import HEAD_EXTENSIONS, TrainConfig, dataset_losses, load_checkpoint, train
     from policy.model import PolicyConfig
     from sim.dataset import DatasetError
     from sim.scene import atomic_write_text
@@ -87,9 +87,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise DatasetError(f"{run}: a run on {info.get('data')}, not {data}; move it away first")
         encoder = None if args.init_encoder == "none" or args.init else args.init_encoder
         overrides = json.loads(args.config)
-        if args.init and set(overrides) - {"hypotheses"}:
-            raise ValueError("--init takes its checkpoint's policy config: give no --config (but hypotheses, "
-                             "to widen it) with it")
+        if args.init and set(overrides) - set(HEAD_EXTENSIONS):
+            raise ValueError("--init takes its checkpoint's policy config: give no --config (but "
+                             f"{' or '.join(HEAD_EXTENSIONS)}, to extend its head) with it")
         result = train(data, str(run), args.minutes, TrainConfig(seed=args.seed, **({"lr": args.lr} if args.lr else {}),
                                                                **({} if args.anchor_weight is None else
                                                                   {"anchor_weight": args.anchor_weight})),

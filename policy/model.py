@@ -68,6 +68,7 @@ class PolicyConfig:
     offset: float = 0.3                  # bound (m) of the anchored translation's learned offset
     hypotheses: int = 1                  # (offset, rotation) hypotheses with a choice logit each
     whole_scene: bool = False            # every object a slot, scene["arguments"] naming the action's
+    heading_offset: bool = False         # anchored: a second bounded offset in the hand's heading frame
 
     def __post_init__(self):
         cfg = self.encoder_config
@@ -87,6 +88,8 @@ class PolicyConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"PolicyConfig.{name}: a positive integer, got {v!r}")
+        if self.heading_offset and self.translation != "anchored":
+            raise ValueError("PolicyConfig.heading_offset: only for the anchored translation")
         if not self.offset > 0:
             raise ValueError(f"PolicyConfig.offset: positive metres, got {self.offset!r}")
 
@@ -149,6 +152,9 @@ class KeypointNet(nn.Module):
             self.anchor = nn.Linear(d, len(ANCHORS))
             self.offset = nn.Linear(d, 3 * K)
             self.pixel = PixelLocator(d, e, self.stride)
+            self.heading = nn.Linear(d, 3 * K) if c.heading_offset else None
+            if self.heading is not None:
+                nn.init.zeros_(self.heading.weight), nn.init.zeros_(self.heading.bias)
 
     @property
     def stride(self) -> int:
@@ -216,6 +222,11 @@ class KeypointNet(nn.Module):
         present = torch.cat([located, torch.ones(B, 1, dtype=torch.bool, device=dev), seen[:, None]], 1)
         w = self.anchor(h).masked_fill(~present, float("-inf")).softmax(-1)
         positions = (w[..., None] * anchors).sum(1)[:, None] + c.offset * torch.tanh(self.offset(h).unflatten(-1, (K, 3)))
+        if self.heading is not None:
+            if "ee_rotation" not in scene:
+                raise ValueError("a policy with a heading offset needs scene['ee_rotation'] (B, 3, 3): the hand's rotation")
+            local = c.offset * torch.tanh(self.heading(h).unflatten(-1, (K, 3)))               # (B, K, 3)
+            positions = positions + local @ heading_frame(scene["ee_rotation"].to(h)).transpose(-1, -2)
         out["anchors"], out["anchor_points"], out["anchor_present"] = w, anchors, present
         out["heat"] = heat[:, 0]                              # (B, C, S/stride, S/stride)
         cells, valid = pool_points(scene["xyz"], self.stride)
@@ -235,33 +246,50 @@ class KeypointNet(nn.Module):
         return out
 
 
-def widen_hypotheses(net: KeypointNet, hypotheses: int, seed: int = 0, noise: float = 0.05) -> KeypointNet:
-    """A copy of `net` with `hypotheses` K (more than its own): each new hypothesis starts as a copy
-    of the last one's head rows, its offset and rotation weights perturbed (`noise` of each row's
-    scale, seeded) so that multiple-choice training can pull the copies apart, and a fresh choice
-    head; every other weight as `net`'s. What fine-tuning a trained policy into K hypotheses starts from."""
-    k = net.config.hypotheses
-    if hypotheses <= k:
-        raise ValueError(f"widen_hypotheses: more than the net's {k} hypotheses, got {hypotheses}")
-    wide = KeypointNet(replace(net.config, hypotheses=hypotheses))
+def extend_head(net: KeypointNet, hypotheses: int | None = None, heading_offset: bool | None = None,
+                seed: int = 0, noise: float = 0.05) -> KeypointNet:
+    """A copy of `net` with a larger head, what fine-tuning a trained policy into it starts from:
+    `hypotheses` K (more than its own): each new hypothesis a copy of the last one's head rows, its
+    offset and rotation weights perturbed (`noise` of each row's scale, seeded) so that training can
+    pull the copies apart, and a fresh choice head; `heading_offset`: the offset in the hand's heading
+    frame added, zero to start with (the copy predicts what `net` does). Every other weight as `net`'s."""
+    c = net.config
+    k, K = c.hypotheses, c.hypotheses if hypotheses is None else hypotheses
+    if K < k:
+        raise ValueError(f"extend_head: at least the net's {k} hypotheses, got {K}")
+    heading = c.heading_offset if heading_offset is None else heading_offset
+    if c.heading_offset and not heading:
+        raise ValueError("extend_head: the net has a heading offset; it can only be kept")
+    wide = KeypointNet(replace(c, hypotheses=K, heading_offset=heading))
     state = wide.state_dict()
-    old = net.state_dict()
     gen = torch.Generator().manual_seed(seed)
-    rows = {"rotation": 6, "offset": 3, "translation.2": 3}     # rows per hypothesis of each head layer
-    for name, value in old.items():
+    rows = {"rotation": 6, "offset": 3, "translation.2": 3, "heading": 3}     # rows per hypothesis of each head layer
+    for name, value in net.state_dict().items():
         layer = name.rsplit(".", 1)[0]
-        if layer not in rows:
+        if layer not in rows or K == k:
             state[name] = value
             continue
         per = rows[layer]
         last = value[(k - 1) * per:k * per]
         copies = [value]
-        for _ in range(hypotheses - k):
+        for _ in range(K - k):
             scale = last.abs().mean(-1, keepdim=True) if last.dim() > 1 else last.abs().mean()
             copies.append(last + noise * scale * torch.randn(last.shape, generator=gen))
         state[name] = torch.cat(copies, 0)
     wide.load_state_dict(state)
     return wide.to(next(net.parameters()).device).train(net.training)
+
+
+def heading_frame(rotation: torch.Tensor) -> torch.Tensor:
+    """(B, 3, 3) hand rotations -> (B, 3, 3) the hand's heading frame: x the horizontal direction of
+    the hand's y axis (across its fingers; zero where that axis is vertical), y that turned a
+    quarter about the vertical, z the vertical. Pour's first keypoint lies 6.1 cm along +-x of it
+    from the target, whichever way the held cup faces (docs/policy/pour_modes.md)."""
+    u = F.normalize(rotation[:, :2, 1], dim=-1, eps=1e-6)
+    zero = torch.zeros_like(u[:, 0])
+    one = torch.ones_like(zero)
+    return torch.stack([torch.stack([u[:, 0], u[:, 1], zero], -1), torch.stack([-u[:, 1], u[:, 0], zero], -1),
+                        torch.stack([zero, zero, one], -1)], -1)
 
 
 class PixelLocator(nn.Module):

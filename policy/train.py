@@ -31,7 +31,7 @@ keypoint observations (translation error m, rotation error deg, gripper and done
 loss), a line in OUT/log.csv and an atomic checkpoint (OUT/last.safetensors + OUT/last.opt.pt);
 the lowest validation loss is OUT/best.safetensors. `--resume` continues from the last
 checkpoint: weights, optimiser, step and random state; `--init` fine-tunes a policy checkpoint
-(`--config '{"hypotheses": K}'` widens it to K hypotheses, `policy.model.widen_hypotheses`). Cosine learning rate over the time budget
+(`--config '{"hypotheses": K, "heading_offset": true}'` extends its head, `policy.model.extend_head`). Cosine learning rate over the time budget
 (or `--max-steps`). `--init-encoder` starts the encoder from a grounding checkpoint (its model and
 config). CPU by default, CUDA when present.
 """
@@ -55,10 +55,12 @@ from grounding.data import FrameCache, open_caches
 from grounding.inputs import scene_arrays
 from grounding.train import _atomic_torch_save, episode_observations, held_out_episodes, mask_targets
 from grounding.train import TrainConfig as _GroundingTrainConfig
-from policy.model import DECODER_ONLY, KeypointNet, PolicyConfig, actions, rotation_error_deg, widen_hypotheses
+from policy.model import DECODER_ONLY, KeypointNet, PolicyConfig, actions, rotation_error_deg, extend_head
 from sim.dataset import DatasetError
 
 FORMAT = "tampil-policy"
+HEAD_EXTENSIONS = ("hypotheses", "heading_offset")
+"""Policy config fields a fine-tune (`--init`) may set, to extend the checkpoint's head (`extend_head`)."""
 
 
 @dataclass(frozen=True)
@@ -504,8 +506,9 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
             raise ValueError("--init starts the whole policy: give no --init-encoder with it")
         net, _ = load_checkpoint(init, device)
         net.train()
-        if policy_config.hypotheses > net.config.hypotheses:
-            net = widen_hypotheses(net, policy_config.hypotheses, config.seed)
+        if (policy_config.hypotheses, policy_config.heading_offset) != (1, False):
+            net = extend_head(net, max(policy_config.hypotheses, net.config.hypotheses),
+                              policy_config.heading_offset or net.config.heading_offset, config.seed)
     else:
         torch.manual_seed(config.seed)
         net = initial_net(policy_config, init_encoder).to(device).train()
@@ -644,9 +647,9 @@ def main(argv: list[str] | None = None) -> int:
             if args.init_encoder:
                 raise ValueError("--encoder and --init-encoder: the grounding checkpoint decides the encoder")
             overrides["encoder"] = args.encoder
-        if args.init and (set(overrides) - {"hypotheses"} or args.encoder):
-            raise ValueError("--init takes its checkpoint's policy config: give no --config (but hypotheses, "
-                             "to widen it) or --encoder with it")
+        if args.init and (set(overrides) - set(HEAD_EXTENSIONS) or args.encoder):
+            raise ValueError("--init takes its checkpoint's policy config: give no --config (but "
+                             f"{' or '.join(HEAD_EXTENSIONS)}, to extend its head) or --encoder with it")
         cfg = TrainConfig(batch=args.batch, eval_every=args.eval_every, val_fraction=args.val_fraction, seed=args.seed,
                           augment=not args.no_augment, balance_actions=not args.natural_actions,
                           heat_weight=args.heat_weight, anchor_weight=args.anchor_weight, lr=args.lr,

@@ -69,11 +69,11 @@ def test_hypotheses_give_one_keypoint_per_hypothesis_and_the_chosen_one(translat
 
 @pytest.mark.parametrize("translation", ["anchored", "regress"])
 def test_widening_a_trained_policy_keeps_its_first_hypothesis_and_perturbs_the_new_ones(translation):
-    from policy.model import widen_hypotheses
+    from policy.model import extend_head
     torch.manual_seed(0)
     net = KeypointNet(PolicyConfig(encoder_config=TINY, translation=translation, dim=32)).eval()
     before = net(_scene(), *_inputs())
-    wide = widen_hypotheses(net, 3, seed=1)
+    wide = extend_head(net, 3, seed=1)
     assert wide.config.hypotheses == 3 and not wide.training
     out = wide(_scene(), *_inputs())
     assert torch.allclose(out["positions"][:, 0], before["position"], atol=1e-6)
@@ -82,9 +82,38 @@ def test_widening_a_trained_policy_keeps_its_first_hypothesis_and_perturbs_the_n
         assert torch.equal(out[k], before[k])
     gap = (out["positions"][:, 1:] - out["positions"][:, :1]).norm(dim=-1)
     assert (gap > 0).all() and (gap < 0.05).all()          # near copies, apart enough to split
-    assert torch.equal(widen_hypotheses(net, 3, seed=1)(_scene(), *_inputs())["positions"], out["positions"])
-    with pytest.raises(ValueError, match="more than"):
-        widen_hypotheses(wide, 2)
+    assert torch.equal(extend_head(net, 3, seed=1)(_scene(), *_inputs())["positions"], out["positions"])
+    with pytest.raises(ValueError, match="at least"):
+        extend_head(wide, 2)
+
+
+def test_the_heading_offset_starts_at_zero_and_turns_with_the_hand():
+    """Extended with a heading offset, a trained policy predicts what it did; the offset itself is
+    in the hand's heading frame: the hand turned a quarter about the vertical turns it with it."""
+    import math
+    from policy.model import extend_head, heading_frame
+    torch.manual_seed(0)
+    net = KeypointNet(PolicyConfig(encoder_config=TINY, dim=32)).eval()
+    scene = _scene()
+    turn = torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])            # a quarter about z
+    hand = torch.tensor([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]])            # pointing down
+    scene["ee_rotation"] = hand.expand(2, 3, 3).clone()
+    ext = extend_head(net, heading_offset=True)
+    assert ext.config.heading_offset and torch.equal(ext(scene, *_inputs())["position"], net(scene, *_inputs())["position"])
+    with torch.no_grad():
+        ext.heading.bias.copy_(torch.tensor([0.2, 0.0, 0.0]))             # 0.3 tanh(0.2): along the hand's y axis
+    a = ext(scene, *_inputs())["position"] - net(scene, *_inputs())["position"]
+    assert torch.allclose(a, torch.tensor([0.0, -0.3 * math.tanh(0.2), 0.0]).expand(2, 3), atol=1e-5)
+    scene["ee_rotation"] = (turn @ hand).expand(2, 3, 3).clone()
+    b = ext(scene, *_inputs())["position"] - net(scene, *_inputs())["position"]
+    assert torch.allclose(b, torch.tensor([0.3 * math.tanh(0.2), 0.0, 0.0]).expand(2, 3), atol=1e-5)
+    frame = heading_frame(turn[None])[0]                                   # x: the hand's y axis, horizontal
+    assert torch.allclose(frame[:, 0], turn[:, 1]) and torch.allclose(frame @ frame.T, torch.eye(3), atol=1e-6)
+    del scene["ee_rotation"]
+    with pytest.raises(ValueError, match="ee_rotation"):
+        ext(scene, *_inputs())
+    with pytest.raises(ValueError, match="anchored"):
+        PolicyConfig(translation="regress", heading_offset=True)
 
 
 def test_step_input_switch_and_config_validation():
