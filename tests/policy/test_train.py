@@ -467,3 +467,19 @@ def test_fine_tuning_widens_a_one_hypothesis_policy(tiny, tmp_path):
           max_steps=5, threads=1, init=str(tmp_path / "one" / "last.safetensors"))
     net, info = load_checkpoint(tmp_path / "two" / "last.safetensors")
     assert net.config.hypotheses == 2 and net.config.dim == 64 and info["init"].endswith("last.safetensors")
+
+
+def test_keypoint_modes_reports_offsets_in_both_frames(tiny, trained, tmp_path, load_script):
+    modes = load_script("keypoint_modes")
+    xy = np.array([[0.061, 0.002], [0.060, 0.001], [-0.061, 0.002]])
+    assert modes.clusters(xy) == "2 at (+6.0, +0.1) cm, spread 0.1 cm; 1 at (-6.1, +0.2) cm, spread 0.0 cm"
+    cache = FrameCache(tiny / "cache")
+    fk = modes.first_keypoints(cache, policy_samples(cache), actions().index("lift"))
+    assert len(fk["index"]) == 2
+    assert np.allclose(np.linalg.norm(fk["heading"][:, :2], axis=1), np.linalg.norm(fk["world"][:, :2], axis=1), atol=1e-6)
+    assert np.allclose(fk["heading"][:, 2], fk["world"][:, 2])
+    out = tmp_path / "modes.md"
+    assert modes.main([str(tiny / "cache"), "--action", "lift", "--policy", str(trained), "--all", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "heading frame" in text and "(K = 1): 2 (training and held-out) samples" in text
+    assert modes.main([str(tiny / "cache"), "--action", "fly"]) == 2
