@@ -22,7 +22,8 @@ each argument is (a target among look-alikes), as they tell the grounder (docs/p
   way out, `sim.keypoint.matrix_to_quaternion`);
 - gripper-open logit and done logit;
 - with `hypotheses` K > 1, K (offset, rotation) pairs and a choice logit each (multiple-choice
-  learning: training fits the hypothesis nearest the label, `policy.train`), the keypoint being the
+  learning: training fits each hypothesis by its responsibility for the label, a soft
+  winner-takes-all, `policy.train.hypothesis_terms`), the keypoint being the
   chosen one's. One regressed answer to a label with two modes lands between them: pour's cup is
   tilted from one side of the target or the other, as the arm can reach, and a keypoint between
   the sides pours on the table (docs/policy/trace_pour.md).
