@@ -225,9 +225,18 @@ def _side_pick(ctx: _Context, name: str) -> list[Segment]:
     ]
 
 
+POUR_ROLLS = (-1, 1)
+"""The wrist rolls pour tries, in order: -1 first, joint 7 turning down. A side pick leaves joint 7
+in the upper half of its range (+-2.9 rad), where the +1 roll (about +2.3 rad on joint 7) ends at its
+limit and is out of reach in about half of the scenes; -1 keeps a margin. One roll nearly everywhere
+makes the demonstrations' first keypoint one point in the hand's frame rather than two, 12 cm apart,
+chosen by reachability (docs/policy/pour_modes.md)."""
+
+
 def _pour(ctx: _Context, args) -> list[Segment]:
     """Hold the side-grasped cup beside the target cup, roll the wrist (about the hand's
-    horizontal z) in steps to POUR_ANGLE so the mouth's centre is over the target, wait, roll back."""
+    horizontal z) in steps to POUR_ANGLE so the mouth's centre is over the target, wait, roll back;
+    the roll's direction: the first of POUR_ROLLS whose whole roll is reachable."""
     name, target = args
     held, t = ctx.snap.objects[name], ctx.snap.objects[target]
     R0 = ctx.ee[:3, :3]
@@ -252,7 +261,7 @@ def _pour(ctx: _Context, args) -> list[Segment]:
         path = ctx.kin.path(q, ladder)
         return path is not None and np.abs(np.diff([q] + path, axis=0)).max() < ctx.config.motion.max_joint_jump
 
-    at = next((poses(sign) for sign in (1, -1) if feasible(poses(sign))), None)
+    at = next((poses(sign) for sign in POUR_ROLLS if feasible(poses(sign))), None)
     if at is None:
         raise MotionFailure("ik_infeasible", f"pour: no wrist roll over {target} is reachable")
     n = POUR_STEPS

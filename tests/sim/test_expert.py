@@ -131,6 +131,31 @@ def test_pouring_moves_the_particles_into_the_other_cup():
     assert snap.held == frozenset({"cup1"}) and snap.objects["cup1"].pose[2, 2] > 0.95   # upright again
 
 
+def test_pour_rolls_joint_7_down_where_both_rolls_reach():
+    """POUR_ROLLS: the demonstrations take one roll (joint 7 turning down, away from the limit the
+    side pick leaves it near), so the first keypoint sits on one side of the hand, not on either."""
+    from pydrake.math import RotationMatrix
+    from sim.expert import _Context, _pour
+    from sim.keypoint import quaternion_to_matrix
+    task = get_task("pour_from_cup_to_cup")
+    scene = task.scene(1)                       # a scene where either roll is reachable
+    world = World(scene, WorldConfig(cameras=None))
+    world.step(0.3)
+    plan = plan_for(task, scene, world.snapshot())
+    expert = Expert(world, seed=1, record=False)
+    expert.execute(plan[:1], then=plan[1:])
+    assert plan[1].name == "pour"
+    ctx = _Context(expert, [])
+    R0 = ctx.ee[:3, :3]
+    segments = _pour(ctx, plan[1].args)
+    tilt = quaternion_to_matrix(segments[1].keypoint.quaternion)
+    rel = R0.T @ tilt                            # a roll about the hand's own z
+    assert abs(rel[2, 2] - 1) < 1e-6 and np.arctan2(rel[1, 0], rel[0, 0]) < 0
+    q_up = ctx.kin.solve(segments[0].keypoint.position, RotationMatrix(R0), q_seed=world.q())
+    q_tilt = ctx.kin.solve(segments[1].keypoint.position, RotationMatrix(tilt), q_seed=q_up)
+    assert q_tilt[6] < q_up[6]
+
+
 @pytest.mark.parametrize("seed", [1000, 1001])
 @pytest.mark.parametrize("name", ["stack_blocks", "pick_and_lift", "slide_block_to_target", "turn_tap",
                                   "sweep_to_dustpan", "meat_off_grill", "stack_wine", "push_buttons",
