@@ -7,7 +7,9 @@
 Each RUN is an output directory of `python -m policy.evaluate` (its results.json). Runs on
 different seed bases are refused: a comparison only means something on the same scenes. With
 `--first N`, every run counts only its trials 0 to N-1 (read from its trials/ files), so a run of
-30 trials an action compares with one of 20 on the same 20 scenes.
+30 trials an action compares with one of 20 on the same 20 scenes. A RUN may be several outputs
+joined by `+` (`--run committed=out/val-a+out/val-b`): one checkpoint's evaluations of different
+actions on the same seeds, counted as one run.
 """
 from __future__ import annotations
 
@@ -20,18 +22,44 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+def read_run(path: Path, first: int | None = None) -> dict:
+    """One `policy.evaluate` output's results (recounted over its first trials with `first`)."""
+    f = Path(path) / "results.json"
+    if not f.is_file():
+        raise ValueError(f"{f}: no results.json (run python -m policy.evaluate ... --out {path} first)")
+    try:
+        result = json.loads(f.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{f}: not JSON: {err}") from None
+    return result if first is None else first_trials(result, Path(path), first)
+
+
+def merge(parts: list[dict], where: str) -> dict:
+    """One checkpoint's evaluations of different actions on the same seeds as one result: each action
+    from the part that tried it, the mean over every action tried."""
+    head = parts[0]
+    for r in parts[1:]:
+        if (r["checkpoint_sha256_16"], r["seed_base"]) != (head["checkpoint_sha256_16"], head["seed_base"]):
+            raise ValueError(f"{where}: the parts evaluate other checkpoints or seeds; '+' joins one checkpoint's runs")
+    per_action, success = {}, {}
+    for r in parts:
+        for action, summary in r["per_action"].items():
+            if not summary.get("trials"):
+                per_action.setdefault(action, summary)
+                continue
+            if (per_action.get(action) or {}).get("trials"):
+                raise ValueError(f"{where}: {action} is in more than one part")
+            per_action[action] = summary
+            success[action] = r["success"][action]
+    mean = sum(success.values()) / len(success) if success else 0.0
+    return {**head, "per_action": per_action, "success": success, "mean_success": mean}
+
+
 def load(runs: list[tuple[str, Path]], first: int | None = None) -> dict[str, dict]:
     out = {}
     for label, path in runs:
-        f = Path(path) / "results.json"
-        if not f.is_file():
-            raise ValueError(f"{f}: no results.json (run python -m policy.evaluate ... --out {path} first)")
-        try:
-            out[label] = json.loads(f.read_text())
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{f}: not JSON: {err}") from None
-        if first is not None:
-            out[label] = first_trials(out[label], Path(path), first)
+        parts = [read_run(Path(p), first) for p in str(path).split("+")]
+        out[label] = parts[0] if len(parts) == 1 else merge(parts, str(path))
     bases = {r["seed_base"] for r in out.values()}
     if len(bases) > 1:
         raise ValueError(f"the runs use different seed bases {sorted(bases)}: compare runs on the same scenes")
@@ -139,7 +167,7 @@ def plot(results: dict[str, dict], path: Path, title: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--run", action="append", required=True, metavar="LABEL=DIR", help="a policy.evaluate output")
+    ap.add_argument("--run", action="append", required=True, metavar="LABEL=DIR", help="a policy.evaluate output (several joined by +: one checkpoint's runs of other actions)")
     ap.add_argument("--out", required=True, help="the Markdown table")
     ap.add_argument("--png", help="also a bar chart here")
     ap.add_argument("--title", default="Closed-loop success, side by side")

@@ -54,3 +54,24 @@ def test_first_n_recounts_each_run_over_its_first_trials(load_script, tmp_path, 
     assert "| pick | 1/2 |" in out.read_text()                         # trial 2 never reached the policy
     assert compare.main(["--run", f"a={tmp_path / 'a'}", "--out", str(out), "--first", "6"]) == 2
     assert "fewer than --first 6" in capsys.readouterr().err
+
+
+def test_one_checkpoints_runs_of_other_actions_join_with_plus(load_script, tmp_path, capsys):
+    compare = load_script("policy_compare")
+    _results(tmp_path / "a1", 5, {"pick": (9, 10)})
+    _results(tmp_path / "a2", 5, {"grasp": (5, 10)})
+    _results(tmp_path / "b", 5, {"pick": (10, 10), "grasp": (6, 10)})
+    out = tmp_path / "o.md"
+    assert compare.main(["--run", f"a={tmp_path / 'a1'}+{tmp_path / 'a2'}", "--run", f"b={tmp_path / 'b'}",
+                         "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "| pick | 9/10 | 10/10 |" in text and "| grasp | 5/10 | 6/10 |" in text
+    assert "**14/20** (70.0% mean)" in text
+    # the same action in two parts, or parts of another checkpoint, are refused
+    assert compare.main(["--run", f"a={tmp_path / 'a1'}+{tmp_path / 'a1'}", "--out", str(out)]) == 2
+    assert "more than one part" in capsys.readouterr().err
+    data = json.loads((tmp_path / "a2" / "results.json").read_text())
+    data["checkpoint_sha256_16"] = "cd" * 8
+    (tmp_path / "a2" / "results.json").write_text(json.dumps(data))
+    assert compare.main(["--run", f"a={tmp_path / 'a1'}+{tmp_path / 'a2'}", "--out", str(out)]) == 2
+    assert "other checkpoints" in capsys.readouterr().err
