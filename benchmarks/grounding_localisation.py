@@ -1,0 +1,131 @@
+"""How precisely a grounder locates objects, and where its left/front errors lie against the dead band.
+
+    python benchmarks/grounding_localisation.py grounding/checkpoints/grounder.safetensors \\
+        --data data/cache/demos-val-64-44 [--observations 1500] [--out docs/grounding/localisation.md]
+
+left/right/front/behind compare two centres along one axis with a dead band
+(`sim.predicates.PredicateConfig.direction_margin`, 3 cm): a pair whose true difference lies near the
+band's edge is decided by a few millimetres, so the located centres' error bounds how many such atoms
+(and whole states) a grounder can get right. This scores a sample of the cache's observations once
+(`grounding.evaluate.score`, the model alone, no consistency rules) and reports the located centres'
+error per world axis, then for left and front: how many atoms are wrong at 0.5, by how far the true
+difference lies from the band's edge, and the error of the located pair difference along the axis.
+The true poses are read for scoring only.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+BINS = (0.0, 0.005, 0.01, 0.02, 0.05, np.inf)
+"""m: the edges of the |true difference - dead band| bins."""
+
+
+def localisation(model, cache, index: np.ndarray) -> dict:
+    """{"axes": {x|y|z: located - true centre errors (m)}, "left"/"front": {"wrong": bool per atom,
+    "distance": |true difference - margin| (m), "pair_error": located - true difference along the axis (m)}}
+    (the differences past the dead band by `sim.predicates.direction_excess`, the predicates' own)."""
+    import torch
+    from grounding.atoms import predicate_index
+    from grounding.evaluate import score
+    from planner import Atom
+    from sim.predicates import direction_excess
+    with torch.no_grad():
+        s = score(model, cache, index=index)
+    true = np.asarray(cache.array("poses")[index][:, :, :3, 3], float)
+    located = np.asarray(s["located"][index], float)
+    valid = ~np.isnan(located[..., 0]) & (np.abs(true).sum(-1) > 0)
+    err = (located - true)[valid]
+    out: dict = {"axes": {k: err[:, i] for i, k in enumerate("xyz")}}
+    row_of = {int(m): i for i, m in enumerate(index)}
+    excess = [(direction_excess(true[r]), direction_excess(np.nan_to_num(located[r]))) for r in range(len(index))]
+    for name in ("left", "front"):
+        pid = predicate_index(name)
+        wrong, distance, pair = [], [], []
+        for k in np.flatnonzero(s["pred"] == pid):
+            m = int(s["obs"][k])
+            ep = cache.episodes[cache.episode_of(m)]
+            a = Atom.parse(ep["atoms"][int(s["atom"][k])])
+            i, j = (ep["objects"].index(x) for x in a.args)
+            by_truth, by_located = (e[name][i, j] for e in excess[row_of[m]])
+            wrong.append(bool((s["p"][k] >= 0.5) != (s["y"][k] > 0.5)))
+            distance.append(abs(by_truth))
+            pair.append(by_located - by_truth)
+        out[name] = {"wrong": np.array(wrong, bool), "distance": np.array(distance), "pair_error": np.array(pair)}
+    return out
+
+
+def markdown(result: dict, title: str, command: str, note: str = "") -> str:
+    cm = lambda v: f"{100 * v:.2f}"
+    lines = [f"# {title}", ""] + ([note, ""] if note else []) + [f"Regenerate: `{command}`", "",
+             "Located centre - true centre, per world axis (cm):", "",
+             "| axis | objects | bias | median abs | p90 abs |", "|---|---|---|---|---|"]
+    for k, e in result["axes"].items():
+        if len(e):
+            lines.append(f"| {k} | {len(e)} | {cm(e.mean())} | {cm(np.median(np.abs(e)))} | {cm(np.percentile(np.abs(e), 90))} |")
+    for name in ("left", "front"):
+        r = result[name]
+        n, bad = len(r["wrong"]), int(r["wrong"].sum())
+        pe = np.abs(r["pair_error"])
+        lines += ["", f"{name}: {n} atoms, {bad} wrong at 0.5 ({100 * bad / max(n, 1):.1f}%); the located pair "
+                      f"difference along the axis off by {cm(np.median(pe)) if n else '-'} cm median, "
+                      f"{cm(np.percentile(pe, 90)) if n else '-'} cm p90.", "",
+                  "| true difference from the band's edge (cm) | atoms | wrong | wrong share |", "|---|---|---|---|"]
+        for lo, hi in zip(BINS[:-1], BINS[1:]):
+            sel = (r["distance"] >= lo) & (r["distance"] < hi)
+            k = int(sel.sum())
+            w = int(r["wrong"][sel].sum())
+            span = f"{100 * lo:g}-{100 * hi:g}" if np.isfinite(hi) else f"{100 * lo:g}+"
+            lines.append(f"| {span} | {k} | {w} | {f'{100 * w / k:.1f}%' if k else '-'} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    import shlex
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("checkpoint", help="a grounding checkpoint that locates objects (PerTAMP or OOTAMP with locate)")
+    ap.add_argument("--data", required=True, help="a frame cache (python -m grounding.data)")
+    ap.add_argument("--observations", type=int, default=1500, help="observations sampled from the cache")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--out", help="also write the Markdown here")
+    ap.add_argument("--title", default="Grounding: localisation and the dead band")
+    ap.add_argument("--note", default="")
+    args = ap.parse_args(argv)
+    import torch
+    from grounding.data import FrameCache
+    from grounding.train import load_checkpoint
+    from sim.dataset import DatasetError
+    from sim.scene import atomic_write_text
+    if args.observations < 1:
+        print("error: --observations: at least 1", file=sys.stderr)
+        return 2
+    torch.set_num_threads(args.threads)
+    try:
+        model, _ = load_checkpoint(args.checkpoint)
+        cache = FrameCache(args.data)
+    except (DatasetError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    rng = np.random.default_rng(args.seed)
+    index = np.sort(rng.choice(len(cache), min(len(cache), args.observations), replace=False))
+    result = localisation(model, cache, index)
+    if not len(result["axes"]["x"]):
+        print(f"error: {args.checkpoint}: the model locates no object (no `locate` output)", file=sys.stderr)
+        return 2
+    command = "python benchmarks/grounding_localisation.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    text = markdown(result, args.title, command, args.note)
+    if args.out:
+        atomic_write_text(Path(args.out), text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
