@@ -9,6 +9,9 @@ macro-F1, the worst predicate's F1, exact state, precision and ECE. A set is `no
 rule or rules joined by `+`. Choose on a validation cache; report the chosen set on the test split.
 `--sigmas`: the `geometry` rule's spread, each value with the default rules (the NLL of left/right/front/
 behind says which value is calibrated: `grounding.consistency.GEOMETRY_SIGMA`).
+`--frames`: a frame cache of the same episodes at the cameras' own resolution (python -m grounding.data
+--size 128); every rule set with `geometry` then gets a second row, its positions refined from those
+frames (`grounding.refine`), and the spreads are tried on both.
 """
 from __future__ import annotations
 
@@ -47,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="';'-separated rule sets: none, all, default, a rule, or rules joined by '+' (default: none, each, all)")
     ap.add_argument("--sigmas", default="", help="comma-separated spreads (m) of the geometry rule to compare, "
                                                  "the default rules applied (default: none)")
+    ap.add_argument("--frames", help="a frame cache of the same episodes at full resolution: also rows with the "
+                                     "located centres refined (grounding.refine)")
     ap.add_argument("--title", default="Consistency rules")
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
@@ -70,6 +75,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     s = score(model, cache)
+    if args.frames:
+        from grounding.refine import refine_cached
+        try:
+            refined = {**s, "located": refine_cached(FrameCache(args.frames), s["located"], cache, progress=True)}
+        except (DatasetError, ValueError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        sets = [row for label, rules in sets for row in
+                [(label, rules, s)] + ([(label + " + refined", rules, refined)] if "geometry" in rules else [])]
+    else:
+        sets = [(label, rules, s) for label, rules in sets]
     lines = [f"# {args.title}", ""] + ([args.note, ""] if args.note else [])
     command = "python benchmarks/grounding_consistency.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines += [f"Regenerate: `{command}`", "",
@@ -77,8 +93,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{len(s['p'])} atoms).", "",
               "| rules | macro-F1 | worst F1 (predicate) | exact state | precision | ECE | on | left | front | ground | clear | free |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for label, rules in sets:
-        m = metrics({**s, "p": on_scores(s, cache, rules)})
+    for label, rules, scores in sets:
+        m = metrics({**s, "p": on_scores(scores, cache, rules)})
         per = m["per_predicate"]
         worst = min(per, key=lambda k: per[k]["f1"])
         f = lambda k: f"{per[k]['f1']:.3f}" if k in per else "-"   # noqa: E731
@@ -88,24 +104,26 @@ def main(argv: list[str] | None = None) -> int:
         print(lines[-1], flush=True)
     lines += ["", "Where whole states go wrong: the share of observations with at least one wrong atom of each predicate "
               "(a wrong observation can count under several).", "",
-              "| predicate | " + " | ".join(label for label, _ in sets) + " |", "|---|" + "---|" * len(sets)]
-    wrong = {label: wrong_observations(s, on_scores(s, cache, rules)) for label, rules in sets}
+              "| predicate | " + " | ".join(label for label, *_ in sets) + " |", "|---|" + "---|" * len(sets)]
+    wrong = {label: wrong_observations(s, on_scores(scores, cache, rules)) for label, rules, scores in sets}
     for k, name in enumerate(predicates()):
         if (s["pred"] == k).any():
-            lines.append(f"| {name} | " + " | ".join(f"{wrong[label][k]:.3f}" for label, _ in sets) + " |")
+            lines.append(f"| {name} | " + " | ".join(f"{wrong[label][k]:.3f}" for label, *_ in sets) + " |")
     if sigmas:
         import numpy as np
         horizontal = np.isin(s["pred"], [predicates().index(n) for n in ("left", "right", "front", "behind")])
         y = s["y"][horizontal] > 0.5
         lines += ["", "The geometry rule's spread, the default rules applied (NLL: of the left/right/front/behind atoms).", "",
-                  "| sigma (m) | NLL | exact state | macro-F1 | ECE |", "|---|---|---|---|---|"]
-        for sigma in sigmas:
-            p = on_scores(s, cache, DEFAULT_RULES, sigma)
-            q = np.clip(p[horizontal], 1e-6, 1 - 1e-6)
-            nll = float(-np.mean(np.where(y, np.log(q), np.log(1 - q))))
-            m = metrics({**s, "p": p})
-            lines.append(f"| {sigma:g} | {nll:.4f} | {m['exact_state']:.3f} | {m['macro_f1']:.4f} | {m['ece']:.4f} |")
-            print(lines[-1], flush=True)
+                  "| positions | sigma (m) | NLL | exact state | macro-F1 | ECE |", "|---|---|---|---|---|---|"]
+        for positions, scores in [("located", s)] + ([("refined", refined)] if args.frames else []):
+            for sigma in sigmas:
+                p = on_scores(scores, cache, DEFAULT_RULES, sigma)
+                q = np.clip(p[horizontal], 1e-6, 1 - 1e-6)
+                nll = float(-np.mean(np.where(y, np.log(q), np.log(1 - q))))
+                m = metrics({**s, "p": p})
+                lines.append(f"| {positions} | {sigma:g} | {nll:.4f} | {m['exact_state']:.3f} | {m['macro_f1']:.4f} | "
+                             f"{m['ece']:.4f} |")
+                print(lines[-1], flush=True)
     text = "\n".join(lines) + "\n"
     if args.out:
         from sim.scene import atomic_write_text

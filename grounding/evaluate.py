@@ -1,7 +1,8 @@
 """python -m grounding.evaluate: how well a grounder grounds, per predicate, beside the thesis.
 
     python -m grounding.evaluate runs/ootamp/best.safetensors --data data/cache/test-64 --out out/eval \\
-        [--json out/eval/metrics.json] [--calibrate-held-out data/cache/train-64 | --calibrate VAL_CACHE]
+        [--json out/eval/metrics.json] [--calibrate-held-out data/cache/train-64 | --calibrate VAL_CACHE] \
+        [--consistency default --frames data/cache/test-128]
 
 Over every observation of the cache (the natural distribution): per predicate the base rate,
 accuracy, precision, recall and F1; totals TP/TN/FP/FN (as the thesis's table 5.6); the share of
@@ -10,7 +11,9 @@ reliability diagram; a per-predicate F1 bar chart; a page of the worst false pos
 negatives with the front camera's image. `--calibrate-held-out TRAIN` first fits one
 temperature and bias per predicate (Platt scaling, least negative log-likelihood) on the training episodes
 that training held out for validation (`--calibrate VAL`: on a whole validation cache) and
-writes the calibrated checkpoint beside the output. OUT/metrics.md holds the table beside the thesis's.
+writes the calibrated checkpoint beside the output. `--consistency default --frames CACHE128` scores
+what the learned grounder answers live: the domain's rules applied, left/right/front/behind read off
+the located centres refined from the full-resolution frames (`grounding.refine`). OUT/metrics.md holds the table beside the thesis's.
 """
 from __future__ import annotations
 
@@ -213,6 +216,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--consistency", default="none", metavar="RULES",
                     help="apply grounding.consistency's rules to every observation's state first: none (default, the "
                          "model's own probabilities), default (what the learned grounder does), all, or rules joined by '+'")
+    ap.add_argument("--frames", metavar="CACHE",
+                    help="a frame cache of the same episodes at the cameras' own resolution (python -m grounding.data "
+                         "--size 128): the located centres are refined from it (grounding.refine) before the rules, as "
+                         "the learned grounder does live")
     ap.add_argument("--calibrate-held-out", metavar="TRAIN",
                     help="fit them on the training cache's episodes that training held out for validation")
     args = ap.parse_args(argv)
@@ -237,6 +244,9 @@ def main(argv: list[str] | None = None) -> int:
         rules = parse_rules(args.consistency)
         cache = FrameCache(args.data)
         s = score(model, cache)
+        if args.frames:
+            from grounding.refine import refine_cached
+            s["located"] = refine_cached(FrameCache(args.frames), s["located"], cache)
         if rules:
             s["p"] = on_scores(s, cache, rules).astype(s["p"].dtype)
     except (DatasetError, ValueError) as err:

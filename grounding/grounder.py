@@ -6,8 +6,9 @@
 One forward pass grounds a whole state. It sees only the observation (images, calibration, joint
 state) and the reference images: there is no parameter for masks, poses or true atoms. The state is
 then made consistent with the domain's definitions (`grounding.consistency.DEFAULT_RULES` by default,
-left/right/front/behind read off where the model located each object; `rules=()` gives the model's
-own probabilities).
+left/right/front/behind read off where the model located each object, those centres first refined
+from the cameras' full-resolution depth and colour by `grounding.refine` (`refine=None`: as located);
+`rules=()` gives the model's own probabilities).
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import torch
 from grounding.atoms import atom_rows
 from grounding.consistency import DEFAULT_RULES, arrays, atoms_of, consistent
 from grounding.inputs import from_observation
+from grounding.refine import RefineConfig, refine_centres, scene_points
 from planner import Atom
 
 
@@ -27,10 +29,12 @@ class LearnedGrounder:
     name = "learned"
     needs_observation = True
 
-    def __init__(self, model, device: str = "cpu", rules: Sequence[str] = DEFAULT_RULES):
+    def __init__(self, model, device: str = "cpu", rules: Sequence[str] = DEFAULT_RULES,
+                 refine: RefineConfig | None = RefineConfig()):
         self.model = model.eval()
         self.device = device
         self.rules = tuple(rules)
+        self.refine = refine
         consistent({}, self.rules)              # an unknown rule fails here, not at the first grounding
 
     @torch.no_grad()
@@ -52,14 +56,26 @@ class LearnedGrounder:
         out = {a: float(x) for a, x in zip(atoms, p)}
         if self.rules:
             positions = None if located is None else located[0, :len(names)].cpu().numpy()
+            if positions is not None and self.refine is not None:
+                positions = self.refined(observation, names, references, positions)
             out = atoms_of(consistent(arrays(out, names), self.rules, positions), atoms, names)
         return out
 
+    def refined(self, observation, names: Sequence[str], references: Mapping[str, np.ndarray],
+                located: np.ndarray) -> np.ndarray:
+        """The located centres (n, 3) refined from the model's cameras at their own resolution."""
+        cams = [observation.cameras[c] for c in self.model.config.cameras]
+        points, colours = scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams],
+                                       [c.X_WC for c in cams])
+        refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
+        return refine_centres(points, colours, refs, located, self.refine)[0]
 
-def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES) -> LearnedGrounder:
+
+def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES,
+                  refine: RefineConfig | None = RefineConfig()) -> LearnedGrounder:
     """A `LearnedGrounder` from a checkpoint of `python -m grounding.train` (safetensors, no pickles),
-    applying the consistency `rules`."""
+    applying the consistency `rules` to its centres refined by `refine` (None: as located)."""
     from grounding.train import load_checkpoint
     device = "cuda" if torch.cuda.is_available() else "cpu"
     model, _ = load_checkpoint(checkpoint, device)
-    return LearnedGrounder(model, device, rules)
+    return LearnedGrounder(model, device, rules, refine)

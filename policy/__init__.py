@@ -5,11 +5,12 @@ and the grounder as locator); `load_policy` gives
 the bare `KeypointPolicy`. Imports are lazy so that `import policy` stays light."""
 
 
-def load_policy(checkpoint, device: str = "cpu", fine=None, locator=None):
+def load_policy(checkpoint, device: str = "cpu", fine=None, locator=None, refine=None):
     """The `LearnedPolicy` of `checkpoint`; `fine`: a fine-stage checkpoint (`policy.fine`) that
-    refines its first keypoints; `locator`: a grounding checkpoint that locates the arguments."""
+    refines its first keypoints; `locator`: a grounding checkpoint that locates the arguments;
+    `refine`: a `grounding.refine.RefineConfig` refining the locator's positions (None: as located)."""
     from policy.learned import load_policy as load
-    return load(checkpoint, device, fine, locator)
+    return load(checkpoint, device, fine, locator, refine)
 
 
 def load_executor(checkpoint, fine=None, locator=None):

@@ -120,12 +120,13 @@ def check_seeds(base: int, trials: int, attempts: int) -> None:
 _POLICIES: dict[str, object] = {}   # one loaded checkpoint per process
 
 
-def load(checkpoint: str, fine: str | None = None, locator: str | None = None):
+def load(checkpoint: str, fine: str | None = None, locator: str | None = None, locator_refine: bool = False):
     """The policy of a checkpoint file, with the fine stage of checkpoint `fine` and the arguments
-    located by grounder `locator` when given (cached per process); BadInput naming the file when it
-    is missing or cannot be loaded."""
-    if (checkpoint, fine, locator) in _POLICIES:
-        return _POLICIES[checkpoint, fine, locator]
+    located by grounder `locator` when given (`locator_refine`: its positions refined,
+    `grounding.refine`; cached per process); BadInput naming the file when it is missing or cannot be loaded."""
+    key = (checkpoint, fine, locator, locator_refine)
+    if key in _POLICIES:
+        return _POLICIES[key]
     if fine is not None and not Path(fine).is_file():
         raise BadInput(f"--fine {fine}: no such file (make one with python -m policy.fine train)")
     if locator is not None and not Path(locator).is_file():
@@ -139,12 +140,13 @@ def load(checkpoint: str, fine: str | None = None, locator: str | None = None):
     except ImportError as err:
         raise BadInput(f"checkpoint {checkpoint}: policy.load_policy is not available ({err})") from None
     try:
-        policy = load_policy(path, fine=fine, locator=locator)
+        from grounding.refine import RefineConfig
+        policy = load_policy(path, fine=fine, locator=locator, refine=RefineConfig() if locator_refine else None)
     except Exception as err:   # a corrupt or foreign file: whatever the loader raises, named
         raise BadInput(f"checkpoint {checkpoint}{f' with --fine {fine}' if fine else ''}"
                        f"{f' with --locator {locator}' if locator else ''}: cannot be loaded: "
                        f"{type(err).__name__}: {err}") from None
-    _POLICIES[checkpoint, fine, locator] = policy
+    _POLICIES[key] = policy
     return policy
 
 
@@ -194,12 +196,13 @@ def camera_config(policy):
 
 
 def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", record: bool = False,
-            executor: dict | None = None, fine: str | None = None, locator: str | None = None) -> tuple[dict, object]:
+            executor: dict | None = None, fine: str | None = None, locator: str | None = None,
+            locator_refine: bool = False) -> tuple[dict, object]:
     """One attempt at a trial: (result, world). `checkpoint`: a file, `expert`, or a KeypointPolicy
     object; `executor`: `ExecutorConfig` fields (the defaults where absent); `fine`: a fine-stage
     checkpoint the policy refines its first keypoints with (`policy.fine`); `locator`: a grounding
-    checkpoint that locates the action's arguments for the policy (`policy.learned`).
-    PrefixFailure when the policy's action is not reached."""
+    checkpoint that locates the action's arguments for the policy (`policy.learned`), its positions
+    refined with `locator_refine` (`grounding.refine`). PrefixFailure when the policy's action is not reached."""
     from planner import load_domain
     from planner.validator import NotApplicable, apply_action
     from sim.expert import Expert
@@ -218,7 +221,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
     except TaskError as err:
         raise PrefixFailure("scene", str(err)) from None
     if isinstance(checkpoint, (str, Path)):
-        policy = None if checkpoint == EXPERT else load(str(checkpoint), fine, locator)
+        policy = None if checkpoint == EXPERT else load(str(checkpoint), fine, locator, locator_refine)
     else:
         policy = checkpoint
     needs_obs = policy is not None and policy.needs_observation
@@ -300,7 +303,8 @@ def run_trial(job: dict) -> dict:
         want = rec is not None and not (Path(rec, "success.html").is_file() and Path(rec, "failure.html").is_file())
         try:
             result, world = attempt(job["task"], job["action"], seed, job["checkpoint"], record=want,
-                                    executor=job.get("executor"), fine=job.get("fine"), locator=job.get("locator"))
+                                    executor=job.get("executor"), fine=job.get("fine"), locator=job.get("locator"),
+                                    locator_refine=job.get("locator_refine", False))
         except PrefixFailure as err:
             failures.append({"attempt": k, "seed": seed, "cause": err.cause, "message": str(err)[:400]})
             continue
@@ -404,7 +408,8 @@ def report(out: Path, config: dict, command: str, json_path: Path | None = None,
     results = {"success": success, "mean_success": sum(rates) / len(rates) if rates else None,
                "checkpoint": config["checkpoint"], "checkpoint_sha256_16": config["checkpoint_id"],
                "command": command, "seed_base": config["seed_base"], "executor": executor_options(config),
-               "fine": config.get("fine"), "locator": config.get("locator"), "target": TARGET,
+               "fine": config.get("fine"), "locator": config.get("locator"),
+               "locator_refine": config.get("locator_refine", False), "target": TARGET,
                "not_used": [a for a in ACTIONS if not table.get(a)], "action_tasks": table,
                "per_action": per_action, "thesis_table_5_7": {a: thesis_cell(a).rstrip("¹") for a in ACTIONS},
                "recordings": {a: r for a, r in recordings.items() if r},
@@ -617,7 +622,9 @@ def executor_text(results: dict) -> str:
                  f"state) was undone and the action started over, up to {full.regrasp} time(s) (`ExecutorConfig.regrasp`). ")
     if results.get("locator"):
         text += (f"The action's arguments were located by the grounder `{results['locator']}` (its own positions in "
-                 "place of the policy encoder's: anchors and pair geometry, `policy.learned`). ")
+                 "place of the policy encoder's: anchors and pair geometry, `policy.learned`)"
+                 + (", refined from the full-resolution frames (`grounding.refine`). " if results.get("locator_refine")
+                    else ". "))
     if results.get("fine"):
         text += (f"First keypoints (with a two-step stage, also those after the approach) were refined by the fine "
                  f"stage `{results['fine']}` (`policy.fine`, its card says which actions). ")
@@ -625,10 +632,11 @@ def executor_text(results: dict) -> str:
 
 
 def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_attempts: int,
-            executor: dict | None = None, fine: str | None = None, locator: str | None = None) -> dict:
+            executor: dict | None = None, fine: str | None = None, locator: str | None = None,
+            locator_refine: bool = False) -> dict:
     """OUT's configuration (`write_config` writes it; a rerun must match it). `executor`: the
     `ExecutorConfig` fields set (defaults left out); `fine`: a fine-stage checkpoint or None;
-    `locator`: a grounding checkpoint locating the arguments, or None."""
+    `locator`: a grounding checkpoint locating the arguments, or None; `locator_refine`: its positions refined."""
     from dataclasses import asdict
 
     from policy.executor import ExecutorConfig
@@ -642,6 +650,8 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
               "fine_id": checkpoint_id(fine) if fine else None, "action_tasks": action_tasks(tasks)}
     if locator:
         config.update(locator=locator, locator_id=checkpoint_id(locator))
+    if locator_refine:
+        config.update(locator_refine=True)
     path = out / CONFIG_FILE
     if path.is_file():
         try:
@@ -650,7 +660,8 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
             old = None
         if old is not None:
             old = {**old, "executor": executor_options(old), "fine_id": old.get("fine_id")}
-            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "executor", "fine_id", "locator_id")
+            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "executor", "fine_id", "locator_id",
+                    "locator_refine")
             if "executor_all" in old:          # every field: a default changed since the run counts too
                 keys += ("executor_all",)
             diff = [k for k in keys if old.get(k) != config.get(k)]
@@ -712,6 +723,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--locator", metavar="GROUNDER_CHECKPOINT",
                     help="locate the action's arguments with this grounder's `locate` (its own positions replace the "
                          "policy encoder's: anchors and pair geometry)")
+    ap.add_argument("--refine-locator", action="store_true",
+                    help="refine the --locator's positions from the full-resolution frames first (grounding.refine)")
     ap.add_argument("--no-record", dest="record", action="store_false",
                     help="no Meshcat recordings (default: the first success and failure per action)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -722,8 +735,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.trials < 0 or args.workers < 1 or args.max_attempts < 1:
             raise BadInput("--trials must be >= 0, --workers and --max-attempts >= 1")
+        if args.refine_locator and not args.locator:
+            raise BadInput("--refine-locator refines a --locator's positions: name the locator")
         if args.checkpoint != EXPERT:
-            load(args.checkpoint, args.fine, args.locator)
+            load(args.checkpoint, args.fine, args.locator, args.refine_locator)
         elif args.fine or args.locator:
             raise BadInput("--fine and --locator serve a learned policy, not the expert")
         tasks = select_tasks(args.tasks)
@@ -739,7 +754,7 @@ def main(argv: list[str] | None = None) -> int:
         default = lambda k: list(getattr(ExecutorConfig, k)) if k == "refine_actions" else getattr(ExecutorConfig, k)  # noqa: E731
         executor = {k: v for k, v in chosen.items() if v != default(k)}
         config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, executor, args.fine,
-                         args.locator)
+                         args.locator, args.refine_locator)
         dataset = dataset_metrics(args.checkpoint, args.data) if args.data else None
         write_config(out, config)
     except BadInput as err:
@@ -762,6 +777,7 @@ def main(argv: list[str] | None = None) -> int:
             jobs.append({"action": a, "trial": i, "task": users[i % len(users)], "seed_base": args.seed_base,
                          "max_attempts": args.max_attempts, "checkpoint": args.checkpoint, "path": str(path),
                          "executor": executor, "fine": args.fine, "locator": args.locator,
+                         "locator_refine": args.refine_locator,
                          "recordings": str(out / "recordings" / a) if args.record else None})
     print(f"{len(jobs)} trials to run ({done} already done), {args.workers} worker(s)", flush=True)
     from tqdm import tqdm

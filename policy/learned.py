@@ -12,7 +12,9 @@ stage, the one after the approach) is refined from a closer look at the full-res
 With a locator (a grounder with `locate`, `load_policy(..., locator=F)`), the arguments' positions that
 anchor its keypoints and make its pair geometry are the grounder's, which is shown every object of the
 scene that the references name, in place of the policy encoder's own (which sees only the arguments):
-the rest of the scene tells the grounder which object is which (docs/policy/locator.md).
+the rest of the scene tells the grounder which object is which (docs/policy/locator.md). With
+`refine` (a `grounding.refine.RefineConfig`), those positions are first refined from the locator's
+cameras at full resolution, as the learned grounder refines its own (x and y; the height stays).
 """
 from __future__ import annotations
 
@@ -33,10 +35,11 @@ from sim.keypoint import Keypoint, matrix_to_quaternion
 class LearnedPolicy:
     needs_observation = True
 
-    def __init__(self, net: KeypointNet, device: str = "cpu", fine=None, locator=None):
+    def __init__(self, net: KeypointNet, device: str = "cpu", fine=None, locator=None, refine=None):
         self.net = net.to(device).eval()
         self.device = device
         self.fine = fine
+        self.refine = refine
         if locator is not None and not getattr(locator.config, "locate", False):
             raise ValueError("the locator is a grounder without `locate`: it cannot say where the arguments are")
         self.locator = None if locator is None else locator.to(device).eval()
@@ -63,6 +66,8 @@ class LearnedPolicy:
         everything = list(references)
         seen = from_observation(observation, everything, references, c.size, c.cameras)
         position = self.locator.encode({k: v.to(self.device) for k, v in seen.items()})["position"]
+        if self.refine is not None:
+            position = self._refined(observation, everything, references, position)
         if self.net.config.whole_scene:
             same = c.size == self.net.size and tuple(c.cameras) == self.net.cameras
             scene = self._with_arguments(seen, everything, args) if same else self._scene(observation, args, references)
@@ -73,6 +78,17 @@ class LearnedPolicy:
         else:
             scene = from_observation(observation, args, references, self.net.size, self.net.cameras)
         return scene, position[:, take]
+
+    def _refined(self, observation, names: list[str], references: Mapping[str, np.ndarray],
+                 position: torch.Tensor) -> torch.Tensor:
+        """The locator's positions (1, n, 3) refined from its cameras' full-resolution frames (`grounding.refine`)."""
+        from grounding.refine import refine_centres, scene_points
+        cams = [observation.cameras[c] for c in self.locator.config.cameras]
+        points, colours = scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams],
+                                       [c.X_WC for c in cams])
+        refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
+        out, _ = refine_centres(points, colours, refs, position[0].double().cpu().numpy(), self.refine)
+        return torch.as_tensor(out, dtype=position.dtype, device=position.device)[None]
 
     @torch.no_grad()
     def predict(self, observation, action: Action, references: Mapping[str, np.ndarray], step: int) -> Prediction:
@@ -105,10 +121,10 @@ class LearnedPolicy:
 
 
 def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None = None,
-                locator: str | Path | None = None) -> LearnedPolicy:
+                locator: str | Path | None = None, refine=None) -> LearnedPolicy:
     """A `LearnedPolicy` from a checkpoint of `python -m policy.train`, with the fine stage of
-    checkpoint `fine` and the arguments located by grounding checkpoint `locator` when given
-    (DatasetError naming a bad file)."""
+    checkpoint `fine` and the arguments located by grounding checkpoint `locator` when given, its
+    positions refined by `refine` (a `grounding.refine.RefineConfig`) when given (DatasetError naming a bad file)."""
     from policy.train import load_checkpoint
     net, _ = load_checkpoint(path, device)
     stage = None
@@ -120,6 +136,6 @@ def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None =
         from grounding.train import load_checkpoint as load_grounder_checkpoint
         grounder, _ = load_grounder_checkpoint(locator, device)
     try:
-        return LearnedPolicy(net, device, stage, grounder)
+        return LearnedPolicy(net, device, stage, grounder, refine)
     except ValueError as err:          # a locator that does not locate, named
         raise DatasetError(f"{locator}: {err}") from None

@@ -12,7 +12,7 @@ TASKS = ("stack_blocks", "open_drawer", "meat_off_grill", "stack_wine", "close_j
 
 @pytest.fixture(scope="module")
 def scenes():
-    """(objects, references, observation, true atoms) of each task's first observation."""
+    """(objects, references, observation, true atoms, true centres) of each task's first observation."""
     from sim.generate import GenerationConfig, start_episode
     from sim.predicates import true_atoms
     from sim.references import canonical_views
@@ -20,7 +20,9 @@ def scenes():
     for i, task in enumerate(TASKS):
         start = start_episode(task, 7_000_000 + i, GenerationConfig())
         refs = dict(canonical_views(start.scene))
-        out.append((start.objects, refs, start.world.observe(), true_atoms(start.world.snapshot())))
+        snap = start.world.snapshot()
+        centres = {n: snap.objects[n].position for n in start.objects}
+        out.append((start.objects, refs, start.world.observe(), true_atoms(snap), centres))
     return out
 
 
@@ -34,7 +36,7 @@ def test_each_committed_grounder_grounds_fresh_task_scenes(name, scenes):
     assert grounder.model.config.__class__.__name__.lower().startswith(name)
     torch.set_num_threads(1)
     tp = fp = fn = right = total = 0
-    for objects, refs, obs, truth in scenes:
+    for objects, refs, obs, truth, _ in scenes:
         p = grounder.ground(obs, objects, refs)
         for atom, prob in p.items():
             said, true = prob > 0.5, atom in truth
@@ -45,3 +47,28 @@ def test_each_committed_grounder_grounds_fresh_task_scenes(name, scenes):
             total += 1
     f1 = 2 * tp / (2 * tp + fp + fn)
     assert right / total > 0.95 and f1 > 0.8, (name, right / total, f1)
+
+
+def test_refinement_brings_the_committed_grounders_centres_to_the_objects(scenes):
+    """The located centres, refined from the rendered 128-px depth and colour (grounding.refine), lie
+    nearer the true centres (read here only to score) than the model's own."""
+    import numpy as np
+    from grounding.grounder import load_grounder
+    from grounding.atoms import atom_rows
+    from grounding.inputs import from_observation
+    from sim.predicates import all_ground_atoms
+    grounder = load_grounder(CHECKPOINTS / "grounder.safetensors")
+    c = grounder.model.config
+    located_err, refined_err = [], []
+    for objects, refs, obs, _, centres in scenes:
+        names = list(objects)
+        scene = from_observation(obs, names, refs, c.size, c.cameras)
+        with torch.no_grad():
+            _, located = grounder.model(scene, atom_rows(all_ground_atoms(objects), names, c.converse)[None])
+        located = located[0, :len(names)].numpy().astype(float)
+        refined = grounder.refined(obs, names, refs, located)
+        true = np.array([centres[n] for n in names])
+        located_err += list(np.abs(located - true)[:, :2].ravel())
+        refined_err += list(np.abs(refined - true)[:, :2].ravel())
+    assert np.median(refined_err) < 0.003 and np.median(refined_err) < 0.5 * np.median(located_err), \
+        (np.median(located_err), np.median(refined_err))

@@ -98,6 +98,8 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
     assert "bad.safetensors" in capsys.readouterr().err
     assert main(["expert", "--locator", "grounding/checkpoints/grounder.safetensors", "--out", str(tmp_path)]) == 2
     assert "--locator" in capsys.readouterr().err
+    assert main(["policy/checkpoints/policy.safetensors", "--refine-locator", "--out", str(tmp_path)]) == 2
+    assert "--refine-locator" in capsys.readouterr().err
     assert main(["expert", "--refine-actions", "lift,fly", "--out", str(tmp_path)]) == 2
     assert "--refine-actions" in capsys.readouterr().err
     assert main(["policy/checkpoints/policy.safetensors", "--locator", str(tmp_path / "noloc.safetensors"),
@@ -112,10 +114,10 @@ def test_a_failed_expert_prefix_is_retried_with_the_next_seed_and_counted_apart(
     from policy.evaluate import RETRY_STRIDE, PrefixFailure, run_trial, summarise
     real = evaluate.attempt
 
-    def flaky(task, action, seed, checkpoint, record=False, executor=None, fine=None, locator=None):
+    def flaky(task, action, seed, checkpoint, record=False, executor=None, fine=None, locator=None, locator_refine=False):
         if seed == SEED_BASE:
             raise PrefixFailure("expert_slipped", "expert prefix (pick block2): slipped")
-        return real(task, action, seed, checkpoint, record, executor, fine, locator)
+        return real(task, action, seed, checkpoint, record, executor, fine, locator, locator_refine)
 
     monkeypatch.setattr(evaluate, "attempt", flaky)
     job = {"action": "pick", "trial": 0, "task": "stack_blocks", "seed_base": SEED_BASE, "max_attempts": 2,

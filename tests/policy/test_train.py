@@ -359,6 +359,38 @@ def test_a_locator_places_the_arguments_from_the_whole_scene(tiny, trained, tmp_
         policy.load_policy(trained, locator=tmp_path / "blind.safetensors")
 
 
+def test_a_refining_locator_anchors_on_its_positions_refined_from_the_full_frames(tiny, trained, tmp_path):
+    """With `refine`, the locator's positions are first refined (grounding.refine, from the cameras'
+    own resolution): the prediction is the network's on exactly those refined positions."""
+    import policy
+    from grounding.inputs import from_observation
+    from grounding.pertamp import PerTAMP, PerTAMPConfig
+    from grounding.refine import RefineConfig, refine_centres, scene_points
+    from grounding.train import save_checkpoint
+    from planner import Action
+    from sim.dataset import EpisodeFile, episode_files
+    torch.manual_seed(0)
+    grounder = PerTAMP(PerTAMPConfig(size=16, cameras=("front",), dim=32, latents=8, layers=1, heads=2, patch=8))
+    save_checkpoint(tmp_path / "g.safetensors", grounder, "pertamp")
+    config = RefineConfig(max_shift=1.0, seed=1.0, window=1.0, height=1.0, max_extent=2.0, min_points=1)  # 32 px, untrained
+    refining = policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=config)
+    with EpisodeFile(episode_files(tiny / "demos")[0]) as ep:
+        obs, refs = ep.observation(0), ep.references
+    names = list(refs)
+    with torch.no_grad():
+        where = refining.locator.encode(from_observation(obs, names, refs, 16, ["front"]))["position"]
+    cam = obs.cameras["front"]
+    points, colours = scene_points([cam.rgb], [cam.depth], [cam.K], [cam.X_WC])
+    refined, moved = refine_centres(points, colours, np.stack([refs[n] for n in names]), where[0].double().numpy(), config)
+    assert moved.any()
+    expected = torch.as_tensor(refined, dtype=where.dtype)[None][:, [names.index("block1"), names.index("marker1")]]
+    with torch.no_grad():
+        mine = from_observation(obs, ["block1", "marker1"], refs, 16, ["front"])
+        want = refining.net(mine, torch.tensor([actions().index("lift")]), torch.tensor([0]), expected)["position"][0].numpy()
+    got = refining.predict(obs, Action("lift", "block1", "marker1"), refs, 0).keypoint.position
+    assert np.allclose(got, want, atol=1e-4)
+
+
 @pytest.fixture(scope="module")
 def whole(tiny, tmp_path_factory):
     """A tiny whole-scene policy (every object a slot) trained briefly on the tiny dataset."""

@@ -1,0 +1,162 @@
+"""Refining where the grounder located each object, from the cameras' own depth and colour.
+
+The learned grounder locates objects from 64-px frames to about 0.6 cm a horizontal axis (median,
+p90 about 2 cm: docs/grounding/localisation.md), and left/right/front/behind compare two centres
+against a 3 cm dead band (`sim.predicates.direction_excess`), so a pair near the band's edge is
+decided by that error. The cameras see far finer than that: every pixel with depth is a world point
+(intrinsics and extrinsics, as a real robot's calibration gives them). `refine_centres` looks, around
+each located centre, for the points whose colour matches the object's reference image, keeps the
+connected part (`RefineConfig.voxel` grid) that holds the matched point nearest the located centre,
+and moves the centre's x and y to the middle of that part's extent (a top-down view of a box, a cup or
+a bottle spans its whole footprint). The vertical stays the grounder's. Where it finds no such part,
+or the part would move the centre more than `max_shift` or spans more than `max_extent` (the colour
+leaks into a neighbour or the robot), the located centre stays.
+
+    points, colours = scene_points(rgb, depth, K, X_WC)          # every camera, depth in metres
+    centres, moved = refine_centres(points, colours, references, located)
+
+It reads only the images, their calibration, the reference images and the grounder's own located
+centres: no masks, no poses (those score it: `benchmarks/grounding_consistency.py --frames`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    window: float = 0.2           # m: half side (x, y) of the box searched around a located centre
+    height: float = 0.15          # m: its half height
+    voxel: float = 0.008          # m: cell of the grid whose 26-connected matched cells make one part
+    seed: float = 0.08            # m: the matched point nearest the located centre must lie this near
+    max_shift: float = 0.1        # m: a refinement moving the centre further is refused
+    max_extent: float = 0.45      # m: nor one whose part spans more (x or y)
+    min_points: int = 5           # matched points a part needs
+    angle: float = 0.05           # rad: colour directions (shading-free) this close match
+    brightness: tuple[float, float] = (0.5, 2.0)  # and brightness ratios (scene / reference) within these
+    background: float = 40.0      # reference pixels this far (max over channels) from its border's median are the object's
+    levels: int = 16              # reference colours kept on this many levels a channel (distinct ones)
+
+    def __post_init__(self):
+        positive = ("window", "height", "voxel", "seed", "max_shift", "max_extent", "angle")
+        bad = [f for f in positive if not getattr(self, f) > 0]
+        if bad or self.min_points < 1 or self.levels < 2 or not 0 < self.brightness[0] < self.brightness[1]:
+            raise ValueError(f"RefineConfig: {', '.join(bad) or 'min_points, levels or brightness'} out of range")
+
+
+def scene_points(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points (P, 3) and their colours (P, 3) float of every pixel with depth, over the cameras:
+    rgb (C, H, W, 3) uint8, depth (C, H, W) metres (0: no return), K (C, 3, 3), X_WC (C, 4, 4)."""
+    points, colours = [], []
+    for c in range(len(rgb)):
+        d = np.asarray(depth[c], np.float32)
+        v, u = np.nonzero(d > 0)
+        z = d[v, u]
+        k = np.asarray(K[c], np.float64)
+        xyz = np.stack([(u + 0.5 - k[0, 2]) * z / k[0, 0], (v + 0.5 - k[1, 2]) * z / k[1, 1], z])
+        X = np.asarray(X_WC[c], np.float64)
+        points.append((X[:3, :3] @ xyz + X[:3, 3:4]).T)
+        colours.append(np.asarray(rgb[c])[v, u].astype(np.float32))
+    if not points:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.float32)
+    return np.concatenate(points), np.concatenate(colours)
+
+
+def reference_colours(reference: np.ndarray, config: RefineConfig = RefineConfig()) -> np.ndarray:
+    """The object's colours (F, 3) float in its reference image (R, R, 3): the pixels far from the
+    median of the image's border (its backdrop), distinct on `config.levels` levels a channel."""
+    ref = np.asarray(reference, np.float32)
+    border = np.concatenate([ref[0], ref[-1], ref[:, 0], ref[:, -1]])
+    fg = ref.reshape(-1, 3)[np.abs(ref.reshape(-1, 3) - np.median(border, 0)).max(1) > config.background]
+    step = 256.0 / config.levels
+    return np.unique(np.floor(fg / step), axis=0) * step + step / 2
+
+
+_STEP = 8.0
+"""Scene colours are matched on a grid of this many levels of 0-255 a channel (each distinct one once)."""
+
+
+def _matches(colours: np.ndarray, palette: np.ndarray, config: RefineConfig) -> np.ndarray:
+    """Which colours (M, 3) lie near one of the palette's (F, 3) in direction and brightness."""
+    na = np.linalg.norm(colours, axis=1) + 1e-3
+    nb = np.linalg.norm(palette, axis=1) + 1e-3
+    cos = (colours / na[:, None]) @ (palette / nb[:, None]).T
+    ratio = na[:, None] / nb[None]
+    lo, hi = config.brightness
+    return ((cos > np.cos(config.angle)) & (ratio > lo) & (ratio < hi)).any(1)
+
+
+def refine_centre(points: np.ndarray, colours: np.ndarray, palette: np.ndarray, located: np.ndarray,
+                  config: RefineConfig = RefineConfig()) -> np.ndarray | None:
+    """One object's refined centre (3,) (located's z), or None where the module doc's tests refuse."""
+    from scipy import ndimage
+    c0 = np.asarray(located, float)
+    if len(palette) == 0 or not np.isfinite(c0).all():
+        return None
+    half = np.array([config.window, config.window, config.height])
+    near = np.flatnonzero((np.abs(points - c0) < half).all(1))
+    cells = (colours[near] // _STEP).astype(np.int64)
+    codes, inverse = np.unique((cells[:, 0] * 256 + cells[:, 1]) * 256 + cells[:, 2], return_inverse=True)
+    grid = np.stack([codes // 65536, codes // 256 % 256, codes % 256], 1) * _STEP + _STEP / 2
+    q = points[near[_matches(grid, palette, config)[inverse.ravel()]]]
+    if len(q) < config.min_points:
+        return None
+    dist = np.linalg.norm(q - c0, axis=1)
+    nearest = int(np.argmin(dist))
+    if dist[nearest] > config.seed:
+        return None
+    cells = np.floor((q - q.min(0)) / config.voxel).astype(np.int64)
+    grid = np.zeros(cells.max(0) + 1, bool)
+    grid[tuple(cells.T)] = True
+    labels, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
+    label = labels[tuple(cells.T)]
+    part = q[label == label[nearest]]
+    if len(part) < config.min_points:
+        return None
+    lo, hi = part.min(0), part.max(0)
+    out = c0.copy()
+    out[:2] = (lo[:2] + hi[:2]) / 2
+    inside = (lo[:2] > c0[:2] - half[:2] + config.voxel).all() and (hi[:2] < c0[:2] + half[:2] - config.voxel).all()
+    if not inside or np.linalg.norm(out[:2] - c0[:2]) > config.max_shift or (hi - lo)[:2].max() > config.max_extent:
+        return None
+    return out
+
+
+def refine_centres(points: np.ndarray, colours: np.ndarray, references: np.ndarray, located: np.ndarray,
+                   config: RefineConfig = RefineConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Every object's centre (n, 3) refined where it can be, and which were (n,) bool: `points` and
+    `colours` of `scene_points`, `references` (n, R, R, 3) uint8 and `located` (n, 3) in one order."""
+    located = np.asarray(located, float)
+    if len(references) != len(located):
+        raise ValueError(f"refine_centres: {len(references)} reference images for {len(located)} located centres")
+    out, moved = located.copy(), np.zeros(len(located), bool)
+    for i, (ref, c0) in enumerate(zip(references, located)):
+        c = refine_centre(points, colours, reference_colours(ref, config), c0, config)
+        if c is not None:
+            out[i], moved[i] = c, True
+    return out, moved
+
+
+def refine_cached(frames, located: np.ndarray, scored=None, config: RefineConfig = RefineConfig(),
+                  progress: bool = False) -> np.ndarray:
+    """`located` ((len(frames), N, 3), `grounding.evaluate.score`'s, NaN where unscored) refined
+    observation by observation from frame cache `frames` (`grounding.data`, the same episodes as the
+    `scored` cache, at the cameras' own resolution; ValueError where they differ)."""
+    from tqdm import tqdm
+    out = np.array(located, np.float64)
+    same = scored is None or [(e["path"], e["steps"]) for e in scored.episodes] == \
+        [(e["path"], e["steps"]) for e in frames.episodes]
+    if len(out) != len(frames) or not same:
+        raise ValueError(f"refine: the frame cache {getattr(frames, 'path', '')} holds other episodes than the "
+                         f"scored cache {getattr(scored, 'path', '')} ({len(frames)} against {len(out)} observations)")
+    rgb, depth, K, X = (frames.array(k) for k in ("rgb", "depth", "K", "X_WC"))
+    refs = frames.array("references")
+    for m in tqdm(range(len(out)), desc="refine", disable=not progress, mininterval=5):
+        n = len(frames.episodes[frames.episode_of(m)]["objects"])
+        if not np.isfinite(out[m, :n]).all():
+            continue
+        points, colours = scene_points(rgb[m], depth[m] / 1000.0, K[m], X[m])
+        out[m, :n] = refine_centres(points, colours, refs[frames.episode_of(m), :n], out[m, :n], config)[0]
+    return out

@@ -1,0 +1,102 @@
+"""grounding.refine: located centres refined from depth and colour (synthetic cameras; the committed
+grounder on rendered scenes is in test_committed_grounders.py)."""
+import numpy as np
+import pytest
+
+from grounding.refine import RefineConfig, reference_colours, refine_cached, refine_centres, scene_points
+
+TABLE = (220, 190, 150)
+
+
+def overhead(boxes, size=128, height=0.6, fov=0.9):
+    """(rgb, depth, K, X_WC) of a pinhole camera `height` m above the table's origin looking straight
+    down (its x along world x, its y along world -y), seeing axis-aligned boxes (centre xy, half side,
+    top z, colour) on a table at z = 0."""
+    f = size / 2 / np.tan(fov / 2)
+    K = np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]])
+    X = np.eye(4)
+    X[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    X[2, 3] = height
+    u, v = np.meshgrid(np.arange(size) + 0.5, np.arange(size) + 0.5)
+    wx, wy = (u - size / 2) / f, -(v - size / 2) / f          # world direction per unit depth
+    depth = np.full((size, size), height, np.float32)
+    rgb = np.empty((size, size, 3), np.uint8)
+    rgb[:] = TABLE
+    for (cx, cy), half, top, colour in boxes:
+        d = height - top
+        hit = (np.abs(wx * d - cx) <= half) & (np.abs(wy * d - cy) <= half)
+        depth[hit] = d
+        rgb[hit] = colour
+    return rgb[None], depth[None], K[None], X[None]
+
+
+def reference(colour, size=32):
+    """A reference image: the object's colour (shaded in two tones) on a grey backdrop."""
+    ref = np.full((size, size, 3), 128, np.uint8)
+    ref[8:24, 8:24] = colour
+    ref[16:24, 8:24] = (np.array(colour) * 0.7).astype(np.uint8)
+    return ref
+
+
+def test_reference_colours_leave_out_the_backdrop():
+    palette = reference_colours(reference((200, 30, 30)))
+    assert len(palette) == 2 and (np.abs(palette - 128).max(1) > 40).all()
+
+
+def test_scene_points_back_project_the_table_and_box_tops():
+    rgb, depth, K, X = overhead([((0.05, -0.02), 0.02, 0.04, (200, 30, 30))])
+    points, colours = scene_points(rgb, depth, K, X)
+    assert points.shape == (128 * 128, 3) and colours.shape == points.shape
+    red = (colours == (200, 30, 30)).all(1)
+    assert np.allclose(points[red, 2], 0.04, atol=1e-4) and np.allclose(points[~red, 2], 0.0, atol=1e-4)
+    assert np.allclose(points[red, :2].mean(0), (0.05, -0.02), atol=0.003)
+
+
+def test_a_located_centre_a_centimetre_off_comes_back_to_the_box():
+    true = np.array([0.05, -0.02, 0.02])
+    rgb, depth, K, X = overhead([((true[0], true[1]), 0.025, 0.04, (200, 30, 30)),
+                                 ((-0.1, 0.08), 0.025, 0.04, (30, 30, 200))])
+    points, colours = scene_points(rgb, depth, K, X)
+    located = np.array([true + (0.009, -0.007, 0.004), [-0.1, 0.08, 0.02]])
+    refs = np.stack([reference((200, 30, 30)), reference((30, 30, 200))])
+    out, moved = refine_centres(points, colours, refs, located)
+    assert moved.all()
+    assert np.abs(out[0, :2] - true[:2]).max() < 0.003           # a pixel is about 3.5 mm here
+    assert out[0, 2] == located[0, 2]                             # the vertical stays the grounder's
+    assert np.abs(out[1, :2] - (-0.1, 0.08)).max() < 0.003
+
+
+def test_the_part_nearest_the_located_centre_wins_over_a_same_coloured_neighbour():
+    rgb, depth, K, X = overhead([((0.0, 0.0), 0.02, 0.04, (30, 160, 30)), ((0.09, 0.0), 0.02, 0.04, (30, 160, 30))])
+    points, colours = scene_points(rgb, depth, K, X)
+    out, moved = refine_centres(points, colours, reference((30, 160, 30))[None], np.array([[0.075, 0.006, 0.02]]))
+    assert moved[0] and np.abs(out[0, :2] - (0.09, 0.0)).max() < 0.003
+
+
+def test_nothing_of_the_colour_or_too_far_leaves_the_located_centre():
+    rgb, depth, K, X = overhead([((0.0, 0.0), 0.02, 0.04, (200, 30, 30))])
+    points, colours = scene_points(rgb, depth, K, X)
+    located = np.array([[0.01, 0.01, 0.02], [0.0, 0.0, 0.02], [0.0, 0.0, np.nan]])
+    refs = np.stack([reference((30, 30, 200)), reference((200, 30, 30)), reference((200, 30, 30))])
+    out, moved = refine_centres(points, colours, refs, located + [[0, 0, 0], [0.0, 0.15, 0], [0, 0, 0]],
+                                RefineConfig(max_shift=0.1))
+    assert not moved.any()                                        # no blue; 15 cm away; not located
+    np.testing.assert_array_equal(out[:2], located[:2] + [[0, 0, 0], [0.0, 0.15, 0]])
+
+
+def test_bad_arguments_give_clear_errors():
+    with pytest.raises(ValueError, match="reference images for"):
+        refine_centres(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((1, 4, 4, 3)), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="RefineConfig"):
+        RefineConfig(voxel=0.0)
+
+    class Frames:
+        path, episodes = "frames", [{"path": "a.h5", "steps": 3}]
+
+        def __len__(self):
+            return 3
+
+    class Scored:
+        path, episodes = "scored", [{"path": "b.h5", "steps": 3}]
+    with pytest.raises(ValueError, match="frames holds other episodes than the scored cache scored"):
+        refine_cached(Frames(), np.zeros((3, 1, 3)), Scored())
