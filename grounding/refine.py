@@ -47,35 +47,46 @@ class RefineConfig:
 
 
 def scene_points(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World points (P, 3) and their colours (P, 3) float of every pixel with depth, over the cameras:
-    rgb (C, H, W, 3) uint8, depth (C, H, W) metres (0: no return), K (C, 3, 3), X_WC (C, 4, 4)."""
+    """World points (P, 3) float32 and their colours (P, 3) uint8 of every pixel with depth, over the
+    cameras: rgb (C, H, W, 3) uint8, depth (C, H, W) metres (0: no return), K (C, 3, 3), X_WC (C, 4, 4)."""
     points, colours = [], []
     for c in range(len(rgb)):
         d = np.asarray(depth[c], np.float32)
         v, u = np.nonzero(d > 0)
         z = d[v, u]
-        k = np.asarray(K[c], np.float64)
-        xyz = np.stack([(u + 0.5 - k[0, 2]) * z / k[0, 0], (v + 0.5 - k[1, 2]) * z / k[1, 1], z])
-        X = np.asarray(X_WC[c], np.float64)
+        k = np.asarray(K[c], np.float32)
+        xyz = np.stack([(u.astype(np.float32) + 0.5 - k[0, 2]) * z / k[0, 0],
+                        (v.astype(np.float32) + 0.5 - k[1, 2]) * z / k[1, 1], z])
+        X = np.asarray(X_WC[c], np.float32)
         points.append((X[:3, :3] @ xyz + X[:3, 3:4]).T)
-        colours.append(np.asarray(rgb[c])[v, u].astype(np.float32))
+        colours.append(np.asarray(rgb[c], np.uint8)[v, u])
     if not points:
-        return np.zeros((0, 3)), np.zeros((0, 3), np.float32)
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
     return np.concatenate(points), np.concatenate(colours)
 
 
 def reference_colours(reference: np.ndarray, config: RefineConfig = RefineConfig()) -> np.ndarray:
     """The object's colours (F, 3) float in its reference image (R, R, 3): the pixels far from the
     median of the image's border (its backdrop), distinct on `config.levels` levels a channel."""
-    ref = np.asarray(reference, np.float32)
-    border = np.concatenate([ref[0], ref[-1], ref[:, 0], ref[:, -1]])
-    fg = ref.reshape(-1, 3)[np.abs(ref.reshape(-1, 3) - np.median(border, 0)).max(1) > config.background]
-    step = 256.0 / config.levels
-    return np.unique(np.floor(fg / step), axis=0) * step + step / 2
+    ref = np.asarray(reference, np.float32).reshape(-1, 3)
+    square = np.asarray(reference, np.float32)
+    border = np.concatenate([square[0], square[-1], square[:, 0], square[:, -1]])
+    fg = ref[np.abs(ref - np.median(border, 0)).max(1) > config.background]
+    n, step = config.levels, 256.0 / config.levels
+    cells = np.floor(fg / step).astype(np.int64)
+    codes = np.unique((cells[:, 0] * n + cells[:, 1]) * n + cells[:, 2])
+    return np.stack([codes // (n * n), codes // n % n, codes % n], 1) * step + step / 2
 
 
-_STEP = 8.0
-"""Scene colours are matched on a grid of this many levels of 0-255 a channel (each distinct one once)."""
+_LEVELS = 32
+"""Scene colours are matched on a grid of this many levels a channel (each cell present once)."""
+_CELLS = (np.stack(np.meshgrid(*[np.arange(_LEVELS)] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.5) * (256.0 / _LEVELS)
+
+
+def colour_cells(colours: np.ndarray) -> np.ndarray:
+    """Each colour's (M, 3) uint8 cell of the `_LEVELS`-a-channel grid, as one int."""
+    c = np.asarray(colours).astype(np.int32) * _LEVELS // 256
+    return (c[:, 0] * _LEVELS + c[:, 1]) * _LEVELS + c[:, 2]
 
 
 def _matches(colours: np.ndarray, palette: np.ndarray, config: RefineConfig) -> np.ndarray:
@@ -88,30 +99,35 @@ def _matches(colours: np.ndarray, palette: np.ndarray, config: RefineConfig) -> 
     return ((cos > np.cos(config.angle)) & (ratio > lo) & (ratio < hi)).any(1)
 
 
-def refine_centre(points: np.ndarray, colours: np.ndarray, palette: np.ndarray, located: np.ndarray,
+def refine_centre(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, located: np.ndarray,
                   config: RefineConfig = RefineConfig()) -> np.ndarray | None:
-    """One object's refined centre (3,) (located's z), or None where the module doc's tests refuse."""
+    """One object's refined centre (3,) (located's z), or None where the module doc's tests refuse:
+    `points` of `scene_points`, `cells` their `colour_cells`, `palette` its `reference_colours`."""
     from scipy import ndimage
     c0 = np.asarray(located, float)
     if len(palette) == 0 or not np.isfinite(c0).all():
         return None
     half = np.array([config.window, config.window, config.height])
-    near = np.flatnonzero((np.abs(points - c0) < half).all(1))
-    cells = (colours[near] // _STEP).astype(np.int64)
-    codes, inverse = np.unique((cells[:, 0] * 256 + cells[:, 1]) * 256 + cells[:, 2], return_inverse=True)
-    grid = np.stack([codes // 65536, codes // 256 % 256, codes % 256], 1) * _STEP + _STEP / 2
-    q = points[near[_matches(grid, palette, config)[inverse.ravel()]]]
+    near = np.flatnonzero(np.abs(points[:, 0] - c0[0]) < half[0])
+    sub = points[near]
+    near = near[(np.abs(sub[:, 1] - c0[1]) < half[1]) & (np.abs(sub[:, 2] - c0[2]) < half[2])]
+    present = np.zeros(len(_CELLS), bool)
+    present[cells[near]] = True
+    seen = np.flatnonzero(present)
+    table = np.zeros(len(_CELLS), bool)
+    table[seen] = _matches(_CELLS[seen], palette, config)
+    q = points[near[table[cells[near]]]].astype(np.float64)
     if len(q) < config.min_points:
         return None
     dist = np.linalg.norm(q - c0, axis=1)
     nearest = int(np.argmin(dist))
     if dist[nearest] > config.seed:
         return None
-    cells = np.floor((q - q.min(0)) / config.voxel).astype(np.int64)
-    grid = np.zeros(cells.max(0) + 1, bool)
-    grid[tuple(cells.T)] = True
+    voxels = np.floor((q - q.min(0)) / config.voxel).astype(np.int64)
+    grid = np.zeros(voxels.max(0) + 1, bool)
+    grid[tuple(voxels.T)] = True
     labels, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
-    label = labels[tuple(cells.T)]
+    label = labels[tuple(voxels.T)]
     part = q[label == label[nearest]]
     if len(part) < config.min_points:
         return None
@@ -132,8 +148,9 @@ def refine_centres(points: np.ndarray, colours: np.ndarray, references: np.ndarr
     if len(references) != len(located):
         raise ValueError(f"refine_centres: {len(references)} reference images for {len(located)} located centres")
     out, moved = located.copy(), np.zeros(len(located), bool)
+    cells = colour_cells(colours)
     for i, (ref, c0) in enumerate(zip(references, located)):
-        c = refine_centre(points, colours, reference_colours(ref, config), c0, config)
+        c = refine_centre(points, cells, reference_colours(ref, config), c0, config)
         if c is not None:
             out[i], moved[i] = c, True
     return out, moved

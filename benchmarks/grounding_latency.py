@@ -1,0 +1,85 @@
+"""How long the learned grounder takes to ground a whole state on this CPU: `LearnedGrounder.ground`
+(every candidate atom of a scene, one forward pass, the domain's rules) on a live observation (the
+dataset's cameras, rendered once), with the located centres refined from the full-resolution frames
+(`grounding.refine`, what `--grounding learned` does) and without; median and 90th percentile over
+repeats, one thread by default; rendering the observation is not counted.
+
+    python benchmarks/grounding_latency.py [--checkpoint grounding/checkpoints/grounder.safetensors] \\
+        [--kinds block,block,block,cup,bowl,lid] [--repeats 30] [--threads 1] [--out FILE.md]
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def timings(grounder, observation, objects, references, repeats: int) -> np.ndarray:
+    """Milliseconds of `repeats` calls of grounder.ground (after one warm-up call)."""
+    grounder.ground(observation, objects, references)
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        grounder.ground(observation, objects, references)
+        out.append(1000 * (time.perf_counter() - t0))
+    return np.asarray(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--checkpoint", default="grounding/checkpoints/grounder.safetensors")
+    ap.add_argument("--kinds", default="block,block,block,cup,bowl,lid", help="the scene's objects (sim.scene.random_scene)")
+    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--out", help="also write the Markdown table here")
+    args = ap.parse_args(argv)
+    import torch
+    from grounding.grounder import load_grounder
+    from sim.cameras import CameraConfig
+    from sim.dataset import DatasetError
+    from sim.predicates import all_ground_atoms
+    from sim.references import canonical_views
+    from sim.scene import random_scene
+    from sim.world import World, WorldConfig
+    torch.set_num_threads(args.threads)
+    try:
+        if args.repeats < 1:
+            raise ValueError("--repeats: at least 1")
+        kinds = tuple(k for k in args.kinds.split(",") if k)
+        scene = random_scene(args.seed, kinds)
+        rows = [("refined (what --grounding learned does)", load_grounder(args.checkpoint)),
+                ("as located", load_grounder(args.checkpoint, refine=None))]
+    except (DatasetError, OSError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    obs = World(scene, WorldConfig(cameras=CameraConfig())).observe()
+    objects = {o.name: o.pddl_type for o in scene.objects}
+    refs = dict(canonical_views(scene))
+    atoms = len(all_ground_atoms(objects))
+    command = "python benchmarks/grounding_latency.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    lines = [f"# Grounding latency: a whole state of {len(objects)} objects ({atoms} atoms)", "",
+             f"`{args.checkpoint}`, {args.threads} thread(s), {args.repeats} repeats, cameras "
+             f"{', '.join(obs.cameras)} at {next(iter(obs.cameras.values())).rgb.shape[0]} px. Issue 9: at most 50 ms.", "",
+             f"Regenerate: `{command}`", "", "| centres | median (ms) | p90 (ms) |", "|---|---|---|"]
+    for label, grounder in rows:
+        t = timings(grounder, obs, objects, refs, args.repeats)
+        lines.append(f"| {label} | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
+        print(lines[-1], flush=True)
+    text = "\n".join(lines) + "\n"
+    if args.out:
+        from sim.scene import atomic_write_text
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(Path(args.out), text)
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
