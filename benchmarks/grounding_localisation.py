@@ -10,7 +10,8 @@ band's edge is decided by a few millimetres, so the located centres' error bound
 (`grounding.evaluate.score`, the model alone, no consistency rules) and reports the located centres'
 error per world axis, then for left and front: how many atoms are wrong at 0.5, by how far the true
 difference lies from the band's edge, and the error of the located pair difference along the axis.
-The true poses are read for scoring only.
+The true poses are read for scoring only. `--frames CACHE_128` (the same episodes at the cameras' own
+resolution) adds the error per axis of the centres refined from those frames (`grounding.refine`).
 """
 from __future__ import annotations
 
@@ -26,10 +27,11 @@ BINS = (0.0, 0.005, 0.01, 0.02, 0.05, np.inf)
 """m: the edges of the |true difference - dead band| bins."""
 
 
-def localisation(model, cache, index: np.ndarray) -> dict:
+def localisation(model, cache, index: np.ndarray, frames=None) -> dict:
     """{"axes": {x|y|z: located - true centre errors (m)}, "left"/"front": {"wrong": bool per atom,
     "distance": |true difference - margin| (m), "pair_error": located - true difference along the axis (m)}}
-    (the differences past the dead band by `sim.predicates.direction_excess`, the predicates' own)."""
+    (the differences past the dead band by `sim.predicates.direction_excess`, the predicates' own);
+    with frame cache `frames`, also "refined": {x|y|z: refined - true centre errors (m)}."""
     import torch
     from grounding.atoms import predicate_index
     from grounding.evaluate import score
@@ -42,6 +44,10 @@ def localisation(model, cache, index: np.ndarray) -> dict:
     valid = ~np.isnan(located[..., 0]) & (np.abs(true).sum(-1) > 0)
     err = (located - true)[valid]
     out: dict = {"axes": {k: err[:, i] for i, k in enumerate("xyz")}}
+    if frames is not None:
+        from grounding.refine import refine_cached
+        refined = refine_cached(frames, s["located"], cache)[index]
+        out["refined"] = {k: (refined - true)[valid][:, i] for i, k in enumerate("xyz")}
     row_of = {int(m): i for i, m in enumerate(index)}
     excess = [(direction_excess(true[r]), direction_excess(np.nan_to_num(located[r]))) for r in range(len(index))]
     for name in ("left", "front"):
@@ -64,10 +70,12 @@ def markdown(result: dict, title: str, command: str, note: str = "") -> str:
     cm = lambda v: f"{100 * v:.2f}"
     lines = [f"# {title}", ""] + ([note, ""] if note else []) + [f"Regenerate: `{command}`", "",
              "Located centre - true centre, per world axis (cm):", "",
-             "| axis | objects | bias | median abs | p90 abs |", "|---|---|---|---|---|"]
-    for k, e in result["axes"].items():
-        if len(e):
-            lines.append(f"| {k} | {len(e)} | {cm(e.mean())} | {cm(np.median(np.abs(e)))} | {cm(np.percentile(np.abs(e), 90))} |")
+             "| centres | axis | objects | bias | median abs | p90 abs |", "|---|---|---|---|---|---|"]
+    for label, key in (("located", "axes"), ("refined (grounding.refine)", "refined")):
+        for k, e in result.get(key, {}).items():
+            if len(e):
+                lines.append(f"| {label} | {k} | {len(e)} | {cm(e.mean())} | {cm(np.median(np.abs(e)))} | "
+                             f"{cm(np.percentile(np.abs(e), 90))} |")
     for name in ("left", "front"):
         r = result[name]
         n, bad = len(r["wrong"]), int(r["wrong"].sum())
@@ -91,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("checkpoint", help="a grounding checkpoint that locates objects (PerTAMP or OOTAMP with locate)")
     ap.add_argument("--data", required=True, help="a frame cache (python -m grounding.data)")
+    ap.add_argument("--frames", help="the same episodes' frame cache at full resolution: also the refined centres' errors")
     ap.add_argument("--observations", type=int, default=1500, help="observations sampled from the cache")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
@@ -110,12 +119,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         model, _ = load_checkpoint(args.checkpoint)
         cache = FrameCache(args.data)
+        frames = FrameCache(args.frames) if args.frames else None
     except (DatasetError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     rng = np.random.default_rng(args.seed)
     index = np.sort(rng.choice(len(cache), min(len(cache), args.observations), replace=False))
-    result = localisation(model, cache, index)
+    try:
+        result = localisation(model, cache, index, frames)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     if not len(result["axes"]["x"]):
         print(f"error: {args.checkpoint}: the model locates no object (no `locate` output)", file=sys.stderr)
         return 2
