@@ -72,12 +72,12 @@ def main(argv: list[str] | None = None) -> int:
         t = timings(grounder, obs, objects, refs, args.repeats)
         lines.append(f"| {label} | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
         print(lines[-1], flush=True)
-    text = "\n".join(lines) + "\n"
     if args.out:
         from sim.scene import atomic_write_text
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(Path(args.out), text)
-        print(f"wrote {args.out}")
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out, "\n".join(lines) + "\n")
+        print(f"wrote {out}")
     return 0
 
 

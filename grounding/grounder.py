@@ -21,7 +21,7 @@ import torch
 from grounding.atoms import atom_rows
 from grounding.consistency import DEFAULT_RULES, arrays, atoms_of, consistent
 from grounding.inputs import from_observation
-from grounding.refine import RefineConfig, refine_centres, scene_points
+from grounding.refine import RefineConfig, refine_observation
 from planner import Atom
 
 
@@ -64,11 +64,8 @@ class LearnedGrounder:
     def refined(self, observation, names: Sequence[str], references: Mapping[str, np.ndarray],
                 located: np.ndarray) -> np.ndarray:
         """The located centres (n, 3) refined from the model's cameras at their own resolution."""
-        cams = [observation.cameras[c] for c in self.model.config.cameras]
-        points, colours = scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams],
-                                       [c.X_WC for c in cams])
         refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
-        return refine_centres(points, colours, refs, located, self.refine)[0]
+        return refine_observation(observation, self.model.config.cameras, refs, located, self.refine)
 
 
 def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES,

@@ -156,6 +156,16 @@ def refine_centres(points: np.ndarray, colours: np.ndarray, references: np.ndarr
     return out, moved
 
 
+def refine_observation(observation, cameras, references: np.ndarray, located: np.ndarray,
+                       config: RefineConfig = RefineConfig()) -> np.ndarray:
+    """`located` (n, 3) refined from a live `sim.cameras.Observation`'s `cameras` at their own
+    resolution; `references` (n, R, R, 3) in the same order."""
+    cams = [observation.cameras[c] for c in cameras]
+    points, colours = scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams],
+                                   [c.X_WC for c in cams])
+    return refine_centres(points, colours, np.asarray(references, np.uint8), located, config)[0]
+
+
 def refine_cached(frames, located: np.ndarray, scored=None, config: RefineConfig = RefineConfig(),
                   progress: bool = False) -> np.ndarray:
     """`located` ((len(frames), N, 3), `grounding.evaluate.score`'s, NaN where unscored) refined

@@ -82,12 +82,10 @@ class LearnedPolicy:
     def _refined(self, observation, names: list[str], references: Mapping[str, np.ndarray],
                  position: torch.Tensor) -> torch.Tensor:
         """The locator's positions (1, n, 3) refined from its cameras' full-resolution frames (`grounding.refine`)."""
-        from grounding.refine import refine_centres, scene_points
-        cams = [observation.cameras[c] for c in self.locator.config.cameras]
-        points, colours = scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams],
-                                       [c.X_WC for c in cams])
+        from grounding.refine import refine_observation
         refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
-        out, _ = refine_centres(points, colours, refs, position[0].double().cpu().numpy(), self.refine)
+        out = refine_observation(observation, self.locator.config.cameras, refs, position[0].double().cpu().numpy(),
+                                 self.refine)
         return torch.as_tensor(out, dtype=position.dtype, device=position.device)[None]
 
     @torch.no_grad()
