@@ -27,6 +27,7 @@ checkpoint); OUT/<row>/metrics.json holds its scores; the report is a Markdown t
 from __future__ import annotations
 
 import argparse
+import shlex
 import json
 import sys
 from dataclasses import dataclass, field
@@ -168,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     except (DatasetError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    command = "python benchmarks/grounding_ablation.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "python benchmarks/grounding_ablation.py " + shlex.join(argv if argv is not None else sys.argv[1:])
     text = report(results, args.minutes, command)
     from sim.scene import atomic_write_text
     atomic_write_text(out / "ablation.md", text)

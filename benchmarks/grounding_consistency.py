@@ -11,11 +11,13 @@ rule or rules joined by `+`. Choose on a validation cache; report the chosen set
 behind says which value is calibrated: `grounding.consistency.GEOMETRY_SIGMA`).
 `--frames`: a frame cache of the same episodes at the cameras' own resolution (python -m grounding.data
 --size 128); every rule set with `geometry` then gets a second row, its positions refined from those
-frames (`grounding.refine`), and the spreads are tried on both.
+frames (`grounding.refine`), and the spreads are tried on both. `--refine 'LABEL:JSON'` (repeatable) adds
+rows refined with other `RefineConfig` fields, e.g. `--refine 'session 18:{"table_cut": 0, "skip_kinds": []}'`.
 """
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
@@ -40,6 +42,25 @@ def wrong_observations(s: dict, p) -> dict[int, float]:
     return {int(k): float(np.unique(s["obs"][bad & (s["pred"] == k)]).size / n) for k in np.unique(s["pred"])}
 
 
+def refine_option(text: str):
+    """(label, RefineConfig) of a `--refine 'LABEL:JSON'` value (ValueError naming what is wrong)."""
+    import json
+    from dataclasses import fields
+    from grounding.refine import RefineConfig
+    label, sep, body = text.partition(":")
+    try:
+        overrides = json.loads(body) if sep else None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"--refine {text!r}: not JSON after the label ({err})") from None
+    known = {f.name for f in fields(RefineConfig)}
+    if not isinstance(overrides, dict) or not label.strip() or set(overrides) - known:
+        raise ValueError(f"--refine {text!r}: LABEL:{{field: value}} with fields of RefineConfig ({', '.join(sorted(known))})")
+    for key in ("brightness", "skip_kinds"):
+        if key in overrides:
+            overrides[key] = tuple(overrides[key])
+    return label.strip(), RefineConfig(**overrides)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -52,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
                                                  "the default rules applied (default: none)")
     ap.add_argument("--frames", help="a frame cache of the same episodes at full resolution: also rows with the "
                                      "located centres refined (grounding.refine)")
+    ap.add_argument("--refine", action="append", default=[], metavar="LABEL:JSON",
+                    help="with --frames: also rows refined with these RefineConfig fields (repeatable)")
     ap.add_argument("--title", default="Consistency rules")
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
@@ -76,30 +99,36 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     s = score(model, cache)
     if args.frames:
-        from grounding.refine import refine_cached
+        from grounding.refine import RefineConfig, refine_cached
         try:
-            refined = {**s, "located": refine_cached(FrameCache(args.frames), s["located"], cache, progress=True)}
+            configs = [("refined", RefineConfig())] + [refine_option(text) for text in args.refine]
+            frames = FrameCache(args.frames)
+            variants = [(name, {**s, **dict(zip(("located", "extents"),
+                                                 refine_cached(frames, s["located"], cache, config, progress=True)))})
+                        for name, config in configs]
         except (DatasetError, ValueError) as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
+        refined = variants[0][1]
         sets = [row for label, rules in sets for row in
-                [(label, rules, s)] + ([(label + " + refined", rules, refined)] if "geometry" in rules else [])]
+                [(label, rules, s)] + ([(f"{label} + {name}", rules, v) for name, v in variants]
+                                       if "geometry" in rules else [])]
     else:
         sets = [(label, rules, s) for label, rules in sets]
     lines = [f"# {args.title}", ""] + ([args.note, ""] if args.note else [])
-    command = "python benchmarks/grounding_consistency.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "python benchmarks/grounding_consistency.py " + shlex.join(argv if argv is not None else sys.argv[1:])
     lines += [f"Regenerate: `{command}`", "",
               f"Checkpoint `{args.checkpoint}`, cache `{args.data}` ({int(s['obs'].max()) + 1} observations, "
               f"{len(s['p'])} atoms).", "",
-              "| rules | macro-F1 | worst F1 (predicate) | exact state | precision | ECE | on | left | front | ground | clear | free |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| rules | macro-F1 | worst F1 (predicate) | exact state | precision | ECE | on | above | left | front | ground | clear | free |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, rules, scores in sets:
         m = metrics({**s, "p": on_scores(scores, cache, rules)})
         per = m["per_predicate"]
         worst = min(per, key=lambda k: per[k]["f1"])
         f = lambda k: f"{per[k]['f1']:.3f}" if k in per else "-"   # noqa: E731
         lines.append(f"| {label} | {m['macro_f1']:.4f} | {per[worst]['f1']:.3f} ({worst}) | {m['exact_state']:.3f} | "
-                     f"{m['precision']:.4f} | {m['ece']:.4f} | {f('on')} | {f('left')} | {f('front')} | {f('ground')} | "
+                     f"{m['precision']:.4f} | {m['ece']:.4f} | {f('on')} | {f('above')} | {f('left')} | {f('front')} | {f('ground')} | "
                      f"{f('clear')} | {f('free')} |")
         print(lines[-1], flush=True)
     lines += ["", "Where whole states go wrong: the share of observations with at least one wrong atom of each predicate "

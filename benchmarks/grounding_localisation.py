@@ -11,7 +11,10 @@ band's edge is decided by a few millimetres, so the located centres' error bound
 error per world axis, then for left and front: how many atoms are wrong at 0.5, by how far the true
 difference lies from the band's edge, and the error of the located pair difference along the axis.
 The true poses are read for scoring only. `--frames CACHE_128` (the same episodes at the cameras' own
-resolution) adds the error per axis of the centres refined from those frames (`grounding.refine`).
+resolution) adds the error per axis of the centres refined from those frames (`grounding.refine`), and a
+table per object kind of the horizontal error located and refined with every kind tried (what
+`RefineConfig.skip_kinds` is chosen by: the kinds whose refined centres are over 2 cm off in at least
+`SKIP_MARGIN` more of their observations than located).
 """
 from __future__ import annotations
 
@@ -25,13 +28,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 BINS = (0.0, 0.005, 0.01, 0.02, 0.05, np.inf)
 """m: the edges of the |true difference - dead band| bins."""
+SKIP_MARGIN = 0.05
+"""A kind is marked for `RefineConfig.skip_kinds` where refining puts this much more of it over 2 cm off."""
 
 
 def localisation(model, cache, index: np.ndarray, frames=None) -> dict:
     """{"axes": {x|y|z: located - true centre errors (m)}, "left"/"front": {"wrong": bool per atom,
     "distance": |true difference - margin| (m), "pair_error": located - true difference along the axis (m)}}
     (the differences past the dead band by `sim.predicates.direction_excess`, the predicates' own);
-    with frame cache `frames`, also "refined": {x|y|z: refined - true centre errors (m)}."""
+    with frame cache `frames`, also "refined": {x|y|z: refined - true centre errors (m)} and "kinds":
+    {kind: (located, refined with every kind tried) horizontal errors (m)}."""
     import torch
     from grounding.atoms import predicate_index
     from grounding.evaluate import score
@@ -46,8 +52,15 @@ def localisation(model, cache, index: np.ndarray, frames=None) -> dict:
     out: dict = {"axes": {k: err[:, i] for i, k in enumerate("xyz")}}
     if frames is not None:
         from grounding.refine import refine_cached
-        refined = refine_cached(frames, s["located"], cache)[index]
+        from grounding.refine import RefineConfig
+        refined = refine_cached(frames, s["located"], cache)[0][index]
         out["refined"] = {k: (refined - true)[valid][:, i] for i, k in enumerate("xyz")}
+        every = refine_cached(frames, s["located"], cache, RefineConfig(skip_kinds=()))[0][index]
+        kinds = np.array([[k for k in cache.episodes[cache.episode_of(int(m))]["types"]]
+                          + [""] * (true.shape[1] - len(cache.episodes[cache.episode_of(int(m))]["types"]))
+                          for m in index])[valid]
+        horizontal = lambda c: np.linalg.norm((c - true)[valid][:, :2], axis=1)  # noqa: E731
+        out["kinds"] = {k: (horizontal(located)[kinds == k], horizontal(every)[kinds == k]) for k in sorted(set(kinds))}
     row_of = {int(m): i for i, m in enumerate(index)}
     excess = [(direction_excess(true[r]), direction_excess(np.nan_to_num(located[r]))) for r in range(len(index))]
     for name in ("left", "front"):
@@ -76,6 +89,16 @@ def markdown(result: dict, title: str, command: str, note: str = "") -> str:
             if len(e):
                 lines.append(f"| {label} | {k} | {len(e)} | {cm(e.mean())} | {cm(np.median(np.abs(e)))} | "
                              f"{cm(np.percentile(np.abs(e), 90))} |")
+    if result.get("kinds"):
+        lines += ["", "Horizontal error per object kind, located and refined with every kind tried (cm; the kinds that "
+                      f"refining puts over 2 cm off in at least {100 * SKIP_MARGIN:g} percentage points more of their "
+                      "observations: "
+                      f"{', '.join(k for k, (a, b) in result['kinds'].items() if (b > 0.02).mean() >= (a > 0.02).mean() + SKIP_MARGIN) or 'none'}):",
+                  "", "| kind | objects | located median | located > 2 cm | refined median | refined > 2 cm |",
+                  "|---|---|---|---|---|---|"]
+        for k, (a, b) in result["kinds"].items():
+            lines.append(f"| {k} | {len(a)} | {cm(np.median(a))} | {100 * (a > 0.02).mean():.1f}% | {cm(np.median(b))} | "
+                         f"{100 * (b > 0.02).mean():.1f}% |")
     for name in ("left", "front"):
         r = result[name]
         n, bad = len(r["wrong"]), int(r["wrong"].sum())

@@ -29,6 +29,7 @@ translation / rotation error).
 from __future__ import annotations
 
 import argparse
+import shlex
 import json
 import sys
 from dataclasses import dataclass, field
@@ -168,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     except (DatasetError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    command = "python benchmarks/policy_ablation.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "python benchmarks/policy_ablation.py " + shlex.join(argv if argv is not None else sys.argv[1:])
     text = report(results, args, command)
     out = Path(args.out)
     atomic_write_text(out / "ablation.md", text)

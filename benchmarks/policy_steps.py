@@ -10,6 +10,7 @@ whether a later keypoint corrects an early one's error or repeats it.
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
@@ -63,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     except (DatasetError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    text = markdown(errors, "python benchmarks/policy_steps.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+    text = markdown(errors, "python benchmarks/policy_steps.py " + shlex.join(argv if argv is not None else sys.argv[1:]))
     if args.out:
         from sim.scene import atomic_write_text
         atomic_write_text(Path(args.out), text)

@@ -14,6 +14,7 @@ The labels read the simulator (scoring only); the policy sees what it always see
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
@@ -139,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     text = markdown(trace(policy, args.action, range(args.trials), args.seed_base),
-                    "python benchmarks/policy_trace.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+                    "python benchmarks/policy_trace.py " + shlex.join(argv if argv is not None else sys.argv[1:]))
     if args.out:
         from sim.scene import atomic_write_text
         atomic_write_text(Path(args.out), text)

@@ -17,6 +17,10 @@ a min/max (Goedel) combination that changes an atom only where the atoms it depe
 - `single`: every holding but the likeliest is at most 1 - the likeliest;
 - `clear`: clear(x) <= 1 - holding(x) and <= 1 - on(y, x) for every y;
 - `ground`: ground(x) <= 1 - holding(x), <= 1 - on(x, y) and <= 1 - in(x, y) for every y;
+- `over` (only with `positions` and `extents`, the horizontal extent (n, 2, 2) of the part each centre
+  was refined to, `grounding.refine.refine_parts`): above(x, y) <= Phi(-d / OVER_SIGMA), d how far x's
+  centre lies outside y's extent grown by the simulator's `above_margin` (or y's outside x's, the
+  nearer), for pairs whose both extents are known: above needs one over the other's footprint;
 - `above`: above(x, y) >= on(x, y);
 - `geometry` (only with `positions`, each object's located centre (n, 3) in world metres: the
   grounder's own `locate` output): left/right/front/behind are read off the positions by the
@@ -40,15 +44,19 @@ import numpy as np
 from planner import Atom
 from sim.predicates import direction_excess
 
-RULES = ("on", "in", "free", "single", "clear", "ground", "above", "geometry", "spatial", "empty")
+RULES = ("on", "in", "free", "single", "clear", "ground", "over", "above", "geometry", "spatial", "empty")
 DEFAULT_RULES = tuple(r for r in RULES if r not in ("on", "in"))
 """What the learned grounder applies: every rule but `on` and `in`, the set with the best exact state,
 macro-F1 and on-F1 on validation scenes (docs/grounding/consistency_val.md; capping on and in by what
-they imply costs more true atoms than false ones)."""
+they imply costs more true atoms than false ones; `over`, session 19: above F1 on the second validation
+split 0.912 -> 0.944, docs/grounding/over_val2.md)."""
 GEOMETRY_SIGMA = 0.015
 """m: the spread of the `geometry` rule's soft threshold: of the spreads tried on validation scenes
 (`benchmarks/grounding_consistency.py --sigmas`, docs/grounding/consistency_val.md), the committed
 grounder's lowest ECE, its left/right/front/behind NLL within 1.2% of the least (0.02 m)."""
+OVER_SIGMA = 0.005
+"""m: the spread of the `over` rule's soft footprint edge (set, not tuned: refined centres are off by
+under 0.1 cm median, docs/grounding/localisation_val2.md)."""
 
 
 def parse_rules(text: str) -> tuple[str, ...]:
@@ -94,11 +102,28 @@ def _rowmax(a: np.ndarray, axis: int) -> np.ndarray:
     return filled.max(axis=axis) if filled.size else np.zeros(a.shape[1 - axis])
 
 
+def over(positions: np.ndarray, extents: np.ndarray, margin: float | None = None,
+         sigma: float = OVER_SIGMA) -> np.ndarray:
+    """(n, n): Phi(-d / sigma), d (m) how far object i's centre (`positions` (n, 3)) lies outside object
+    j's horizontal extent (`extents` (n, 2, 2), lowest and highest x, y) grown by `margin` (default: the
+    simulator's `above_margin`), along the worse axis; 1 where j's extent is unknown (NaN)."""
+    if margin is None:
+        from sim.predicates import PredicateConfig
+        margin = PredicateConfig().above_margin
+    p = np.asarray(positions, float)[:, None, :2]
+    e = np.asarray(extents, float)
+    mid, half = (e[:, 0] + e[:, 1]) / 2, (e[:, 1] - e[:, 0]) / 2
+    outside = (np.abs(p - mid[None]) - half[None] - margin).max(-1)
+    return np.where(np.isnan(outside), 1.0, _phi(-np.nan_to_num(outside) / sigma))
+
+
 def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = DEFAULT_RULES,
-               positions: np.ndarray | None = None, sigma: float = GEOMETRY_SIGMA) -> dict[str, np.ndarray]:
+               positions: np.ndarray | None = None, sigma: float = GEOMETRY_SIGMA,
+               extents: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """`state` with the domain's definitions applied (module doc), rules in the order of RULES;
-    `positions` (n, 3): where the grounder located each object (the `geometry` rule needs them),
-    `sigma` (m): the spread of that rule's soft threshold."""
+    `positions` (n, 3): where the grounder located each object (the `geometry` and `over` rules need
+    them), `sigma` (m): the spread of the geometry rule's soft threshold; `extents` (n, 2, 2): the
+    horizontal extent of the part each position was refined to (NaN where none; the `over` rule)."""
     unknown = [r for r in rules if r not in RULES]
     if unknown:
         raise ValueError(f"unknown consistency rule(s) {', '.join(unknown)}; known: {', '.join(RULES)}")
@@ -142,6 +167,11 @@ def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = DEFAULT_R
                 if has(rel):
                     cap = np.minimum(cap, 1.0 - _rowmax(s[rel], 1))
             s["ground"] = np.minimum(s["ground"], cap)
+        elif rule == "over" and has("above") and positions is not None and extents is not None:
+            o = over(positions, extents)
+            known = ~np.isnan(np.asarray(extents, float)[:, 0, 0])
+            both = known[:, None] & known[None, :]
+            s["above"] = np.where(both, np.fmin(s["above"], np.maximum(o, o.T)), s["above"])
         elif rule == "above" and has("above") and has("on"):
             s["above"] = np.where(np.isnan(s["above"]), np.nan, np.fmax(s["above"], s["on"]))
         elif rule == "geometry" and positions is not None:
@@ -167,7 +197,9 @@ def on_scores(s: Mapping[str, np.ndarray], cache, rules: Sequence[str] = DEFAULT
               sigma: float = GEOMETRY_SIGMA) -> np.ndarray:
     """The probabilities of score rows `s` (`grounding.evaluate.score` over frame cache `cache`) after
     `rules`, observation by observation (with `s["located"]`, (observations, N, 3) indexed by
-    observation, the `geometry` rule reads the grounder's positions; without it, that rule does nothing)."""
+    observation, the `geometry` rule reads the grounder's positions, and with `s["extents"]` too,
+    (observations, N, 2, 2) from `grounding.refine.refine_cached`, the `over` rule; without them, those
+    rules do nothing)."""
     p = np.array(s["p"], float)
     if not rules:
         return p
@@ -188,7 +220,9 @@ def on_scores(s: Mapping[str, np.ndarray], cache, rules: Sequence[str] = DEFAULT
             if a is None:
                 a = state[name] = np.full((n,) * len(idx), np.nan)
             a[idx] = q
-        located = s.get("located")
-        new = consistent(state, rules, None if located is None else located[int(s["obs"][lo]), :n], sigma)
+        located, extents = s.get("located"), s.get("extents")
+        m = int(s["obs"][lo])
+        new = consistent(state, rules, None if located is None else located[m, :n], sigma,
+                         None if extents is None else extents[m, :n])
         p[lo:hi] = [new[name][idx] for name, idx in rows]
     return p

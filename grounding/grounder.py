@@ -56,16 +56,20 @@ class LearnedGrounder:
         out = {a: float(x) for a, x in zip(atoms, p)}
         if self.rules:
             positions = None if located is None else located[0, :len(names)].cpu().numpy()
+            extents = None
             if positions is not None and self.refine is not None:
-                positions = self.refined(observation, names, references, positions)
-            out = atoms_of(consistent(arrays(out, names), self.rules, positions), atoms, names)
+                positions, extents = self.refined(observation, names, references, positions,
+                                                  [objects[n] for n in names])
+            out = atoms_of(consistent(arrays(out, names), self.rules, positions, extents=extents), atoms, names)
         return out
 
     def refined(self, observation, names: Sequence[str], references: Mapping[str, np.ndarray],
-                located: np.ndarray) -> np.ndarray:
-        """The located centres (n, 3) refined from the model's cameras at their own resolution."""
+                located: np.ndarray, kinds: Sequence[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The located centres (n, 3) refined from the model's cameras at their own resolution, and the
+        refined parts' horizontal extents (n, 2, 2) (`grounding.refine.refine_parts`; `kinds`: the
+        objects' kinds, for `RefineConfig.skip_kinds`)."""
         refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
-        return refine_observation(observation, self.model.config.cameras, refs, located, self.refine)
+        return refine_observation(observation, self.model.config.cameras, refs, located, self.refine, kinds)
 
 
 def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES,

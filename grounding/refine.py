@@ -10,10 +10,16 @@ connected part (`RefineConfig.voxel` grid) that holds the matched point nearest 
 and moves the centre's x and y to the middle of that part's extent (a top-down view of a box, a cup or
 a bottle spans its whole footprint). The vertical stays the grounder's. Where it finds no such part,
 or the part would move the centre more than `max_shift` or spans more than `max_extent` (the colour
-leaks into a neighbour or the robot), the located centre stays.
+leaks into a neighbour or the robot), it looks once more without the table's own points (those within
+`table_cut` of the table plane, the most populated height of the scene's points: an object coloured like
+the table merges with it) before the located centre stays. Objects of `skip_kinds` keep their located
+centre: their colour part is not their box (a broom's head, a drawer's front, a tap's lever), so its
+middle is further from the truth than the grounder's (chosen on validation scenes by the per-kind table
+of `benchmarks/grounding_localisation.py --frames`).
 
     points, colours = scene_points(rgb, depth, K, X_WC)          # every camera, depth in metres
-    centres, moved = refine_centres(points, colours, references, located)
+    centres, moved = refine_centres(points, colours, references, located, kinds=kinds)
+    centres, extents = refine_parts(points, colours, references, located, kinds=kinds)  # and each part's x, y extent
 
 It reads only the images, their calibration, the reference images and the grounder's own located
 centres: no masks, no poses (those score it: `benchmarks/grounding_consistency.py --frames`).
@@ -38,10 +44,12 @@ class RefineConfig:
     brightness: tuple[float, float] = (0.5, 2.0)  # and brightness ratios (scene / reference) within these
     background: float = 40.0      # reference pixels this far (max over channels) from its border's median are the object's
     levels: int = 16              # reference colours kept on this many levels a channel (distinct ones)
+    table_cut: float = 0.004      # m: a refused part is sought again above the table plane + this (0: never)
+    skip_kinds: tuple[str, ...] = ("broom", "drawer", "tap")  # kinds left as located (where kinds are given)
 
     def __post_init__(self):
         positive = ("window", "height", "voxel", "seed", "max_shift", "max_extent", "angle")
-        bad = [f for f in positive if not getattr(self, f) > 0]
+        bad = [f for f in positive if not getattr(self, f) > 0] + (["table_cut"] if not self.table_cut >= 0 else [])
         if bad or self.min_points < 1 or self.levels < 2 or not 0 < self.brightness[0] < self.brightness[1]:
             raise ValueError(f"RefineConfig: {', '.join(bad) or 'min_points, levels or brightness'} out of range")
 
@@ -100,9 +108,10 @@ def _matches(colours: np.ndarray, palette: np.ndarray, config: RefineConfig) -> 
 
 
 def refine_centre(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, located: np.ndarray,
-                  config: RefineConfig = RefineConfig()) -> np.ndarray | None:
-    """One object's refined centre (3,) (located's z), or None where the module doc's tests refuse:
-    `points` of `scene_points`, `cells` their `colour_cells`, `palette` its `reference_colours`."""
+                  config: RefineConfig = RefineConfig()) -> tuple[np.ndarray, np.ndarray] | None:
+    """One object's refined centre (3,) (located's z) and its part's horizontal extent (2, 2) (lowest
+    and highest x, y), or None where the module doc's tests refuse: `points` of `scene_points`, `cells`
+    their `colour_cells`, `palette` its `reference_colours`."""
     from scipy import ndimage
     c0 = np.asarray(located, float)
     if len(palette) == 0 or not np.isfinite(c0).all():
@@ -137,42 +146,75 @@ def refine_centre(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, lo
     inside = (lo[:2] > c0[:2] - half[:2] + config.voxel).all() and (hi[:2] < c0[:2] + half[:2] - config.voxel).all()
     if not inside or np.linalg.norm(out[:2] - c0[:2]) > config.max_shift or (hi - lo)[:2].max() > config.max_extent:
         return None
-    return out
+    return out, np.stack([lo[:2], hi[:2]])
+
+
+def table_height(points: np.ndarray, bin: float = 0.001) -> float:
+    """The table plane's height (m): the most populated `bin` of the points' heights (the table fills
+    most of every view), NaN without points."""
+    z = np.asarray(points, float)[:, 2]
+    if not len(z):
+        return float("nan")
+    counts = np.bincount(np.floor((z - z.min()) / bin).astype(np.int64))
+    return float(z.min() + (np.argmax(counts) + 0.5) * bin)
+
+
+def refine_parts(points: np.ndarray, colours: np.ndarray, references: np.ndarray, located: np.ndarray,
+                 config: RefineConfig = RefineConfig(), kinds=None) -> tuple[np.ndarray, np.ndarray]:
+    """Every object's centre (n, 3) refined where it can be, and the horizontal extent (n, 2, 2) of the
+    part it was refined to (lowest and highest x, y; NaN where it stays as located): `points` and
+    `colours` of `scene_points`, `references` (n, R, R, 3) uint8, `located` (n, 3) and `kinds` (n
+    object kinds, or None: every object is tried) in one order."""
+    located = np.asarray(located, float)
+    if len(references) != len(located) or (kinds is not None and len(kinds) != len(located)):
+        raise ValueError(f"refine_centres: {len(references)} reference images and "
+                         f"{'no' if kinds is None else len(kinds)} kinds for {len(located)} located centres")
+    out, extents = located.copy(), np.full((len(located), 2, 2), np.nan)
+    tried = [kinds is None or k not in config.skip_kinds for k in (kinds if kinds is not None else located)]
+    palettes = [reference_colours(ref, config) if t else None for ref, t in zip(references, tried)]
+    cells = colour_cells(colours)
+    for i, c0 in enumerate(located):
+        found = refine_centre(points, cells, palettes[i], c0, config) if tried[i] else None
+        if found is not None:
+            out[i], extents[i] = found
+    again = [i for i in range(len(located)) if tried[i] and np.isnan(extents[i, 0, 0])]
+    if again and config.table_cut > 0 and len(points):
+        keep = points[:, 2] > table_height(points) + config.table_cut
+        above, above_cells = points[keep], cells[keep]
+        for i in again:
+            found = refine_centre(above, above_cells, palettes[i], located[i], config)
+            if found is not None:
+                out[i], extents[i] = found
+    return out, extents
 
 
 def refine_centres(points: np.ndarray, colours: np.ndarray, references: np.ndarray, located: np.ndarray,
-                   config: RefineConfig = RefineConfig()) -> tuple[np.ndarray, np.ndarray]:
-    """Every object's centre (n, 3) refined where it can be, and which were (n,) bool: `points` and
-    `colours` of `scene_points`, `references` (n, R, R, 3) uint8 and `located` (n, 3) in one order."""
-    located = np.asarray(located, float)
-    if len(references) != len(located):
-        raise ValueError(f"refine_centres: {len(references)} reference images for {len(located)} located centres")
-    out, moved = located.copy(), np.zeros(len(located), bool)
-    cells = colour_cells(colours)
-    for i, (ref, c0) in enumerate(zip(references, located)):
-        c = refine_centre(points, cells, reference_colours(ref, config), c0, config)
-        if c is not None:
-            out[i], moved[i] = c, True
-    return out, moved
+                   config: RefineConfig = RefineConfig(), kinds=None) -> tuple[np.ndarray, np.ndarray]:
+    """`refine_parts`' centres (n, 3) and which were refined (n,) bool."""
+    out, extents = refine_parts(points, colours, references, located, config, kinds)
+    return out, ~np.isnan(extents[:, 0, 0])
 
 
 def refine_observation(observation, cameras, references: np.ndarray, located: np.ndarray,
-                       config: RefineConfig = RefineConfig()) -> np.ndarray:
-    """`located` (n, 3) refined from a live `sim.cameras.Observation`'s `cameras` at their own
-    resolution; `references` (n, R, R, 3) in the same order."""
+                       config: RefineConfig = RefineConfig(), kinds=None) -> tuple[np.ndarray, np.ndarray]:
+    """`refine_parts` of `located` (n, 3) from a live `sim.cameras.Observation`'s `cameras` at their own
+    resolution: (centres (n, 3), extents (n, 2, 2)); `references` (n, R, R, 3) and `kinds` (or None)
+    in the same order."""
     cams = [observation.cameras[c] for c in cameras]
     points, colours = scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams],
                                    [c.X_WC for c in cams])
-    return refine_centres(points, colours, np.asarray(references, np.uint8), located, config)[0]
+    return refine_parts(points, colours, np.asarray(references, np.uint8), located, config, kinds)
 
 
 def refine_cached(frames, located: np.ndarray, scored=None, config: RefineConfig = RefineConfig(),
-                  progress: bool = False) -> np.ndarray:
-    """`located` ((len(frames), N, 3), `grounding.evaluate.score`'s, NaN where unscored) refined
-    observation by observation from frame cache `frames` (`grounding.data`, the same episodes as the
-    `scored` cache, at the cameras' own resolution; ValueError where they differ)."""
+                  progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """`refine_parts` observation by observation from frame cache `frames` (`grounding.data`, the same
+    episodes as the `scored` cache, at the cameras' own resolution; ValueError where they differ):
+    `located` ((len(frames), N, 3), `grounding.evaluate.score`'s, NaN where unscored) -> (centres
+    (len(frames), N, 3), extents (len(frames), N, 2, 2), NaN where not refined)."""
     from tqdm import tqdm
     out = np.array(located, np.float64)
+    extents = np.full(out.shape[:2] + (2, 2), np.nan)
     same = scored is None or [(e["path"], e["steps"]) for e in scored.episodes] == \
         [(e["path"], e["steps"]) for e in frames.episodes]
     if len(out) != len(frames) or not same:
@@ -181,9 +223,11 @@ def refine_cached(frames, located: np.ndarray, scored=None, config: RefineConfig
     rgb, depth, K, X = (frames.array(k) for k in ("rgb", "depth", "K", "X_WC"))
     refs = frames.array("references")
     for m in tqdm(range(len(out)), desc="refine", disable=not progress, mininterval=5):
-        n = len(frames.episodes[frames.episode_of(m)]["objects"])
+        episode = frames.episodes[frames.episode_of(m)]
+        n = len(episode["objects"])
         if not np.isfinite(out[m, :n]).all():
             continue
         points, colours = scene_points(rgb[m], depth[m] / 1000.0, K[m], X[m])
-        out[m, :n] = refine_centres(points, colours, refs[frames.episode_of(m), :n], out[m, :n], config)[0]
-    return out
+        out[m, :n], extents[m, :n] = refine_parts(points, colours, refs[frames.episode_of(m), :n], out[m, :n],
+                                                  config, episode.get("types"))
+    return out, extents

@@ -66,9 +66,11 @@ def test_refinement_brings_the_committed_grounders_centres_to_the_objects(scenes
         with torch.no_grad():
             _, located = grounder.model(scene, atom_rows(all_ground_atoms(objects), names, c.converse)[None])
         located = located[0, :len(names)].numpy().astype(float)
-        refined = grounder.refined(obs, names, refs, located)
+        refined, extents = grounder.refined(obs, names, refs, located, [objects[n] for n in names])
         true = np.array([centres[n] for n in names])
         located_err += list(np.abs(located - true)[:, :2].ravel())
         refined_err += list(np.abs(refined - true)[:, :2].ravel())
+        inside = ~np.isnan(extents[:, 0, 0])
+        assert ((extents[inside, 0] <= refined[inside, :2] + 1e-9) & (refined[inside, :2] <= extents[inside, 1] + 1e-9)).all()
     assert np.median(refined_err) < 0.003 and np.median(refined_err) < 0.5 * np.median(located_err), \
         (np.median(located_err), np.median(refined_err))

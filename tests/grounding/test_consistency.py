@@ -123,3 +123,42 @@ def test_geometry_on_true_positions_keeps_the_true_horizontal_relations(tiny_dem
                                   for a in cache.episodes[cache.episode_of(m)]["atoms"]] for m, _ in rows])
     assert horizontal.any() and not np.array_equal(out[horizontal], s["p"][horizontal])   # soft, not copied
     assert np.array_equal(out >= 0.5, s["p"] >= 0.5)
+
+
+def test_over_caps_above_where_neither_centre_lies_over_the_other_part():
+    """above needs one object over the other's footprint (grown by the simulator's 1 cm): read off the
+    refined centres and their parts' extents, for pairs whose both extents are known; on restores above."""
+    from grounding.consistency import over
+    at = np.array([[0.5, 0.0, 0.10], [0.6, 0.0, 0.02], [0.51, 0.0, 0.02]])
+    box = lambda c, h: [[c[0] - h, c[1] - h], [c[0] + h, c[1] + h]]       # noqa: E731
+    extents = np.array([box(at[0], 0.025), box(at[1], 0.025), [[np.nan] * 2] * 2])
+    o = over(at, extents)
+    assert o[0, 1] < 1e-6 and o[2, 0] > 0.999 and (o[:, 2] == 1.0).all()
+    pair = lambda v: np.where(np.eye(3, dtype=bool), np.nan, v)           # noqa: E731
+    above = pair(0.9)
+    s = consistent(_state(above=above), ("over",), positions=at, extents=extents)
+    assert s["above"][0, 1] < 1e-6 and s["above"][1, 0] < 1e-6          # 10 cm apart: neither over the other
+    assert s["above"][0, 2] == 0.9 and s["above"][2, 0] == 0.9          # the extent of 2 is unknown
+    assert consistent(_state(above=above), ("over",), positions=at)["above"][0, 1] == 0.9   # no extents
+    on = pair(0.0)
+    on[0, 1] = 0.8
+    s = consistent(_state(above=above, on=on), ("over", "above"), positions=at, extents=extents)
+    assert s["above"][0, 1] == 0.8                                       # on implies above, after the cap
+
+
+def test_over_on_true_boxes_keeps_every_true_above(tiny_demos, tmp_path):
+    """With the objects' true centres and (axis-aligned) box extents, the cap leaves every true above atom true."""
+    from grounding.consistency import on_scores
+    from grounding.data import CacheConfig, FrameCache, build
+    cache = FrameCache(build(tiny_demos / "train", tmp_path / "cache", CacheConfig(size=16), progress=False))
+    rows = [(m, cache.state(m).astype(float)) for m in range(len(cache))]
+    poses, half = np.asarray(cache.array("poses"), float), np.asarray(cache.array("half_extents"), float)
+    reach = np.abs(poses[:, :, :2, :3]) @ half[..., None]                  # the rotated box's x, y half reach
+    centre = poses[:, :, :2, 3]
+    s = {"p": np.concatenate([y for _, y in rows]), "obs": np.concatenate([np.full(len(y), m) for m, y in rows]),
+         "located": poses[:, :, :3, 3], "extents": np.stack([centre - reach[..., 0], centre + reach[..., 0]], 2)}
+    out = on_scores(s, cache, ("over",))
+    above = np.concatenate([[a.startswith("(above ") for a in cache.episodes[cache.episode_of(m)]["atoms"]]
+                            for m, _ in rows])
+    assert (s["p"][above] > 0.5).any()                                   # the lifted block over the marker
+    assert np.array_equal(out >= 0.5, s["p"] >= 0.5)

@@ -32,8 +32,11 @@ def test_tiny_grounder_errors_per_axis_and_dead_band_bins(tiny_demos, tmp_path, 
     out = tmp_path / "loc.md"
     assert script.main([str(ck), "--data", str(tmp_path / "cache"), "--observations", "5", "--out", str(out)]) == 0
     assert "| located | x |" in out.read_text() and "Regenerate: `python benchmarks/grounding_localisation.py" in out.read_text()
-    refined = script.localisation(model, cache, index, frames=cache)["refined"]   # its own frames, at 16 px
+    again = script.localisation(model, cache, index, frames=cache)                  # its own frames, at 16 px
+    refined = again["refined"]
     assert all(len(refined[k]) == n_obj and np.isfinite(refined[k]).all() for k in "xyz")
-    assert np.array_equal(refined["z"], result["axes"]["z"])                        # the height stays
+    assert np.array_equal(refined["z"], again["axes"]["z"])                         # the height stays
+    assert sum(len(located) for located, _ in again["kinds"].values()) == n_obj      # every object under its kind
+    assert "| kind | objects |" in script.markdown(again, "t", "cmd")
     assert script.main([str(tmp_path / "none.safetensors"), "--data", str(tmp_path / "cache")]) == 2
     assert "none.safetensors" in capsys.readouterr().err

@@ -3,7 +3,8 @@ grounder on rendered scenes is in test_committed_grounders.py)."""
 import numpy as np
 import pytest
 
-from grounding.refine import RefineConfig, reference_colours, refine_cached, refine_centres, scene_points
+from grounding.refine import (RefineConfig, reference_colours, refine_cached, refine_centres, scene_points,
+                              table_height)
 
 TABLE = (220, 190, 150)
 
@@ -84,8 +85,31 @@ def test_nothing_of_the_colour_or_too_far_leaves_the_located_centre():
     np.testing.assert_array_equal(out[:2], located[:2] + [[0, 0, 0], [0.0, 0.15, 0]])
 
 
+def test_an_object_coloured_like_the_table_is_found_above_the_table_plane():
+    true = np.array([0.04, 0.03, 0.003])         # a 6 mm slab: its top one voxel from the table's points
+    rgb, depth, K, X = overhead([((true[0], true[1]), 0.025, 0.006, TABLE)])
+    points, colours = scene_points(rgb, depth, K, X)
+    assert abs(table_height(points)) < 0.001
+    located = (true + (0.01, -0.008, 0.0))[None]
+    ref = reference(TABLE)[None]
+    out, moved = refine_centres(points, colours, ref, located)
+    assert moved[0] and np.abs(out[0, :2] - true[:2]).max() < 0.003
+    out, moved = refine_centres(points, colours, ref, located, RefineConfig(table_cut=0.0))
+    assert not moved[0]                                          # the table's colour part spans the whole view
+
+
+def test_skipped_kinds_keep_their_located_centre():
+    rgb, depth, K, X = overhead([((0.0, 0.0), 0.02, 0.04, (200, 30, 30))])
+    points, colours = scene_points(rgb, depth, K, X)
+    located = np.array([[0.008, 0.005, 0.02]])
+    ref = reference((200, 30, 30))[None]
+    assert refine_centres(points, colours, ref, located, kinds=["block"])[1][0]
+    out, moved = refine_centres(points, colours, ref, located, RefineConfig(skip_kinds=("block",)), ["block"])
+    assert not moved[0] and (out == located).all()
+
+
 def test_bad_arguments_give_clear_errors():
-    with pytest.raises(ValueError, match="reference images for"):
+    with pytest.raises(ValueError, match="reference images and no kinds for"):
         refine_centres(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((1, 4, 4, 3)), np.zeros((2, 3)))
     with pytest.raises(ValueError, match="RefineConfig"):
         RefineConfig(voxel=0.0)

@@ -1,0 +1,25 @@
+"""benchmarks/grounding_consistency.py: rule sets, refined centres and other refinement settings, side by side."""
+import torch
+
+from grounding.data import CacheConfig, build
+from grounding.pertamp import PerTAMP, PerTAMPConfig
+from grounding.train import save_checkpoint
+
+
+def test_rows_for_each_rule_set_and_refinement(tiny_demos, tmp_path, load_script, capsys):
+    script = load_script("grounding_consistency")
+    cache = build(tiny_demos / "train", tmp_path / "cache", CacheConfig(size=16, cameras=("front",)), progress=False)
+    torch.manual_seed(0)
+    model = PerTAMP(PerTAMPConfig(size=16, cameras=("front",), dim=32, latents=8, layers=1, heads=2, patch=8)).eval()
+    ck = tmp_path / "g.safetensors"
+    save_checkpoint(ck, model, "pertamp")
+    out = tmp_path / "rules.md"
+    args = [str(ck), "--data", str(cache), "--frames", str(cache), "--rules", "none;default",
+            "--refine", 'no retry:{"table_cut": 0, "skip_kinds": []}', "--out", str(out)]
+    assert script.main(args) == 0
+    text = out.read_text()
+    for row in ("| none |", "| default |", "| default + refined |", "| default + no retry |"):
+        assert row in text
+    assert "--refine 'no retry:{\"table_cut\": 0, \"skip_kinds\": []}'" in text      # a command that runs as written
+    assert script.main(args[:-2] + ["--refine", "x:{\"colour\": 1}"]) == 2
+    assert "fields of RefineConfig" in capsys.readouterr().err
