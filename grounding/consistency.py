@@ -48,8 +48,8 @@ RULES = ("on", "in", "free", "single", "clear", "ground", "over", "above", "geom
 DEFAULT_RULES = tuple(r for r in RULES if r not in ("on", "in"))
 """What the learned grounder applies: every rule but `on` and `in`, the set with the best exact state,
 macro-F1 and on-F1 on validation scenes (docs/grounding/consistency_val.md; capping on and in by what
-they imply costs more true atoms than false ones; `over`, session 19: above F1 on the second validation
-split 0.912 -> 0.944, docs/grounding/over_val2.md)."""
+they imply costs more true atoms than false ones; `over`, session 19: on the second validation split
+with refined centres above F1 0.912 -> 0.934, exact state 0.742 -> 0.751, docs/grounding/over_val2.md)."""
 GEOMETRY_SIGMA = 0.015
 """m: the spread of the `geometry` rule's soft threshold: of the spreads tried on validation scenes
 (`benchmarks/grounding_consistency.py --sigmas`, docs/grounding/consistency_val.md), the committed
