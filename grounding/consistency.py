@@ -168,10 +168,8 @@ def consistent(state: Mapping[str, np.ndarray], rules: Sequence[str] = DEFAULT_R
                     cap = np.minimum(cap, 1.0 - _rowmax(s[rel], 1))
             s["ground"] = np.minimum(s["ground"], cap)
         elif rule == "over" and has("above") and positions is not None and extents is not None:
-            o = over(positions, extents)
-            known = ~np.isnan(np.asarray(extents, float)[:, 0, 0])
-            both = known[:, None] & known[None, :]
-            s["above"] = np.where(both, np.fmin(s["above"], np.maximum(o, o.T)), s["above"])
+            o = over(positions, extents)                 # 1 where the second's extent is unknown
+            s["above"] = np.minimum(s["above"], np.maximum(o, o.T))
         elif rule == "above" and has("above") and has("on"):
             s["above"] = np.where(np.isnan(s["above"]), np.nan, np.fmax(s["above"], s["on"]))
         elif rule == "geometry" and positions is not None:

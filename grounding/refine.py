@@ -13,7 +13,7 @@ or the part would move the centre more than `max_shift` or spans more than `max_
 leaks into a neighbour or the robot), it looks once more without the table's own points (those within
 `table_cut` of the table plane, the most populated height of the scene's points: an object coloured like
 the table merges with it) before the located centre stays. Objects of `skip_kinds` keep their located
-centre: their colour part is not their box (a broom's head, a drawer's front, a tap's lever), so its
+centre: their colour part is not their box (a broom's handle, a drawer's front, a tap's lever), so its
 middle is further from the truth than the grounder's (chosen on validation scenes by the per-kind table
 of `benchmarks/grounding_localisation.py --frames`).
 
@@ -167,10 +167,10 @@ def refine_parts(points: np.ndarray, colours: np.ndarray, references: np.ndarray
     object kinds, or None: every object is tried) in one order."""
     located = np.asarray(located, float)
     if len(references) != len(located) or (kinds is not None and len(kinds) != len(located)):
-        raise ValueError(f"refine_centres: {len(references)} reference images and "
+        raise ValueError(f"refine_parts: {len(references)} reference images and "
                          f"{'no' if kinds is None else len(kinds)} kinds for {len(located)} located centres")
     out, extents = located.copy(), np.full((len(located), 2, 2), np.nan)
-    tried = [kinds is None or k not in config.skip_kinds for k in (kinds if kinds is not None else located)]
+    tried = [True] * len(located) if kinds is None else [k not in config.skip_kinds for k in kinds]
     palettes = [reference_colours(ref, config) if t else None for ref, t in zip(references, tried)]
     cells = colour_cells(colours)
     for i, c0 in enumerate(located):
