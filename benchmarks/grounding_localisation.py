@@ -56,9 +56,11 @@ def localisation(model, cache, index: np.ndarray, frames=None) -> dict:
         refined = refine_cached(frames, s["located"], cache)[0][index]
         out["refined"] = {k: (refined - true)[valid][:, i] for i, k in enumerate("xyz")}
         every = refine_cached(frames, s["located"], cache, RefineConfig(skip_kinds=()))[0][index]
-        kinds = np.array([[k for k in cache.episodes[cache.episode_of(int(m))]["types"]]
-                          + [""] * (true.shape[1] - len(cache.episodes[cache.episode_of(int(m))]["types"]))
-                          for m in index])[valid]
+        kinds = np.full(true.shape[:2], "", dtype=object)                 # each object slot's kind
+        for r, m in enumerate(index):
+            types = cache.episodes[cache.episode_of(int(m))]["types"]
+            kinds[r, :len(types)] = types
+        kinds = kinds[valid]
         horizontal = lambda c: np.linalg.norm((c - true)[valid][:, :2], axis=1)  # noqa: E731
         out["kinds"] = {k: (horizontal(located)[kinds == k], horizontal(every)[kinds == k]) for k in sorted(set(kinds))}
     row_of = {int(m): i for i, m in enumerate(index)}
