@@ -13,6 +13,9 @@ behind says which value is calibrated: `grounding.consistency.GEOMETRY_SIGMA`).
 --size 128); every rule set with `geometry` then gets a second row, its positions refined from those
 frames (`grounding.refine`), and the spreads are tried on both. `--refine 'LABEL:JSON'` (repeatable) adds
 rows refined with other `RefineConfig` fields, e.g. `--refine 'session 18:{"table_cut": 0, "skip_kinds": []}'`.
+`--head FILE` (with `--frames`, repeatable): rows whose probabilities a parts head (`grounding.parts_head`)
+revised from the default refinement's parts before the rules, labelled `+ head` (or `+ LABEL` with
+`LABEL=FILE`).
 """
 from __future__ import annotations
 
@@ -75,6 +78,8 @@ def main(argv: list[str] | None = None) -> int:
                                      "located centres refined (grounding.refine)")
     ap.add_argument("--refine", action="append", default=[], metavar="LABEL:JSON",
                     help="with --frames: also rows refined with these RefineConfig fields (repeatable)")
+    ap.add_argument("--head", action="append", default=[], metavar="[LABEL=]FILE",
+                    help="with --frames: also rows revised by this parts head (repeatable)")
     ap.add_argument("--title", default="Consistency rules")
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
@@ -103,9 +108,18 @@ def main(argv: list[str] | None = None) -> int:
         try:
             configs = [("refined", RefineConfig())] + [refine_option(text) for text in args.refine]
             frames = FrameCache(args.frames)
-            variants = [(name, {**s, **dict(zip(("located", "extents"),
-                                                 refine_cached(frames, s["located"], cache, config, progress=True)))})
-                        for name, config in configs]
+            variants = []
+            for name, config in configs:
+                parts = refine_cached(frames, s["located"], cache, config, progress=True)
+                variants.append((name, {**s, "located": parts.centres, "extents": parts.extents}))
+                if name == "refined":
+                    default_parts = parts
+            from grounding import parts_head
+            for text in args.head:
+                label, _, path = text.rpartition("=")
+                head = parts_head.load(path, args.checkpoint)
+                variants.append((f"refined + {label or 'head'}", {**variants[0][1], "p": parts_head.revise_scores(
+                    head, s, default_parts, cache)}))
         except (DatasetError, ValueError) as err:
             print(f"error: {err}", file=sys.stderr)
             return 2

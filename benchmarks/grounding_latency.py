@@ -1,7 +1,8 @@
 """How long the learned grounder takes to ground a whole state on this CPU: `LearnedGrounder.ground`
 (every candidate atom of a scene, one forward pass, the domain's rules) on a live observation (the
-dataset's cameras, rendered once), with the located centres refined from the full-resolution frames
-(`grounding.refine`, what `--grounding learned` does) and without; median and 90th percentile over
+dataset's cameras, rendered once), with the located centres refined from the full-resolution frames and
+the parts head beside the checkpoint (`grounding.refine`, `grounding.parts_head`: what `--grounding learned`
+does), refined only, and as located; median and 90th percentile over
 repeats, one thread by default; rendering the observation is not counted.
 
     python benchmarks/grounding_latency.py [--checkpoint grounding/checkpoints/grounder.safetensors] \\
@@ -54,8 +55,11 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--repeats: at least 1")
         kinds = tuple(k for k in args.kinds.split(",") if k)
         scene = random_scene(args.seed, kinds)
-        rows = [("refined (what --grounding learned does)", load_grounder(args.checkpoint)),
+        rows = [("refined + parts head (what --grounding learned does)", load_grounder(args.checkpoint)),
+                ("refined", load_grounder(args.checkpoint, head=None)),
                 ("as located", load_grounder(args.checkpoint, refine=None))]
+        if rows[0][1].head is None:                  # no head beside this checkpoint
+            rows = rows[1:]
     except (DatasetError, OSError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -67,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     lines = [f"# Grounding latency: a whole state of {len(objects)} objects ({atoms} atoms)", "",
              f"`{args.checkpoint}`, {args.threads} thread(s), {args.repeats} repeats, cameras "
              f"{', '.join(obs.cameras)} at {next(iter(obs.cameras.values())).rgb.shape[0]} px. Issue 9: at most 50 ms.", "",
-             f"Regenerate: `{command}`", "", "| centres | median (ms) | p90 (ms) |", "|---|---|---|"]
+             f"Regenerate: `{command}`", "", "| grounder | median (ms) | p90 (ms) |", "|---|---|---|"]
     for label, grounder in rows:
         t = timings(grounder, obs, objects, refs, args.repeats)
         lines.append(f"| {label} | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")

@@ -246,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
         s = score(model, cache)
         if args.frames:
             from grounding.refine import refine_cached
-            s["located"], s["extents"] = refine_cached(FrameCache(args.frames), s["located"], cache)
+            parts = refine_cached(FrameCache(args.frames), s["located"], cache)
+            s["located"], s["extents"] = parts.centres, parts.extents
         if rules:
             s["p"] = on_scores(s, cache, rules).astype(s["p"].dtype)
     except (DatasetError, ValueError) as err:

@@ -8,7 +8,9 @@ state) and the reference images: there is no parameter for masks, poses or true 
 then made consistent with the domain's definitions (`grounding.consistency.DEFAULT_RULES` by default,
 left/right/front/behind read off where the model located each object, those centres first refined
 from the cameras' full-resolution depth and colour by `grounding.refine` (`refine=None`: as located);
-`rules=()` gives the model's own probabilities).
+`rules=()` gives the model's own probabilities). Before the rules, a parts head (`grounding.parts_head`,
+the file beside the checkpoint when there is one) revises the probabilities of the predicates it knows
+from the shapes of the refined colour parts.
 """
 from __future__ import annotations
 
@@ -30,11 +32,14 @@ class LearnedGrounder:
     needs_observation = True
 
     def __init__(self, model, device: str = "cpu", rules: Sequence[str] = DEFAULT_RULES,
-                 refine: RefineConfig | None = RefineConfig()):
+                 refine: RefineConfig | None = RefineConfig(), head=None):
         self.model = model.eval()
         self.device = device
         self.rules = tuple(rules)
         self.refine = refine
+        self.head = head                        # a grounding.parts_head.PartsHead (needs `refine`) or None
+        if head is not None and refine is None:
+            raise ValueError("a parts head reads the refined parts: give a RefineConfig")
         consistent({}, self.rules)              # an unknown rule fails here, not at the first grounding
 
     @torch.no_grad()
@@ -54,29 +59,35 @@ class LearnedGrounder:
         logits, located = self.model(scene, rows)
         p = torch.sigmoid(logits[0]).cpu().numpy()
         out = {a: float(x) for a, x in zip(atoms, p)}
+        positions = None if located is None else located[0, :len(names)].cpu().numpy()
+        extents = None
+        if positions is not None and self.refine is not None and (self.rules or self.head is not None):
+            parts = self.refined(observation, names, references, positions, [objects[n] for n in names])
+            positions, extents = parts.centres, parts.extents
+            if self.head is not None:
+                out = self.head.revise_state(out, {n: objects[n] for n in names}, parts)
         if self.rules:
-            positions = None if located is None else located[0, :len(names)].cpu().numpy()
-            extents = None
-            if positions is not None and self.refine is not None:
-                positions, extents = self.refined(observation, names, references, positions,
-                                                  [objects[n] for n in names])
             out = atoms_of(consistent(arrays(out, names), self.rules, positions, extents=extents), atoms, names)
         return out
 
     def refined(self, observation, names: Sequence[str], references: Mapping[str, np.ndarray],
-                located: np.ndarray, kinds: Sequence[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The located centres (n, 3) refined from the model's cameras at their own resolution, and the
-        refined parts' horizontal extents (n, 2, 2) (`grounding.refine.refine_parts`; `kinds`: the
-        objects' kinds, for `RefineConfig.skip_kinds`)."""
+                located: np.ndarray, kinds: Sequence[str] | None = None):
+        """`grounding.refine.Parts` of the located centres (n, 3), refined from the model's cameras at their
+        own resolution (`kinds`: the objects' kinds, for `RefineConfig.skip_kinds`)."""
         refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
         return refine_observation(observation, self.model.config.cameras, refs, located, self.refine, kinds)
 
 
 def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES,
-                  refine: RefineConfig | None = RefineConfig()) -> LearnedGrounder:
+                  refine: RefineConfig | None = RefineConfig(), head: str | Path | None = "beside") -> LearnedGrounder:
     """A `LearnedGrounder` from a checkpoint of `python -m grounding.train` (safetensors, no pickles),
-    applying the consistency `rules` to its centres refined by `refine` (None: as located)."""
+    applying the consistency `rules` to its centres refined by `refine` (None: as located); `head`: a
+    parts head file fitted to this checkpoint, "beside" (`grounding.parts_head.head_path`, where one
+    lies; with `refine`) or None."""
+    from grounding import parts_head
     from grounding.train import load_checkpoint
     device = "cuda" if torch.cuda.is_available() else "cpu"
     model, _ = load_checkpoint(checkpoint, device)
-    return LearnedGrounder(model, device, rules, refine)
+    if head == "beside":
+        head = parts_head.head_path(checkpoint) if refine is not None and parts_head.head_path(checkpoint).is_file() else None
+    return LearnedGrounder(model, device, rules, refine, None if head is None else parts_head.load(head, checkpoint))

@@ -19,7 +19,10 @@ of `benchmarks/grounding_localisation.py --frames`).
 
     points, colours = scene_points(rgb, depth, K, X_WC)          # every camera, depth in metres
     centres, moved = refine_centres(points, colours, references, located, kinds=kinds)
-    centres, extents = refine_parts(points, colours, references, located, kinds=kinds)  # and each part's x, y extent
+    parts = refine_parts(points, colours, references, located, kinds=kinds)  # + each part's extent and shape
+
+`refine_parts` also says what was seen of each object's part (`Parts.shapes`, `SHAPE_FIELDS`: its box,
+heights above the table plane, size), skipped kinds included: what `grounding.parts_head` reads.
 
 It reads only the images, their calibration, the reference images and the grounder's own located
 centres: no masks, no poses (those score it: `benchmarks/grounding_consistency.py --frames`).
@@ -27,6 +30,7 @@ centres: no masks, no poses (those score it: `benchmarks/grounding_consistency.p
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -52,6 +56,25 @@ class RefineConfig:
         bad = [f for f in positive if not getattr(self, f) > 0] + (["table_cut"] if not self.table_cut >= 0 else [])
         if bad or self.min_points < 1 or self.levels < 2 or not 0 < self.brightness[0] < self.brightness[1]:
             raise ValueError(f"RefineConfig: {', '.join(bad) or 'min_points, levels or brightness'} out of range")
+
+
+SHAPE_FIELDS = ("x_lo", "x_hi", "y_lo", "y_hi", "bottom", "top", "low", "high", "log_points", "above_table", "shift")
+"""What `Parts.shapes` holds of each object's part: its horizontal box (world m), its lowest and highest
+point and its 5th and 95th height percentiles above the table plane (m), log of its point count, 1 where
+it was found above the table plane only (`RefineConfig.table_cut`), and how far (m, xy) the middle of
+its box lies from the located centre."""
+
+
+class Parts(NamedTuple):
+    """What `refine_parts` found: `centres` (n, 3) refined where they could be; `extents` (n, 2, 2), the
+    horizontal extent (lowest, highest x, y) of the part each centre was refined to, NaN where it stayed
+    as located (skipped kinds too); `shapes` (n, len(SHAPE_FIELDS)) of the part each object's
+    refinement accepted, skipped kinds included, NaN where none was; `table`: the table plane's height
+    (m). `refine_cached` gives the same fields with a leading observation axis."""
+    centres: np.ndarray
+    extents: np.ndarray
+    shapes: np.ndarray
+    table: np.ndarray | float
 
 
 def scene_points(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -107,11 +130,12 @@ def _matches(colours: np.ndarray, palette: np.ndarray, config: RefineConfig) -> 
     return ((cos > np.cos(config.angle)) & (ratio > lo) & (ratio < hi)).any(1)
 
 
-def refine_centre(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, located: np.ndarray,
-                  config: RefineConfig = RefineConfig()) -> tuple[np.ndarray, np.ndarray] | None:
-    """One object's refined centre (3,) (located's z) and its part's horizontal extent (2, 2) (lowest
-    and highest x, y), or None where the module doc's tests refuse: `points` of `scene_points`, `cells`
-    their `colour_cells`, `palette` its `reference_colours`."""
+def find_part(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, located: np.ndarray,
+              config: RefineConfig = RefineConfig()) -> np.ndarray | None:
+    """The points (P, 3) of the connected part of `palette`'s colours (`config.voxel` cells) that holds
+    the matched point nearest `located`, within the search window; None where there is no such part
+    (too few matched points, none within `config.seed`): `points` of `scene_points`, `cells` their
+    `colour_cells`, `palette` the object's `reference_colours`."""
     from scipy import ndimage
     c0 = np.asarray(located, float)
     if len(palette) == 0 or not np.isfinite(c0).all():
@@ -138,15 +162,50 @@ def refine_centre(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, lo
     labels, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
     label = labels[tuple(voxels.T)]
     part = q[label == label[nearest]]
-    if len(part) < config.min_points:
+    return part if len(part) >= config.min_points else None
+
+
+def _accept(part: np.ndarray | None, located: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, np.ndarray] | None:
+    """(refined centre (3,), horizontal extent (2, 2)) of a part, or None where the module doc's tests
+    refuse it (it leaves the window, shifts the centre too far, or spans too much)."""
+    if part is None:
         return None
-    lo, hi = part.min(0), part.max(0)
+    c0 = np.asarray(located, float)
+    half = np.array([config.window, config.window])
+    lo, hi = part.min(0)[:2], part.max(0)[:2]
     out = c0.copy()
-    out[:2] = (lo[:2] + hi[:2]) / 2
-    inside = (lo[:2] > c0[:2] - half[:2] + config.voxel).all() and (hi[:2] < c0[:2] + half[:2] - config.voxel).all()
-    if not inside or np.linalg.norm(out[:2] - c0[:2]) > config.max_shift or (hi - lo)[:2].max() > config.max_extent:
+    out[:2] = (lo + hi) / 2
+    inside = (lo > c0[:2] - half + config.voxel).all() and (hi < c0[:2] + half - config.voxel).all()
+    if not inside or np.linalg.norm(out[:2] - c0[:2]) > config.max_shift or (hi - lo).max() > config.max_extent:
         return None
-    return out, np.stack([lo[:2], hi[:2]])
+    return out, np.stack([lo, hi])
+
+
+def refine_centre(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, located: np.ndarray,
+                  config: RefineConfig = RefineConfig()) -> tuple[np.ndarray, np.ndarray] | None:
+    """One object's refined centre (3,) (located's z) and its part's horizontal extent (2, 2) (lowest and
+    highest x, y), or None where the module doc's tests refuse (`find_part`'s arguments)."""
+    return _accept(find_part(points, cells, palette, located, config), located, config)
+
+
+def part_shape(part: np.ndarray, located: np.ndarray, table: float, above_table: bool) -> np.ndarray:
+    """`SHAPE_FIELDS` of a part's points (P, 3) found around `located` (3,), the table plane at `table`."""
+    lo, hi = part.min(0), part.max(0)
+    low, high = np.percentile(part[:, 2], (5, 95))
+    shift = np.linalg.norm((lo[:2] + hi[:2]) / 2 - np.asarray(located, float)[:2])
+    return np.array([lo[0], hi[0], lo[1], hi[1], lo[2] - table, hi[2] - table, low - table, high - table,
+                     np.log(len(part)), float(above_table), shift])
+
+
+def _shape_part(first, retried, accepted: bool, config: RefineConfig):
+    """Which part an object's shape is measured on: the accepted one (the first try's, else the retry's
+    above the table); where neither was accepted, the first unless it spans more than `max_extent` (the
+    table or a merge), else the retry's; None where there is none."""
+    if accepted:
+        return retried if retried is not None else first
+    if first is not None and np.ptp(first[:, :2], axis=0).max() <= config.max_extent:
+        return first
+    return retried
 
 
 def table_height(points: np.ndarray, bin: float = 0.001) -> float:
@@ -160,46 +219,52 @@ def table_height(points: np.ndarray, bin: float = 0.001) -> float:
 
 
 def refine_parts(points: np.ndarray, colours: np.ndarray, references: np.ndarray, located: np.ndarray,
-                 config: RefineConfig = RefineConfig(), kinds=None) -> tuple[np.ndarray, np.ndarray]:
-    """Every object's centre (n, 3) refined where it can be, and the horizontal extent (n, 2, 2) of the
-    part it was refined to (lowest and highest x, y; NaN where it stays as located): `points` and
-    `colours` of `scene_points`, `references` (n, R, R, 3) uint8, `located` (n, 3) and `kinds` (n
-    object kinds, or None: every object is tried) in one order."""
+                 config: RefineConfig = RefineConfig(), kinds=None) -> Parts:
+    """Every object's centre (n, 3) refined where it can be, the horizontal extent of the part it was
+    refined to and every object's part shape (`Parts`): `points` and `colours` of `scene_points`,
+    `references` (n, R, R, 3) uint8, `located` (n, 3) and `kinds` (n object kinds, or None: every object
+    is refined) in one order. Objects of `config.skip_kinds` keep their located centre, but their part's
+    shape is still measured."""
     located = np.asarray(located, float)
     if len(references) != len(located) or (kinds is not None and len(kinds) != len(located)):
         raise ValueError(f"refine_parts: {len(references)} reference images and "
                          f"{'no' if kinds is None else len(kinds)} kinds for {len(located)} located centres")
     out, extents = located.copy(), np.full((len(located), 2, 2), np.nan)
-    tried = [True] * len(located) if kinds is None else [k not in config.skip_kinds for k in kinds]
-    palettes = [reference_colours(ref, config) if t else None for ref, t in zip(references, tried)]
+    shapes = np.full((len(located), len(SHAPE_FIELDS)), np.nan)
+    moves = [True] * len(located) if kinds is None else [k not in config.skip_kinds for k in kinds]
+    palettes = [reference_colours(ref, config) for ref in references]
     cells = colour_cells(colours)
-    for i, c0 in enumerate(located):
-        found = refine_centre(points, cells, palettes[i], c0, config) if tried[i] else None
-        if found is not None:
-            out[i], extents[i] = found
-    again = [i for i in range(len(located)) if tried[i] and np.isnan(extents[i, 0, 0])]
+    table = table_height(points)
+    first = [find_part(points, cells, palettes[i], c0, config) for i, c0 in enumerate(located)]
+    accepted = [_accept(part, c0, config) for part, c0 in zip(first, located)]
+    retried = [None] * len(located)
+    again = [i for i in range(len(located)) if accepted[i] is None]
     if again and config.table_cut > 0 and len(points):
-        keep = points[:, 2] > table_height(points) + config.table_cut
+        keep = points[:, 2] > table + config.table_cut
         above, above_cells = points[keep], cells[keep]
         for i in again:
-            found = refine_centre(above, above_cells, palettes[i], located[i], config)
-            if found is not None:
-                out[i], extents[i] = found
-    return out, extents
+            retried[i] = find_part(above, above_cells, palettes[i], located[i], config)
+            accepted[i] = _accept(retried[i], located[i], config)
+    for i in range(len(located)):
+        if accepted[i] is not None and moves[i]:
+            out[i], extents[i] = accepted[i]
+        part = _shape_part(first[i], retried[i], accepted[i] is not None, config)
+        if part is not None:
+            shapes[i] = part_shape(part, located[i], table, part is retried[i])
+    return Parts(out, extents, shapes, table)
 
 
 def refine_centres(points: np.ndarray, colours: np.ndarray, references: np.ndarray, located: np.ndarray,
                    config: RefineConfig = RefineConfig(), kinds=None) -> tuple[np.ndarray, np.ndarray]:
     """`refine_parts`' centres (n, 3) and which were refined (n,) bool."""
-    out, extents = refine_parts(points, colours, references, located, config, kinds)
-    return out, ~np.isnan(extents[:, 0, 0])
+    parts = refine_parts(points, colours, references, located, config, kinds)
+    return parts.centres, ~np.isnan(parts.extents[:, 0, 0])
 
 
 def refine_observation(observation, cameras, references: np.ndarray, located: np.ndarray,
-                       config: RefineConfig = RefineConfig(), kinds=None) -> tuple[np.ndarray, np.ndarray]:
+                       config: RefineConfig = RefineConfig(), kinds=None) -> Parts:
     """`refine_parts` of `located` (n, 3) from a live `sim.cameras.Observation`'s `cameras` at their own
-    resolution: (centres (n, 3), extents (n, 2, 2)); `references` (n, R, R, 3) and `kinds` (or None)
-    in the same order."""
+    resolution; `references` (n, R, R, 3) and `kinds` (or None) in the same order."""
     cams = [observation.cameras[c] for c in cameras]
     points, colours = scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams],
                                    [c.X_WC for c in cams])
@@ -207,14 +272,17 @@ def refine_observation(observation, cameras, references: np.ndarray, located: np
 
 
 def refine_cached(frames, located: np.ndarray, scored=None, config: RefineConfig = RefineConfig(),
-                  progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                  progress: bool = False) -> Parts:
     """`refine_parts` observation by observation from frame cache `frames` (`grounding.data`, the same
     episodes as the `scored` cache, at the cameras' own resolution; ValueError where they differ):
-    `located` ((len(frames), N, 3), `grounding.evaluate.score`'s, NaN where unscored) -> (centres
-    (len(frames), N, 3), extents (len(frames), N, 2, 2), NaN where not refined)."""
+    `located` ((len(frames), N, 3), `grounding.evaluate.score`'s, NaN where unscored) -> `Parts` with a
+    leading observation axis (centres (len(frames), N, 3), extents (..., N, 2, 2), shapes (..., N,
+    len(SHAPE_FIELDS)), table (len(frames),); NaN where not refined or unscored)."""
     from tqdm import tqdm
     out = np.array(located, np.float64)
     extents = np.full(out.shape[:2] + (2, 2), np.nan)
+    shapes = np.full(out.shape[:2] + (len(SHAPE_FIELDS),), np.nan)
+    table = np.full(len(out), np.nan)
     same = scored is None or [(e["path"], e["steps"]) for e in scored.episodes] == \
         [(e["path"], e["steps"]) for e in frames.episodes]
     if len(out) != len(frames) or not same:
@@ -228,6 +296,6 @@ def refine_cached(frames, located: np.ndarray, scored=None, config: RefineConfig
         if not np.isfinite(out[m, :n]).all():
             continue
         points, colours = scene_points(rgb[m], depth[m] / 1000.0, K[m], X[m])
-        out[m, :n], extents[m, :n] = refine_parts(points, colours, refs[frames.episode_of(m), :n], out[m, :n],
-                                                  config, episode.get("types"))
-    return out, extents
+        out[m, :n], extents[m, :n], shapes[m, :n], table[m] = refine_parts(
+            points, colours, refs[frames.episode_of(m), :n], out[m, :n], config, episode.get("types"))
+    return Parts(out, extents, shapes, table)

@@ -84,8 +84,8 @@ class LearnedPolicy:
         """The locator's positions (1, n, 3) refined from its cameras' full-resolution frames (`grounding.refine`)."""
         from grounding.refine import refine_observation
         refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
-        out, _ = refine_observation(observation, self.locator.config.cameras, refs,
-                                    position[0].double().cpu().numpy(), self.refine)
+        out = refine_observation(observation, self.locator.config.cameras, refs,
+                                 position[0].double().cpu().numpy(), self.refine).centres
         return torch.as_tensor(out, dtype=position.dtype, device=position.device)[None]
 
     @torch.no_grad()

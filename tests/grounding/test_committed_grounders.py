@@ -49,6 +49,30 @@ def test_each_committed_grounder_grounds_fresh_task_scenes(name, scenes):
     assert right / total > 0.95 and f1 > 0.8, (name, right / total, f1)
 
 
+def test_the_default_grounder_revises_its_atoms_with_its_parts_head(scenes):
+    """grounder.safetensors has its parts head beside it (fitted to it: grounder.head.json), which
+    load_grounder takes by default; it changes the head's predicates (and what the rules derive from
+    them), never the others, and grounds fresh scenes as well."""
+    from grounding import parts_head
+    from grounding.grounder import load_grounder
+    path = CHECKPOINTS / "grounder.safetensors"
+    assert parts_head.head_path(path).is_file(), "python -m grounding.parts_head grounding/checkpoints/grounder.safetensors ..."
+    with_head, without = load_grounder(path), load_grounder(path, head=None)
+    assert with_head.head is not None and without.head is None
+    torch.set_num_threads(1)
+    right = total = changed = 0
+    for objects, refs, obs, truth, _ in scenes:
+        p, q = with_head.ground(obs, objects, refs), without.ground(obs, objects, refs)
+        assert p.keys() == q.keys()
+        for atom, prob in p.items():
+            right += (prob > 0.5) == (atom in truth)
+            total += 1
+            changed += abs(prob - q[atom]) > 1e-6
+            if atom.name == "in":                         # neither the head's nor changed by a default rule
+                assert prob == q[atom]
+    assert changed and right / total > 0.97, (changed, right / total)
+
+
 def test_refinement_brings_the_committed_grounders_centres_to_the_objects(scenes):
     """The located centres, refined from the rendered 128-px depth and colour (grounding.refine), lie
     nearer the true centres (read here only to score) than the model's own."""
@@ -66,7 +90,7 @@ def test_refinement_brings_the_committed_grounders_centres_to_the_objects(scenes
         with torch.no_grad():
             _, located = grounder.model(scene, atom_rows(all_ground_atoms(objects), names, c.converse)[None])
         located = located[0, :len(names)].numpy().astype(float)
-        refined, extents = grounder.refined(obs, names, refs, located, [objects[n] for n in names])
+        refined, extents, shapes, _ = grounder.refined(obs, names, refs, located, [objects[n] for n in names])
         true = np.array([centres[n] for n in names])
         located_err += list(np.abs(located - true)[:, :2].ravel())
         refined_err += list(np.abs(refined - true)[:, :2].ravel())

@@ -124,3 +124,23 @@ def test_bad_arguments_give_clear_errors():
         path, episodes = "scored", [{"path": "b.h5", "steps": 3}]
     with pytest.raises(ValueError, match="frames holds other episodes than the scored cache scored"):
         refine_cached(Frames(), np.zeros((3, 1, 3)), Scored())
+
+
+def test_parts_measure_each_objects_shape_skipped_kinds_too():
+    from grounding.refine import SHAPE_FIELDS, refine_parts
+    rgb, depth, K, X = overhead([((0.0, 0.0), 0.02, 0.045, (200, 30, 30)), ((0.1, 0.05), 0.025, 0.033, (30, 30, 200)),
+                                 ((-0.08, -0.06), 0.02, 0.006, TABLE)])
+    points, colours = scene_points(rgb, depth, K, X)
+    refs = np.stack([reference((200, 30, 30)), reference((30, 30, 200)), reference(TABLE)])
+    located = np.array([[0.006, 0.004, 0.02], [0.1, 0.05, 0.015], [-0.075, -0.06, 0.002]])
+    parts = refine_parts(points, colours, refs, located, RefineConfig(skip_kinds=("button",)), ["block", "button", "pad"])
+    f = {k: i for i, k in enumerate(SHAPE_FIELDS)}
+    assert abs(parts.table) < 0.001
+    assert parts.shapes[0, f["top"]] == pytest.approx(0.045, abs=0.001)      # a top-down camera sees the tops
+    assert parts.shapes[1, f["top"]] == pytest.approx(0.033, abs=0.001)      # skipped, yet measured
+    assert np.isnan(parts.extents[1]).all() and (parts.centres[1] == located[1]).all()
+    assert parts.shapes[0, f["x_hi"]] - parts.shapes[0, f["x_lo"]] == pytest.approx(0.04, abs=0.008)
+    assert parts.shapes[0, f["shift"]] == pytest.approx(np.hypot(0.006, 0.004), abs=0.003)
+    assert parts.shapes[2, f["above_table"]] == 1 and parts.shapes[0, f["above_table"]] == 0
+    nothing = refine_parts(points, colours, np.stack([reference((30, 200, 30))]), located[:1])
+    assert np.isnan(nothing.shapes).all() and np.isnan(nothing.extents).all()
