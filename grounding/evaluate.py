@@ -220,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="a frame cache of the same episodes at the cameras' own resolution (python -m grounding.data "
                          "--size 128): the located centres are refined from it (grounding.refine) before the rules, as "
                          "the learned grounder does live")
+    ap.add_argument("--head", metavar="FILE",
+                    help="with --frames: a parts head (grounding.parts_head) revises its predicates from the refined "
+                         "parts before the rules, as the learned grounder does live with the head beside its checkpoint")
     ap.add_argument("--calibrate-held-out", metavar="TRAIN",
                     help="fit them on the training cache's episodes that training held out for validation")
     args = ap.parse_args(argv)
@@ -244,9 +247,14 @@ def main(argv: list[str] | None = None) -> int:
         rules = parse_rules(args.consistency)
         cache = FrameCache(args.data)
         s = score(model, cache)
+        if args.head and not args.frames:
+            raise ValueError("--head reads the refined parts: give --frames too")
         if args.frames:
             from grounding.refine import refine_cached
             parts = refine_cached(FrameCache(args.frames), s["located"], cache)
+            if args.head:
+                from grounding import parts_head
+                s["p"] = parts_head.revise_scores(parts_head.load(args.head, args.checkpoint), s, parts, cache).astype(s["p"].dtype)
             s["located"], s["extents"] = parts.centres, parts.extents
         if rules:
             s["p"] = on_scores(s, cache, rules).astype(s["p"].dtype)

@@ -40,3 +40,8 @@ def test_a_head_fitted_by_its_cli_beside_the_grounder_gets_its_rows(tiny_demos, 
     assert script.main([str(ck), "--data", str(cache), "--frames", str(cache), "--rules", "default",
                         "--head", f"fitted={parts_head.head_path(ck)}", "--out", str(out)]) == 0
     assert "| default + refined + fitted |" in out.read_text()
+    from grounding.evaluate import main as evaluate
+    assert evaluate([str(ck), "--data", str(cache), "--frames", str(cache), "--consistency", "default",
+                     "--head", str(parts_head.head_path(ck)), "--out", str(tmp_path / "ev")]) == 0
+    assert (tmp_path / "ev" / "metrics.md").is_file()
+    assert evaluate([str(ck), "--data", str(cache), "--head", str(parts_head.head_path(ck)), "--out", str(tmp_path / "ev2")]) == 2
