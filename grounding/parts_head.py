@@ -156,6 +156,9 @@ class PartsHead(nn.Module):
             return dict(probabilities)
         pred = np.array([self.config.predicates.index(a.name) for a in which])
         args = np.array([[slot[x] for x in a.args] + [-1] * (2 - len(a.args)) for a in which])
+        unknown = sorted({objects[n] for n in names} - set(types()))
+        if unknown:
+            raise ValueError(f"parts head: object type(s) {', '.join(unknown)} not among the domain's {', '.join(types())}")
         kinds = np.array([types().index(objects[n]) for n in names])
         x = features(self.config, np.array([probabilities[a] for a in which]), pred, args, parts.shapes,
                      parts.centres[:, 2] - parts.table, kinds)

@@ -116,3 +116,10 @@ def test_cached_features_match_the_live_ones(tiny_demos, tmp_path):
     live = head.revise_state({a: 0.3 for a in atoms}, dict(zip(e["objects"], e["types"])),
                              Parts(parts.centres[m], parts.extents[m], parts.shapes[m], parts.table[m]))
     np.testing.assert_allclose(H.revise_scores(head, s, parts, cache)[rows], [live[atoms[i]] for i in rows], rtol=1e-5)
+
+
+def test_an_object_of_a_foreign_type_is_a_clear_error():
+    head = H.PartsHead(H.HeadConfig(members=1))
+    parts = Parts(np.zeros((1, 3)), np.full((1, 2, 2), np.nan), np.full((1, len(SHAPE_FIELDS)), np.nan), 0.0)
+    with pytest.raises(ValueError, match="object type.*spaceship"):
+        head.revise_state({Atom("clear", ("x",)): 0.5}, {"x": "spaceship"}, parts)
