@@ -84,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
     sets = rule_sets(args.rules)
+    if args.head and not args.frames:
+        raise SystemExit("error: --head reads the refined parts: give --frames too")
     try:
         sigmas = [float(x) for x in args.sigmas.split(",") if x.strip()]
     except ValueError:

@@ -68,9 +68,10 @@ its box lies from the located centre."""
 class Parts(NamedTuple):
     """What `refine_parts` found: `centres` (n, 3) refined where they could be; `extents` (n, 2, 2), the
     horizontal extent (lowest, highest x, y) of the part each centre was refined to, NaN where it stayed
-    as located (skipped kinds too); `shapes` (n, len(SHAPE_FIELDS)) of the part each object's
-    refinement accepted, skipped kinds included, NaN where none was; `table`: the table plane's height
-    (m). `refine_cached` gives the same fields with a leading observation axis."""
+    as located (skipped kinds too); `shapes` (n, len(SHAPE_FIELDS)) of each object's part, skipped kinds
+    included (`_shape_part`: the accepted part, else one the tests refused but that does not span the
+    table), NaN where none was found; `table`: the table plane's height (m). `refine_cached` gives the
+    same fields with a leading observation axis."""
     centres: np.ndarray
     extents: np.ndarray
     shapes: np.ndarray
