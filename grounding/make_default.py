@@ -15,7 +15,8 @@ from a generated dataset: frame caches, training, calibration, evaluation, insta
    `sim.generate`: unseen colours, more distractors, jittered cameras) -> RUNS/MODEL/eval-hard;
 5. with `--install`: the calibrated checkpoint to grounding/checkpoints/MODEL.safetensors, its
    card (config, data, budget, test metrics, this command) to MODEL.json beside it, and with
-   `--as-default` also to grounder.safetensors (what `--grounding learned` loads).
+   `--as-default` also to grounder.safetensors (what `--grounding learned` loads); a parts head beside a
+   replaced checkpoint (`grounding.parts_head`, fitted to the old one) is removed, to be fitted anew.
 """
 from __future__ import annotations
 
@@ -116,8 +117,15 @@ def main(argv: list[str] | None = None) -> int:
         metrics = json.loads((run / "eval" / "metrics.json").read_text())
         CHECKPOINTS.mkdir(exist_ok=True)
         targets = [CHECKPOINTS / f"{args.model}.safetensors"] + ([CHECKPOINTS / "grounder.safetensors"] if args.as_default else [])
+        from grounding import parts_head
         for target in targets:
             shutil.copyfile(run / "eval" / "calibrated.safetensors", target)
+            stale = parts_head.head_path(target)
+            if stale.is_file():          # fitted to the checkpoint this one replaces: load_grounder would refuse it
+                stale.unlink()
+                stale.with_suffix(".json").unlink(missing_ok=True)
+                print(f"removed {stale}, fitted to the replaced checkpoint; fit a new one: python -m grounding.parts_head "
+                      f"{target} --data data/cache/demos-fit-64-440 --frames data/cache/demos-fit-128-440 --every 2 --epochs 24")
         card = {"model": args.model, "command": "python -m grounding.make_default " + " ".join(argv or sys.argv[1:]),
                 "train_cache": str(caches["train"]), "test_cache": str(caches["test"]),
                 "seed": args.seed, **init_card(args.init, args.minutes, result["step"]),

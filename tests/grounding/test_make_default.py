@@ -10,7 +10,12 @@ def test_one_command_makes_and_installs_a_calibrated_checkpoint(tiny_demos, tmp_
     monkeypatch.setattr(make, "CHECKPOINTS", tmp_path / "checkpoints")
     args = ["--data", str(tiny_demos), "--minutes", "0.03", "--size", "16", "--threads", "1", "--install", "--as-default",
             "--hard", str(tiny_demos), "--no-progress"]
+    stale = tmp_path / "checkpoints" / "grounder.head.safetensors"
+    stale.parent.mkdir()
+    stale.write_bytes(b"a head fitted to the grounder this install replaces")
     assert make.main(args) == 0
+    assert not stale.exists()                     # load_grounder would refuse it: removed, to be fitted anew
+    assert "fit a new one: python -m grounding.parts_head" in capsys.readouterr().out
     card = json.loads((tmp_path / "checkpoints" / "ootamp.json").read_text())
     assert card["steps"] >= 1 and 0.0 <= card["test"]["macro_f1"] <= 1.0 and "make_default" in card["command"]
     from grounding.train import load_checkpoint
