@@ -89,5 +89,6 @@ def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES,
     device = "cuda" if torch.cuda.is_available() else "cpu"
     model, _ = load_checkpoint(checkpoint, device)
     if head == "beside":
-        head = parts_head.head_path(checkpoint) if refine is not None and parts_head.head_path(checkpoint).is_file() else None
+        beside = parts_head.head_path(checkpoint)
+        head = beside if refine is not None and beside.is_file() else None
     return LearnedGrounder(model, device, rules, refine, None if head is None else parts_head.load(head, checkpoint))

@@ -186,8 +186,8 @@ def cached_features(config: HeadConfig, s: Mapping[str, np.ndarray], parts, cach
         if e not in templates:
             ep = cache.episodes[e]
             slot = {o: i for i, o in enumerate(ep["objects"])}
-            args = np.array([[slot[x] for x in Atom.parse(a).args] + [-1] * (2 - len(Atom.parse(a).args))
-                             for a in ep["atoms"]]).reshape(-1, 2)
+            parsed = [Atom.parse(a).args for a in ep["atoms"]]
+            args = np.array([[slot[x] for x in a] + [-1] * (2 - len(a)) for a in parsed]).reshape(-1, 2)
             templates[e] = (len(ep["objects"]), args, np.array([types().index(t) for t in ep["types"]]))
         n, args, kinds = templates[e]
         table = parts.table[m]
