@@ -2,9 +2,10 @@
 budget for every row, scored on the test split.
 
     python benchmarks/grounding_ablation.py --data data/demos --minutes 20 --out runs/ablation \\
-        [--hard data/demos-hard] [--rows all|NAME,...] [--threads 1] [--report docs/grounding_ablation.md]
+        [--steps N] [--hard data/demos-hard] [--rows all|NAME,...] [--threads 1] [--report docs/grounding_ablation.md]
 
-Rows (each trained from scratch for `--minutes` on DATA/train less 5% of each task's episodes,
+Rows (each trained from scratch for `--minutes`, or with `--steps` for N steps (the fairer budget
+where other jobs share the cores; `--minutes` then only caps it), on DATA/train less 5% of each task's episodes,
 validated on those, scored on all of DATA/test and with `--hard` on HARD/test; the frame caches
 are `grounding.make_default`'s, under `--caches` (data/cache/), built where missing):
 
@@ -82,7 +83,8 @@ def scores(model, split: dict[str, Path]) -> dict:
     return m
 
 
-def run_row(row: Row, data: Data, out: Path, minutes: float, threads: int | None, seed: int) -> dict:
+def run_row(row: Row, data: Data, out: Path, minutes: float, threads: int | None, seed: int,
+            steps: int | None = None) -> dict:
     from grounding.train import TrainConfig, load_checkpoint, train
     done = out / row.name / "metrics.json"
     if done.is_file():
@@ -90,7 +92,7 @@ def run_row(row: Row, data: Data, out: Path, minutes: float, threads: int | None
     split = data.split(row.config.get("size", 64))
     train(row.model, str(split["train"]), str(out / row.name), None, minutes,
           TrainConfig(seed=seed, **row.train), row.config, resume=(out / row.name / "last.safetensors").is_file(),
-          threads=threads)
+          max_steps=steps, threads=threads)
     model, extra = load_checkpoint(out / row.name / "last.safetensors")
     m = scores(model, split)
     m.update(parameters=sum(p.numel() for p in model.parameters()), steps=extra["state"]["step"],
@@ -122,17 +124,18 @@ def run_calibrated(data: Data, out: Path) -> dict:
     return m
 
 
-def report(results: dict[str, dict], minutes: float, command: str) -> str:
+def report(results: dict[str, dict], minutes: float, command: str, steps: int | None = None) -> str:
     what = {r.name: r.what for r in ROWS} | {CALIBRATED: "the default, per-predicate temperature + bias fitted on its held-out training episodes"}
-    lines = [f"# Grounding ablation ({minutes:g} min of training a row, this machine's CPU)", "",
+    budget = f"{steps:,} training steps a row" if steps else f"{minutes:g} min of training a row"
+    lines = [f"# Grounding ablation ({budget}, this machine's CPU)", "",
              f"Regenerate: `{command}`", "",
-             "| row | what | macro-F1 | worst predicate F1 | precision | exact state | ECE | harder split macro-F1 | parameters | steps |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| row | what | macro-F1 | worst predicate F1 | precision | exact state | ECE | harder split macro-F1 | parameters | steps | minutes |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, m in results.items():
         worst = min(m["per_predicate"].items(), key=lambda kv: kv[1]["f1"])
         hard = f"{m['hard_macro_f1']:.3f}" if "hard_macro_f1" in m else "-"
         lines.append(f"| {name} | {what.get(name, '')} | {m['macro_f1']:.3f} | {worst[0]} {worst[1]['f1']:.2f} | "
-                     f"{m['precision']:.3f} | {m['exact_state']:.3f} | {m['ece']:.3f} | {hard} | {m['parameters']:,} | {m['steps']} |")
+                     f"{m['precision']:.3f} | {m['exact_state']:.3f} | {m['ece']:.3f} | {hard} | {m['parameters']:,} | {m['steps']} | {m['seconds'] / 60:.1f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -141,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="a dataset of python -m sim.generate (with train/ and test/)")
     ap.add_argument("--out", required=True, help="runs and caches (resumed)")
-    ap.add_argument("--minutes", type=float, default=20.0, help="training budget of every row")
+    ap.add_argument("--minutes", type=float, default=20.0, help="training budget of every row (with --steps: a cap)")
+    ap.add_argument("--steps", type=int, help="train every row for this many steps (batches) instead")
     ap.add_argument("--caches", default="data/cache", help="where the frame caches are built and found")
     ap.add_argument("--hard", metavar="DATA", help="also score every row on DATA/test (a harder split)")
     ap.add_argument("--rows", default="all", help="all, or comma-separated row names")
@@ -164,13 +168,13 @@ def main(argv: list[str] | None = None) -> int:
                 results[name] = run_calibrated(data, out)
             else:
                 row = next(r for r in ROWS if r.name == name)
-                results[name] = run_row(row, data, out, args.minutes, args.threads, args.seed)
+                results[name] = run_row(row, data, out, args.minutes, args.threads, args.seed, args.steps)
             print(f"{name}: macro-F1 {results[name]['macro_f1']:.3f}", flush=True)
     except (DatasetError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     command = "python benchmarks/grounding_ablation.py " + shlex.join(argv if argv is not None else sys.argv[1:])
-    text = report(results, args.minutes, command)
+    text = report(results, args.minutes, command, args.steps)
     from sim.scene import atomic_write_text
     atomic_write_text(out / "ablation.md", text)
     if args.report:

@@ -20,3 +20,13 @@ def test_rows_train_score_report_and_resume(tiny_demos, load_script, tmp_path, c
     assert (tmp_path / "runs" / "ootamp" / "metrics.json").stat().st_mtime_ns == stamp
     assert ablation.main(["--data", str(tiny_demos), "--out", str(tmp_path / "runs"), "--rows", "nope"]) == 2
     assert "unknown row nope" in capsys.readouterr().err
+
+
+def test_a_step_budget_trains_every_row_that_many_steps(tiny_demos, load_script, tmp_path):
+    ablation = load_script("grounding_ablation")
+    args = ["--data", str(tiny_demos), "--out", str(tmp_path / "runs"), "--steps", "3", "--minutes", "5",
+            "--threads", "1", "--rows", "ootamp,natural", "--caches", str(tmp_path / "c"), "--report", str(tmp_path / "a.md")]
+    assert ablation.main(args) == 0
+    for row in ("ootamp", "natural"):
+        assert json.loads((tmp_path / "runs" / row / "metrics.json").read_text())["steps"] == 3
+    assert "3 training steps a row" in (tmp_path / "a.md").read_text()
