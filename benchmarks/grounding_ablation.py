@@ -2,7 +2,7 @@
 budget for every row, scored on the test split.
 
     python benchmarks/grounding_ablation.py --data data/demos --minutes 20 --out runs/ablation \\
-        [--steps N] [--hard data/demos-hard] [--rows all|NAME,...] [--threads 1] [--report docs/grounding_ablation.md]
+        [--steps N] [--hard data/demos-hard] [--rows all|NAME,...] [--threads 1] [--report docs/grounding/ablation.md]
 
 Rows (each trained from scratch for `--minutes`, or with `--steps` for N steps (the fairer budget
 where other jobs share the cores; `--minutes` then only caps it), on DATA/train less 5% of each task's episodes,
