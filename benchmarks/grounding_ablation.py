@@ -19,6 +19,8 @@ are `grounding.make_default`'s, under `--caches` (data/cache/), built where miss
     no_augment    no colour or camera-turn augmentation (grounding.augment)
     object_colour besides, each object its own colour half the time (AugmentConfig.object_colour)
     size_32       32 px cameras
+    no_converse   right and behind decoded as predicates of their own, not as the transposed
+                  left and front rows (OOTAMPConfig.converse / PerTAMPConfig.converse off)
     calibrated    the default row's checkpoint with per-predicate temperatures and biases fitted
                   on its held-out validation episodes (no training of its own)
 
@@ -55,6 +57,7 @@ ROWS = (
     Row("front_only", config={"cameras": ["front"]}, what="one camera (front)"),
     Row("natural", train={"balance": False}, what="natural class frequencies"),
     Row("size_32", config={"size": 32}, what="32 px cameras"),
+    Row("no_converse", config={"converse": False}, what="right/behind decoded on their own, not as transposed left/front"),
     Row("no_augment", train={"augment": False}, what="no colour / camera-turn augmentation"),
     Row("object_colour", train={"object_colour": 0.5}, what="each object its own colour half the time"),
 )

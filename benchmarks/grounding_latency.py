@@ -2,11 +2,12 @@
 (every candidate atom of a scene, one forward pass, the domain's rules) on a live observation (the
 dataset's cameras, rendered once), with the located centres refined from the full-resolution frames and
 the parts head beside the checkpoint (`grounding.refine`, `grounding.parts_head`: what `--grounding learned`
-does), refined only, and as located; median and 90th percentile over
+does), refined only, and as located; and, for the ablation, the thesis's decoding: the whole network
+run once per candidate atom (`PerAtom`, `--per-atom-repeats`); median and 90th percentile over
 repeats, one thread by default; rendering the observation is not counted.
 
     python benchmarks/grounding_latency.py [--checkpoint grounding/checkpoints/grounder.safetensors] \\
-        [--kinds block,block,block,cup,bowl,lid] [--repeats 30] [--threads 1] [--out FILE.md]
+        [--kinds block,block,block,cup,bowl,lid] [--repeats 30] [--per-atom-repeats 3] [--threads 1] [--out FILE.md]
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -32,16 +34,38 @@ def timings(grounder, observation, objects, references, repeats: int) -> np.ndar
     return np.asarray(out)
 
 
+class PerAtom:
+    """The thesis's way of grounding a state: one forward pass of the whole network per candidate atom
+    (the model's own probabilities, as located, no rules): what decoding every atom from one encoding saves."""
+
+    def __init__(self, grounder):
+        self.model = grounder.model
+
+    @torch.no_grad()
+    def ground(self, observation, objects, references):
+        from grounding.atoms import atom_rows
+        from grounding.inputs import from_observation
+        from sim.predicates import all_ground_atoms
+        c, names = self.model.config, list(objects)
+        atoms = all_ground_atoms(objects)
+        rows = atom_rows(atoms, names, c.converse)[None]
+        device = next(self.model.parameters()).device
+        scene = {k: v.to(device) for k, v in from_observation(observation, names, references, c.size, c.cameras).items()}
+        rows = rows.to(device)
+        return {a: float(torch.sigmoid(self.model(scene, rows[:, i:i + 1])[0][0, 0])) for i, a in enumerate(atoms)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", default="grounding/checkpoints/grounder.safetensors")
     ap.add_argument("--kinds", default="block,block,block,cup,bowl,lid", help="the scene's objects (sim.scene.random_scene)")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--per-atom-repeats", type=int, default=3,
+                    help="repeats of the one-pass-per-atom row (each call is one pass per atom; 0: no such row)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", help="also write the Markdown table here")
     args = ap.parse_args(argv)
-    import torch
     from grounding.grounder import load_grounder
     from sim.cameras import CameraConfig
     from sim.dataset import DatasetError
@@ -51,15 +75,18 @@ def main(argv: list[str] | None = None) -> int:
     from sim.world import World, WorldConfig
     torch.set_num_threads(args.threads)
     try:
-        if args.repeats < 1:
-            raise ValueError("--repeats: at least 1")
+        if args.repeats < 1 or args.per_atom_repeats < 0:
+            raise ValueError("--repeats: at least 1; --per-atom-repeats: at least 0")
         kinds = tuple(k for k in args.kinds.split(",") if k)
         scene = random_scene(args.seed, kinds)
-        rows = [("refined + parts head (what --grounding learned does)", load_grounder(args.checkpoint)),
-                ("refined", load_grounder(args.checkpoint, head=None)),
-                ("as located", load_grounder(args.checkpoint, refine=None))]
+        rows = [("refined + parts head (what --grounding learned does)", load_grounder(args.checkpoint), args.repeats),
+                ("refined", load_grounder(args.checkpoint, head=None), args.repeats),
+                ("as located", load_grounder(args.checkpoint, refine=None), args.repeats)]
         if rows[0][1].head is None:                  # no head beside this checkpoint
             rows = rows[1:]
+        if args.per_atom_repeats:
+            rows.append(("one forward pass per atom (the thesis's decoding), as located, no rules",
+                         PerAtom(rows[-1][1]), args.per_atom_repeats))
     except (DatasetError, OSError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -69,11 +96,12 @@ def main(argv: list[str] | None = None) -> int:
     atoms = len(all_ground_atoms(objects))
     command = "python benchmarks/grounding_latency.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     lines = [f"# Grounding latency: a whole state of {len(objects)} objects ({atoms} atoms)", "",
-             f"`{args.checkpoint}`, {args.threads} thread(s), {args.repeats} repeats, cameras "
+             f"`{args.checkpoint}`, {args.threads} thread(s), {args.repeats} repeats "
+             f"({args.per_atom_repeats} for one pass per atom), cameras "
              f"{', '.join(obs.cameras)} at {next(iter(obs.cameras.values())).rgb.shape[0]} px. Issue 9: at most 50 ms.", "",
              f"Regenerate: `{command}`", "", "| grounder | median (ms) | p90 (ms) |", "|---|---|---|"]
-    for label, grounder in rows:
-        t = timings(grounder, obs, objects, refs, args.repeats)
+    for label, grounder, repeats in rows:
+        t = timings(grounder, obs, objects, refs, repeats)
         lines.append(f"| {label} | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
         print(lines[-1], flush=True)
     if args.out:
