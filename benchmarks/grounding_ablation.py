@@ -131,6 +131,9 @@ def report(results: dict[str, dict], minutes: float, command: str, steps: int | 
     what = {r.name: r.what for r in ROWS} | {CALIBRATED: "the default, per-predicate temperature + bias fitted on its held-out training episodes"}
     budget = f"{steps:,} training steps a row" if steps else f"{minutes:g} min of training a row"
     lines = [f"# Grounding ablation ({budget}, this machine's CPU)", "",
+             "Each row trains from scratch (seed 0) on the training episodes less 5% held out, and is scored by the model "
+             "alone (no refinement, parts head or consistency rules; uncalibrated but the calibrated row) on the whole test "
+             "split and the harder split. Minutes are wall time: they depend on what shared the cores.", "",
              f"Regenerate: `{command}`", "",
              "| row | what | macro-F1 | worst predicate F1 | precision | exact state | ECE | harder split macro-F1 | parameters | steps | minutes |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
