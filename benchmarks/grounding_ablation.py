@@ -5,7 +5,7 @@ budget for every row, scored on the test split.
         [--steps N] [--hard data/demos-hard] [--rows all|NAME,...] [--threads 1] [--report docs/grounding/ablation.md]
 
 Rows (each trained from scratch for `--minutes`, or with `--steps` for N steps (the fairer budget
-where other jobs share the cores; `--minutes` then only caps it), on DATA/train less 5% of each task's episodes,
+where other jobs share the cores; `--minutes` then only caps it, uncapped by default), on DATA/train less 5% of each task's episodes,
 validated on those, scored on all of DATA/test and with `--hard` on HARD/test; the frame caches
 are `grounding.make_default`'s, under `--caches` (data/cache/), built where missing):
 
@@ -150,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="a dataset of python -m sim.generate (with train/ and test/)")
     ap.add_argument("--out", required=True, help="runs and caches (resumed)")
-    ap.add_argument("--minutes", type=float, default=20.0, help="training budget of every row (with --steps: a cap)")
+    ap.add_argument("--minutes", type=float,
+                    help="training budget of every row (default 20; with --steps: a cap, default none)")
     ap.add_argument("--steps", type=int, help="train every row for this many steps (batches) instead")
     ap.add_argument("--caches", default="data/cache", help="where the frame caches are built and found")
     ap.add_argument("--hard", metavar="DATA", help="also score every row on DATA/test (a harder split)")
@@ -159,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--report", help="also write the Markdown table here")
     args = ap.parse_args(argv)
+    if args.minutes is None:
+        args.minutes = float("inf") if args.steps else 20.0
     names = [r.name for r in ROWS] + [CALIBRATED]
     chosen = names if args.rows == "all" else [n.strip() for n in args.rows.split(",") if n.strip()]
     unknown = [n for n in chosen if n not in names]
