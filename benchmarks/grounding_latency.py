@@ -39,20 +39,13 @@ class PerAtom:
     (the model's own probabilities, as located, no rules): what decoding every atom from one encoding saves."""
 
     def __init__(self, grounder):
-        self.model = grounder.model
+        self.grounder = grounder
 
     @torch.no_grad()
     def ground(self, observation, objects, references):
-        from grounding.atoms import atom_rows
-        from grounding.inputs import from_observation
-        from sim.predicates import all_ground_atoms
-        c, names = self.model.config, list(objects)
-        atoms = all_ground_atoms(objects)
-        rows = atom_rows(atoms, names, c.converse)[None]
-        device = next(self.model.parameters()).device
-        scene = {k: v.to(device) for k, v in from_observation(observation, names, references, c.size, c.cameras).items()}
-        rows = rows.to(device)
-        return {a: float(torch.sigmoid(self.model(scene, rows[:, i:i + 1])[0][0, 0])) for i, a in enumerate(atoms)}
+        atoms, rows, scene = self.grounder.inputs(observation, objects, references)
+        model = self.grounder.model
+        return {a: float(torch.sigmoid(model(scene, rows[:, i:i + 1])[0][0, 0])) for i, a in enumerate(atoms)}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -42,8 +42,9 @@ class LearnedGrounder:
             raise ValueError("a parts head reads the refined parts: give a RefineConfig")
         consistent({}, self.rules)              # an unknown rule fails here, not at the first grounding
 
-    @torch.no_grad()
-    def ground(self, observation, objects: Mapping[str, str], references: Mapping[str, np.ndarray]) -> dict[Atom, float]:
+    def inputs(self, observation, objects: Mapping[str, str], references: Mapping[str, np.ndarray]):
+        """The model's inputs for every candidate atom of `objects`: (atoms, rows (1, A, 3), scene tensors),
+        on the grounder's device."""
         from sim.predicates import all_ground_atoms
         if observation is None:
             raise ValueError("the learned grounder needs an observation (images)")
@@ -56,6 +57,12 @@ class LearnedGrounder:
         rows = atom_rows(atoms, names, c.converse)[None].to(self.device)
         scene = {k: v.to(self.device) for k, v in
                  from_observation(observation, names, references, c.size, c.cameras).items()}
+        return atoms, rows, scene
+
+    @torch.no_grad()
+    def ground(self, observation, objects: Mapping[str, str], references: Mapping[str, np.ndarray]) -> dict[Atom, float]:
+        names = list(objects)
+        atoms, rows, scene = self.inputs(observation, objects, references)
         logits, located = self.model(scene, rows)
         p = torch.sigmoid(logits[0]).cpu().numpy()
         out = {a: float(x) for a, x in zip(atoms, p)}
