@@ -14,9 +14,9 @@ generated dataset: frame caches, training, dataset losses, closed-loop evaluatio
 3. the best checkpoint (lowest validation loss at keypoints) scored on the test cache (the
    thesis's table 5.7 losses) and in closed loop (`policy.evaluate`, `--trials` per action,
    fresh seeds) -> RUNS/policy/eval;
-4. with `--install`: that checkpoint to policy/checkpoints/policy.safetensors (what `--policy
-   learned` loads) and its card (config, data, budget, success per action, this command) to
-   policy/checkpoints/policy.json.
+4. its card (config, data, budget, success per action, this command) beside it (RUNS/policy/best.json,
+   what a later `--init RUNS/policy/best.safetensors` sums its budget from); with `--install`, both
+   to policy/checkpoints/policy.{safetensors,json} (what `--policy learned` loads).
 """
 from __future__ import annotations
 
@@ -112,17 +112,18 @@ def main(argv: list[str] | None = None) -> int:
     except (DatasetError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    card = {"command": "python -m policy.make_default " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "checkpoint": best.name, "train_cache": data, "test_cache": str(caches["test"]),
+            "seed": args.seed, **init_card(args.init, args.minutes, result["step"]),
+            "init_encoder": None if args.init else relative(args.init_encoder), "dataset_losses": losses,
+            "closed_loop": None if success is None else {"trials_per_action": args.trials,
+                                                          "success": success["success"],
+                                                          "mean_success": success["mean_success"]}}
+    atomic_write_text(best.with_suffix(".json"), json.dumps(card, indent=1, default=float))
     if args.install:
         CHECKPOINTS.mkdir(exist_ok=True)
         shutil.copyfile(best, CHECKPOINTS / "policy.safetensors")
-        card = {"command": "python -m policy.make_default " + " ".join(argv if argv is not None else sys.argv[1:]),
-                "checkpoint": best.name, "train_cache": data, "test_cache": str(caches["test"]),
-                "seed": args.seed, **init_card(args.init, args.minutes, result["step"]),
-                "init_encoder": None if args.init else relative(args.init_encoder), "dataset_losses": losses,
-                "closed_loop": None if success is None else {"trials_per_action": args.trials,
-                                                              "success": success["success"],
-                                                              "mean_success": success["mean_success"]}}
-        atomic_write_text(CHECKPOINTS / "policy.json", json.dumps(card, indent=1, default=float))
+        shutil.copyfile(best.with_suffix(".json"), CHECKPOINTS / "policy.json")
         print(f"installed {CHECKPOINTS / 'policy.safetensors'}")
     return 0
 
