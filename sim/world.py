@@ -497,8 +497,8 @@ class World:
         for spec in self.scene.objects:
             if not spec.kind_info.movable and spec.pose.z <= 1e-3:
                 contacts.add(frozenset((spec.name, "table")))
-        left, right = touching.values()
-        return frozenset(contacts), frozenset(left & right)
+        left, right = touching.values()     # held: an object of the scene between both fingers (not the table)
+        return frozenset(contacts), frozenset((left & right) & {spec.name for spec in self.scene.objects})
 
     def observe(self) -> Observation:
         """Render every camera and read the robot's proprioception."""
