@@ -70,6 +70,8 @@ class PolicyConfig:
     hypotheses: int = 1                  # (offset, rotation) hypotheses with a choice logit each
     whole_scene: bool = False            # every object a slot, scene["arguments"] naming the action's
     heading_offset: bool = False         # anchored: a second bounded offset in the hand's heading frame
+    pair_frame: bool = False             # anchored: an offset and rotation columns also in the arguments' pair frame
+    object_frames: bool = False          # anchored: and in each argument's own frame (its yaw, read from its token)
 
     def __post_init__(self):
         cfg = self.encoder_config
@@ -89,8 +91,9 @@ class PolicyConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"PolicyConfig.{name}: a positive integer, got {v!r}")
-        if self.heading_offset and self.translation != "anchored":
-            raise ValueError("PolicyConfig.heading_offset: only for the anchored translation")
+        for name in ("heading_offset", "pair_frame", "object_frames"):
+            if getattr(self, name) and self.translation != "anchored":
+                raise ValueError(f"PolicyConfig.{name}: only for the anchored translation")
         if not self.offset > 0:
             raise ValueError(f"PolicyConfig.offset: positive metres, got {self.offset!r}")
 
@@ -147,6 +150,7 @@ class KeypointNet(nn.Module):
         self.choice = nn.Linear(d, K) if K > 1 else None
         self.gripper = nn.Linear(d, 1)
         self.done = nn.Linear(d, 1)
+        self.pair = self.yaw = self.frames = None
         if c.translation == "regress":
             self.translation = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, 3 * K))
         else:
@@ -156,6 +160,13 @@ class KeypointNet(nn.Module):
             self.heading = nn.Linear(d, 3 * K) if c.heading_offset else None
             if self.heading is not None:
                 nn.init.zeros_(self.heading.weight), nn.init.zeros_(self.heading.bias)
+            self.pair = nn.Linear(d, 9 * K) if c.pair_frame else None       # per hypothesis: offset (3), rotation columns (6)
+            if self.pair is not None:
+                nn.init.zeros_(self.pair.weight), nn.init.zeros_(self.pair.bias)
+            if c.object_frames:
+                self.yaw = nn.Linear(e, 2)                    # an argument's yaw (cos, sin) from its token
+                self.frames = nn.Linear(d, 2 * 9 * K)         # per argument and hypothesis: offset, rotation columns
+                nn.init.zeros_(self.frames.weight), nn.init.zeros_(self.frames.bias)
 
     @property
     def stride(self) -> int:
@@ -211,8 +222,25 @@ class KeypointNet(nn.Module):
                   pair_geometry(geo, a, b)[:, 0], fourier(scene["ee"]), 10 * scene["robot"][:, 7:8]]
         h = self.trunk(torch.cat(parts, -1))
         K = c.hypotheses
-        rotations = gram_schmidt(self.rotation(h).unflatten(-1, (K, 6)))                # (B, K, 3, 3)
-        out = {"gripper": self.gripper(h)[:, 0], "done": self.done(h)[:, 0], "encoding": enc}
+        columns = self.rotation(h).unflatten(-1, (K, 6))
+        framed = []                         # (frame (B, 3, 3), zero where undefined; (B, K, 9) offset and columns in it)
+        if self.pair is not None:
+            frame, has = pair_frame(gather_slots(geo["position"], a)[:, 0], gather_slots(geo["position"], b)[:, 0])
+            has = has * (b[:, 0] >= 0)      # no second argument (or on top of it): no pair terms
+            framed.append((frame * has[:, None, None], self.pair(h).unflatten(-1, (K, 9))))
+        out = {}
+        if self.yaw is not None:
+            yaw = self.yaw(objects)                                                      # (B, N, 2)
+            out["yaw"] = yaw
+            local = self.frames(h).unflatten(-1, (2, K, 9))
+            for k, slot in enumerate((a, b)):
+                frame = yaw_frame(gather_slots(yaw, slot)[:, 0]) * (slot >= 0).to(yaw)[:, :, None]
+                framed.append((frame, local[:, k]))
+        for frame, local in framed:
+            columns = columns + torch.cat([local[..., 3:6] @ frame.transpose(-1, -2),
+                                           local[..., 6:9] @ frame.transpose(-1, -2)], -1)
+        rotations = gram_schmidt(columns)                                                # (B, K, 3, 3)
+        out.update(gripper=self.gripper(h)[:, 0], done=self.done(h)[:, 0], encoding=enc)
         if c.translation == "regress":
             return self._choose(out, self.translation(h).unflatten(-1, (K, 3)), rotations, h)
         pixel, _, heat = locate_objects(self.pixel, h[:, None], enc["features"], enc["early"], scene["xyz"], self.stride,
@@ -228,6 +256,8 @@ class KeypointNet(nn.Module):
                 raise ValueError("a policy with a heading offset needs scene['ee_rotation'] (B, 3, 3): the hand's rotation")
             local = c.offset * torch.tanh(self.heading(h).unflatten(-1, (K, 3)))               # (B, K, 3)
             positions = positions + local @ heading_frame(scene["ee_rotation"].to(h)).transpose(-1, -2)
+        for frame, local in framed:
+            positions = positions + (c.offset * torch.tanh(local[..., :3])) @ frame.transpose(-1, -2)
         out["anchors"], out["anchor_points"], out["anchor_present"] = w, anchors, present
         out["heat"] = heat[:, 0]                              # (B, C, S/stride, S/stride)
         cells, valid = pool_points(scene["xyz"], self.stride)
@@ -248,12 +278,15 @@ class KeypointNet(nn.Module):
 
 
 def extend_head(net: KeypointNet, hypotheses: int | None = None, heading_offset: bool | None = None,
-                seed: int = 0, noise: float = 0.05) -> KeypointNet:
+                seed: int = 0, noise: float = 0.05, pair_frame: bool | None = None,
+                object_frames: bool | None = None) -> KeypointNet:
     """A copy of `net` with a larger head, what fine-tuning a trained policy into it starts from:
     `hypotheses` K (more than its own): each new hypothesis a copy of the last one's head rows, its
     offset and rotation weights perturbed (`noise` of each row's scale, seeded) so that training can
     pull the copies apart, and a fresh choice head; `heading_offset`: the offset in the hand's heading
-    frame added, zero to start with (the copy predicts what `net` does). Every other weight as `net`'s."""
+    frame added, zero to start with (the copy predicts what `net` does); `pair_frame`: likewise the
+    offset and rotation columns in the arguments' pair frame; `object_frames`: in each argument's own
+    frame (its yaw head fresh, trained by `policy.train`'s yaw loss). Every other weight as `net`'s."""
     c = net.config
     k, K = c.hypotheses, c.hypotheses if hypotheses is None else hypotheses
     if K < k:
@@ -261,10 +294,20 @@ def extend_head(net: KeypointNet, hypotheses: int | None = None, heading_offset:
     heading = c.heading_offset if heading_offset is None else heading_offset
     if c.heading_offset and not heading:
         raise ValueError("extend_head: the net has a heading offset; it can only be kept")
-    wide = KeypointNet(replace(c, hypotheses=K, heading_offset=heading))
+    pair = c.pair_frame if pair_frame is None else pair_frame
+    if c.pair_frame and not pair:
+        raise ValueError("extend_head: the net has a pair frame; it can only be kept")
+    objects = c.object_frames if object_frames is None else object_frames
+    if c.object_frames and not objects:
+        raise ValueError("extend_head: the net has object frames; they can only be kept")
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)                       # a fresh layer's start (the yaw head) is seeded
+        wide = KeypointNet(replace(c, hypotheses=K, heading_offset=heading, pair_frame=pair, object_frames=objects))
     state = wide.state_dict()
     gen = torch.Generator().manual_seed(seed)
-    rows = {"rotation": 6, "offset": 3, "translation.2": 3, "heading": 3}     # rows per hypothesis of each head layer
+    rows = {"rotation": 6, "offset": 3, "translation.2": 3, "heading": 3, "pair": 9}     # rows per hypothesis of each head layer
+    if K != k and c.object_frames:
+        raise ValueError("extend_head: more hypotheses for a net with object frames is not supported")
     for name, value in net.state_dict().items():
         layer = name.rsplit(".", 1)[0]
         if layer not in rows or K == k:
@@ -287,6 +330,31 @@ def heading_frame(rotation: torch.Tensor) -> torch.Tensor:
     quarter about the vertical, z the vertical. Pour's first keypoint lies 6.1 cm along +-x of it
     from the target, whichever way the held cup faces (docs/policy/pour_modes.md)."""
     u = F.normalize(rotation[:, :2, 1], dim=-1, eps=1e-6)
+    zero = torch.zeros_like(u[:, 0])
+    one = torch.ones_like(zero)
+    return torch.stack([torch.stack([u[:, 0], u[:, 1], zero], -1), torch.stack([-u[:, 1], u[:, 0], zero], -1),
+                        torch.stack([zero, zero, one], -1)], -1)
+
+
+def pair_frame(a: torch.Tensor, b: torch.Tensor, eps: float = 0.01) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, 3) the first and second arguments' positions -> ((B, 3, 3) their pair frame: x the
+    horizontal direction from the second to the first, y that turned a quarter about the vertical,
+    z the vertical; (B,) whether it is defined: the two at least `eps` m apart across the table).
+    A slide's start lies along +x of it from the block, the fingers across it (sim.expert._slide_on)."""
+    d = (a - b)[:, :2]
+    n = d.norm(dim=-1, keepdim=True)
+    has = n[:, 0] >= eps
+    u = torch.where(has[:, None], d / n.clamp_min(eps), torch.tensor([1.0, 0.0], device=a.device, dtype=a.dtype))
+    zero = torch.zeros_like(u[:, 0])
+    one = torch.ones_like(zero)
+    return torch.stack([torch.stack([u[:, 0], u[:, 1], zero], -1), torch.stack([-u[:, 1], u[:, 0], zero], -1),
+                        torch.stack([zero, zero, one], -1)], -1), has.to(a.dtype)
+
+
+def yaw_frame(yaw: torch.Tensor) -> torch.Tensor:
+    """(B, 2) an object's yaw as an unnormalised (cos, sin) -> (B, 3, 3) its frame turned by it about
+    the vertical (x the object's own x axis across the table: a drawer's opening axis)."""
+    u = F.normalize(yaw, dim=-1, eps=1e-6)
     zero = torch.zeros_like(u[:, 0])
     one = torch.ones_like(zero)
     return torch.stack([torch.stack([u[:, 0], u[:, 1], zero], -1), torch.stack([-u[:, 1], u[:, 0], zero], -1),

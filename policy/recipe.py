@@ -4,12 +4,14 @@ stage's policy acts, the expert labels what it should have done) each followed b
 fine-tunes on the demonstrations plus every round so far.
 
     python -m policy.recipe --data data/demos --runs runs/recipe [--minutes 60,36,40] \
-        [--dagger-episodes 30] [--threads 2] [--workers 2] [--install]
+        [--dagger-episodes 30] [--threads 2] [--workers 2] [--extend JSON] [--install]
 
 Stage k is `python -m policy.make_default` into RUNS/stageK (stage 0 with `--minutes` M0; stage k > 0
 with `--init` stage k-1's best checkpoint, `--lr 3e-4`, and `--dagger` rounds 1..k); round k is
 `python -m policy.dagger` by stage k-1's checkpoint into data/NAME-daggerK (NAME: the name of RUNS; seed
-k-1, `--dagger-episodes` per task). The commands it runs are printed as it goes. A stage is done
+k-1, `--dagger-episodes` per task). `--extend` (head extensions, `policy.train.HEAD_EXTENSIONS`, e.g.
+'{"pair_frame": true, "object_frames": true}') is the last stage's `--config`: it fine-tunes into the
+larger head. The commands it runs are printed as it goes. A stage is done
 when its card (RUNS/stageK/policy/best.json) exists; an interrupted stage or round resumes where it
 stopped, so rerunning the same command after a stop loses nothing. The last stage's card sums every
 stage's minutes and steps (`minutes_total`); DAgger rounds are data collection, outside the budget,
@@ -41,6 +43,7 @@ class Recipe:
     seed: int = 0
     config: str = "{}"                 # stage 0's policy config overrides (JSON)
     init_encoder: str | None = None    # stage 0's encoder start (None: make_default's, the committed grounder)
+    extend: str = "{}"                 # the last stage's head extensions (JSON, policy.train.HEAD_EXTENSIONS)
 
 
 def stage_dir(runs: Path, k: int) -> Path:
@@ -74,6 +77,8 @@ def steps(runs: Path, data: str, recipe: Recipe, size: int, progress: bool) -> I
                                      "--tasks", recipe.tasks, "--workers", str(recipe.workers)] + ([] if progress else ["--no-progress"]),
                    checkpoint(runs, k).with_suffix(".json"))
             common += ["--init", str(checkpoint(runs, k - 1)), "--lr", f"{recipe.fine_tune_lr:g}"]
+            if k == len(recipe.minutes) - 1 and json.loads(recipe.extend):
+                common += ["--config", recipe.extend]
             for j in range(1, k + 1):
                 common += ["--dagger", str(dagger_dir(runs, j))]
         yield "policy.make_default", common, checkpoint(runs, k).with_suffix(".json")
@@ -95,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default=Recipe.config, help="stage 0's policy config overrides as JSON")
     ap.add_argument("--init-encoder", metavar="GROUNDING_CHECKPOINT",
                     help="stage 0's encoder start (default: make_default's, the committed grounder; 'none': scratch)")
+    ap.add_argument("--extend", default=Recipe.extend,
+                    help="head extensions the last stage fine-tunes into, as JSON (e.g. '{\"pair_frame\": true}')")
     ap.add_argument("--install", action="store_true", help="copy the last stage into policy/checkpoints/")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -105,9 +112,18 @@ def main(argv: list[str] | None = None) -> int:
     if not minutes or min(minutes) <= 0:
         print(f"error: --minutes {args.minutes!r}: positive numbers, comma-separated", file=sys.stderr)
         return 2
+    from policy.train import HEAD_EXTENSIONS
+    try:
+        extend = json.loads(args.extend)
+    except json.JSONDecodeError:
+        extend = None
+    if not isinstance(extend, dict) or set(extend) - set(HEAD_EXTENSIONS) or (extend and len(minutes) < 2):
+        print(f"error: --extend {args.extend!r}: a JSON object of {', '.join(HEAD_EXTENSIONS)}, for a recipe of "
+              f"at least two stages", file=sys.stderr)
+        return 2
     recipe = Recipe(minutes=minutes, dagger_episodes=args.dagger_episodes, threads=args.threads,
                     workers=args.workers, tasks=args.tasks, seed=args.seed, config=args.config,
-                    init_encoder=args.init_encoder)
+                    init_encoder=args.init_encoder, extend=args.extend)
     runs = Path(args.runs)
     import importlib
     for module, command, done in steps(runs, args.data, recipe, args.size, not args.no_progress):

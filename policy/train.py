@@ -31,13 +31,14 @@ keypoint observations (translation error m, rotation error deg, gripper and done
 loss), a line in OUT/log.csv and an atomic checkpoint (OUT/last.safetensors + OUT/last.opt.pt);
 the lowest validation loss is OUT/best.safetensors. `--resume` continues from the last
 checkpoint: weights, optimiser, step and random state; `--init` fine-tunes a policy checkpoint
-(`--config '{"hypotheses": K, "heading_offset": true}'` extends its head, `policy.model.extend_head`). Cosine learning rate over the time budget
+(`--config '{"hypotheses": K, "heading_offset": true, "pair_frame": true, "object_frames": true}'` extends its head, `policy.model.extend_head`). Cosine learning rate over the time budget
 (or `--max-steps`). `--init-encoder` starts the encoder from a grounding checkpoint (its model and
 config). CPU by default, CUDA when present.
 """
 from __future__ import annotations
 
 import argparse
+import ast
 import csv
 import json
 import math
@@ -59,7 +60,7 @@ from policy.model import DECODER_ONLY, KeypointNet, PolicyConfig, actions, rotat
 from sim.dataset import DatasetError
 
 FORMAT = "tampil-policy"
-HEAD_EXTENSIONS = ("hypotheses", "heading_offset")
+HEAD_EXTENSIONS = ("hypotheses", "heading_offset", "pair_frame", "object_frames")
 """Policy config fields a fine-tune (`--init`) may set, to extend the checkpoint's head (`extend_head`)."""
 
 
@@ -78,6 +79,7 @@ class TrainConfig:
     heat_weight: float = 0.1            # KL of the pixel anchor's heat map to the keypoint's nearest cells (0: off)
     heat_sigma: float = 0.02            # m: width of that target (see `heat_loss`)
     anchor_weight: float = 0.0          # cross-entropy of the anchor choice to the anchor nearest the keypoint (0: off)
+    yaw_weight: float = 1.0             # object frames: squared error of each fixture argument's yaw (cos, sin)
     choice_weight: float = 1.0          # K > 1 hypotheses: cross-entropy of the choice to the nearest hypothesis
     hypothesis_relax: float = 0.05      # K > 1: weight of the hypotheses' plain mean error (none left untrained)
     hypothesis_temperature: float = 0.5  # K > 1: error scale of the responsibilities (0.5: 5 cm of L1; 0: nearest only)
@@ -226,10 +228,16 @@ class Batches:
             scene, masks = augment_scene(scene, masks, c.array("K")[m][:, cams], augment)
         if self.whole_scene:
             scene["arguments"] = torch.from_numpy(np.asarray(slots[:, :2], np.int64))
+        R = np.asarray(c.array("poses")[m], np.float32)[np.arange(len(idx))[:, None], take, :2, 0]    # (B, N, 2)
+        yaw = R / np.maximum(np.linalg.norm(R, axis=-1, keepdims=True), 1e-6)
+        types = [_types(c.episodes[e]) for e in eps]
+        known = np.array([[bool(have[i, j]) and take[i, j] < len(t) and t[take[i, j]] in YAW_TYPES for j in range(N)]
+                          for i, t in enumerate(types)], bool).reshape(len(idx), N)
         targets = {"keypoint": torch.from_numpy(kp),
                    "rotation": torch.from_numpy(np.stack([quaternion_to_matrix(q) for q in kp[:, 3:7]]).astype(np.float32)),
                    "done": torch.from_numpy(s.done[idx].astype(np.float32)),
-                   "positions": torch.from_numpy(poses), "masks": masks}
+                   "positions": torch.from_numpy(poses), "masks": masks,
+                   "yaw": torch.from_numpy(yaw.astype(np.float32)), "yaw_known": torch.from_numpy(known)}
         return idx, scene, torch.from_numpy(s.action[idx]), torch.from_numpy(s.step[idx]), targets
 
 
@@ -253,11 +261,29 @@ def sample_losses(out: dict, targets: dict, cfg: TrainConfig) -> dict[str, torch
                      if cfg.heat_weight > 0 and "heat" in out else torch.zeros_like(move))
     terms["anchor"] = (anchor_loss(out["anchors"], out["anchor_points"], out["anchor_present"], kp[:, :3]) * move
                        if cfg.anchor_weight > 0 and "anchors" in out else torch.zeros_like(move))
+    terms["yaw"] = yaw_loss(out["yaw"], targets) if "yaw" in out and "yaw" in targets else torch.zeros_like(move)
     terms["loss"] = (cfg.translation_weight * terms["translation"] + cfg.rotation_weight * terms["rotation"]
                      + cfg.gripper_weight * terms["gripper"] + cfg.done_weight * terms["done"]
                      + cfg.heat_weight * terms["heat"] + cfg.anchor_weight * terms["anchor"]
-                     + cfg.choice_weight * terms["choice"])
+                     + cfg.choice_weight * terms["choice"] + cfg.yaw_weight * terms["yaw"])
     return terms
+
+
+YAW_TYPES = frozenset({"drawer", "tap", "rack", "grill", "button", "pad", "dustpan"})
+"""PDDL types of the fixtures whose yaw the images show (jars, bowls and markers are round; movable
+objects turn freely and may be symmetric): the yaw loss supervises only these."""
+
+
+def _types(episode: dict) -> list[str]:
+    t = episode.get("types", [])
+    return ast.literal_eval(t) if isinstance(t, str) else list(t)
+
+
+def yaw_loss(yaw: torch.Tensor, targets: dict) -> torch.Tensor:
+    """(B,) mean squared error of the unit (cos, sin) yaw of the arguments whose yaw shows (0: none)."""
+    known = targets["yaw_known"].to(yaw)
+    err = (F.normalize(yaw, dim=-1, eps=1e-6) - targets["yaw"]).square().sum(-1)             # (B, N)
+    return (err * known).sum(-1) / known.sum(-1).clamp_min(1.0)
 
 
 def hypothesis_terms(out: dict, position: torch.Tensor, rotation: torch.Tensor, cfg: TrainConfig
@@ -506,9 +532,11 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
             raise ValueError("--init starts the whole policy: give no --init-encoder with it")
         net, _ = load_checkpoint(init, device)
         net.train()
-        if (policy_config.hypotheses, policy_config.heading_offset) != (1, False):
-            net = extend_head(net, max(policy_config.hypotheses, net.config.hypotheses),
-                              policy_config.heading_offset or net.config.heading_offset, config.seed)
+        pc, nc = policy_config, net.config
+        if (pc.hypotheses, pc.heading_offset, pc.pair_frame, pc.object_frames) != (1, False, False, False):
+            net = extend_head(net, max(pc.hypotheses, nc.hypotheses), pc.heading_offset or nc.heading_offset,
+                              config.seed, pair_frame=pc.pair_frame or nc.pair_frame,
+                              object_frames=pc.object_frames or nc.object_frames)
     else:
         torch.manual_seed(config.seed)
         net = initial_net(policy_config, init_encoder).to(device).train()

@@ -116,6 +116,74 @@ def test_the_heading_offset_starts_at_zero_and_turns_with_the_hand():
         PolicyConfig(translation="regress", heading_offset=True)
 
 
+def test_the_pair_frame_starts_at_zero_and_turns_with_the_arguments():
+    """Extended with a pair frame, a trained policy predicts what it did; its offset and rotation
+    columns are in the frame from the second argument to the first (the located positions, as at
+    inference), and a row without a second argument gets none of them."""
+    import math
+    from policy.model import extend_head, pair_frame
+    torch.manual_seed(0)
+    net = KeypointNet(PolicyConfig(encoder_config=TINY, dim=32)).eval()
+    scene, (action, step) = _scene(), _inputs()
+    located = torch.tensor([[[0.5, 0.1, 0.02], [0.3, 0.1, 0.0]], [[0.4, -0.2, 0.02], [0.0, 0.0, 0.0]]])
+    ext = extend_head(net, pair_frame=True)
+    assert ext.config.pair_frame
+    assert torch.equal(ext(scene, action, step, located)["position"], net(scene, action, step, located)["position"])
+    with torch.no_grad():
+        ext.pair.bias.copy_(torch.tensor([0.2, 0.0, 0.0, 0, 0, 0, 0, 0, 0]))      # 0.3 tanh(0.2) along +x
+    gap = ext(scene, action, step, located)["position"] - net(scene, action, step, located)["position"]
+    assert torch.allclose(gap[0], torch.tensor([0.3 * math.tanh(0.2), 0.0, 0.0]), atol=1e-5)    # second -> first: +x
+    assert torch.allclose(gap[1], torch.zeros(3), atol=1e-6)                                     # one argument
+    turned = located.clone()
+    turned[0, 1] = torch.tensor([0.5, -0.1, 0.0])                                               # now second -> first: +y
+    gap = ext(scene, action, step, turned)["position"] - net(scene, action, step, turned)["position"]
+    assert torch.allclose(gap[0], torch.tensor([0.0, 0.3 * math.tanh(0.2), 0.0]), atol=1e-5)
+    with torch.no_grad():                                  # rotation from the pair frame's columns alone
+        ext.rotation.weight.zero_(), ext.rotation.bias.zero_()
+        ext.pair.bias.copy_(torch.tensor([0.0, 0, 0, 0, 1, 0, 1, 0, 0]))
+    R = ext(scene, action, step, turned)["rotation"][0]
+    frame, has = pair_frame(turned[:, 0], turned[:, 1])
+    assert has.tolist() == [1.0, 1.0] and torch.allclose(frame[0][:, 0], torch.tensor([0.0, 1, 0]))
+    assert torch.allclose(R[:, 0], frame[0][:, 1], atol=1e-5) and torch.allclose(R[:, 1], frame[0][:, 0], atol=1e-5)
+    assert pair_frame(turned[:, 0], turned[:, 0])[1].tolist() == [0.0, 0.0]      # on top of each other: undefined
+    with pytest.raises(ValueError, match="pair frame"):
+        extend_head(ext, pair_frame=False)
+    with pytest.raises(ValueError, match="anchored"):
+        PolicyConfig(translation="regress", pair_frame=True)
+
+
+def test_object_frames_start_at_zero_and_turn_with_each_argument_s_yaw():
+    """Extended with object frames, a trained policy predicts what it did; an offset in the first
+    argument's frame turns with the yaw its yaw head reads, and a missing second argument adds none."""
+    import math
+    from policy.model import extend_head
+    torch.manual_seed(0)
+    net = KeypointNet(PolicyConfig(encoder_config=TINY, dim=32)).eval()
+    scene, (action, step) = _scene(), _inputs()
+    ext = extend_head(net, object_frames=True)
+    assert ext.config.object_frames
+    before, out = net(scene, action, step), ext(scene, action, step)
+    assert torch.equal(out["position"], before["position"]) and torch.equal(out["rotation"], before["rotation"])
+    assert out["yaw"].shape == (2, 2, 2)
+    yaw = math.radians(30)
+    with torch.no_grad():
+        ext.yaw.weight.zero_()
+        ext.yaw.bias.copy_(torch.tensor([math.cos(yaw), math.sin(yaw)]))
+        bias = torch.zeros(2, 9)
+        bias[0, 0] = 0.2                                   # the first argument's frame: 0.3 tanh(0.2) along its x
+        bias[1, 1] = 0.2                                   # the second's: along its y
+        ext.frames.bias.copy_(bias.flatten())
+    gap = ext(scene, action, step)["position"] - before["position"]
+    r = 0.3 * math.tanh(0.2)
+    first = torch.tensor([math.cos(yaw), math.sin(yaw), 0.0]) * r
+    second = torch.tensor([-math.sin(yaw), math.cos(yaw), 0.0]) * r
+    assert torch.allclose(gap[0], first + second, atol=1e-5)       # two arguments
+    assert torch.allclose(gap[1], first, atol=1e-5)                # one argument: no second frame
+    assert torch.equal(extend_head(net, object_frames=True).yaw.weight, extend_head(net, object_frames=True).yaw.weight)
+    with pytest.raises(ValueError, match="object frames"):
+        extend_head(ext, object_frames=False)
+
+
 def test_step_input_switch_and_config_validation():
     net = KeypointNet(PolicyConfig(encoder_config=TINY, step_input=False, dim=32)).eval()
     action, _ = _inputs()

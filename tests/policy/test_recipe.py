@@ -41,3 +41,14 @@ def test_bad_stage_minutes_are_a_clear_error(capsys):
     import policy.recipe as recipe
     assert recipe.main(["--minutes", "60,x"]) == 2
     assert "--minutes" in capsys.readouterr().err
+    assert recipe.main(["--extend", '{"dim": 8}']) == 2
+    assert "--extend" in capsys.readouterr().err
+
+
+def test_the_last_stage_fine_tunes_into_the_extended_head():
+    from pathlib import Path
+    import policy.recipe as recipe
+    plan = recipe.Recipe(minutes=(1.0, 1.0, 1.0), extend='{"pair_frame": true}')
+    commands = [c for m, c, _ in recipe.steps(Path("runs/x"), "data/demos", plan, 64, False) if m == "policy.make_default"]
+    assert ["--config" in c for c in commands] == [True, False, True]
+    assert commands[2][commands[2].index("--config") + 1] == '{"pair_frame": true}' and "--init" in commands[2]

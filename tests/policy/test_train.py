@@ -515,3 +515,26 @@ def test_keypoint_modes_reports_offsets_in_both_frames(tiny, trained, tmp_path, 
     text = out.read_text()
     assert "heading frame" in text and "(K = 1): 2 (training and held-out) samples" in text
     assert modes.main([str(tiny / "cache"), "--action", "fly"]) == 2
+
+
+def test_fine_tuning_into_pair_and_object_frames_with_yaw_targets_of_fixtures_only(tiny, trained, tmp_path):
+    from policy.train import YAW_TYPES, yaw_loss
+    from sim.objects import KINDS
+    assert YAW_TYPES <= {k.pddl_type for k in KINDS.values() if not k.movable}
+    cache = FrameCache(tiny / "cache")
+    n = len(policy_samples(cache))
+    cfg = TrainConfig(batch=n, lr=3e-3, eval_every=100, val_fraction=0.0, augment=False, balance_actions=False)
+    train(str(tiny / "cache"), str(tmp_path / "framed"), 10, cfg, PolicyConfig(pair_frame=True, object_frames=True),
+          progress=False, max_steps=5, threads=1, init=str(trained))
+    net, _ = load_checkpoint(tmp_path / "framed" / "last.safetensors")
+    assert net.config.pair_frame and net.config.object_frames
+    _, scene, action, step, targets = Batches.of(cache, net).get(np.arange(n))
+    assert not targets["yaw_known"].any()                  # a block and a marker (round): no yaw shows
+    assert torch.allclose(targets["yaw"].norm(dim=-1), torch.ones(targets["yaw"].shape[:2]), atol=1e-5)
+    out = net(scene, action, step)
+    assert torch.isfinite(out["position"]).all() and out["yaw"].shape == (n, 2, 2)
+    yaw = torch.tensor([[[1.0, 0.0], [0.0, 2.0]]])         # unnormalised (cos, sin): 0 and 90 degrees
+    t = {"yaw": torch.tensor([[[1.0, 0.0], [1.0, 0.0]]]), "yaw_known": torch.tensor([[True, False]])}
+    assert float(yaw_loss(yaw, t)) == 0.0                  # the wrong one is not known
+    t["yaw_known"] = torch.tensor([[True, True]])
+    assert abs(float(yaw_loss(yaw, t)) - 1.0) < 1e-6       # (0 + 2) / 2
