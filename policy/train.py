@@ -398,7 +398,8 @@ def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray |
     """Per action: {"loss": mean loss over its samples, "loss_keypoints": over those at keypoints,
     "n": samples, and over its moving samples at keypoints the median errors "translation_cm",
     "height_cm" (its vertical part) and "rotation_deg", and of its first keypoint alone (predicted
-    where the action starts) "first_translation_cm" and "first_rotation_deg"} of a cache (only the samples of observations
+    where the action starts) "first_translation_cm" and "first_rotation_deg", with object frames "yaw_deg": the
+    median yaw error of its fixture arguments whose yaw shows} of a cache (only the samples of observations
     `index`, when given)."""
     device = next(net.parameters()).device
     batches = Batches.of(open_caches(cache_path), net)
@@ -407,9 +408,15 @@ def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray |
     names = actions()
     sums: dict[str, list[float]] = {}
     errors: dict[str, list[tuple[float, float, float]]] = {}
+    yaws: dict[str, list[float]] = {}
     for rows, out, t, losses in _run(net, batches, idx, device, config):
         d = (out["position"] - t["keypoint"][:, :3]).cpu().numpy()
         rot = rotation_error_deg(out["rotation"], t["rotation"]).cpu().numpy()
+        if "yaw" in out:
+            cos = (F.normalize(out["yaw"], dim=-1, eps=1e-6) * t["yaw"]).sum(-1).clamp(-1.0, 1.0)
+            yaw_deg = torch.rad2deg(torch.acos(cos)).masked_fill(~t["yaw_known"], float("nan")).cpu().numpy()
+            for r, row in zip(rows, yaw_deg):
+                yaws.setdefault(names[s.action[r]], []).extend(float(v) for v in row if np.isfinite(v))
         for r, loss, dr, dg in zip(rows, losses["loss"].cpu().numpy(), d, rot):
             name = names[s.action[r]]
             a = sums.setdefault(name, [0.0, 0, 0.0, 0])
@@ -430,6 +437,8 @@ def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray |
         out[name] = {"loss": a[0] / a[1], "loss_keypoints": a[2] / a[3] if a[3] else float("nan"), "n": a[1],
                      "translation_cm": float(med[0]), "height_cm": float(med[1]), "rotation_deg": float(med[2]),
                      "first_translation_cm": float(med0[0]), "first_rotation_deg": float(med0[1])}
+        if yaws.get(name):
+            out[name]["yaw_deg"] = float(np.median(yaws[name]))     # object frames: fixture arguments' yaw
     return out
 
 

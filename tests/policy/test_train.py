@@ -538,3 +538,10 @@ def test_fine_tuning_into_pair_and_object_frames_with_yaw_targets_of_fixtures_on
     assert float(yaw_loss(yaw, t)) == 0.0                  # the wrong one is not known
     t["yaw_known"] = torch.tensor([[True, True]])
     assert abs(float(yaw_loss(yaw, t)) - 1.0) < 1e-6       # (0 + 2) / 2
+
+
+def test_dataset_losses_of_a_policy_with_object_frames(tiny, trained):
+    from policy.model import extend_head
+    net, _ = load_checkpoint(trained)
+    losses = dataset_losses(extend_head(net, object_frames=True).eval(), tiny / "cache")
+    assert set(losses) == {"pick", "lift"} and all("yaw_deg" not in v for v in losses.values())   # no fixture's yaw shows
