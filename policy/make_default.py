@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import shutil
 import sys
 from pathlib import Path
@@ -112,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     except (DatasetError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    card = {"command": "python -m policy.make_default " + " ".join(argv if argv is not None else sys.argv[1:]),
+    card = {"command": "python -m policy.make_default " + shlex.join(argv if argv is not None else sys.argv[1:]),
             "checkpoint": best.name, "train_cache": data, "test_cache": str(caches["test"]),
             "seed": args.seed, **init_card(args.init, args.minutes, result["step"]),
             "init_encoder": None if args.init else relative(args.init_encoder), "dataset_losses": losses,

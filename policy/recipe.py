@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import shutil
 import sys
 from dataclasses import dataclass
@@ -136,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
             return code
     last = checkpoint(runs, len(minutes) - 1)
     card = json.loads(last.with_suffix(".json").read_text())
-    card["recipe"] = "python -m policy.recipe " + " ".join(argv if argv is not None else sys.argv[1:])
+    card["recipe"] = "python -m policy.recipe " + shlex.join(argv if argv is not None else sys.argv[1:])
     print(f"policy: {last} ({card.get('minutes_total', card['minutes']):g} min, "
           f"{card.get('steps_total', card['steps'])} steps of training; card {last.with_suffix('.json')})")
     if args.install:
