@@ -324,41 +324,39 @@ def extend_head(net: KeypointNet, hypotheses: int | None = None, heading_offset:
     return wide.to(next(net.parameters()).device).train(net.training)
 
 
+def horizontal_frame(u: torch.Tensor) -> torch.Tensor:
+    """(B, 2) a unit direction across the table -> (B, 3, 3) the frame whose x is it, y it turned a
+    quarter about the vertical, z the vertical (columns x, y, z)."""
+    zero = torch.zeros_like(u[:, 0])
+    one = torch.ones_like(zero)
+    return torch.stack([torch.stack([u[:, 0], u[:, 1], zero], -1), torch.stack([-u[:, 1], u[:, 0], zero], -1),
+                        torch.stack([zero, zero, one], -1)], -1)
+
+
 def heading_frame(rotation: torch.Tensor) -> torch.Tensor:
     """(B, 3, 3) hand rotations -> (B, 3, 3) the hand's heading frame: x the horizontal direction of
     the hand's y axis (across its fingers; zero where that axis is vertical), y that turned a
     quarter about the vertical, z the vertical. Pour's first keypoint lies 6.1 cm along +-x of it
     from the target, whichever way the held cup faces (docs/policy/pour_modes.md)."""
-    u = F.normalize(rotation[:, :2, 1], dim=-1, eps=1e-6)
-    zero = torch.zeros_like(u[:, 0])
-    one = torch.ones_like(zero)
-    return torch.stack([torch.stack([u[:, 0], u[:, 1], zero], -1), torch.stack([-u[:, 1], u[:, 0], zero], -1),
-                        torch.stack([zero, zero, one], -1)], -1)
+    return horizontal_frame(F.normalize(rotation[:, :2, 1], dim=-1, eps=1e-6))
 
 
 def pair_frame(a: torch.Tensor, b: torch.Tensor, eps: float = 0.01) -> tuple[torch.Tensor, torch.Tensor]:
     """(B, 3) the first and second arguments' positions -> ((B, 3, 3) their pair frame: x the
-    horizontal direction from the second to the first, y that turned a quarter about the vertical,
-    z the vertical; (B,) whether it is defined: the two at least `eps` m apart across the table).
-    A slide's start lies along +x of it from the block, the fingers across it (sim.expert._slide_on)."""
+    horizontal direction from the second to the first (`horizontal_frame`); (B,) whether it is
+    defined: the two at least `eps` m apart across the table). A slide's start lies along +x of it
+    from the block, the fingers across it (sim.expert._slide_on)."""
     d = (a - b)[:, :2]
     n = d.norm(dim=-1, keepdim=True)
     has = n[:, 0] >= eps
     u = torch.where(has[:, None], d / n.clamp_min(eps), torch.tensor([1.0, 0.0], device=a.device, dtype=a.dtype))
-    zero = torch.zeros_like(u[:, 0])
-    one = torch.ones_like(zero)
-    return torch.stack([torch.stack([u[:, 0], u[:, 1], zero], -1), torch.stack([-u[:, 1], u[:, 0], zero], -1),
-                        torch.stack([zero, zero, one], -1)], -1), has.to(a.dtype)
+    return horizontal_frame(u), has.to(a.dtype)
 
 
 def yaw_frame(yaw: torch.Tensor) -> torch.Tensor:
     """(B, 2) an object's yaw as an unnormalised (cos, sin) -> (B, 3, 3) its frame turned by it about
-    the vertical (x the object's own x axis across the table: a drawer's opening axis)."""
-    u = F.normalize(yaw, dim=-1, eps=1e-6)
-    zero = torch.zeros_like(u[:, 0])
-    one = torch.ones_like(zero)
-    return torch.stack([torch.stack([u[:, 0], u[:, 1], zero], -1), torch.stack([-u[:, 1], u[:, 0], zero], -1),
-                        torch.stack([zero, zero, one], -1)], -1)
+    the vertical (`horizontal_frame`; x the object's own x axis: a drawer's opening axis)."""
+    return horizontal_frame(F.normalize(yaw, dim=-1, eps=1e-6))
 
 
 class PixelLocator(nn.Module):
