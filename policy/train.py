@@ -185,6 +185,8 @@ class Batches:
             raise DatasetError(f"{cache.path}: cached at {cache.config.size} px, the policy's encoder takes {size} px "
                                f"(rebuild the cache with --size {size} or set the encoder's size)")
         self.samples = policy_samples(cache)
+        # per episode, which of its objects' yaw shows (what the yaw loss supervises)
+        self.yaw_shows = [np.array([t in YAW_TYPES for t in _types(e)] + [False], bool) for e in cache.episodes]
 
     @classmethod
     def of(cls, cache: FrameCache, net: KeypointNet) -> "Batches":
@@ -218,7 +220,8 @@ class Batches:
         scene = scene_arrays(c.array("rgb")[m][:, cams], c.array("depth")[m][:, cams], c.array("K")[m][:, cams],
                              c.array("X_WC")[m][:, cams], c.array("robot")[m], c.array("ee_pose")[m], refs, count)
         kp = np.asarray(c.array("keypoint")[m], np.float32)
-        poses = np.asarray(c.array("poses")[m], np.float32)[np.arange(len(idx))[:, None], take, :3, 3] * have[..., None]
+        pose = np.asarray(c.array("poses")[m], np.float32)[np.arange(len(idx))[:, None], take]         # (B, N, 4, 4)
+        poses = pose[..., :3, 3] * have[..., None]
         raw = np.asarray(c.array("mask")[m][:, cams]).astype(np.int64)
         masks = np.zeros(raw.shape, np.uint8)
         for k in range(N):
@@ -228,11 +231,9 @@ class Batches:
             scene, masks = augment_scene(scene, masks, c.array("K")[m][:, cams], augment)
         if self.whole_scene:
             scene["arguments"] = torch.from_numpy(np.asarray(slots[:, :2], np.int64))
-        R = np.asarray(c.array("poses")[m], np.float32)[np.arange(len(idx))[:, None], take, :2, 0]    # (B, N, 2)
-        yaw = R / np.maximum(np.linalg.norm(R, axis=-1, keepdims=True), 1e-6)
-        types = [_types(c.episodes[e]) for e in eps]
-        known = np.array([[bool(have[i, j]) and take[i, j] < len(t) and t[take[i, j]] in YAW_TYPES for j in range(N)]
-                          for i, t in enumerate(types)], bool).reshape(len(idx), N)
+        x_axis = pose[..., :2, 0]                                                                     # (B, N, 2)
+        yaw = x_axis / np.maximum(np.linalg.norm(x_axis, axis=-1, keepdims=True), 1e-6)
+        known = np.stack([self.yaw_shows[e][np.minimum(t, len(self.yaw_shows[e]) - 1)] for e, t in zip(eps, take)]) & have
         targets = {"keypoint": torch.from_numpy(kp),
                    "rotation": torch.from_numpy(np.stack([quaternion_to_matrix(q) for q in kp[:, 3:7]]).astype(np.float32)),
                    "done": torch.from_numpy(s.done[idx].astype(np.float32)),
