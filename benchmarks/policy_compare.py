@@ -110,6 +110,9 @@ def options(result: dict) -> str:
         parts.append(f"fine `{result['fine']}`")
     if result.get("locator"):
         parts.append(f"locator `{result['locator']}`")
+    refined = result.get("locator_refine")
+    if refined:
+        parts.append("its positions refined for " + ("every action" if refined is True else ",".join(refined)))
     return "".join(f", {p}" for p in parts)
 
 

@@ -2,12 +2,14 @@
 observation (a task's scene with the dataset's cameras, rendered once), the coarse network alone and
 with the fine stage's refinement (the first keypoint, the one after the approach, a later one that is
 not refined), and those again with the locator (a grounder placing the arguments from the whole
-scene, `policy.learned`; `--locator none`: without those rows), median and 90th percentile over
-repeats; rendering the observation is not counted.
+scene, `policy.learned`; `--locator none`: without those rows), then the first keypoint of the first
+action of `--refined-task` whose located positions the policy refines by default (slide-on's,
+`policy.learned.REFINED_ACTIONS`), median and 90th percentile over repeats; rendering the observation is
+not counted.
 
     python benchmarks/policy_latency.py [--policy policy/checkpoints/policy.safetensors] \\
         [--fine policy/checkpoints/fine.safetensors] [--locator grounding/checkpoints/grounder.safetensors|none] \\
-        [--task stack_blocks] [--repeats 30] [--threads 1] [--out FILE.md]
+        [--task stack_blocks] [--refined-task slide_block_to_target] [--repeats 30] [--threads 1] [--out FILE.md]
 """
 from __future__ import annotations
 
@@ -40,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--locator", default="grounding/checkpoints/grounder.safetensors",
                     help="a grounder that places the arguments (rows with it); none: no such rows")
     ap.add_argument("--task", default="stack_blocks")
+    ap.add_argument("--refined-task", default="slide_block_to_target",
+                    help="a task with an action whose located positions are refined (a row with the locator)")
     ap.add_argument("--seed", type=int, default=5_000_000)
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--threads", type=int, default=1, help="torch threads (the closed loop's)")
@@ -62,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         locator = None if args.locator == "none" else load_policy(args.policy, fine=args.fine, locator=args.locator)
         task = get_task(args.task)
         scene = task.scene(args.seed)
+        refined_task = get_task(args.refined_task) if locator is not None else None
     except (DatasetError, TaskError, ValueError, KeyError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -85,6 +90,16 @@ def main(argv: list[str] | None = None) -> int:
     for label, policy, step in rows:
         t = timings(policy, obs, action, refs, step, args.repeats)
         lines.append(f"| {label} | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
+    if refined_task is not None:
+        scene2 = refined_task.scene(args.seed)
+        world2 = World(scene2, WorldConfig(cameras=camera_config(coarse)))
+        world2.step(SETTLE)
+        chosen = [a for a in plan_for(refined_task, scene2, world2.snapshot()) if locator.refines(a.name)]
+        if chosen:
+            refs2, obs2 = dict(canonical_views(scene2, seed=args.seed)), world2.observe()
+            t = timings(locator, obs2, chosen[0], refs2, 0, args.repeats)
+            lines.append(f"| `{chosen[0]}` in {args.refined_task}: with the fine stage, first keypoint, located by the "
+                         f"grounder and refined (grounding.refine) | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:

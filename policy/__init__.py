@@ -5,12 +5,13 @@ and the grounder as locator); `load_policy` gives
 the bare `KeypointPolicy`. Imports are lazy so that `import policy` stays light."""
 
 
-def load_policy(checkpoint, device: str = "cpu", fine=None, locator=None, refine=None):
+def load_policy(checkpoint, device: str = "cpu", fine=None, locator=None, **refinement):
     """The `LearnedPolicy` of `checkpoint`; `fine`: a fine-stage checkpoint (`policy.fine`) that
     refines its first keypoints; `locator`: a grounding checkpoint that locates the arguments;
-    `refine`: a `grounding.refine.RefineConfig` refining the locator's positions (None: as located)."""
+    `refinement`: `refine` and `refine_actions`, how and for which actions the located positions are
+    refined (`policy.learned.load_policy`; by default slide-on's, `REFINED_ACTIONS`)."""
     from policy.learned import load_policy as load
-    return load(checkpoint, device, fine, locator, refine)
+    return load(checkpoint, device, fine, locator, **refinement)
 
 
 def load_executor(checkpoint, fine=None, locator=None):

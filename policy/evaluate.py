@@ -120,11 +120,20 @@ def check_seeds(base: int, trials: int, attempts: int) -> None:
 _POLICIES: dict[str, object] = {}   # one loaded checkpoint per process
 
 
-def load(checkpoint: str, fine: str | None = None, locator: str | None = None, locator_refine: bool = False):
+def refinement(locator_refine) -> dict:
+    """`load_policy`'s refinement arguments for a run's `locator_refine`: False/absent (none), True
+    (every action, runs before session 25) or the names of the actions refined."""
+    if not locator_refine:
+        return {"refine": None}
+    return {"refine": "default", "refine_actions": None if locator_refine is True else tuple(locator_refine)}
+
+
+def load(checkpoint: str, fine: str | None = None, locator: str | None = None, locator_refine: bool | list = False):
     """The policy of a checkpoint file, with the fine stage of checkpoint `fine` and the arguments
-    located by grounder `locator` when given (`locator_refine`: its positions refined,
-    `grounding.refine`; cached per process); BadInput naming the file when it is missing or cannot be loaded."""
-    key = (checkpoint, fine, locator, locator_refine)
+    located by grounder `locator` when given (`locator_refine`: its positions refined, `grounding.refine`:
+    True for every action, or the actions named; cached per process); BadInput naming the file when it is
+    missing or cannot be loaded."""
+    key = (checkpoint, fine, locator, locator_refine if isinstance(locator_refine, bool) else tuple(locator_refine))
     if key in _POLICIES:
         return _POLICIES[key]
     if fine is not None and not Path(fine).is_file():
@@ -140,8 +149,7 @@ def load(checkpoint: str, fine: str | None = None, locator: str | None = None, l
     except ImportError as err:
         raise BadInput(f"checkpoint {checkpoint}: policy.load_policy is not available ({err})") from None
     try:
-        from grounding.refine import RefineConfig
-        policy = load_policy(path, fine=fine, locator=locator, refine=RefineConfig() if locator_refine else None)
+        policy = load_policy(path, fine=fine, locator=locator, **refinement(locator_refine))
     except Exception as err:   # a corrupt or foreign file: whatever the loader raises, named
         raise BadInput(f"checkpoint {checkpoint}{f' with --fine {fine}' if fine else ''}"
                        f"{f' with --locator {locator}' if locator else ''}: cannot be loaded: "
@@ -197,12 +205,12 @@ def camera_config(policy):
 
 def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", record: bool = False,
             executor: dict | None = None, fine: str | None = None, locator: str | None = None,
-            locator_refine: bool = False) -> tuple[dict, object]:
+            locator_refine: bool | list = False) -> tuple[dict, object]:
     """One attempt at a trial: (result, world). `checkpoint`: a file, `expert`, or a KeypointPolicy
     object; `executor`: `ExecutorConfig` fields (the defaults where absent); `fine`: a fine-stage
     checkpoint the policy refines its first keypoints with (`policy.fine`); `locator`: a grounding
     checkpoint that locates the action's arguments for the policy (`policy.learned`), its positions
-    refined with `locator_refine` (`grounding.refine`). PrefixFailure when the policy's action is not reached."""
+    refined with `locator_refine` (`grounding.refine`: True every action's, or a list of those refined). PrefixFailure when the policy's action is not reached."""
     from planner import load_domain
     from planner.validator import NotApplicable, apply_action
     from sim.expert import Expert
@@ -623,20 +631,42 @@ def executor_text(results: dict) -> str:
     if results.get("locator"):
         text += (f"The action's arguments were located by the grounder `{results['locator']}` (its own positions in "
                  "place of the policy encoder's: anchors and pair geometry, `policy.learned`)"
-                 + (", refined from the full-resolution frames (`grounding.refine`). " if results.get("locator_refine")
-                    else ". "))
+                 + (", refined from the full-resolution frames (`grounding.refine`)"
+                    + ("" if results.get("locator_refine") is True else " for " + ", ".join(results["locator_refine"]))
+                    + ". " if results.get("locator_refine") else ". "))
     if results.get("fine"):
         text += (f"First keypoints (with a two-step stage, also those after the approach) were refined by the fine "
                  f"stage `{results['fine']}` (`policy.fine`, its card says which actions). ")
     return text
 
 
+def locator_refinement(text: str | None, locator: str | None) -> bool | list:
+    """--refine-locator's value as a run's `locator_refine` (False, True: every action, or a list of
+    actions); None (not given): the policy's default actions when there is a locator."""
+    from policy.learned import REFINED_ACTIONS
+    if text is None:
+        return list(REFINED_ACTIONS) if locator else False
+    if text == "none":
+        return False
+    if not locator:
+        raise BadInput("--refine-locator refines a --locator's positions: name the locator")
+    if text == "all":
+        return True
+    names = [a for a in text.split(",") if a]
+    unknown = [a for a in names if a not in ACTIONS]
+    if unknown or not names:
+        raise BadInput(f"--refine-locator: unknown action(s) {', '.join(unknown) or text!r} "
+                       f"(choose from {', '.join(ACTIONS)}, or all, or none)")
+    return names
+
+
 def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_attempts: int,
             executor: dict | None = None, fine: str | None = None, locator: str | None = None,
-            locator_refine: bool = False) -> dict:
+            locator_refine: bool | list = False) -> dict:
     """OUT's configuration (`write_config` writes it; a rerun must match it). `executor`: the
     `ExecutorConfig` fields set (defaults left out); `fine`: a fine-stage checkpoint or None;
-    `locator`: a grounding checkpoint locating the arguments, or None; `locator_refine`: its positions refined."""
+    `locator`: a grounding checkpoint locating the arguments, or None; `locator_refine`: its positions refined
+    (True: every action's; a list: those actions'; False: none)."""
     from dataclasses import asdict
 
     from policy.executor import ExecutorConfig
@@ -651,7 +681,7 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
     if locator:
         config.update(locator=locator, locator_id=checkpoint_id(locator))
     if locator_refine:
-        config.update(locator_refine=True)
+        config.update(locator_refine=True if locator_refine is True else list(locator_refine))
     path = out / CONFIG_FILE
     if path.is_file():
         try:
@@ -723,8 +753,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--locator", metavar="GROUNDER_CHECKPOINT",
                     help="locate the action's arguments with this grounder's `locate` (its own positions replace the "
                          "policy encoder's: anchors and pair geometry)")
-    ap.add_argument("--refine-locator", action="store_true",
-                    help="refine the --locator's positions from the full-resolution frames first (grounding.refine)")
+    ap.add_argument("--refine-locator", nargs="?", const="all", default=None, metavar="A,B|all|none",
+                    help="the actions whose --locator positions are first refined from the full-resolution frames "
+                         "(grounding.refine; alone: all; default: the policy's, policy.learned.REFINED_ACTIONS)")
     ap.add_argument("--no-record", dest="record", action="store_false",
                     help="no Meshcat recordings (default: the first success and failure per action)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -735,8 +766,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.trials < 0 or args.workers < 1 or args.max_attempts < 1:
             raise BadInput("--trials must be >= 0, --workers and --max-attempts >= 1")
-        if args.refine_locator and not args.locator:
-            raise BadInput("--refine-locator refines a --locator's positions: name the locator")
+        args.refine_locator = locator_refinement(args.refine_locator, args.locator)
         if args.checkpoint != EXPERT:
             load(args.checkpoint, args.fine, args.locator, args.refine_locator)
         elif args.fine or args.locator:

@@ -24,7 +24,9 @@ the pose on the way has no IK solution, the keypoint is approached without the s
 the actions in `refine_actions` look again (default: lift, whose one keypoint is a free-space target
 that only perception places; on validation seeds, with the grounder as locator, lift 28 -> 30 of 30,
 while a held bottle or block stopped near its goal is a state the policy did not learn from: put-in
-25 -> 12, docs/policy/locator.md).
+25 -> 12, docs/policy/locator.md; and slide-on, whose push is re-aimed 70% of the way from where the
+block then is, every expert push's intermediate observations labelled with its end: 83 -> 85 of 90 with
+its arguments' positions refined, docs/policy/slide_val.md).
 
 Reaching as near as the arm can (`relax` > 0): when the motion planner finds no IK solution for a
 predicted keypoint (`ik_infeasible`), the executor tries the same position with the rotation turned
@@ -151,7 +153,7 @@ class ExecutorConfig:
     budget_factor: float = 2.0       # keypoint budget: this times EXPERT_KEYPOINTS[action]
     done_threshold: float = 0.5
     refine: int = 1                  # re-predictions of a keypoint on the way to it (0: none)
-    refine_actions: tuple[str, ...] | None = ("lift",)   # the actions that look again (None: every one)
+    refine_actions: tuple[str, ...] | None = ("lift", "slide-on")   # the actions that look again (None: every one)
     refine_distance: float = 0.05    # m: only of keypoints at least this far from the hand
     refine_fraction: float = 0.7     # share of the way moved before predicting again
     relax: int = 0                   # an unreachable rotation: tries turned part of the way (0: none)
@@ -246,9 +248,11 @@ class PolicyExecutor:
                     if np.linalg.norm(pred.keypoint.position - here.translation()) < self.config.refine_distance:
                         break
                     try:
-                        self._motion.move_to_keypoint(partway(here.GetAsMatrix4(), pred.keypoint,
-                                                              self.config.refine_fraction, self._motion.gripper_open()),
-                                                      linear=linear)
+                        on_the_way = partway(here.GetAsMatrix4(), pred.keypoint, self.config.refine_fraction,
+                                             self._motion.gripper_open())
+                        if self.config.square_push and linear:      # a push pushes square on the way too
+                            on_the_way = self._squared(here.GetAsMatrix4(), on_the_way)
+                        self._motion.move_to_keypoint(on_the_way, linear=linear)
                     except MotionFailure as err:
                         if err.cause != "ik_infeasible":
                             raise

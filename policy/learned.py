@@ -14,7 +14,13 @@ anchor its keypoints and make its pair geometry are the grounder's, which is sho
 scene that the references name, in place of the policy encoder's own (which sees only the arguments):
 the rest of the scene tells the grounder which object is which (docs/policy/locator.md). With
 `refine` (a `grounding.refine.RefineConfig`), those positions are first refined from the locator's
-cameras at full resolution, as the learned grounder refines its own (x and y; the height stays).
+cameras at full resolution, as the learned grounder refines its own (x and y; the height stays), for
+the actions in `refine_actions` (None: every one). By default only slide-on's are (`REFINED_ACTIONS`):
+a push through the block's centre must be on its line to about a centimetre (the expert's own keypoints
+moved 1, 2, 3 cm across the line succeed 95, 82, 33% of the time, docs/policy/push_tolerance.md), and the refined
+anchors are a few millimetres off where the located ones are 1-2 cm off now and then (on validation
+seeds slide-on 79 -> 83 of 90, docs/policy/slide_val.md), while the policy's grasps learned the
+grounder's own biases (every action refined: docs/policy/locator_refine.md).
 """
 from __future__ import annotations
 
@@ -32,14 +38,36 @@ from sim.dataset import DatasetError
 from sim.keypoint import Keypoint, matrix_to_quaternion
 
 
+REFINED_ACTIONS: tuple[str, ...] = ("slide-on",)
+"""The actions whose located arguments are refined by default (module doc)."""
+
+
+def default_refine():
+    """The locator refinement a policy gets by default: `grounding.refine`'s own configuration."""
+    from grounding.refine import RefineConfig
+    return RefineConfig()
+
+
+def checked_actions(names) -> tuple[str, ...] | None:
+    """`refine_actions` as a tuple of the policy's action names (None stays None: every action);
+    ValueError naming what is wrong."""
+    if names is None:
+        return None
+    if isinstance(names, str) or any(a not in actions() for a in names):
+        raise ValueError(f"refine_actions: names of the policy's actions (or None: every one), got {names!r}")
+    return tuple(names)
+
+
 class LearnedPolicy:
     needs_observation = True
 
-    def __init__(self, net: KeypointNet, device: str = "cpu", fine=None, locator=None, refine=None):
+    def __init__(self, net: KeypointNet, device: str = "cpu", fine=None, locator=None, refine=None,
+                 refine_actions: tuple[str, ...] | None = REFINED_ACTIONS):
         self.net = net.to(device).eval()
         self.device = device
         self.fine = fine
         self.refine = refine
+        self.refine_actions = checked_actions(refine_actions)
         if locator is not None and not getattr(locator.config, "locate", False):
             raise ValueError("the locator is a grounder without `locate`: it cannot say where the arguments are")
         self.locator = None if locator is None else locator.to(device).eval()
@@ -58,7 +86,12 @@ class LearnedPolicy:
         slots = [everything.index(a) for a in args] + [-1] * (ARGUMENTS - len(args))
         return {**scene, "arguments": torch.tensor([slots])}
 
-    def _locate(self, observation, args: list[str], references: Mapping[str, np.ndarray]):
+    def refines(self, action_name: str) -> bool:
+        """Whether the located arguments of this action are refined (`refine`, `refine_actions`)."""
+        return (self.locator is not None and self.refine is not None
+                and (self.refine_actions is None or action_name in self.refine_actions))
+
+    def _locate(self, observation, args: list[str], references: Mapping[str, np.ndarray], refine: bool = False):
         """(the policy's scene, where the locator puts its slots (1, slots, 3)): the locator sees
         every object it has a reference of, so the others tell it which one each argument is
         (docs/policy/locator_errors.md); one set of images when both read the same ones."""
@@ -66,7 +99,7 @@ class LearnedPolicy:
         everything = list(references)
         seen = from_observation(observation, everything, references, c.size, c.cameras)
         position = self.locator.encode({k: v.to(self.device) for k, v in seen.items()})["position"]
-        if self.refine is not None:
+        if refine:
             position = self._refined(observation, everything, references, position)
         if self.net.config.whole_scene:
             same = c.size == self.net.size and tuple(c.cameras) == self.net.cameras
@@ -105,7 +138,7 @@ class LearnedPolicy:
         if self.locator is None:
             scene = self._scene(observation, args, references)
         else:
-            scene, located = self._locate(observation, args, references)
+            scene, located = self._locate(observation, args, references, self.refines(action.name))
         out = self.net({k: v.to(self.device) for k, v in scene.items()},
                        torch.tensor([names.index(action.name)], device=self.device),
                        torch.tensor([int(step)], device=self.device), located)
@@ -119,10 +152,15 @@ class LearnedPolicy:
 
 
 def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None = None,
-                locator: str | Path | None = None, refine=None) -> LearnedPolicy:
+                locator: str | Path | None = None, refine="default",
+                refine_actions: tuple[str, ...] | None = REFINED_ACTIONS) -> LearnedPolicy:
     """A `LearnedPolicy` from a checkpoint of `python -m policy.train`, with the fine stage of
     checkpoint `fine` and the arguments located by grounding checkpoint `locator` when given, its
-    positions refined by `refine` (a `grounding.refine.RefineConfig`) when given (DatasetError naming a bad file)."""
+    positions refined by `refine` (a `grounding.refine.RefineConfig`; "default": its defaults; None:
+    never) for `refine_actions` (None: every action) (DatasetError naming a bad file)."""
+    if isinstance(refine, str) and refine == "default":
+        refine = default_refine()
+    refine_actions = checked_actions(refine_actions)
     from policy.train import load_checkpoint
     net, _ = load_checkpoint(path, device)
     stage = None
@@ -134,6 +172,6 @@ def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None =
         from grounding.train import load_checkpoint as load_grounder_checkpoint
         grounder, _ = load_grounder_checkpoint(locator, device)
     try:
-        return LearnedPolicy(net, device, stage, grounder, refine)
+        return LearnedPolicy(net, device, stage, grounder, refine, refine_actions)
     except ValueError as err:          # a locator that does not locate, named
         raise DatasetError(f"{locator}: {err}") from None

@@ -100,6 +100,10 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
     assert "--locator" in capsys.readouterr().err
     assert main(["policy/checkpoints/policy.safetensors", "--refine-locator", "--out", str(tmp_path)]) == 2
     assert "--refine-locator" in capsys.readouterr().err
+    assert main(["policy/checkpoints/policy.safetensors", "--locator", "grounding/checkpoints/grounder.safetensors",
+                 "--refine-locator", "pick,fly", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--refine-locator" in err and "fly" in err
     assert main(["expert", "--refine-actions", "lift,fly", "--out", str(tmp_path)]) == 2
     assert "--refine-actions" in capsys.readouterr().err
     assert main(["policy/checkpoints/policy.safetensors", "--locator", str(tmp_path / "noloc.safetensors"),
@@ -140,3 +144,18 @@ def test_the_expert_policy_through_the_executor_succeeds(task, action):
     with moves chosen by distance, a sweep's lowering of the broom was refused as a collision."""
     result, _ = attempt(task, action, SEED_BASE, "expert")
     assert result["success"], result
+
+
+def test_the_locator_refines_slide_on_by_default_and_what_refine_locator_names():
+    from policy.evaluate import BadInput, locator_refinement, refinement
+    assert locator_refinement(None, "g.safetensors") == ["slide-on"]      # policy.learned.REFINED_ACTIONS
+    assert locator_refinement(None, None) is False                       # no locator: nothing to refine
+    assert locator_refinement("all", "g.safetensors") is True
+    assert locator_refinement("none", None) is False
+    assert locator_refinement("pick,slide-on", "g.safetensors") == ["pick", "slide-on"]
+    with pytest.raises(BadInput, match="--locator"):
+        locator_refinement("pick", None)
+    # a run's setting as load_policy's arguments (True: a run from before session 25, every action)
+    assert refinement(False) == {"refine": None} and refinement(None) == {"refine": None}
+    assert refinement(True) == {"refine": "default", "refine_actions": None}
+    assert refinement(["slide-on"]) == {"refine": "default", "refine_actions": ("slide-on",)}

@@ -138,10 +138,11 @@ def test_looking_again_on_the_way_corrects_a_far_prediction():
         ExecutorConfig(refine=-1)
     with pytest.raises(ValueError, match="refine_actions"):
         ExecutorConfig(refine_actions="lift")
-    # by default only lift looks again; None: every action; refine 0: none
+    # by default only lift and slide-on look again; None: every action; refine 0: none
     default, every, never = (PolicyExecutor(policy, ExecutorConfig(**kw)) for kw in
                              ({}, {"refine_actions": None}, {"refine": 0, "refine_actions": None}))
-    assert default.looks_again("lift") and not default.looks_again("pick") and not default.looks_again("put-in")
+    assert default.looks_again("lift") and default.looks_again("slide-on")
+    assert not default.looks_again("pick") and not default.looks_again("put-in")
     assert every.looks_again("pick") and not never.looks_again("lift")
 
 
@@ -332,7 +333,7 @@ def test_square_push_turns_an_empty_fist_across_its_push_first(monkeypatch):
     world = _world()
     plan = _fist_slide(world, np.pi / 2 + np.radians(40))
     x0 = world.snapshot().objects["block1"].position[0]
-    outcome = PolicyExecutor(Scripted(plan)).execute(
+    outcome = PolicyExecutor(Scripted(plan), ExecutorConfig(refine=0)).execute(     # no look on the way
         world, Action("slide-on", "block1", "block2"))
     assert outcome.completed and len(moves) == 5               # approach, descend, turn in place, push, lift
     turn, push = moves[2][0], moves[3][0]
@@ -343,8 +344,15 @@ def test_square_push_turns_an_empty_fist_across_its_push_first(monkeypatch):
     assert np.allclose(moves[4][0].quaternion, plan[3].quaternion)  # the lift: vertical, as predicted
     assert world.snapshot().objects["block1"].position[0] > x0 + 0.08   # pushed
     moves.clear()
-    PolicyExecutor(Scripted(plan), ExecutorConfig(square_push=False)).execute(_world(), Action("slide-on", "block1", "block2"))
+    PolicyExecutor(Scripted(plan), ExecutorConfig(square_push=False, refine=0)).execute(
+        _world(), Action("slide-on", "block1", "block2"))
     assert len(moves) == 4 and np.allclose(moves[2][0].quaternion, plan[2].quaternion)
     assert ExecutorConfig().square_push                          # on by default
+    # slide-on looks again by default (70% of the way to each far keypoint): the push on the way is square too
+    moves.clear()
+    assert PolicyExecutor(Scripted(plan)).execute(_world(), Action("slide-on", "block1", "block2")).completed
+    pushes = [k for k, _ in moves if abs(k.position[2] - plan[2].position[2]) < 0.01 and k.position[0] > plan[1].position[0] + 0.05]
+    assert pushes[0].position[0] < plan[2].position[0] - 0.03 and np.allclose(pushes[-1].position, plan[2].position)
+    assert all(abs(quaternion_to_matrix(k.quaternion)[0, 1]) < 0.02 for k in pushes)
     with pytest.raises(ValueError, match="push_distance"):
         ExecutorConfig(push_distance=0.0)

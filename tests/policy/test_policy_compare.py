@@ -75,3 +75,11 @@ def test_one_checkpoints_runs_of_other_actions_join_with_plus(load_script, tmp_p
     (tmp_path / "a2" / "results.json").write_text(json.dumps(data))
     assert compare.main(["--run", f"a={tmp_path / 'a1'}+{tmp_path / 'a2'}", "--out", str(out)]) == 2
     assert "other checkpoints" in capsys.readouterr().err
+
+
+def test_a_runs_locator_refinement_is_named(load_script):
+    compare = load_script("policy_compare")
+    base = {"executor": {}, "locator": "g.safetensors"}
+    assert "its positions refined for slide-on" in compare.options({**base, "locator_refine": ["slide-on"]})
+    assert "refined for every action" in compare.options({**base, "locator_refine": True})
+    assert "refined" not in compare.options(base)

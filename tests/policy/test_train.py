@@ -373,7 +373,7 @@ def test_a_refining_locator_anchors_on_its_positions_refined_from_the_full_frame
     grounder = PerTAMP(PerTAMPConfig(size=16, cameras=("front",), dim=32, latents=8, layers=1, heads=2, patch=8))
     save_checkpoint(tmp_path / "g.safetensors", grounder, "pertamp")
     config = RefineConfig(max_shift=1.0, seed=1.0, window=1.0, height=1.0, max_extent=2.0, min_points=1)  # 32 px, untrained
-    refining = policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=config)
+    refining = policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=config, refine_actions=None)
     with EpisodeFile(episode_files(tiny / "demos")[0]) as ep:
         obs, refs = ep.observation(0), ep.references
     names = list(refs)
@@ -389,6 +389,16 @@ def test_a_refining_locator_anchors_on_its_positions_refined_from_the_full_frame
         want = refining.net(mine, torch.tensor([actions().index("lift")]), torch.tensor([0]), expected)["position"][0].numpy()
     got = refining.predict(obs, Action("lift", "block1", "marker1"), refs, 0).keypoint.position
     assert np.allclose(got, want, atol=1e-4)
+    # by default only slide-on's arguments are refined: lift is predicted on the positions as located
+    default = policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=config)
+    assert default.refines("slide-on") and not default.refines("lift") and refining.refines("lift")
+    located = policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=None)
+    assert not located.refines("slide-on")
+    lift = Action("lift", "block1", "marker1")
+    assert np.allclose(default.predict(obs, lift, refs, 0).keypoint.position,
+                       located.predict(obs, lift, refs, 0).keypoint.position)
+    with pytest.raises(ValueError, match="refine_actions"):
+        policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=config, refine_actions=("fly",))
 
 
 @pytest.fixture(scope="module")
