@@ -25,8 +25,9 @@ the actions in `refine_actions` look again (default: lift, whose one keypoint is
 that only perception places; on validation seeds, with the grounder as locator, lift 28 -> 30 of 30,
 while a held bottle or block stopped near its goal is a state the policy did not learn from: put-in
 25 -> 12, docs/policy/locator.md; and slide-on, whose push is re-aimed 70% of the way from where the
-block then is, every expert push's intermediate observations labelled with its end: 83 -> 85 of 90 with
-its arguments' positions refined, docs/policy/slide_val.md).
+block then is, every expert push's intermediate observations being labelled with its end: 83 -> 85 of 90
+validation trials with its arguments' positions refined, docs/policy/slide_val.md). The move on the way
+keeps the predicted rotation (a push on the way turned square first made 83 of those 90).
 
 Reaching as near as the arm can (`relax` > 0): when the motion planner finds no IK solution for a
 predicted keypoint (`ik_infeasible`), the executor tries the same position with the rotation turned
@@ -248,11 +249,9 @@ class PolicyExecutor:
                     if np.linalg.norm(pred.keypoint.position - here.translation()) < self.config.refine_distance:
                         break
                     try:
-                        on_the_way = partway(here.GetAsMatrix4(), pred.keypoint, self.config.refine_fraction,
-                                             self._motion.gripper_open())
-                        if self.config.square_push and linear:      # a push pushes square on the way too
-                            on_the_way = self._squared(here.GetAsMatrix4(), on_the_way)
-                        self._motion.move_to_keypoint(on_the_way, linear=linear)
+                        self._motion.move_to_keypoint(partway(here.GetAsMatrix4(), pred.keypoint,
+                                                              self.config.refine_fraction, self._motion.gripper_open()),
+                                                      linear=linear)
                     except MotionFailure as err:
                         if err.cause != "ik_infeasible":
                             raise

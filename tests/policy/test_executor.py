@@ -348,11 +348,12 @@ def test_square_push_turns_an_empty_fist_across_its_push_first(monkeypatch):
         _world(), Action("slide-on", "block1", "block2"))
     assert len(moves) == 4 and np.allclose(moves[2][0].quaternion, plan[2].quaternion)
     assert ExecutorConfig().square_push                          # on by default
-    # slide-on looks again by default (70% of the way to each far keypoint): the push on the way is square too
+    # slide-on looks again by default: 70% of the way with the fingers as predicted, then square to the end
     moves.clear()
     assert PolicyExecutor(Scripted(plan)).execute(_world(), Action("slide-on", "block1", "block2")).completed
     pushes = [k for k, _ in moves if abs(k.position[2] - plan[2].position[2]) < 0.01 and k.position[0] > plan[1].position[0] + 0.05]
     assert pushes[0].position[0] < plan[2].position[0] - 0.03 and np.allclose(pushes[-1].position, plan[2].position)
-    assert all(abs(quaternion_to_matrix(k.quaternion)[0, 1]) < 0.02 for k in pushes)
+    assert abs(quaternion_to_matrix(pushes[0].quaternion)[0, 1]) > 0.5            # 40 degrees off, as predicted
+    assert abs(quaternion_to_matrix(pushes[-1].quaternion)[0, 1]) < 0.05           # across what is left of the push
     with pytest.raises(ValueError, match="push_distance"):
         ExecutorConfig(push_distance=0.0)
