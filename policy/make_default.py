@@ -67,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lr", type=float, help="peak learning rate (default: the trainer's; lower it to fine-tune)")
     ap.add_argument("--anchor-weight", type=float, help="weight of the anchor-choice cross-entropy "
                     "(policy.train.anchor_loss; default: the trainer's)")
+    ap.add_argument("--precise-anchors", default="", metavar="A,B",
+                    help="actions trained on their arguments' true positions plus 3 mm of noise as anchors, as precise "
+                         "as their refined located positions at inference (TrainConfig.precise_anchors; default: none)")
     ap.add_argument("--install", action="store_true", help="copy the result into policy/checkpoints/")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -93,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
                              f"{' or '.join(HEAD_EXTENSIONS)}, to extend its head) with it")
         result = train(data, str(run), args.minutes, TrainConfig(seed=args.seed, **({"lr": args.lr} if args.lr else {}),
                                                                **({} if args.anchor_weight is None else
-                                                                  {"anchor_weight": args.anchor_weight})),
+                                                                  {"anchor_weight": args.anchor_weight}),
+                                                               precise_anchors=tuple(a for a in args.precise_anchors.split(",") if a)),
                        PolicyConfig(**overrides), resume=resume, progress=not args.no_progress,
                        threads=args.threads, init_encoder=None if resume else encoder, init=args.init)
         print(json.dumps(result))

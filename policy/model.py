@@ -183,7 +183,8 @@ class KeypointNet(nn.Module):
 
     def forward(self, scene: dict, action: torch.Tensor, step: torch.Tensor, located: torch.Tensor | None = None) -> dict:
         """`located` (B, N, 3): where the arguments are, from another model (a grounder's `locate`),
-        in place of the encoder's own positions (anchors and pair geometry alike)."""
+        in place of the encoder's own positions (anchors and pair geometry alike); a row of NaN keeps
+        the encoder's own (training gives some actions the true positions: `TrainConfig.precise_anchors`)."""
         c = self.config
         B = action.shape[0]
         N = scene["references"].shape[1]
@@ -209,7 +210,8 @@ class KeypointNet(nn.Module):
             if "position" not in enc or located.shape != enc["position"].shape:
                 raise ValueError(f"located: the arguments' positions {tuple(enc.get('position', objects[..., :3]).shape)}, "
                                  f"got {tuple(located.shape)}")
-            geo["position"] = located.to(enc["position"])
+            located = located.to(enc["position"])
+            geo["position"] = torch.where(torch.isnan(located), enc["position"], located)
         if "position" in enc:
             located = slots >= 0
         else:                           # an encoder without `locate`: no located anchors

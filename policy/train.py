@@ -86,6 +86,10 @@ class TrainConfig:
     keypoint_share: float = 0.5         # share of each batch drawn from samples at keypoints
     balance_actions: bool = True        # keypoint samples: every action equally often (False: as the data has them)
     augment: bool = True                # colours and camera turns (grounding.augment) on training batches
+    precise_anchors: tuple[str, ...] = ()   # actions anchored on their arguments' true positions (+ noise) in
+                                        # training, as precise as their refined located positions at inference
+                                        # (policy.learned.REFINED_ACTIONS); the others on the encoder's own
+    precise_anchor_noise: float = 0.003  # m: normal noise per axis on those true positions
     eval_every: int = 200
     val_observations: int = 512         # validation samples at keypoints (a fixed subset)
     val_fraction: float = 0.05          # held-out share of each task's episodes
@@ -102,6 +106,11 @@ class TrainConfig:
         if not self.choice_weight >= 0 or not 0.0 <= self.hypothesis_relax < 1.0 or not self.hypothesis_temperature >= 0:
             raise ValueError(f"TrainConfig: choice_weight >= 0, hypothesis_relax in [0, 1) and hypothesis_temperature "
                              f">= 0, got {self.choice_weight}, {self.hypothesis_relax}, {self.hypothesis_temperature}")
+        object.__setattr__(self, "precise_anchors", tuple(self.precise_anchors))   # a JSON list reads back
+        unknown = [a for a in self.precise_anchors if a not in actions()]
+        if unknown or not self.precise_anchor_noise >= 0:
+            raise ValueError(f"TrainConfig.precise_anchors: the policy's actions, got {', '.join(unknown)}; "
+                             f"precise_anchor_noise >= 0, got {self.precise_anchor_noise}")
         if not self.heat_weight >= 0 or not self.heat_sigma > 0:
             raise ValueError(f"TrainConfig: heat_weight >= 0 and heat_sigma > 0, got {self.heat_weight}, {self.heat_sigma}")
 
@@ -244,6 +253,23 @@ class Batches:
 
 # ----------------------------------------------------------------------------------------------
 # Losses and metrics
+
+def precise_anchors(action: torch.Tensor, targets: dict, cfg: TrainConfig, step: int) -> torch.Tensor | None:
+    """`KeypointNet.forward`'s `located` for a batch: the arguments' true positions plus normal
+    `precise_anchor_noise` (seeded by the step) for the samples of `precise_anchors` actions, NaN (the
+    encoder's own) for the others; None when there are none."""
+    if not cfg.precise_anchors:
+        return None
+    names = actions()
+    ids = torch.tensor([names.index(a) for a in cfg.precise_anchors], device=action.device)
+    rows = torch.isin(action.to(ids.device), ids)
+    if not rows.any():
+        return None
+    true = targets["positions"]
+    noise = torch.from_numpy(np.random.default_rng([cfg.seed, 13, step]).normal(0.0, cfg.precise_anchor_noise,
+                                                                                 tuple(true.shape))).to(true)
+    return torch.where(rows[:, None, None].to(true.device), true + noise, torch.full_like(true, float("nan")))
+
 
 def sample_losses(out: dict, targets: dict, cfg: TrainConfig) -> dict[str, torch.Tensor]:
     """Per-sample (B,) loss terms and their weighted sum "loss" (keypoint terms only where not done)."""
@@ -550,6 +576,8 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
     else:
         torch.manual_seed(config.seed)
         net = initial_net(policy_config, init_encoder).to(device).train()
+    if config.precise_anchors and net.config.whole_scene:
+        raise ValueError("TrainConfig.precise_anchors: the true positions are the arguments', not a whole scene's slots")
     cache = open_caches(data)
     batches = Batches.of(cache, net)
     s = batches.samples
@@ -612,7 +640,8 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         aug = np.random.default_rng([config.seed, 11, state["step"]]) if config.augment else None
         _, scene, action, step, targets = batches.get(idx, aug)
         scene, targets = _to(scene, device), _to(targets, device)
-        outputs = net(scene, action.to(device), step.to(device))
+        outputs = net(scene, action.to(device), step.to(device),
+                      precise_anchors(action, targets, config, state["step"]))
         terms = sample_losses(outputs, targets, config)
         aux = auxiliary_losses(outputs["encoding"], scene, targets, config)
         loss = terms["loss"].mean() + config.locate_weight * aux.get("locate", 0.0) + \

@@ -239,3 +239,18 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
     import policy
     with pytest.raises(DatasetError, match=r"g\.safetensors"):
         policy.load_executor(tmp_path / "g.safetensors")
+
+
+def test_a_located_row_of_nan_keeps_the_encoders_own_positions():
+    """`located` NaN in a row (training's `precise_anchors` for the other actions): that row is
+    predicted on the encoder's own positions, exactly as without `located`; the other rows on theirs."""
+    torch.manual_seed(0)
+    net = KeypointNet(PolicyConfig(encoder_config=TINY, dim=32, pair_frame=True)).eval()
+    scene, (action, step) = _scene(), _inputs()
+    own = net(scene, action, step)["position"]
+    located = torch.full((2, 2, 3), float("nan"))
+    assert torch.equal(net(scene, action, step, located)["position"], own)
+    located[0] = torch.tensor([[0.5, 0.1, 0.02], [0.3, 0.1, 0.0]])
+    mixed = net(scene, action, step, located)["position"]
+    assert torch.equal(mixed[1], own[1]) and not torch.allclose(mixed[0], own[0])
+    assert torch.equal(mixed[0], net(scene, action, step, located[[0, 0]])["position"][0])

@@ -555,3 +555,36 @@ def test_dataset_losses_of_a_policy_with_object_frames(tiny, trained):
     net, _ = load_checkpoint(trained)
     losses = dataset_losses(extend_head(net, object_frames=True).eval(), tiny / "cache")
     assert set(losses) == {"pick", "lift"} and all("yaw_deg" not in v for v in losses.values())   # no fixture's yaw shows
+
+
+def test_precise_anchors_are_the_true_positions_of_their_actions_only():
+    """`TrainConfig.precise_anchors`: the named actions' samples anchor on their arguments' true
+    positions plus seeded noise, the others keep the encoder's own (NaN); none named, no `located`."""
+    from policy.train import precise_anchors
+    names = actions()
+    action = torch.tensor([names.index("slide-on"), names.index("pick")])
+    true = torch.tensor([[[0.5, 0.1, 0.02], [0.3, -0.1, 0.0]], [[0.4, 0.2, 0.03], [0.0, 0.0, 0.0]]])
+    targets = {"positions": true}
+    cfg = TrainConfig(precise_anchors=["slide-on"], precise_anchor_noise=0.003)
+    assert cfg.precise_anchors == ("slide-on",)
+    got = precise_anchors(action, targets, cfg, 7)
+    assert torch.isnan(got[1]).all() and not torch.isnan(got[0]).any()
+    assert 0 < (got[0] - true[0]).abs().max() < 0.02
+    assert torch.equal(got[0], precise_anchors(action, targets, cfg, 7)[0])        # seeded by the step
+    assert not torch.equal(got[0], precise_anchors(action, targets, cfg, 8)[0])
+    assert torch.equal(precise_anchors(action, targets, TrainConfig(precise_anchors=("slide-on",), precise_anchor_noise=0.0),
+                                       0)[0], true[0])
+    assert precise_anchors(action, targets, TrainConfig(), 0) is None
+    assert precise_anchors(action[1:], {"positions": true[1:]}, cfg, 0) is None  # no such sample in the batch
+    with pytest.raises(ValueError, match="precise_anchors"):
+        TrainConfig(precise_anchors=("fly",))
+
+
+def test_a_tiny_policy_trains_with_precise_anchors(tiny, tmp_path):
+    cfg = TrainConfig(batch=4, eval_every=2, val_observations=4, precise_anchors=("lift",))
+    result = train(str(tiny / "cache"), str(tmp_path), 10, cfg, POLICY, progress=False, max_steps=3, threads=1)
+    assert result["step"] == 3 and np.isfinite(result["val"]["loss"])
+    assert load_checkpoint(tmp_path / "last.safetensors")[1]["train"]["precise_anchors"] == ["lift"]
+    # and resumes with it (the JSON list reads back as the tuple)
+    again = train(str(tiny / "cache"), str(tmp_path), 10, cfg, POLICY, resume=True, progress=False, max_steps=4, threads=1)
+    assert again["step"] == 4
