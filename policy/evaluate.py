@@ -690,10 +690,10 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
             old = None
         if old is not None:
             old = {**old, "executor": executor_options(old), "fine_id": old.get("fine_id")}
-            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "executor", "fine_id", "locator_id",
-                    "locator_refine")
-            if "executor_all" in old:          # every field: a default changed since the run counts too
-                keys += ("executor_all",)
+            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "fine_id", "locator_id", "locator_refine")
+            # every executor field where the run kept them (a default changed since the run counts, the same
+            # executor asked for by other flags since a default changed does not), else the options it set
+            keys += ("executor_all",) if "executor_all" in old else ("executor",)
             diff = [k for k in keys if old.get(k) != config.get(k)]
             if diff:
                 raise BadInput(f"--out {out}: made with other {', '.join(diff)} "

@@ -44,6 +44,10 @@ def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, 
     (out / "config.json").write_text(json.dumps({**config, "executor_all": {**config["executor_all"], "refine": 0}}))
     assert main(args) == 2
     assert "executor_all" in capsys.readouterr().err
+    # the same executor asked for by other flags since a default changed resumes (lift alone looked again then)
+    (out / "config.json").write_text(json.dumps({**config, "executor": {},
+                                                 "executor_all": {**config["executor_all"], "refine_actions": ["lift"]}}))
+    assert main(args + ["--refine-actions", "lift"]) == 0
     # a directory of an older run (its options as refine/relax/turn_first keys) still resumes
     del config["executor"], config["executor_all"], config["fine"], config["fine_id"]
     (out / "config.json").write_text(json.dumps({**config, "refine": 0, "relax": 0, "turn_first": 0.0}))
