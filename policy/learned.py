@@ -42,12 +42,6 @@ REFINED_ACTIONS: tuple[str, ...] = ("slide-on",)
 """The actions whose located arguments are refined by default (module doc)."""
 
 
-def default_refine():
-    """The locator refinement a policy gets by default: `grounding.refine`'s own configuration."""
-    from grounding.refine import RefineConfig
-    return RefineConfig()
-
-
 def checked_actions(names) -> tuple[str, ...] | None:
     """`refine_actions` as a tuple of the policy's action names (None stays None: every action);
     ValueError naming what is wrong."""
@@ -158,8 +152,9 @@ def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None =
     checkpoint `fine` and the arguments located by grounding checkpoint `locator` when given, its
     positions refined by `refine` (a `grounding.refine.RefineConfig`; "default": its defaults; None:
     never) for `refine_actions` (None: every action) (DatasetError naming a bad file)."""
-    if isinstance(refine, str) and refine == "default":
-        refine = default_refine()
+    if isinstance(refine, str) and refine == "default":      # grounding.refine's own configuration
+        from grounding.refine import RefineConfig
+        refine = RefineConfig()
     refine_actions = checked_actions(refine_actions)
     from policy.train import load_checkpoint
     net, _ = load_checkpoint(path, device)
