@@ -629,11 +629,13 @@ def executor_text(results: dict) -> str:
         text += (f"A grasp gone wrong (the hand stopped short of its descent, or closed on nothing: its own joint "
                  f"state) was undone and the action started over, up to {full.regrasp} time(s) (`ExecutorConfig.regrasp`). ")
     if results.get("locator"):
+        refined = results.get("locator_refine")
         text += (f"The action's arguments were located by the grounder `{results['locator']}` (its own positions in "
-                 "place of the policy encoder's: anchors and pair geometry, `policy.learned`)"
-                 + (", refined from the full-resolution frames (`grounding.refine`)"
-                    + ("" if results.get("locator_refine") is True else " for " + ", ".join(results["locator_refine"]))
-                    + ". " if results.get("locator_refine") else ". "))
+                 "place of the policy encoder's: anchors and pair geometry, `policy.learned`)")
+        if refined:
+            text += ", refined from the full-resolution frames (`grounding.refine`)"
+            text += "" if refined is True else " for " + ", ".join(refined)
+        text += ". "
     if results.get("fine"):
         text += (f"First keypoints (with a two-step stage, also those after the approach) were refined by the fine "
                  f"stage `{results['fine']}` (`policy.fine`, its card says which actions). ")
