@@ -16,6 +16,9 @@ def load_policy(checkpoint, device: str = "cpu", fine=None, locator=None, **refi
 
 def load_executor(checkpoint, fine=None, locator=None):
     """A `PolicyExecutor` (the loop's skill executor) running the learned policy of `checkpoint`
-    (`fine`, `locator`: as `load_policy`'s)."""
+    (`fine`, `locator`: as `load_policy`'s); the grounder `locator` also judges whether its
+    `retry_actions` did what they should (`policy.monitor`)."""
     from policy.executor import PolicyExecutor
-    return PolicyExecutor(load_policy(checkpoint, fine=fine, locator=locator))
+    from policy.monitor import load_monitor
+    return PolicyExecutor(load_policy(checkpoint, fine=fine, locator=locator),
+                          monitor=None if locator is None else load_monitor(locator))

@@ -273,7 +273,11 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
     else:
         from sim.references import canonical_views
         references = dict(canonical_views(scene, seed=seed))
-    runner = PolicyExecutor(policy, ExecutorConfig(**(executor or {})), seed=seed)
+    monitor = None
+    if locator is not None and policy.needs_observation:      # the grounder judges retry_actions' effects
+        from policy.monitor import load_monitor
+        monitor = load_monitor(locator)
+    runner = PolicyExecutor(policy, ExecutorConfig(**(executor or {})), seed=seed, monitor=monitor)
     t1 = time.perf_counter()
     try:
         outcome = runner.execute(world, action, upcoming, references)
@@ -590,6 +594,17 @@ def select_tasks(text: str) -> list[str]:
     return names
 
 
+def action_list(flag: str, value: str) -> list[str] | None:
+    """A comma-separated list of actions (None for "all"; "none" or nothing: no action); BadInput naming `flag`."""
+    if value == "all":
+        return None
+    names = [a for a in value.split(",") if a and a != "none"]
+    unknown = [a for a in names if a not in ACTIONS]
+    if unknown:
+        raise BadInput(f"{flag}: unknown action(s) {', '.join(unknown)} (choose from {', '.join(ACTIONS)}, all or none)")
+    return names
+
+
 def executor_options(config: dict) -> dict:
     """The `ExecutorConfig` fields a run set (older runs kept them as refine/relax/turn_first keys)."""
     if "executor" in config:
@@ -628,6 +643,11 @@ def executor_text(results: dict) -> str:
     if full.regrasp:
         text += (f"A grasp gone wrong (the hand stopped short of its descent, or closed on nothing: its own joint "
                  f"state) was undone and the action started over, up to {full.regrasp} time(s) (`ExecutorConfig.regrasp`). ")
+    if full.retries and results.get("locator"):
+        which = "every action" if full.retry_actions is None else ", ".join(full.retry_actions) or "no action"
+        text += (f"When the policy said {which} was done, the grounder `{results['locator']}` judged on the cameras' "
+                 "images whether its add effects held; where they did not, it was started over within its keypoint "
+                 f"budget, up to {full.retries} time(s) (`ExecutorConfig.retries`, `retry_actions`, `policy.monitor`). ")
     if results.get("locator"):
         refined = results.get("locator_refine")
         text += (f"The action's arguments were located by the grounder `{results['locator']}` (its own positions in "
@@ -747,6 +767,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--regrasp", type=int, default=ExecutorConfig.regrasp, metavar="N",
                     help="a grasp gone wrong (the hand stopped short, or closed on nothing) is undone and the action "
                          f"started over, up to N times (ExecutorConfig.regrasp, default {ExecutorConfig.regrasp})")
+    ap.add_argument("--retries", type=int, default=ExecutorConfig.retries, metavar="N",
+                    help="an action of --retry-actions that the --locator grounder finds undone when the policy says done "
+                         f"is started over, up to N times (ExecutorConfig.retries, default {ExecutorConfig.retries}; 0: never)")
+    ap.add_argument("--retry-actions", default=",".join(ExecutorConfig.retry_actions), metavar="A,B|all",
+                    help="the actions tried again (ExecutorConfig.retry_actions, default "
+                         f"{','.join(ExecutorConfig.retry_actions)}; all: every action)")
     ap.add_argument("--no-square-push", dest="square_push", action="store_false",
                     help="an empty fist pushes with the fingers as predicted (default: it turns them across the push "
                          "first, ExecutorConfig.square_push)")
@@ -776,14 +802,15 @@ def main(argv: list[str] | None = None) -> int:
         tasks = select_tasks(args.tasks)
         actions = select_actions(args.actions)
         check_seeds(args.seed_base, max(args.trials, 1), args.max_attempts)
-        looking = None if args.refine_actions == "all" else [a for a in args.refine_actions.split(",") if a]
-        unknown = [a for a in looking or [] if a not in ACTIONS]
-        if unknown:
-            raise BadInput(f"--refine-actions: unknown action(s) {', '.join(unknown)} (choose from {', '.join(ACTIONS)}, or all)")
+        if args.retries < 0:
+            raise BadInput("--retries must be >= 0")
+        looking, again = (action_list(flag, value) for flag, value in
+                          (("--refine-actions", args.refine_actions), ("--retry-actions", args.retry_actions)))
         chosen = {"refine": args.refine, "refine_actions": looking, "relax": args.relax, "turn_first_deg": args.turn_first,
                   "grip_in_place": args.grip_in_place, "one_change": args.one_change, "regrasp": args.regrasp,
-                  "square_push": args.square_push}
-        default = lambda k: list(getattr(ExecutorConfig, k)) if k == "refine_actions" else getattr(ExecutorConfig, k)  # noqa: E731
+                  "square_push": args.square_push, "retries": args.retries, "retry_actions": again}
+        listed = ("refine_actions", "retry_actions")
+        default = lambda k: list(getattr(ExecutorConfig, k)) if k in listed else getattr(ExecutorConfig, k)  # noqa: E731
         executor = {k: v for k, v in chosen.items() if v != default(k)}
         config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, executor, args.fine,
                          args.locator, args.refine_locator)

@@ -66,6 +66,17 @@ keypoint budget (the retreat counts as a keypoint). It went wrong when the hand 
 fingers' opening below `empty_width`).
 Undoing: the gripper opens, the hand backs off `retreat` along its approach axis.
 
+Trying again (`retries` > 0, 1 by default, for the actions in `retry_actions`: slide-on): when the
+policy says such an action is done, the executor's `monitor` (`policy.monitor.EffectsMonitor`: the
+learned grounder on the cameras' images) is asked whether its add effects hold; where they do not
+and the budget still has room for a whole attempt (the expert's keypoint count), the hand goes back
+to its pose and gripper at the action's start (a transit the policy did not predict, so no keypoint
+of the budget) and the action starts over from its first keypoint, on the objects as the first
+attempt left them: a slide whose block turned aside and was passed by the fist is pushed again
+from behind where it lies. Back where it began, the policy sees the hand as it learned its first
+keypoints; predicted from where the first attempt ended, right above the block, those came down on
+it (docs/policy/slide_retry.md). Without a monitor (no grounder given), no action is tried again.
+
 `PolicyExecutor` implements the loop's skill-executor interface (`integration.interfaces`)
 without importing it.
 """
@@ -167,6 +178,8 @@ class ExecutorConfig:
     empty_width: float = 0.005       # m: a closed gripper opening less than this holds nothing
     stall: float = 0.01              # m: a hand about to close this far from its last move's target was stopped
     retreat: float = 0.10            # m backed off along the hand's approach axis after an empty closing
+    retries: int = 1                 # an action the monitor finds undone started over (0: never)
+    retry_actions: tuple[str, ...] | None = ("slide-on",)   # the actions tried again (None: every one)
 
     def __post_init__(self):
         if not self.turn_first_deg >= 0:
@@ -182,6 +195,12 @@ class ExecutorConfig:
         if not 0.0 < self.refine_fraction < 1.0 or not self.refine_distance > 0:
             raise ValueError(f"refine_fraction in (0, 1) and refine_distance > 0, got "
                              f"{self.refine_fraction}, {self.refine_distance}")
+        if not isinstance(self.retries, int) or self.retries < 0:
+            raise ValueError(f"retries must be a non-negative integer, got {self.retries!r}")
+        if self.retry_actions is not None:
+            if isinstance(self.retry_actions, str) or not all(isinstance(a, str) for a in self.retry_actions):
+                raise ValueError(f"retry_actions must be action names (or None: every action), got {self.retry_actions!r}")
+            object.__setattr__(self, "retry_actions", tuple(self.retry_actions))
         if not isinstance(self.regrasp, int) or self.regrasp < 0:
             raise ValueError(f"regrasp must be a non-negative integer, got {self.regrasp!r}")
         if not self.push_distance > 0:
@@ -200,16 +219,30 @@ class PolicyExecutor:
 
     name = "learned"
 
-    def __init__(self, policy: KeypointPolicy, config: ExecutorConfig = ExecutorConfig(), seed: int = 0):
+    def __init__(self, policy: KeypointPolicy, config: ExecutorConfig = ExecutorConfig(), seed: int = 0,
+                 monitor=None):
+        """`monitor`: whether an action's effects hold, `holds(observation, action, objects, references)`
+        (`policy.monitor.EffectsMonitor`), for trying `retry_actions` again; None: never again."""
         self.policy = policy
         self.config = config
         self.seed = seed
+        self.monitor = monitor
         self._motion = None
 
     def looks_again(self, action_name: str) -> bool:
         """Whether far keypoints of this action are approached part of the way and predicted again."""
         only = self.config.refine_actions
         return self.config.refine > 0 and (only is None or action_name in only)
+
+    def tries_again(self, action_name: str) -> bool:
+        """Whether this action is checked by the monitor when done, and started over where it failed."""
+        only = self.config.retry_actions
+        return self.monitor is not None and self.config.retries > 0 and (only is None or action_name in only)
+
+    def _undone(self, world, action: Action, refs: Mapping[str, np.ndarray]) -> bool:
+        """The monitor's verdict: the action's effects do not hold."""
+        objects = {o.name: o.pddl_type for o in world.scene.objects}     # the problem's objects and types
+        return not self.monitor.holds(world.observe(), action, objects, refs)
 
     def budget(self, action: Action) -> int:
         return math.ceil(self.config.budget_factor * EXPERT_KEYPOINTS.get(action.name, 4))
@@ -231,7 +264,9 @@ class PolicyExecutor:
                 return Outcome(False, "error", f"{action}: the policy failed at keypoint {step}: {err}", step,
                                world.time - t0)
 
-        step, used, regrasps = 0, 0, 0      # the policy's progress input; keypoints moved to; restarts
+        step, used, regrasps, retries = 0, 0, 0, 0   # the policy's progress input; keypoints moved to; restarts
+        start = Keypoint.from_matrix(world.ee_pose().GetAsMatrix4(), self._motion.gripper_open())   # where it began
+        whole = EXPERT_KEYPOINTS.get(action.name, 4)        # the keypoints of one whole attempt
         target = None                       # where the last move went
         changed = False                     # the gripper changed since the (re)start
         while True:
@@ -239,6 +274,15 @@ class PolicyExecutor:
             if isinstance(pred, Outcome):
                 return pred
             if pred.done >= self.config.done_threshold:
+                if (self.tries_again(action.name) and retries < self.config.retries and budget - used >= whole
+                        and self._undone(world, action, refs)):
+                    try:
+                        self._motion.move_to_keypoint(start, linear=False)   # as it began: the hand, its gripper
+                    except MotionFailure as err:
+                        return Outcome(False, err.cause, f"{action}: back to its start to try again: {err}", used,
+                                       world.time - t0)
+                    step, retries, target, changed = 0, retries + 1, None, False
+                    continue
                 return Outcome(True, None, "", used, world.time - t0)
             if used == budget:
                 break

@@ -39,6 +39,8 @@ def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, 
     assert "executor" in capsys.readouterr().err
     assert main(args + ["--refine-actions", "all"]) == 2
     assert "executor" in capsys.readouterr().err
+    assert main(args + ["--retry-actions", "none"]) == 2
+    assert "executor" in capsys.readouterr().err
     # a run made when a default was another (every field is recorded) is refused as well
     config = json.loads((out / "config.json").read_text())
     (out / "config.json").write_text(json.dumps({**config, "executor_all": {**config["executor_all"], "refine": 0}}))
@@ -110,6 +112,10 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
     assert "--refine-locator" in err and "fly" in err
     assert main(["expert", "--refine-actions", "lift,fly", "--out", str(tmp_path)]) == 2
     assert "--refine-actions" in capsys.readouterr().err
+    assert main(["expert", "--retry-actions", "slide-on,fly", "--out", str(tmp_path)]) == 2
+    assert "--retry-actions" in capsys.readouterr().err
+    assert main(["expert", "--retries", "-1", "--out", str(tmp_path)]) == 2
+    assert "--retries" in capsys.readouterr().err
     assert main(["policy/checkpoints/policy.safetensors", "--locator", str(tmp_path / "noloc.safetensors"),
                  "--out", str(tmp_path)]) == 2
     assert "noloc.safetensors" in capsys.readouterr().err
@@ -163,3 +169,12 @@ def test_the_locator_refines_slide_on_by_default_and_what_refine_locator_names()
     assert refinement(False) == {"refine": None} and refinement(None) == {"refine": None}
     assert refinement(True) == {"refine": "default", "refine_actions": None}
     assert refinement(["slide-on"]) == {"refine": "default", "refine_actions": ("slide-on",)}
+
+
+def test_the_report_names_the_retry_only_with_a_grounder_to_judge():
+    from policy.evaluate import executor_text
+    with_grounder = executor_text({"executor": {}, "locator": "g.safetensors"})
+    assert "slide-on was done, the grounder `g.safetensors` judged" in with_grounder
+    assert "judged" not in executor_text({"executor": {}})
+    assert "judged" not in executor_text({"executor": {"retries": 0}, "locator": "g.safetensors"})
+    assert "every action was done" in executor_text({"executor": {"retry_actions": None}, "locator": "g.safetensors"})

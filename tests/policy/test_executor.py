@@ -357,3 +357,49 @@ def test_square_push_turns_an_empty_fist_across_its_push_first(monkeypatch):
     assert abs(quaternion_to_matrix(pushes[-1].quaternion)[0, 1]) < 0.05           # across what is left of the push
     with pytest.raises(ValueError, match="push_distance"):
         ExecutorConfig(push_distance=0.0)
+
+
+class Verdicts:
+    """A scripted effects monitor: says the action is undone `undone` times, then that it holds."""
+
+    def __init__(self, undone: int):
+        self.undone, self.asked = undone, []
+
+    def holds(self, observation, action, objects, references):
+        self.asked.append((observation is not None, str(action), objects["block2"], sorted(references)))
+        return len(self.asked) > self.undone
+
+
+def _nudges(world, n):
+    X = world.ee_pose().GetAsMatrix4()
+    q = matrix_to_quaternion(X[:3, :3])
+    return [Keypoint(X[:3, 3] + [0.0, 0.0, -0.02 * (k + 1)], q, True) for k in range(n)]
+
+
+def test_an_action_the_monitor_finds_undone_is_started_over_within_its_budget(monkeypatch):
+    refs = {"block1": np.zeros((8, 8, 3), np.uint8), "block2": np.ones((8, 8, 3), np.uint8)}
+    slide = Action("slide-on", "block1", "block2")            # the expert's 4 keypoints: a budget of 8
+    world = _world()
+    begin = world.ee_pose().translation().copy()
+    moves = _spy_moves(monkeypatch)
+    policy, monitor = Scripted(_nudges(world, 2)), Verdicts(undone=5)
+    outcome = PolicyExecutor(policy, monitor=monitor).execute(world, slide, references=refs)
+    assert outcome.completed and outcome.keypoints == 4       # two, found undone, started over: two more
+    assert [s for _, _, s in policy.seen] == [0, 1, 2, 0, 1, 2]
+    assert len(moves) == 5 and np.allclose(moves[2][0].position, begin)     # back where it began, then again
+    assert moves[2][0].gripper_open and np.linalg.norm(moves[3][1] - begin) < 0.005
+    assert monitor.asked == [(True, "(slide-on block1 block2)", "block", ["block1", "block2"])]   # once: retries=1
+    # a monitor that finds it done, no retries, an action not retried, or no room for a whole attempt: no restart
+    for config, nudges, action, asked in ((ExecutorConfig(), 2, slide, 1), (ExecutorConfig(retries=0), 2, slide, 0),
+                                          (ExecutorConfig(), 2, Action("push", "block1"), 0),
+                                          (ExecutorConfig(), 5, slide, 0)):
+        world = _world()
+        monitor = Verdicts(undone=0 if asked else 5)
+        outcome = PolicyExecutor(Scripted(_nudges(world, nudges)), config, monitor=monitor).execute(world, action)
+        assert outcome.completed and outcome.keypoints == nudges and len(monitor.asked) == asked
+    assert not PolicyExecutor(Scripted([])).tries_again("slide-on")                       # no monitor: never
+    assert PolicyExecutor(Scripted([]), ExecutorConfig(retry_actions=None), monitor=Verdicts(0)).tries_again("pick")
+    with pytest.raises(ValueError, match="retries"):
+        ExecutorConfig(retries=-1)
+    with pytest.raises(ValueError, match="retry_actions"):
+        ExecutorConfig(retry_actions="slide-on")
