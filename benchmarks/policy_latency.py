@@ -4,8 +4,9 @@ with the fine stage's refinement (the first keypoint, the one after the approach
 not refined), and those again with the locator (a grounder placing the arguments from the whole
 scene, `policy.learned`; `--locator none`: without those rows), then the first keypoint of the first
 action of `--refined-task` whose located positions the policy refines by default (slide-on's,
-`policy.learned.REFINED_ACTIONS`), median and 90th percentile over repeats; rendering the observation is
-not counted.
+`policy.learned.REFINED_ACTIONS`) and the executor's check of that action's effects by the same grounder
+(`policy.monitor`: once, when the policy says a slide is done), median and 90th percentile over repeats;
+rendering the observation is not counted.
 
     python benchmarks/policy_latency.py [--policy policy/checkpoints/policy.safetensors] \\
         [--fine policy/checkpoints/fine.safetensors] [--locator grounding/checkpoints/grounder.safetensors|none] \\
@@ -24,15 +25,20 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def timings(policy, observation, action, references, step: int, repeats: int) -> np.ndarray:
-    """Milliseconds of `repeats` calls of policy.predict (after one warm-up call)."""
-    policy.predict(observation, action, references, step)
+def timed(call, repeats: int) -> np.ndarray:
+    """Milliseconds of `repeats` calls of `call()` (after one warm-up call)."""
+    call()
     out = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        policy.predict(observation, action, references, step)
+        call()
         out.append(1000 * (time.perf_counter() - t0))
     return np.asarray(out)
+
+
+def timings(policy, observation, action, references, step: int, repeats: int) -> np.ndarray:
+    """Milliseconds of `repeats` calls of policy.predict (after one warm-up call)."""
+    return timed(lambda: policy.predict(observation, action, references, step), repeats)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,6 +106,11 @@ def main(argv: list[str] | None = None) -> int:
             t = timings(locator, obs2, chosen[0], refs2, 0, args.repeats)
             lines.append(f"| `{chosen[0]}` in {args.refined_task}: with the fine stage, first keypoint, located by the "
                          f"grounder and refined (grounding.refine) | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
+            from policy.monitor import load_monitor
+            monitor, objects = load_monitor(args.locator), refined_task.objects(scene2)
+            t = timed(lambda: monitor.holds(obs2, chosen[0], objects, refs2), args.repeats)
+            lines.append(f"| `{chosen[0]}`'s effects judged by the grounder (policy.monitor; once, when the policy says "
+                         f"it is done; not a prediction) | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
