@@ -70,8 +70,9 @@ Trying again (`retries` > 0, 1 by default, for the actions in `retry_actions`: s
 policy says such an action is done, the executor's `monitor` (`policy.monitor.EffectsMonitor`: the
 learned grounder on the cameras' images) is asked whether its add effects hold; where they do not
 and the budget still has room for a whole attempt (the expert's keypoint count), the hand goes back
-to its pose and gripper at the action's start (a transit the policy did not predict, so no keypoint
-of the budget) and the action starts over from its first keypoint, on the objects as the first
+to its gripper and pose at the action's start (the gripper first, where the hand is: a fist lets go of
+a block caught between its fingers instead of carrying it off; then a transit. Neither was predicted
+by the policy, so no keypoint of the budget) and the action starts over from its first keypoint, on the objects as the first
 attempt left them: a slide whose block turned aside and was passed by the fist is pushed again
 from behind where it lies. Back where it began, the policy sees the hand as it learned its first
 keypoints; predicted from where the first attempt ended, right above the block, those came down on
@@ -277,7 +278,10 @@ class PolicyExecutor:
                 if (self.tries_again(action.name) and retries < self.config.retries and budget - used >= whole
                         and self._undone(world, action, refs)):
                     try:
-                        self._motion.move_to_keypoint(start, linear=False)   # as it began: the hand, its gripper
+                        if self._motion.gripper_open() != start.gripper_open:   # its gripper as it began, in place
+                            self._motion.move_to_keypoint(Keypoint.from_matrix(world.ee_pose().GetAsMatrix4(),
+                                                                               start.gripper_open), linear=True)
+                        self._motion.move_to_keypoint(start, linear=False)   # then the hand where it began
                     except MotionFailure as err:
                         return Outcome(False, err.cause, f"{action}: back to its start to try again: {err}", used,
                                        world.time - t0)

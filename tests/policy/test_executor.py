@@ -370,10 +370,10 @@ class Verdicts:
         return len(self.asked) > self.undone
 
 
-def _nudges(world, n):
+def _nudges(world, n, gripper_open=True):
     X = world.ee_pose().GetAsMatrix4()
     q = matrix_to_quaternion(X[:3, :3])
-    return [Keypoint(X[:3, 3] + [0.0, 0.0, -0.02 * (k + 1)], q, True) for k in range(n)]
+    return [Keypoint(X[:3, 3] + [0.0, 0.0, -0.02 * (k + 1)], q, gripper_open) for k in range(n)]
 
 
 def test_an_action_the_monitor_finds_undone_is_started_over_within_its_budget(monkeypatch):
@@ -388,6 +388,15 @@ def test_an_action_the_monitor_finds_undone_is_started_over_within_its_budget(mo
     assert [s for _, _, s in policy.seen] == [0, 1, 2, 0, 1, 2]
     assert len(moves) == 5 and np.allclose(moves[2][0].position, begin)     # back where it began, then again
     assert moves[2][0].gripper_open and np.linalg.norm(moves[3][1] - begin) < 0.005
+    # a fist (as a slide's) opens where it is first, letting go of whatever it caught, then goes back open
+    moves.clear()
+    world = _world()
+    outcome = PolicyExecutor(Scripted(_nudges(world, 2, gripper_open=False)), monitor=Verdicts(undone=5)).execute(
+        world, slide, references=refs)
+    assert outcome.completed and outcome.keypoints == 4 and len(moves) == 6
+    opening, back = moves[2][0], moves[3][0]
+    assert opening.gripper_open and np.linalg.norm(opening.position - moves[2][1]) < 1e-9     # in place
+    assert back.gripper_open and np.allclose(back.position, begin) and not moves[4][0].gripper_open
     assert monitor.asked == [(True, "(slide-on block1 block2)", "block", ["block1", "block2"])]   # once: retries=1
     # a monitor that finds it done, no retries, an action not retried, or no room for a whole attempt: no restart
     for config, nudges, action, asked in ((ExecutorConfig(), 2, slide, 1), (ExecutorConfig(retries=0), 2, slide, 0),

@@ -1,0 +1,131 @@
+"""How well the executor's effects monitor (`policy.monitor`) tells an action done from undone: the
+learned policy's first attempts at an action, then the grounder's probabilities of its add effects on
+the final observation against the simulator's truth.
+
+    python benchmarks/monitor_errors.py [--action slide-on] [--trials 90] [--seed-base 5000000] \\
+        [--thresholds 0.3,0.5,0.7,0.9] [--workers 2] [--out FILE.md] [--jsonl FILE]
+
+Each trial is `policy.evaluate`'s (the same tasks round-robin, scenes, expert prefix and seeds, a failed
+prefix retried on the next seed) with the committed policy, fine stage and grounder as locator (its
+positions refined for the policy's `REFINED_ACTIONS`, as `policy.evaluate` does) and the executor's defaults but `retries` 0, so it is the first attempt that is judged. The monitor is the
+grounder of `--locator` (`policy.monitor.load_monitor`), on the cameras' images only; success is the
+simulator's (the action's add and delete effects hold). A row per threshold: the failed attempts it
+judges done (no second attempt: missed) and the successful ones it judges undone (tried again). The
+default seeds are the validation trials' (5,000,000+), not the test's.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+POLICY, FINE = "policy/checkpoints/policy.safetensors", "policy/checkpoints/fine.safetensors"
+LOCATOR = "grounding/checkpoints/grounder.safetensors"
+
+
+def run_trial(job: tuple) -> dict:
+    """One first attempt: (trial, task, action, seed base, policy, fine, locator) -> its seed, success and
+    the monitor's probability of each add effect (None where every seed's expert prefix failed)."""
+    import torch
+
+    from planner import Action
+    from policy import evaluate
+    from policy.monitor import load_monitor
+    from sim.references import canonical_views
+    from sim.tasks import get_task
+    i, task_name, action_name, base, policy, fine, locator = job
+    torch.set_num_threads(1)
+    evaluate.quiet_drake()
+    for k in range(evaluate.MAX_ATTEMPTS):
+        seed = evaluate.trial_seed(base, i, k)
+        try:
+            result, world = evaluate.attempt(task_name, action_name, seed, policy, executor={"retries": 0}, fine=fine,
+                                             locator=locator, locator_refine=evaluate.locator_refinement(None, locator))
+        except evaluate.PrefixFailure:
+            continue
+        task = get_task(task_name)
+        scene = task.scene(seed)
+        action = Action(*result["action"].strip("()").split())
+        p = load_monitor(locator).probabilities(world.observe(), action, task.objects(scene),
+                                                dict(canonical_views(scene, seed=seed)))
+        return {"trial": i, "task": task_name, "seed": seed, "success": bool(result["success"]),
+                "p": {str(a): round(v, 4) for a, v in p.items()}}
+    return {"trial": i, "task": task_name, "seed": None, "success": None, "p": {}}
+
+
+def judged_done(trial: dict, threshold: float) -> bool:
+    """The monitor's verdict at `threshold`: every judged add effect at least that likely."""
+    return all(v >= threshold for v in trial["p"].values())
+
+
+def markdown(trials: list[dict], thresholds: list[float], command: str, action: str, base: int) -> str:
+    t = [x for x in trials if x["success"] is not None]
+    good, bad = [x for x in t if x["success"]], [x for x in t if not x["success"]]
+    lines = [f"# The effects monitor on {action}'s first attempts: failures judged done, successes judged undone", "",
+             f"Regenerate: `{command}`", "",
+             f"{len(t)} trials (seeds {base:,} + trial), the learned policy's first attempt each (`retries` 0): "
+             f"{len(good)} succeeded, {len(bad)} failed (the simulator's truth). The monitor judges the action done "
+             "when every add effect has at least the threshold's probability by the grounder, on the cameras' images.",
+             "", "| threshold | failures judged done (not tried again) | successes judged undone (tried again) |",
+             "|---|---|---|"]
+    for th in thresholds:
+        missed = [x for x in bad if judged_done(x, th)]
+        retried = [x for x in good if not judged_done(x, th)]
+        lines.append(f"| {th:g} | {len(missed)}/{len(bad)} | {len(retried)}/{len(good)} |")
+    lines += ["", "Failed first attempts (trial: the add effects' probabilities):", ""]
+    lines += [f"- {x['trial']} (seed {x['seed']:,}): " + ", ".join(f"{a} {v:.2f}" for a, v in x["p"].items()) for x in bad]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--action", default="slide-on")
+    ap.add_argument("--trials", type=int, default=90)
+    ap.add_argument("--seed-base", type=int, default=5_000_000)
+    ap.add_argument("--thresholds", default="0.3,0.5,0.7,0.9", help="comma-separated probabilities in (0, 1)")
+    ap.add_argument("--policy", default=POLICY)
+    ap.add_argument("--fine", default=FINE)
+    ap.add_argument("--locator", default=LOCATOR, help="the grounder that locates and judges")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", help="write the Markdown here (default: print it)")
+    ap.add_argument("--jsonl", help="and every trial as a JSON line here")
+    args = ap.parse_args(argv)
+    from policy.evaluate import ACTIONS, action_tasks, select_tasks
+    try:
+        thresholds = [float(x) for x in args.thresholds.split(",") if x.strip()]
+    except ValueError:
+        thresholds = []
+    if not thresholds or not all(0.0 < x < 1.0 for x in thresholds):
+        print(f"error: --thresholds: comma-separated probabilities in (0, 1), got {args.thresholds!r}", file=sys.stderr)
+        return 2
+    if args.action not in ACTIONS or args.trials < 1 or args.workers < 1:
+        print(f"error: --action one of {', '.join(ACTIONS)}; --trials and --workers at least 1", file=sys.stderr)
+        return 2
+    for flag, path in (("--policy", args.policy), ("--fine", args.fine), ("--locator", args.locator)):
+        if not Path(path).is_file():
+            print(f"error: {flag} {path}: no such file", file=sys.stderr)
+            return 2
+    tasks = action_tasks(select_tasks("tasks"))[args.action]
+    jobs = [(i, tasks[i % len(tasks)], args.action, args.seed_base, args.policy, args.fine, args.locator)
+            for i in range(args.trials)]
+    from tqdm import tqdm
+    with ProcessPoolExecutor(args.workers) as pool:
+        trials = list(tqdm(pool.map(run_trial, jobs), total=len(jobs), desc="trials"))
+    command = "python benchmarks/monitor_errors.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    text = markdown(trials, thresholds, command, args.action, args.seed_base)
+    from sim.scene import atomic_write_text
+    if args.jsonl:
+        atomic_write_text(Path(args.jsonl), "".join(json.dumps(x) + "\n" for x in trials))
+    if args.out:
+        atomic_write_text(Path(args.out), text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

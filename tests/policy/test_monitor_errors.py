@@ -1,0 +1,32 @@
+"""benchmarks/monitor_errors.py: the effects monitor's verdicts on the policy's first attempts."""
+
+
+def test_a_first_attempt_is_judged_by_the_grounder_on_its_add_effects(load_script):
+    errors = load_script("monitor_errors")
+    m = errors
+    trial = m.run_trial((0, "slide_block_to_target", "slide-on", 5_000_000, m.POLICY, m.FINE, m.LOCATOR))
+    assert trial["seed"] == 5_000_000 and isinstance(trial["success"], bool)
+    assert set(trial["p"]) == {"(on block1 pad1)", "(above block1 pad1)"}
+    assert all(0.0 <= v <= 1.0 for v in trial["p"].values())
+
+
+def test_the_table_counts_missed_failures_and_retried_successes_per_threshold(load_script):
+    m = load_script("monitor_errors")
+    trials = [{"trial": 0, "seed": 1, "success": True, "p": {"(on a b)": 0.6}},
+              {"trial": 1, "seed": 2, "success": False, "p": {"(on a b)": 0.8, "(above a b)": 0.4}},
+              {"trial": 2, "seed": 3, "success": False, "p": {"(on a b)": 0.95}},
+              {"trial": 3, "seed": None, "success": None, "p": {}}]
+    assert m.judged_done(trials[0], 0.5) and not m.judged_done(trials[1], 0.5)   # every effect must pass
+    text = m.markdown(trials, [0.5, 0.9], "cmd", "slide-on", 1)
+    assert "| 0.5 | 1/2 | 0/1 |" in text and "| 0.9 | 1/2 | 1/1 |" in text
+    assert "3 trials" in text and "Regenerate: `cmd`" in text and "- 1 (seed 2): (on a b) 0.80, (above a b) 0.40" in text
+
+
+def test_bad_arguments_are_named(load_script, capsys):
+    m = load_script("monitor_errors")
+    assert m.main(["--thresholds", "0.5,1.2"]) == 2
+    assert "--thresholds" in capsys.readouterr().err
+    assert m.main(["--action", "fly"]) == 2
+    assert "--action" in capsys.readouterr().err
+    assert m.main(["--locator", "nope.safetensors"]) == 2
+    assert "nope.safetensors" in capsys.readouterr().err
