@@ -728,6 +728,14 @@ def write_config(out: Path, config: dict) -> None:
     atomic_write_text(out / CONFIG_FILE, json.dumps(config, indent=1))
 
 
+def executor_actions(ap: argparse.ArgumentParser, field: str, what: str) -> None:
+    """A --FIELD flag (dashes for underscores) naming the actions of an `ExecutorConfig` action list."""
+    from policy.executor import ExecutorConfig
+    default = ",".join(getattr(ExecutorConfig, field))
+    ap.add_argument("--" + field.replace("_", "-"), default=default, metavar="A,B|all|none",
+                    help=f"{what} (ExecutorConfig.{field}, default {default}; all: every action; none: no action)")
+
+
 def main(argv: list[str] | None = None) -> int:
     from policy.executor import ExecutorConfig
     ap = argparse.ArgumentParser(prog="python -m policy.evaluate", description=__doc__.split("\n\n")[0],
@@ -750,9 +758,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refine", type=int, default=ExecutorConfig.refine, metavar="N",
                     help="the executor looks again up to N times on the way to each far keypoint of the --refine-actions "
                          f"(ExecutorConfig.refine, default {ExecutorConfig.refine}; 0: never)")
-    ap.add_argument("--refine-actions", default=",".join(ExecutorConfig.refine_actions), metavar="A,B|all",
-                    help="the actions that look again (ExecutorConfig.refine_actions, default "
-                         f"{','.join(ExecutorConfig.refine_actions)}; all: every action)")
+    executor_actions(ap, "refine_actions", "the actions that look again")
     ap.add_argument("--relax", type=int, default=0, metavar="N",
                     help="an unreachable rotation is tried turned part of the way, up to N times (ExecutorConfig.relax)")
     ap.add_argument("--turn-first", type=float, default=0.0, metavar="DEG",
@@ -770,9 +776,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--retries", type=int, default=ExecutorConfig.retries, metavar="N",
                     help="an action of --retry-actions that the --locator grounder finds undone when the policy says done "
                          f"is started over, up to N times (ExecutorConfig.retries, default {ExecutorConfig.retries}; 0: never)")
-    ap.add_argument("--retry-actions", default=",".join(ExecutorConfig.retry_actions), metavar="A,B|all",
-                    help="the actions tried again (ExecutorConfig.retry_actions, default "
-                         f"{','.join(ExecutorConfig.retry_actions)}; all: every action)")
+    executor_actions(ap, "retry_actions", "the actions tried again")
     ap.add_argument("--no-square-push", dest="square_push", action="store_false",
                     help="an empty fist pushes with the fingers as predicted (default: it turns them across the push "
                          "first, ExecutorConfig.square_push)")
