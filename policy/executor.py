@@ -70,11 +70,11 @@ Trying again (`retries` > 0, 1 by default, for the actions in `retry_actions`: s
 policy says such an action is done, the executor's `monitor` (`policy.monitor.EffectsMonitor`: the
 learned grounder on the cameras' images) is asked whether its add effects hold; where they do not
 and the budget still has room for a whole attempt (the expert's keypoint count), the hand goes back
-to its gripper and pose at the action's start (the gripper first, where the hand is: a fist lets go of
-a block caught between its fingers instead of carrying it off; then a transit. Neither was predicted
-by the policy, so no keypoint of the budget) and the action starts over from its first keypoint, on the objects as the first
-attempt left them: a slide whose block turned aside and was passed by the fist is pushed again
-from behind where it lies. Back where it began, the policy sees the hand as it learned its first
+to its gripper and pose at the action's start (the gripper first, where the hand is: a fist lets go
+of a block caught between its fingers instead of carrying it off; then a transit; neither was
+predicted by the policy, so neither counts in the budget) and the action starts over from its first
+keypoint, on the objects as the first attempt left them: a slide whose block turned aside and was
+passed by the fist is pushed again from behind where it lies. Back where it began, the policy sees the hand as it learned its first
 keypoints; predicted from where the first attempt ended, right above the block, those came down on
 it (docs/policy/slide_retry.md). Without a monitor (no grounder given), no action is tried again.
 
