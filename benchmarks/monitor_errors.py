@@ -50,7 +50,7 @@ def run_trial(job: tuple) -> dict:
             continue
         task = get_task(task_name)
         scene = task.scene(seed)
-        action = Action(*result["action"].strip("()").split())
+        action = Action.parse(result["action"])
         p = load_monitor(locator).probabilities(world.observe(), action, task.objects(scene),
                                                 dict(canonical_views(scene, seed=seed)))
         return {"trial": i, "task": task_name, "seed": seed, "success": bool(result["success"]),
