@@ -8,7 +8,7 @@ the final observation against the simulator's truth.
 Each trial is `policy.evaluate`'s (the same tasks round-robin, scenes, expert prefix and seeds, a failed
 prefix retried on the next seed) with the committed policy, fine stage and grounder as locator (its
 positions refined for the policy's `REFINED_ACTIONS`, as `policy.evaluate` does) and the executor's defaults but `retries` 0, so it is the first attempt that is judged. The monitor is the
-grounder of `--locator` (`policy.monitor.load_monitor`), on the cameras' images only; success is the
+grounder of `--locator` (`policy.monitor.load_monitor`, `judge`), on the cameras' images only; success is the
 simulator's (the action's add and delete effects hold). A row per threshold: the failed attempts it
 judges done (no second attempt: missed) and the successful ones it judges undone (tried again). The
 default seeds are the validation trials' (5,000,000+), not the test's.
@@ -51,16 +51,17 @@ def run_trial(job: tuple) -> dict:
         task = get_task(task_name)
         scene = task.scene(seed)
         action = Action.parse(result["action"])
-        p = load_monitor(locator).probabilities(world.observe(), action, task.objects(scene),
-                                                dict(canonical_views(scene, seed=seed)))
+        judged = load_monitor(locator).judge(world.observe(), action, task.objects(scene),
+                                             dict(canonical_views(scene, seed=seed)))
         return {"trial": i, "task": task_name, "seed": seed, "success": bool(result["success"]),
-                "p": {str(a): round(v, 4) for a, v in p.items()}}
-    return {"trial": i, "task": task_name, "seed": None, "success": None, "p": {}}
+                "p": {str(a): round(v, 4) for a, v in judged.probabilities.items()}, "unseen": list(judged.unseen)}
+    return {"trial": i, "task": task_name, "seed": None, "success": None, "p": {}, "unseen": []}
 
 
-def judged_done(trial: dict, threshold: float) -> bool:
-    """The monitor's verdict at `threshold`: every judged add effect at least that likely."""
-    return all(v >= threshold for v in trial["p"].values())
+def judged_done(trial: dict, threshold: float, seen: bool = True) -> bool:
+    """The monitor's verdict at `threshold`: every judged add effect at least that likely and, with
+    `seen`, every argument that stands seen standing (`policy.monitor.SEEN`)."""
+    return not (seen and trial.get("unseen")) and all(v >= threshold for v in trial["p"].values())
 
 
 def markdown(trials: list[dict], thresholds: list[float], command: str, action: str, base: int) -> str:
@@ -70,15 +71,24 @@ def markdown(trials: list[dict], thresholds: list[float], command: str, action: 
              f"Regenerate: `{command}`", "",
              f"{len(t)} trials (seeds {base:,} + trial), the learned policy's first attempt each (`retries` 0): "
              f"{len(good)} succeeded, {len(bad)} failed (the simulator's truth). The monitor judges the action done "
-             "when every add effect has at least the threshold's probability by the grounder, on the cameras' images.",
-             "", "| threshold | failures judged done (not tried again) | successes judged undone (tried again) |",
-             "|---|---|---|"]
+             "when every add effect has at least the threshold's probability by the grounder, on the cameras' images, "
+             "and (the monitor's default; rows marked *probabilities only* without it) every argument of a kind that "
+             "stands was seen standing where the grounder located it (`policy.monitor.SEEN`).",
+             "", "| threshold | check | failures judged done (not tried again) | successes judged undone (tried again) |",
+             "|---|---|---|---|"]
     for th in thresholds:
-        missed = [x for x in bad if judged_done(x, th)]
-        retried = [x for x in good if not judged_done(x, th)]
-        lines.append(f"| {th:g} | {len(missed)}/{len(bad)} | {len(retried)}/{len(good)} |")
-    lines += ["", "Failed first attempts (trial: the add effects' probabilities):", ""]
-    lines += [f"- {x['trial']} (seed {x['seed']:,}): " + ", ".join(f"{a} {v:.2f}" for a, v in x["p"].items()) for x in bad]
+        for seen in (False, True):
+            missed = [x for x in bad if judged_done(x, th, seen)]
+            retried = [x for x in good if not judged_done(x, th, seen)]
+            lines.append(f"| {th:g} | {'seen standing too' if seen else 'probabilities only'} | "
+                         f"{len(missed)}/{len(bad)} | {len(retried)}/{len(good)} |")
+    lines += ["", "Failed first attempts (trial: the add effects' probabilities; arguments not seen standing):", ""]
+    lines += [f"- {x['trial']} (seed {x['seed']:,}): " + ", ".join(f"{a} {v:.2f}" for a, v in x["p"].items())
+              + ("; not seen: " + ", ".join(x["unseen"]) if x.get("unseen") else "") for x in bad]
+    unseen_good = [x for x in good if x.get("unseen")]
+    if unseen_good:
+        lines += ["", "Successful first attempts with an argument not seen standing: "
+                  + ", ".join(f"{x['trial']} ({', '.join(x['unseen'])})" for x in unseen_good) + "."]
     return "\n".join(lines) + "\n"
 
 

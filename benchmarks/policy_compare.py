@@ -112,7 +112,8 @@ def options(result: dict) -> str:
         parts.append(f"locator `{result['locator']}`")
     refined = result.get("locator_refine")
     if refined:
-        parts.append("its positions refined for " + ("every action" if refined is True else ",".join(refined)))
+        parts.append("its positions refined for " + ("every action" if refined is True else ",".join(refined))
+                     + (f", standing kinds rising {result['locator_stand']:g} m" if result.get("locator_stand") else ""))
     return "".join(f", {p}" for p in parts)
 
 

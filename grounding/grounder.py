@@ -59,15 +59,20 @@ class LearnedGrounder:
                  from_observation(observation, names, references, c.size, c.cameras).items()}
         return atoms, rows, scene
 
-    @torch.no_grad()
     def ground(self, observation, objects: Mapping[str, str], references: Mapping[str, np.ndarray]) -> dict[Atom, float]:
+        return self.ground_parts(observation, objects, references)[0]
+
+    @torch.no_grad()
+    def ground_parts(self, observation, objects: Mapping[str, str], references: Mapping[str, np.ndarray]):
+        """`ground`'s probabilities and the `grounding.refine.Parts` they were revised with (objects in the
+        order of `objects`; None where nothing was refined: no refinement, or neither rules nor head)."""
         names = list(objects)
         atoms, rows, scene = self.inputs(observation, objects, references)
         logits, located = self.model(scene, rows)
         p = torch.sigmoid(logits[0]).cpu().numpy()
         out = {a: float(x) for a, x in zip(atoms, p)}
         positions = None if located is None else located[0, :len(names)].cpu().numpy()
-        extents = None
+        extents = parts = None
         if positions is not None and self.refine is not None and (self.rules or self.head is not None):
             parts = self.refined(observation, names, references, positions, [objects[n] for n in names])
             positions, extents = parts.centres, parts.extents
@@ -75,7 +80,7 @@ class LearnedGrounder:
                 out = self.head.revise_state(out, {n: objects[n] for n in names}, parts)
         if self.rules:
             out = atoms_of(consistent(arrays(out, names), self.rules, positions, extents=extents), atoms, names)
-        return out
+        return out, parts
 
     def refined(self, observation, names: Sequence[str], references: Mapping[str, np.ndarray],
                 located: np.ndarray, kinds: Sequence[str] | None = None):

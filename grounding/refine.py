@@ -21,6 +21,12 @@ of `benchmarks/grounding_localisation.py --frames`).
     centres, moved = refine_centres(points, colours, references, located, kinds=kinds)
     parts = refine_parts(points, colours, references, located, kinds=kinds)  # + each part's extent and shape
 
+With `stand` > 0 and kinds given, an object of a kind that stands (`STANDS`: at least 4 cm tall at its default
+size, `sim.objects.nominal_height`) whose part rises less than `stand` above the table plane (95th-percentile
+height), or that has none, is sought again among the points higher than that, from the matched point nearest its
+located centre anywhere in the window (no `seed` nor `max_shift` limit): a blue block beside a navy pad is
+located on the pad and its colour part is the pad's, a flat part no block has (docs/policy/locator_stand.md).
+
 `refine_parts` also says what was seen of each object's part (`Parts.shapes`, `SHAPE_FIELDS`: its box,
 heights above the table plane, size), skipped kinds included: what `grounding.parts_head` reads.
 
@@ -29,7 +35,7 @@ centres: no masks, no poses (those score it: `benchmarks/grounding_consistency.p
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -50,12 +56,27 @@ class RefineConfig:
     levels: int = 16              # reference colours kept on this many levels a channel (distinct ones)
     table_cut: float = 0.004      # m: a refused part is sought again above the table plane + this (0: never)
     skip_kinds: tuple[str, ...] = ("broom", "drawer", "tap")  # kinds left as located (where kinds are given)
+    stand: float = 0.0            # m: a standing kind's part must rise this high, else it is sought again (0: never)
 
     def __post_init__(self):
         positive = ("window", "height", "voxel", "seed", "max_shift", "max_extent", "angle")
-        bad = [f for f in positive if not getattr(self, f) > 0] + (["table_cut"] if not self.table_cut >= 0 else [])
+        bad = [f for f in positive if not getattr(self, f) > 0] + [f for f in ("table_cut", "stand")
+                                                                   if not getattr(self, f) >= 0]
         if bad or self.min_points < 1 or self.levels < 2 or not 0 < self.brightness[0] < self.brightness[1]:
             raise ValueError(f"RefineConfig: {', '.join(bad) or 'min_points, levels or brightness'} out of range")
+
+
+STANDS = 0.04
+"""m: kinds at least this tall at their default size (`sim.objects.nominal_height`) stand (`RefineConfig.stand`)."""
+
+
+def stands(kind: str) -> bool:
+    """Whether objects of PDDL type `kind` stand (`STANDS`); False for a type no object kind has."""
+    from sim.objects import nominal_height
+    try:
+        return nominal_height(kind) >= STANDS
+    except ValueError:
+        return False
 
 
 SHAPE_FIELDS = ("x_lo", "x_hi", "y_lo", "y_hi", "bottom", "top", "low", "high", "log_points", "above_table", "shift")
@@ -246,13 +267,26 @@ def refine_parts(points: np.ndarray, colours: np.ndarray, references: np.ndarray
         for i in again:
             retried[i] = find_part(above, above_cells, palettes[i], located[i], config)
             accepted[i] = _accept(retried[i], located[i], config)
+    parts = [_shape_part(first[i], retried[i], accepted[i] is not None, config) for i in range(len(located))]
+    if config.stand > 0 and kinds is not None and len(points):
+        keep = points[:, 2] > table + config.stand
+        anywhere = replace(config, seed=2.0 * config.window, max_shift=2.0 * config.window)
+        for i in range(len(located)):
+            if moves[i] and stands(kinds[i]) and not _rises(parts[i], table, config.stand):
+                found = find_part(points[keep], cells[keep], palettes[i], located[i], anywhere)
+                if _accept(found, located[i], anywhere) is not None:
+                    accepted[i], retried[i], parts[i] = _accept(found, located[i], anywhere), found, found
     for i in range(len(located)):
         if accepted[i] is not None and moves[i]:
             out[i], extents[i] = accepted[i]
-        part = _shape_part(first[i], retried[i], accepted[i] is not None, config)
-        if part is not None:
-            shapes[i] = part_shape(part, located[i], table, part is retried[i])
+        if parts[i] is not None:
+            shapes[i] = part_shape(parts[i], located[i], table, parts[i] is retried[i])
     return Parts(out, extents, shapes, table)
+
+
+def _rises(part: np.ndarray | None, table: float, height: float) -> bool:
+    """Whether a part's 95th-percentile height is at least `height` above the table plane."""
+    return part is not None and np.percentile(part[:, 2], 95) - table >= height
 
 
 def refine_centres(points: np.ndarray, colours: np.ndarray, references: np.ndarray, located: np.ndarray,

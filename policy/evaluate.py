@@ -120,20 +120,32 @@ def check_seeds(base: int, trials: int, attempts: int) -> None:
 _POLICIES: dict[str, object] = {}   # one loaded checkpoint per process
 
 
-def refinement(locator_refine) -> dict:
+def refinement(locator_refine, stand: float = 0.0) -> dict:
     """`load_policy`'s refinement arguments for a run's `locator_refine`: False/absent (none), True
-    (every action, runs before session 25) or the names of the actions refined."""
+    (every action, runs before session 25) or the names of the actions refined; `stand`: its
+    `RefineConfig.stand` (m; 0: standing kinds need not stand, as before session 27)."""
     if not locator_refine:
         return {"refine": None}
-    return {"refine": "default", "refine_actions": None if locator_refine is True else tuple(locator_refine)}
+    from grounding.refine import RefineConfig
+    return {"refine": RefineConfig(stand=stand), "refine_actions": None if locator_refine is True else tuple(locator_refine)}
 
 
-def load(checkpoint: str, fine: str | None = None, locator: str | None = None, locator_refine: bool | list = False):
+def default_stand() -> float:
+    """The policy's own `RefineConfig.stand` (`policy.learned.STAND`)."""
+    from policy.learned import STAND
+    return STAND
+
+
+def load(checkpoint: str, fine: str | None = None, locator: str | None = None, locator_refine: bool | list = False,
+         locator_stand: float | None = None):
     """The policy of a checkpoint file, with the fine stage of checkpoint `fine` and the arguments
     located by grounder `locator` when given (`locator_refine`: its positions refined, `grounding.refine`:
-    True for every action, or the actions named; cached per process); BadInput naming the file when it is
-    missing or cannot be loaded."""
-    key = (checkpoint, fine, locator, locator_refine if isinstance(locator_refine, bool) else tuple(locator_refine))
+    True for every action, or the actions named; `locator_stand`: how high a standing kind's part must rise,
+    None: the policy's default; cached per process); BadInput naming the file when it is missing or cannot be
+    loaded."""
+    stand = default_stand() if locator_stand is None else float(locator_stand)
+    key = (checkpoint, fine, locator, locator_refine if isinstance(locator_refine, bool) else tuple(locator_refine),
+           stand)
     if key in _POLICIES:
         return _POLICIES[key]
     if fine is not None and not Path(fine).is_file():
@@ -149,7 +161,7 @@ def load(checkpoint: str, fine: str | None = None, locator: str | None = None, l
     except ImportError as err:
         raise BadInput(f"checkpoint {checkpoint}: policy.load_policy is not available ({err})") from None
     try:
-        policy = load_policy(path, fine=fine, locator=locator, **refinement(locator_refine))
+        policy = load_policy(path, fine=fine, locator=locator, **refinement(locator_refine, stand))
     except Exception as err:   # a corrupt or foreign file: whatever the loader raises, named
         raise BadInput(f"checkpoint {checkpoint}{f' with --fine {fine}' if fine else ''}"
                        f"{f' with --locator {locator}' if locator else ''}: cannot be loaded: "
@@ -205,12 +217,13 @@ def camera_config(policy):
 
 def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", record: bool = False,
             executor: dict | None = None, fine: str | None = None, locator: str | None = None,
-            locator_refine: bool | list = False) -> tuple[dict, object]:
+            locator_refine: bool | list = False, locator_stand: float | None = None) -> tuple[dict, object]:
     """One attempt at a trial: (result, world). `checkpoint`: a file, `expert`, or a KeypointPolicy
     object; `executor`: `ExecutorConfig` fields (the defaults where absent); `fine`: a fine-stage
     checkpoint the policy refines its first keypoints with (`policy.fine`); `locator`: a grounding
     checkpoint that locates the action's arguments for the policy (`policy.learned`), its positions
-    refined with `locator_refine` (`grounding.refine`: True every action's, or a list of those refined). PrefixFailure when the policy's action is not reached."""
+    refined with `locator_refine` (`grounding.refine`: True every action's, or a list of those refined; `locator_stand`:
+    `load`'s). PrefixFailure when the policy's action is not reached."""
     from planner import load_domain
     from planner.validator import NotApplicable, apply_action
     from sim.expert import Expert
@@ -229,7 +242,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
     except TaskError as err:
         raise PrefixFailure("scene", str(err)) from None
     if isinstance(checkpoint, (str, Path)):
-        policy = None if checkpoint == EXPERT else load(str(checkpoint), fine, locator, locator_refine)
+        policy = None if checkpoint == EXPERT else load(str(checkpoint), fine, locator, locator_refine, locator_stand)
     else:
         policy = checkpoint
     needs_obs = policy is not None and policy.needs_observation
@@ -316,7 +329,8 @@ def run_trial(job: dict) -> dict:
         try:
             result, world = attempt(job["task"], job["action"], seed, job["checkpoint"], record=want,
                                     executor=job.get("executor"), fine=job.get("fine"), locator=job.get("locator"),
-                                    locator_refine=job.get("locator_refine", False))
+                                    locator_refine=job.get("locator_refine", False),
+                                    locator_stand=job.get("locator_stand"))
         except PrefixFailure as err:
             failures.append({"attempt": k, "seed": seed, "cause": err.cause, "message": str(err)[:400]})
             continue
@@ -421,7 +435,8 @@ def report(out: Path, config: dict, command: str, json_path: Path | None = None,
                "checkpoint": config["checkpoint"], "checkpoint_sha256_16": config["checkpoint_id"],
                "command": command, "seed_base": config["seed_base"], "executor": executor_options(config),
                "fine": config.get("fine"), "locator": config.get("locator"),
-               "locator_refine": config.get("locator_refine", False), "target": TARGET,
+               "locator_refine": config.get("locator_refine", False),
+               "locator_stand": config.get("locator_stand", 0.0), "target": TARGET,
                "not_used": [a for a in ACTIONS if not table.get(a)], "action_tasks": table,
                "per_action": per_action, "thesis_table_5_7": {a: thesis_cell(a).rstrip("¹") for a in ACTIONS},
                "recordings": {a: r for a, r in recordings.items() if r},
@@ -655,6 +670,9 @@ def executor_text(results: dict) -> str:
         if refined:
             text += ", refined from the full-resolution frames (`grounding.refine`)"
             text += "" if refined is True else " for " + ", ".join(refined)
+            if results.get("locator_stand"):
+                text += (f", an argument of a kind that stands sought where its part rises {results['locator_stand']:g} m "
+                         "above the table (`RefineConfig.stand`)")
         text += ". "
     if results.get("fine"):
         text += (f"First keypoints (with a two-step stage, also those after the approach) were refined by the fine "
@@ -684,11 +702,12 @@ def locator_refinement(text: str | None, locator: str | None) -> bool | list:
 
 def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_attempts: int,
             executor: dict | None = None, fine: str | None = None, locator: str | None = None,
-            locator_refine: bool | list = False) -> dict:
+            locator_refine: bool | list = False, locator_stand: float = 0.0) -> dict:
     """OUT's configuration (`write_config` writes it; a rerun must match it). `executor`: the
     `ExecutorConfig` fields set (defaults left out); `fine`: a fine-stage checkpoint or None;
     `locator`: a grounding checkpoint locating the arguments, or None; `locator_refine`: its positions refined
-    (True: every action's; a list: those actions'; False: none)."""
+    (True: every action's; a list: those actions'; False: none); `locator_stand`: with them, how high a standing
+    kind's part must rise (kept where > 0: runs before session 27 had none)."""
     from dataclasses import asdict
 
     from policy.executor import ExecutorConfig
@@ -704,6 +723,8 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
         config.update(locator=locator, locator_id=checkpoint_id(locator))
     if locator_refine:
         config.update(locator_refine=True if locator_refine is True else list(locator_refine))
+        if locator_stand > 0:
+            config.update(locator_stand=float(locator_stand))
     path = out / CONFIG_FILE
     if path.is_file():
         try:
@@ -712,7 +733,8 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
             old = None
         if old is not None:
             old = {**old, "executor": executor_options(old), "fine_id": old.get("fine_id")}
-            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "fine_id", "locator_id", "locator_refine")
+            keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "fine_id", "locator_id", "locator_refine",
+                    "locator_stand")
             # every executor field where the run kept them (a default changed since the run counts, the same
             # executor asked for by other flags since a default changed does not), else the options it set
             keys += ("executor_all",) if "executor_all" in old else ("executor",)
@@ -788,6 +810,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refine-locator", nargs="?", const="all", default=None, metavar="A,B|all|none",
                     help="the actions whose --locator positions are first refined from the full-resolution frames "
                          "(grounding.refine; alone: all; default: the policy's, policy.learned.REFINED_ACTIONS)")
+    ap.add_argument("--locator-stand", type=float, default=None, metavar="M",
+                    help="refined arguments of kinds that stand must have a part rising this high above the table, "
+                         "else they are sought where one does (grounding.refine.RefineConfig.stand; 0: not asked; "
+                         "default: the policy's, policy.learned.STAND)")
     ap.add_argument("--no-record", dest="record", action="store_false",
                     help="no Meshcat recordings (default: the first success and failure per action)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -799,8 +825,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.trials < 0 or args.workers < 1 or args.max_attempts < 1:
             raise BadInput("--trials must be >= 0, --workers and --max-attempts >= 1")
         args.refine_locator = locator_refinement(args.refine_locator, args.locator)
+        if args.locator_stand is None:
+            args.locator_stand = default_stand()
+        if args.locator_stand < 0:
+            raise BadInput(f"--locator-stand must be >= 0 (m), got {args.locator_stand:g}")
         if args.checkpoint != EXPERT:
-            load(args.checkpoint, args.fine, args.locator, args.refine_locator)
+            load(args.checkpoint, args.fine, args.locator, args.refine_locator, args.locator_stand)
         elif args.fine or args.locator:
             raise BadInput("--fine and --locator serve a learned policy, not the expert")
         tasks = select_tasks(args.tasks)
@@ -817,7 +847,7 @@ def main(argv: list[str] | None = None) -> int:
         default = lambda k: list(getattr(ExecutorConfig, k)) if k in listed else getattr(ExecutorConfig, k)  # noqa: E731
         executor = {k: v for k, v in chosen.items() if v != default(k)}
         config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, executor, args.fine,
-                         args.locator, args.refine_locator)
+                         args.locator, args.refine_locator, args.locator_stand)
         dataset = dataset_metrics(args.checkpoint, args.data) if args.data else None
         write_config(out, config)
     except BadInput as err:
@@ -840,7 +870,7 @@ def main(argv: list[str] | None = None) -> int:
             jobs.append({"action": a, "trial": i, "task": users[i % len(users)], "seed_base": args.seed_base,
                          "max_attempts": args.max_attempts, "checkpoint": args.checkpoint, "path": str(path),
                          "executor": executor, "fine": args.fine, "locator": args.locator,
-                         "locator_refine": args.refine_locator,
+                         "locator_refine": args.refine_locator, "locator_stand": args.locator_stand,
                          "recordings": str(out / "recordings" / a) if args.record else None})
     print(f"{len(jobs)} trials to run ({done} already done), {args.workers} worker(s)", flush=True)
     from tqdm import tqdm

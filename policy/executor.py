@@ -124,6 +124,7 @@ class KeypointPolicy(Protocol):
     + progress -> next keypoint."""
 
     needs_observation: bool
+    # optional `needs_kinds` (True): predict also takes `kinds`, the problem's objects' PDDL types (name -> type)
 
     def predict(self, observation: Observation | None, action: Action,
                 references: Mapping[str, np.ndarray], step: int) -> Prediction:
@@ -240,10 +241,14 @@ class PolicyExecutor:
         only = self.config.retry_actions
         return self.monitor is not None and self.config.retries > 0 and (only is None or action_name in only)
 
+    @staticmethod
+    def _objects(world) -> dict[str, str]:
+        """The problem's objects and their PDDL types (what the planner knows of them)."""
+        return {o.name: o.pddl_type for o in world.scene.objects}
+
     def _undone(self, world, action: Action, refs: Mapping[str, np.ndarray]) -> bool:
         """The monitor's verdict: the action's effects do not hold."""
-        objects = {o.name: o.pddl_type for o in world.scene.objects}     # the problem's objects and types
-        return not self.monitor.holds(world.observe(), action, objects, refs)
+        return not self.monitor.holds(world.observe(), action, self._objects(world), refs)
 
     def budget(self, action: Action) -> int:
         return math.ceil(self.config.budget_factor * EXPERT_KEYPOINTS.get(action.name, 4))
@@ -257,10 +262,12 @@ class PolicyExecutor:
         budget = self.budget(action)
         t0 = world.time
 
+        kinds = {"kinds": self._objects(world)} if getattr(self.policy, "needs_kinds", False) else {}
+
         def ask(step: int) -> Prediction | Outcome:
             obs = world.observe() if self.policy.needs_observation else None
             try:
-                return self.policy.predict(obs, action, refs, step)
+                return self.policy.predict(obs, action, refs, step, **kinds)
             except (ValueError, RuntimeError) as err:
                 return Outcome(False, "error", f"{action}: the policy failed at keypoint {step}: {err}", step,
                                world.time - t0)

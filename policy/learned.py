@@ -20,7 +20,10 @@ a push through the block's centre must be on its line to about a centimetre (the
 moved 1, 2, 3 cm across the line succeed 95, 82, 33% of the time, docs/policy/push_tolerance.md), and the refined
 anchors are a few millimetres off where the located ones are 1-2 cm off now and then (on validation
 seeds slide-on 79 -> 83 of 90, docs/policy/slide_val.md), while the policy's grasps learned the
-grounder's own biases (every action refined: docs/policy/locator_refine.md).
+grounder's own biases (every action refined: docs/policy/locator_refine.md). The refinement asks an argument
+of a kind that stands to be found standing (`STAND`, `grounding.refine.RefineConfig.stand`: a blue block beside
+a navy pad is otherwise located on the pad, docs/policy/locator_stand.md); it reads the objects' PDDL types,
+which the executor gives a policy that `needs_kinds` (the problem's objects, as the planner knows them).
 """
 from __future__ import annotations
 
@@ -40,6 +43,9 @@ from sim.keypoint import Keypoint, matrix_to_quaternion
 
 REFINED_ACTIONS: tuple[str, ...] = ("slide-on",)
 """The actions whose located arguments are refined by default (module doc)."""
+STAND = 0.01
+"""m: by default a refined argument of a kind that stands must rise this high above the table (`RefineConfig.stand`;
+a block is 4-6 cm tall, a pad 0.2 cm, docs/policy/locator_stand.md)."""
 
 
 def checked_actions(names) -> tuple[str, ...] | None:
@@ -85,16 +91,23 @@ class LearnedPolicy:
         return (self.locator is not None and self.refine is not None
                 and (self.refine_actions is None or action_name in self.refine_actions))
 
-    def _locate(self, observation, args: list[str], references: Mapping[str, np.ndarray], refine: bool = False):
+    @property
+    def needs_kinds(self) -> bool:
+        """Whether `predict` reads the objects' PDDL types: refinement that asks standing kinds to stand."""
+        return self.locator is not None and self.refine is not None and self.refine.stand > 0
+
+    def _locate(self, observation, args: list[str], references: Mapping[str, np.ndarray], refine: bool = False,
+                kinds: Mapping[str, str] | None = None):
         """(the policy's scene, where the locator puts its slots (1, slots, 3)): the locator sees
         every object it has a reference of, so the others tell it which one each argument is
-        (docs/policy/locator_errors.md); one set of images when both read the same ones."""
+        (docs/policy/locator_errors.md); one set of images when both read the same ones; `kinds`: the
+        objects' PDDL types, for the refinement (`RefineConfig.stand`)."""
         c = self.locator.config
         everything = list(references)
         seen = from_observation(observation, everything, references, c.size, c.cameras)
         position = self.locator.encode({k: v.to(self.device) for k, v in seen.items()})["position"]
         if refine:
-            position = self._refined(observation, everything, references, position)
+            position = self._refined(observation, everything, references, position, kinds)
         if self.net.config.whole_scene:
             same = c.size == self.net.size and tuple(c.cameras) == self.net.cameras
             scene = self._with_arguments(seen, everything, args) if same else self._scene(observation, args, references)
@@ -107,16 +120,20 @@ class LearnedPolicy:
         return scene, position[:, take]
 
     def _refined(self, observation, names: list[str], references: Mapping[str, np.ndarray],
-                 position: torch.Tensor) -> torch.Tensor:
-        """The locator's positions (1, n, 3) refined from its cameras' full-resolution frames (`grounding.refine`)."""
+                 position: torch.Tensor, kinds: Mapping[str, str] | None = None) -> torch.Tensor:
+        """The locator's positions (1, n, 3) refined from its cameras' full-resolution frames (`grounding.refine`;
+        with every object's kind given, standing kinds are asked to stand, `RefineConfig.stand`)."""
         from grounding.refine import refine_observation
         refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
+        known = [kinds[n] for n in names] if kinds is not None and all(n in kinds for n in names) else None
         out = refine_observation(observation, self.locator.config.cameras, refs,
-                                 position[0].double().cpu().numpy(), self.refine).centres
+                                 position[0].double().cpu().numpy(), self.refine, known).centres
         return torch.as_tensor(out, dtype=position.dtype, device=position.device)[None]
 
     @torch.no_grad()
-    def predict(self, observation, action: Action, references: Mapping[str, np.ndarray], step: int) -> Prediction:
+    def predict(self, observation, action: Action, references: Mapping[str, np.ndarray], step: int,
+                kinds: Mapping[str, str] | None = None) -> Prediction:
+        """The next keypoint (`KeypointPolicy`); `kinds`: the objects' PDDL types where known (`needs_kinds`)."""
         if observation is None:
             raise ValueError("the learned policy needs an observation (images)")
         names = actions()
@@ -132,7 +149,7 @@ class LearnedPolicy:
         if self.locator is None:
             scene = self._scene(observation, args, references)
         else:
-            scene, located = self._locate(observation, args, references, self.refines(action.name))
+            scene, located = self._locate(observation, args, references, self.refines(action.name), kinds)
         out = self.net({k: v.to(self.device) for k, v in scene.items()},
                        torch.tensor([names.index(action.name)], device=self.device),
                        torch.tensor([int(step)], device=self.device), located)
@@ -150,11 +167,11 @@ def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None =
                 refine_actions: tuple[str, ...] | None = REFINED_ACTIONS) -> LearnedPolicy:
     """A `LearnedPolicy` from a checkpoint of `python -m policy.train`, with the fine stage of
     checkpoint `fine` and the arguments located by grounding checkpoint `locator` when given, its
-    positions refined by `refine` (a `grounding.refine.RefineConfig`; "default": its defaults; None:
-    never) for `refine_actions` (None: every action) (DatasetError naming a bad file)."""
-    if isinstance(refine, str) and refine == "default":      # grounding.refine's own configuration
+    positions refined by `refine` (a `grounding.refine.RefineConfig`; "default": its defaults with `stand`
+    `STAND`; None: never) for `refine_actions` (None: every action) (DatasetError naming a bad file)."""
+    if isinstance(refine, str) and refine == "default":      # grounding.refine's own, standing kinds asked to stand
         from grounding.refine import RefineConfig
-        refine = RefineConfig()
+        refine = RefineConfig(stand=STAND)
     refine_actions = checked_actions(refine_actions)
     from policy.train import load_checkpoint
     net, _ = load_checkpoint(path, device)

@@ -4,18 +4,30 @@ check before it ends an action (`policy.executor.ExecutorConfig.retry_actions`).
 A slide that pushes a block 1-2 cm off its line turns it aside, and the policy, which pushes on
 towards the pad, then slides past it (docs/policy/slide_retry.md). Asked afterwards whether the
 block is on the pad, the grounder tells: the executor then starts the action over from where the
-block lies, within the action's keypoint budget. The check sees only what the robot has: the
-cameras' images, their calibration, the objects' reference images and the problem's objects with
-their types (as the planner does).
+block lies, within the action's keypoint budget.
+
+The grounder's verdict is trusted only where its refinement saw the arguments it judged: an argument
+of a kind that stands (`grounding.refine.stands`: at least 4 cm tall at its default size)
+must have a colour part that rises at least `SEEN` above the table where the grounder located it
+(`grounding.refine.Parts.shapes`, its 95th-percentile height). A blue block beside a navy pad is
+otherwise located on the pad, whose part is flat, and judged on it (docs/policy/locator_stand.md).
+Kinds the refinement leaves as located (`RefineConfig.skip_kinds`) are not asked to be seen.
+
+The check sees only what the robot has: the cameras' images, their calibration, the objects'
+reference images and the problem's objects with their types (as the planner does).
 """
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, NamedTuple
 
 import numpy as np
 
 from planner import Action, Atom
+
+SEEN = 0.01
+"""m: how high above the table its colour part must rise (95th-percentile height) to be seen standing:
+blocks rise 3.9 cm or more, a pad mistaken for one 0.2 cm (docs/policy/locator_stand.md)."""
 
 
 def add_effects(domain, action: Action) -> list[Atom]:
@@ -28,9 +40,20 @@ def add_effects(domain, action: Action) -> list[Atom]:
     return [Atom(a[0], *(binding.get(t, t) for t in a[1:])) for a in schema.add]
 
 
+class Judgement(NamedTuple):
+    """The monitor's reading of one observation: each add effect the grounder judges -> its probability,
+    and the arguments that should stand but were not seen standing (`STANDS`, `SEEN`)."""
+    probabilities: dict[Atom, float]
+    unseen: tuple[str, ...]
+
+    def holds(self, threshold: float) -> bool:
+        return not self.unseen and all(v >= threshold for v in self.probabilities.values())
+
+
 class EffectsMonitor:
     """The grounder's verdict on an action's add effects: each must have probability at least
-    `threshold` (an effect the grounder has no atom for is not judged)."""
+    `threshold` (an effect the grounder has no atom for is not judged), and the arguments that stand must
+    have been seen standing (module doc; only for a grounder that says what it refined, `ground_parts`)."""
 
     def __init__(self, grounder, domain: str = "tabletop", threshold: float = 0.5):
         from planner import load_domain
@@ -40,16 +63,37 @@ class EffectsMonitor:
         self.domain = load_domain(domain)
         self.threshold = threshold
 
+    def judge(self, observation, action: Action, objects: Mapping[str, str],
+              references: Mapping[str, np.ndarray]) -> Judgement:
+        """The `Judgement` of `action` on `observation` of `objects` (name -> PDDL type) with their
+        reference images."""
+        from grounding.refine import SHAPE_FIELDS, stands
+        if hasattr(self.grounder, "ground_parts"):
+            p, parts = self.grounder.ground_parts(observation, objects, references)
+        else:
+            p, parts = self.grounder.ground(observation, objects, references), None
+        effects = {a: p[a] for a in add_effects(self.domain, action) if a in p}
+        unseen = []
+        if parts is not None:
+            names, high = list(objects), SHAPE_FIELDS.index("high")
+            skip = getattr(getattr(self.grounder, "refine", None), "skip_kinds", ())
+            for arg in dict.fromkeys(action.args):
+                kind = objects.get(arg)
+                if kind is None or kind in skip or not stands(kind):
+                    continue
+                rises = parts.shapes[names.index(arg), high]
+                if not rises >= SEEN:                       # flat, or no part at all (NaN)
+                    unseen.append(arg)
+        return Judgement(effects, tuple(unseen))
+
     def probabilities(self, observation, action: Action, objects: Mapping[str, str],
                       references: Mapping[str, np.ndarray]) -> dict[Atom, float]:
-        """Each add effect of `action` the grounder judges -> its probability, on `observation` of
-        `objects` (name -> PDDL type) with their reference images."""
-        p = self.grounder.ground(observation, objects, references)
-        return {a: p[a] for a in add_effects(self.domain, action) if a in p}
+        """Each add effect of `action` the grounder judges -> its probability (`judge`)."""
+        return self.judge(observation, action, objects, references).probabilities
 
     def holds(self, observation, action: Action, objects: Mapping[str, str],
               references: Mapping[str, np.ndarray]) -> bool:
-        return all(v >= self.threshold for v in self.probabilities(observation, action, objects, references).values())
+        return self.judge(observation, action, objects, references).holds(self.threshold)
 
 
 _MONITORS: dict[str, EffectsMonitor] = {}

@@ -13,6 +13,7 @@ frame; movable objects are free bodies, fixtures are welded to the table.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -661,6 +662,20 @@ def kind(name: str) -> Kind:
         return KINDS[name]
     except KeyError:
         raise ValueError(f"unknown object kind {name!r}; known: {', '.join(sorted(KINDS))}") from None
+
+
+@lru_cache(maxsize=None)
+def nominal_height(pddl_type: str) -> float:
+    """m: how tall objects of `pddl_type` stand at their kinds' default sizes (the vertical span of their
+    parts' boxes; the least over the kinds of that type); ValueError for a type no kind has."""
+    heights = []
+    for k in KINDS.values():
+        if k.pddl_type == pddl_type:
+            z = np.concatenate(list(k.build(k.default_size).link_corners().values()))[:, 2]
+            heights.append(float(z.max() - z.min()))
+    if not heights:
+        raise ValueError(f"no object kind has PDDL type {pddl_type!r}")
+    return min(heights)
 
 
 def resolve_color(color: str | Sequence[float]) -> RGBA:

@@ -108,11 +108,31 @@ def test_skipped_kinds_keep_their_located_centre():
     assert not moved[0] and (out == located).all()
 
 
+def test_a_standing_kind_located_on_a_flat_look_alike_is_sought_where_it_stands():
+    """A block located on a pad of its colour (12 cm from the block) refines to the pad's flat part; with
+    `stand` and the kinds given it is found where it stands, outside the usual seed and shift limits."""
+    blue = (40, 70, 200)
+    rgb, depth, K, X = overhead([((0.0, 0.0), 0.06, 0.002, blue), ((0.12, 0.05), 0.025, 0.05, blue)])
+    points, colours = scene_points(rgb, depth, K, X)
+    located = np.array([[0.01, 0.0, 0.025], [0.0, 0.0, 0.001]])
+    refs = np.stack([reference(blue), reference(blue)])
+    out, _ = refine_centres(points, colours, refs, located, kinds=["block", "pad"])
+    assert np.abs(out[0, :2]).max() < 0.01                                         # the pad's part
+    config = RefineConfig(stand=0.01)
+    out, moved = refine_centres(points, colours, refs, located, config, ["block", "pad"])
+    assert moved.all() and np.abs(out[0, :2] - (0.12, 0.05)).max() < 0.003 and np.abs(out[1, :2]).max() < 0.003
+    assert np.abs(refine_centres(points, colours, refs, located, config)[0][0, :2]).max() < 0.01   # no kinds
+    out, _ = refine_centres(points, colours, refs, located, config, ["marker", "pad"])   # a flat kind stays
+    assert np.abs(out[0, :2]).max() < 0.01
+
+
 def test_bad_arguments_give_clear_errors():
     with pytest.raises(ValueError, match="reference images and no kinds for"):
         refine_centres(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((1, 4, 4, 3)), np.zeros((2, 3)))
     with pytest.raises(ValueError, match="RefineConfig"):
         RefineConfig(voxel=0.0)
+    with pytest.raises(ValueError, match="stand"):
+        RefineConfig(stand=-0.01)
 
     class Frames:
         path, episodes = "frames", [{"path": "a.h5", "steps": 3}]

@@ -116,6 +116,8 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
     assert "--retry-actions" in capsys.readouterr().err
     assert main(["expert", "--retries", "-1", "--out", str(tmp_path)]) == 2
     assert "--retries" in capsys.readouterr().err
+    assert main(["expert", "--locator-stand", "-0.01", "--out", str(tmp_path)]) == 2
+    assert "--locator-stand" in capsys.readouterr().err
     assert main(["policy/checkpoints/policy.safetensors", "--locator", str(tmp_path / "noloc.safetensors"),
                  "--out", str(tmp_path)]) == 2
     assert "noloc.safetensors" in capsys.readouterr().err
@@ -128,10 +130,11 @@ def test_a_failed_expert_prefix_is_retried_with_the_next_seed_and_counted_apart(
     from policy.evaluate import RETRY_STRIDE, PrefixFailure, run_trial, summarise
     real = evaluate.attempt
 
-    def flaky(task, action, seed, checkpoint, record=False, executor=None, fine=None, locator=None, locator_refine=False):
+    def flaky(task, action, seed, checkpoint, record=False, executor=None, fine=None, locator=None, locator_refine=False,
+              locator_stand=None):
         if seed == SEED_BASE:
             raise PrefixFailure("expert_slipped", "expert prefix (pick block2): slipped")
-        return real(task, action, seed, checkpoint, record, executor, fine, locator, locator_refine)
+        return real(task, action, seed, checkpoint, record, executor, fine, locator, locator_refine, locator_stand)
 
     monkeypatch.setattr(evaluate, "attempt", flaky)
     job = {"action": "pick", "trial": 0, "task": "stack_blocks", "seed_base": SEED_BASE, "max_attempts": 2,
@@ -167,8 +170,28 @@ def test_the_locator_refines_slide_on_by_default_and_what_refine_locator_names()
         locator_refinement("pick", None)
     # a run's setting as load_policy's arguments (True: a run from before session 25, every action)
     assert refinement(False) == {"refine": None} and refinement(None) == {"refine": None}
-    assert refinement(True) == {"refine": "default", "refine_actions": None}
-    assert refinement(["slide-on"]) == {"refine": "default", "refine_actions": ("slide-on",)}
+    from grounding.refine import RefineConfig
+    assert refinement(True) == {"refine": RefineConfig(), "refine_actions": None}
+    assert refinement(["slide-on"], 0.01) == {"refine": RefineConfig(stand=0.01), "refine_actions": ("slide-on",)}
+
+
+def test_a_runs_configuration_keeps_how_high_a_standing_kind_must_rise(tmp_path):
+    """Kept where it is asked (> 0), so a run from before it existed (none) resumes only without it."""
+    from policy.evaluate import BadInput, default_stand, executor_text, prepare, write_config
+    from policy.learned import STAND
+    GROUNDER = "grounding/checkpoints/grounder.safetensors"
+    assert default_stand() == STAND > 0
+    config = prepare(tmp_path, "expert", SEED_BASE, ["slide_block_to_target"], 2, locator=GROUNDER,
+                     locator_refine=["slide-on"], locator_stand=STAND)
+    assert config["locator_stand"] == STAND
+    write_config(tmp_path, {k: v for k, v in config.items() if k != "locator_stand"})     # an older run
+    with pytest.raises(BadInput, match="locator_stand"):
+        prepare(tmp_path, "expert", SEED_BASE, ["slide_block_to_target"], 2, locator=GROUNDER,
+                locator_refine=["slide-on"], locator_stand=STAND)
+    assert "locator_stand" not in prepare(tmp_path, "expert", SEED_BASE, ["slide_block_to_target"], 2,
+                                          locator=GROUNDER, locator_refine=["slide-on"], locator_stand=0.0)
+    text = executor_text({"executor": {}, "locator": "g.safetensors", "locator_refine": ["slide-on"], "locator_stand": 0.01})
+    assert "rises 0.01 m above the table" in text
 
 
 def test_the_report_names_the_retry_only_with_a_grounder_to_judge():

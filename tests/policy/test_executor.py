@@ -56,6 +56,20 @@ def test_a_scripted_policy_completes_a_pick_in_physics():
     assert isinstance(policy, KeypointPolicy)
 
 
+def test_a_policy_that_needs_kinds_is_given_the_problems_types():
+    world = _world()
+
+    class Typed(Scripted):
+        needs_kinds = True
+
+        def predict(self, observation, action, references, step, kinds=None):
+            self.kinds = kinds
+            return super().predict(observation, action, references, step)
+    policy = Typed(_top_down_pick(world, "block1")[:1])
+    PolicyExecutor(policy).execute(world, Action("pick", "block1"))
+    assert policy.kinds == {"block1": "block", "block2": "block"}
+
+
 def test_an_unreachable_keypoint_is_a_failure_with_its_cause():
     world = _world()
     far = _top_down_pick(world, "block1")[:1]

@@ -399,6 +399,21 @@ def test_a_refining_locator_anchors_on_its_positions_refined_from_the_full_frame
                        located.predict(obs, lift, refs, 0).keypoint.position)
     with pytest.raises(ValueError, match="refine_actions"):
         policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=config, refine_actions=("fly",))
+    # asking standing kinds to stand needs the objects' types, which the executor then gives
+    from dataclasses import replace
+
+    from policy.learned import STAND
+    assert policy.load_policy(trained, locator=tmp_path / "g.safetensors").refine.stand == STAND
+    standing = policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=replace(config, stand=STAND),
+                                  refine_actions=None)
+    assert standing.needs_kinds and not refining.needs_kinds and not policy.load_policy(trained).needs_kinds
+    kinds = {n: n.rstrip("0123456789") for n in names}
+    refined, _ = refine_centres(points, colours, np.stack([refs[n] for n in names]), where[0].double().numpy(),
+                                standing.refine, [kinds[n] for n in names])
+    expected = torch.as_tensor(refined, dtype=where.dtype)[None][:, [names.index("block1"), names.index("marker1")]]
+    with torch.no_grad():
+        want = standing.net(mine, torch.tensor([actions().index("lift")]), torch.tensor([0]), expected)["position"][0].numpy()
+    assert np.allclose(standing.predict(obs, lift, refs, 0, kinds=kinds).keypoint.position, want, atol=1e-4)
 
 
 @pytest.fixture(scope="module")

@@ -25,6 +25,14 @@ def test_every_kind_has_a_pddl_type_of_the_domain():
         assert (info.pddl_type in ("block", "cup", "lid", "bottle", "meat", "broom", "debris")) == info.movable
 
 
+def test_nominal_height_is_the_span_of_a_types_default_parts():
+    assert lib.nominal_height("block") == pytest.approx(lib.kind("block").default_size[2])
+    assert lib.nominal_height("cup") == pytest.approx(lib.kind("cup").default_size[1])
+    assert lib.nominal_height("pad") < 0.005                          # flat: a target on the table
+    with pytest.raises(ValueError, match="tabletop"):
+        lib.nominal_height("tabletop")
+
+
 def test_snapshot_reports_types_boxes_and_fixture_contacts(physics_world, tabletop_scene):
     world = physics_world
     world.reset()
