@@ -103,11 +103,13 @@ def main(argv: list[str] | None = None) -> int:
         chosen = [a for a in plan_for(refined_task, scene2, world2.snapshot()) if locator.refines(a.name)]
         if chosen:
             refs2, obs2 = dict(canonical_views(scene2, seed=args.seed)), world2.observe()
-            t = timings(locator, obs2, chosen[0], refs2, 0, args.repeats)
+            objects = refined_task.objects(scene2)              # the types the executor gives (`needs_kinds`)
+            kinds = {"kinds": objects} if locator.needs_kinds else {}
+            t = timed(lambda: locator.predict(obs2, chosen[0], refs2, 0, **kinds), args.repeats)
             lines.append(f"| `{chosen[0]}` in {args.refined_task}: with the fine stage, first keypoint, located by the "
                          f"grounder and refined (grounding.refine) | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
             from policy.monitor import load_monitor
-            monitor, objects = load_monitor(args.locator), refined_task.objects(scene2)
+            monitor = load_monitor(args.locator)
             t = timed(lambda: monitor.holds(obs2, chosen[0], objects, refs2), args.repeats)
             lines.append(f"| `{chosen[0]}`'s effects judged by the grounder (policy.monitor; once, when the policy says "
                          f"it is done; not a prediction) | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")

@@ -39,17 +39,18 @@ class Traced:
     def __init__(self, policy):
         self.policy = policy
         self.needs_observation = policy.needs_observation
+        self.needs_kinds = getattr(policy, "needs_kinds", False)
         self.world = None
         self.labels: list = []
         self.rows: list[dict] = []
 
-    def predict(self, observation, action, references, step):
+    def predict(self, observation, action, references, step, **kinds):
         from sim.expert import GENERATORS, Expert, _Context
         from sim.keypoint import quaternion_to_matrix
         if step == 0:
             expert = Expert(self.world, seed=0, record=False)
             self.labels = [s.keypoint for s in GENERATORS[action.name](_Context(expert, []), action.args)]
-        pred = self.policy.predict(observation, action, references, step)
+        pred = self.policy.predict(observation, action, references, step, **kinds)
         row = {"step": step, "done": pred.done, "gripper": pred.keypoint.gripper_open}
         if step < len(self.labels):
             label = self.labels[step]

@@ -23,9 +23,14 @@ of `benchmarks/grounding_localisation.py --frames`).
 
 With `stand` > 0 and kinds given, an object of a kind that stands (`STANDS`: at least 4 cm tall at its default
 size, `sim.objects.nominal_height`) whose part rises less than `stand` above the table plane (95th-percentile
-height), or that has none, is sought again among the points higher than that, from the matched point nearest its
-located centre anywhere in the window (no `seed` nor `max_shift` limit): a blue block beside a navy pad is
+height), or that has none, is sought again among the points higher than that: the search starts over from the
+matched point nearest its located centre anywhere in the window (`seed` and `max_shift` then count from that
+point): a blue block beside a navy pad is
 located on the pad and its colour part is the pad's, a flat part no block has (docs/policy/locator_stand.md).
+Likewise an object of a kind that lies flat (`FLAT`: under 0.5 cm tall, a pad, a marker) whose part was refused,
+not found, or rises `stand` or more, is sought again among the points no higher than that (and above the table
+plane by `FLAT_CUT`): an olive pad beside a yellow block is located on the block, a navy pad 20 cm from where it
+was located is not found, and a brown pad merges with the table.
 
 `refine_parts` also says what was seen of each object's part (`Parts.shapes`, `SHAPE_FIELDS`: its box,
 heights above the table plane, size), skipped kinds included: what `grounding.parts_head` reads.
@@ -35,7 +40,7 @@ centres: no masks, no poses (those score it: `benchmarks/grounding_consistency.p
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -70,13 +75,30 @@ STANDS = 0.04
 """m: kinds at least this tall at their default size (`sim.objects.nominal_height`) stand (`RefineConfig.stand`)."""
 
 
-def stands(kind: str) -> bool:
-    """Whether objects of PDDL type `kind` stand (`STANDS`); False for a type no object kind has."""
+FLAT = 0.005
+"""m: kinds less tall than this at their default size lie flat (`RefineConfig.stand`)."""
+FLAT_CUT = 0.001
+"""m: a flat kind sought again is sought above the table plane by this much: the table's own points lie within
+half a millimetre of it (`table_height`'s 1-mm bins), a pad's top 2 mm above, so a pad coloured like the table
+does not merge with it."""
+
+
+def _height(kind: str) -> float:
     from sim.objects import nominal_height
     try:
-        return nominal_height(kind) >= STANDS
-    except ValueError:
-        return False
+        return nominal_height(kind)
+    except ValueError:                          # a type no object kind has: neither standing nor flat
+        return float("nan")
+
+
+def stands(kind: str) -> bool:
+    """Whether objects of PDDL type `kind` stand (`STANDS`); False for a type no object kind has."""
+    return _height(kind) >= STANDS
+
+
+def lies_flat(kind: str) -> bool:
+    """Whether objects of PDDL type `kind` lie flat (`FLAT`); False for a type no object kind has."""
+    return _height(kind) < FLAT
 
 
 SHAPE_FIELDS = ("x_lo", "x_hi", "y_lo", "y_hi", "bottom", "top", "low", "high", "log_points", "above_table", "shift")
@@ -152,6 +174,22 @@ def _matches(colours: np.ndarray, palette: np.ndarray, config: RefineConfig) -> 
     return ((cos > np.cos(config.angle)) & (ratio > lo) & (ratio < hi)).any(1)
 
 
+def _matched(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, located: np.ndarray,
+             config: RefineConfig) -> np.ndarray:
+    """The points (M, 3) float64 within the search window around `located` whose colours match `palette`."""
+    c0 = np.asarray(located, float)
+    half = np.array([config.window, config.window, config.height])
+    near = np.flatnonzero(np.abs(points[:, 0] - c0[0]) < half[0])
+    sub = points[near]
+    near = near[(np.abs(sub[:, 1] - c0[1]) < half[1]) & (np.abs(sub[:, 2] - c0[2]) < half[2])]
+    present = np.zeros(len(_CELLS), bool)
+    present[cells[near]] = True
+    seen = np.flatnonzero(present)
+    table = np.zeros(len(_CELLS), bool)
+    table[seen] = _matches(_CELLS[seen], palette, config)
+    return points[near[table[cells[near]]]].astype(np.float64)
+
+
 def find_part(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, located: np.ndarray,
               config: RefineConfig = RefineConfig()) -> np.ndarray | None:
     """The points (P, 3) of the connected part of `palette`'s colours (`config.voxel` cells) that holds
@@ -162,16 +200,7 @@ def find_part(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, locate
     c0 = np.asarray(located, float)
     if len(palette) == 0 or not np.isfinite(c0).all():
         return None
-    half = np.array([config.window, config.window, config.height])
-    near = np.flatnonzero(np.abs(points[:, 0] - c0[0]) < half[0])
-    sub = points[near]
-    near = near[(np.abs(sub[:, 1] - c0[1]) < half[1]) & (np.abs(sub[:, 2] - c0[2]) < half[2])]
-    present = np.zeros(len(_CELLS), bool)
-    present[cells[near]] = True
-    seen = np.flatnonzero(present)
-    table = np.zeros(len(_CELLS), bool)
-    table[seen] = _matches(_CELLS[seen], palette, config)
-    q = points[near[table[cells[near]]]].astype(np.float64)
+    q = _matched(points, cells, palette, c0, config)
     if len(q) < config.min_points:
         return None
     dist = np.linalg.norm(q - c0, axis=1)
@@ -185,6 +214,22 @@ def find_part(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, locate
     label = labels[tuple(voxels.T)]
     part = q[label == label[nearest]]
     return part if len(part) >= config.min_points else None
+
+
+def _sought_again(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, located: np.ndarray,
+                  config: RefineConfig):
+    """(part, its accepted centre and extent, or None) found afresh around the matched point nearest `located`
+    anywhere in its window (the module doc's `stand`): the search starts over from that point."""
+    c0 = np.asarray(located, float)
+    if len(palette) == 0 or not np.isfinite(c0).all():
+        return None, None
+    q = _matched(points, cells, palette, c0, config)
+    if len(q) < config.min_points:
+        return None, None
+    at = c0.copy()
+    at[:2] = q[int(np.argmin(np.linalg.norm(q - c0, axis=1))), :2]
+    part = find_part(points, cells, palette, at, config)         # `at` keeps the grounder's vertical
+    return part, _accept(part, at, config)
 
 
 def _accept(part: np.ndarray | None, located: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, np.ndarray] | None:
@@ -269,13 +314,20 @@ def refine_parts(points: np.ndarray, colours: np.ndarray, references: np.ndarray
             accepted[i] = _accept(retried[i], located[i], config)
     parts = [_shape_part(first[i], retried[i], accepted[i] is not None, config) for i in range(len(located))]
     if config.stand > 0 and kinds is not None and len(points):
-        keep = points[:, 2] > table + config.stand
-        anywhere = replace(config, seed=2.0 * config.window, max_shift=2.0 * config.window)
+        high = points[:, 2] > table + config.stand
         for i in range(len(located)):
-            if moves[i] and stands(kinds[i]) and not _rises(parts[i], table, config.stand):
-                found = find_part(points[keep], cells[keep], palettes[i], located[i], anywhere)
-                if _accept(found, located[i], anywhere) is not None:
-                    accepted[i], retried[i], parts[i] = _accept(found, located[i], anywhere), found, found
+            rises = _rises(parts[i], table, config.stand)
+            if not moves[i]:
+                continue
+            if stands(kinds[i]) and not rises:
+                keep = high
+            elif lies_flat(kinds[i]) and (accepted[i] is None or rises):
+                keep = ~high & (points[:, 2] > table + FLAT_CUT)
+            else:
+                continue
+            found, ok = _sought_again(points[keep], cells[keep], palettes[i], located[i], config)
+            if ok is not None:
+                accepted[i], retried[i], parts[i] = ok, found, found
     for i in range(len(located)):
         if accepted[i] is not None and moves[i]:
             out[i], extents[i] = accepted[i]

@@ -126,6 +126,30 @@ def test_a_standing_kind_located_on_a_flat_look_alike_is_sought_where_it_stands(
     assert np.abs(out[0, :2]).max() < 0.01
 
 
+def test_a_flat_kind_located_on_a_standing_look_alike_or_far_off_is_sought_where_it_lies():
+    olive = (150, 140, 30)
+    rgb, depth, K, X = overhead([((0.0, 0.0), 0.06, 0.002, olive), ((0.13, -0.04), 0.025, 0.05, olive)])
+    points, colours = scene_points(rgb, depth, K, X)
+    refs = np.stack([reference(olive), reference(olive)])
+    config = RefineConfig(stand=0.01)
+    on_block = np.array([[0.125, -0.04, 0.001], [0.13, -0.04, 0.025]])       # the pad located on the block
+    out, _ = refine_centres(points, colours, refs, on_block, RefineConfig(), ["pad", "block"])
+    assert np.abs(out[0, :2] - (0.13, -0.04)).max() < 0.01                   # the block's part
+    out, moved = refine_centres(points, colours, refs, on_block, config, ["pad", "block"])
+    assert moved.all() and np.abs(out[0, :2]).max() < 0.003 and np.abs(out[1, :2] - (0.13, -0.04)).max() < 0.003
+    far = np.array([[-0.04, 0.16, 0.001], [0.13, -0.04, 0.025]])             # 12 cm from the pad's edge: unseeded
+    assert not refine_centres(points, colours, refs, far, RefineConfig(), ["pad", "block"])[1][0]
+    out, moved = refine_centres(points, colours, refs, far, config, ["pad", "block"])
+    assert moved[0] and np.abs(out[0, :2]).max() < 0.003
+    # a 2-mm pad coloured like the table merges with it, and above the table plane + table_cut nothing is left
+    rgb, depth, K, X = overhead([((0.02, 0.01), 0.06, 0.002, TABLE)])
+    points, colours = scene_points(rgb, depth, K, X)
+    located = np.array([[0.05, 0.03, 0.001]])
+    assert not refine_centres(points, colours, reference(TABLE)[None], located, RefineConfig(), ["pad"])[1][0]
+    out, moved = refine_centres(points, colours, reference(TABLE)[None], located, config, ["pad"])
+    assert moved[0] and np.abs(out[0, :2] - (0.02, 0.01)).max() < 0.003
+
+
 def test_bad_arguments_give_clear_errors():
     with pytest.raises(ValueError, match="reference images and no kinds for"):
         refine_centres(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((1, 4, 4, 3)), np.zeros((2, 3)))
