@@ -54,8 +54,9 @@ def run_trial(job: tuple) -> dict:
         judged = load_monitor(locator).judge(world.observe(), action, task.objects(scene),
                                              dict(canonical_views(scene, seed=seed)))
         return {"trial": i, "task": task_name, "seed": seed, "success": bool(result["success"]),
-                "p": {str(a): round(v, 4) for a, v in judged.probabilities.items()}, "unseen": list(judged.unseen)}
-    return {"trial": i, "task": task_name, "seed": None, "success": None, "p": {}, "unseen": []}
+                "p": {str(a): round(v, 4) for a, v in judged.probabilities.items()}, "unseen": list(judged.unseen),
+                "rises": {a: None if v != v else round(v, 4) for a, v in judged.rises.items()}}
+    return {"trial": i, "task": task_name, "seed": None, "success": None, "p": {}, "unseen": [], "rises": {}}
 
 
 def judged_done(trial: dict, threshold: float, seen: bool = True) -> bool:
@@ -65,6 +66,7 @@ def judged_done(trial: dict, threshold: float, seen: bool = True) -> bool:
 
 
 def markdown(trials: list[dict], thresholds: list[float], command: str, action: str, base: int) -> str:
+    from policy.monitor import SEEN
     t = [x for x in trials if x["success"] is not None]
     good, bad = [x for x in t if x["success"]], [x for x in t if not x["success"]]
     lines = [f"# The effects monitor on {action}'s first attempts: failures judged done, successes judged undone", "",
@@ -85,6 +87,13 @@ def markdown(trials: list[dict], thresholds: list[float], command: str, action: 
     lines += ["", "Failed first attempts (trial: the add effects' probabilities; arguments not seen standing):", ""]
     lines += [f"- {x['trial']} (seed {x['seed']:,}): " + ", ".join(f"{a} {v:.2f}" for a, v in x["p"].items())
               + ("; not seen: " + ", ".join(x["unseen"]) if x.get("unseen") else "") for x in bad]
+    for label, group in (("successful", good), ("failed", bad)):
+        heights = sorted(100 * v for x in group for v in x.get("rises", {}).values() if v is not None)
+        if heights:
+            low = ", ".join(f"{h:.1f}" for h in heights[:4])
+            lines += ["", f"How high the colour part of each argument that stands rises above the table in the {label} "
+                      f"attempts (cm; `policy.monitor.SEEN` is {100 * SEEN:g}): lowest {low}; median "
+                      f"{heights[len(heights) // 2]:.1f} of {len(heights)}."]
     unseen_good = [x for x in good if x.get("unseen")]
     if unseen_good:
         lines += ["", "Successful first attempts with an argument not seen standing: "

@@ -41,10 +41,12 @@ def add_effects(domain, action: Action) -> list[Atom]:
 
 
 class Judgement(NamedTuple):
-    """The monitor's reading of one observation: each add effect the grounder judges -> its probability,
-    and the arguments that should stand but were not seen standing (`STANDS`, `SEEN`)."""
+    """The monitor's reading of one observation: each add effect the grounder judges -> its probability;
+    each argument that should stand -> how high (m) its colour part rises above the table (NaN: no part);
+    those not seen standing (below `SEEN` or NaN)."""
     probabilities: dict[Atom, float]
     unseen: tuple[str, ...]
+    rises: dict[str, float] = {}
 
     def holds(self, threshold: float) -> bool:
         return not self.unseen and all(v >= threshold for v in self.probabilities.values())
@@ -73,7 +75,7 @@ class EffectsMonitor:
         else:
             p, parts = self.grounder.ground(observation, objects, references), None
         effects = {a: p[a] for a in add_effects(self.domain, action) if a in p}
-        unseen = []
+        rises: dict[str, float] = {}
         if parts is not None:
             names, high = list(objects), SHAPE_FIELDS.index("high")
             skip = getattr(getattr(self.grounder, "refine", None), "skip_kinds", ())
@@ -81,10 +83,9 @@ class EffectsMonitor:
                 kind = objects.get(arg)
                 if kind is None or kind in skip or not stands(kind):
                     continue
-                rises = parts.shapes[names.index(arg), high]
-                if not rises >= SEEN:                       # flat, or no part at all (NaN)
-                    unseen.append(arg)
-        return Judgement(effects, tuple(unseen))
+                rises[arg] = float(parts.shapes[names.index(arg), high])
+        unseen = tuple(a for a, h in rises.items() if not h >= SEEN)     # flat, or no part at all (NaN)
+        return Judgement(effects, unseen, rises)
 
     def probabilities(self, observation, action: Action, objects: Mapping[str, str],
                       references: Mapping[str, np.ndarray]) -> dict[Atom, float]:

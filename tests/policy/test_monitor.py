@@ -44,7 +44,7 @@ def test_an_argument_that_stands_must_be_seen_standing():
     undone however likely the effects; a flat kind (the pad) is never asked to stand."""
     slide, objects = Action("slide-on", "block1", "pad1"), {"block1": "block", "pad1": "pad"}
     seen = EffectsMonitor(PartsGrounder(0.9, {"block1": 0.045, "pad1": 0.002})).judge(None, slide, objects, {})
-    assert seen.unseen == () and seen.holds(0.5) and not seen.holds(0.95)
+    assert seen.unseen == () and seen.holds(0.5) and not seen.holds(0.95) and seen.rises == {"block1": 0.045}
     for high in (0.002, SEEN - 1e-3, None):
         m = EffectsMonitor(PartsGrounder(0.99, {"block1": high} if high is not None else {}))
         judged = m.judge(None, slide, objects, {})
@@ -59,7 +59,7 @@ def test_a_grounder_that_does_not_say_what_it_refined_is_judged_on_its_probabili
         def ground(self, observation, objects, references):
             return {Atom("on", "block1", "pad1"): 0.7}
     judged = EffectsMonitor(Plain()).judge(None, Action("slide-on", "block1", "pad1"), {"block1": "block", "pad1": "pad"}, {})
-    assert judged == ({Atom("on", "block1", "pad1"): 0.7}, ()) and judged.holds(0.5)
+    assert judged == ({Atom("on", "block1", "pad1"): 0.7}, (), {}) and judged.holds(0.5)
 
 
 def test_the_committed_grounder_tells_a_slide_undone_from_done():
