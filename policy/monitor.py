@@ -27,7 +27,7 @@ from planner import Action, Atom
 
 SEEN = 0.01
 """m: how high above the table its colour part must rise (95th-percentile height) to be seen standing:
-blocks rise 3.9 cm or more, a pad mistaken for one 0.2 cm (docs/policy/locator_stand.md)."""
+a block's own part rises 4.4 cm or more after a slide, a pad mistaken for it 0.2 cm (docs/policy/monitor_errors.md)."""
 
 
 def add_effects(domain, action: Action) -> list[Atom]:
