@@ -25,8 +25,8 @@ With `stand` > 0 and kinds given, an object of a kind that stands (`STANDS`: at 
 size, `sim.objects.nominal_height`) whose part rises less than `stand` above the table plane (95th-percentile
 height), or that has none, is sought again among the points higher than that: the search starts over from the
 matched point nearest its located centre anywhere in the window (`seed` and `max_shift` then count from that
-point): a blue block beside a navy pad is
-located on the pad and its colour part is the pad's, a flat part no block has (docs/policy/locator_stand.md).
+point). A blue block beside a navy pad is located on the pad and its colour part is the pad's, a flat part no
+block has (docs/policy/locator_stand.md; `RISE` is the height used).
 Likewise an object of a kind that lies flat (`FLAT`: under 0.5 cm tall, a pad, a marker) whose part was refused,
 not found, or rises `stand` or more, is sought again among the points no higher than that (and above the table
 plane by `FLAT_CUT`): an olive pad beside a yellow block is located on the block, a navy pad 20 cm from where it
@@ -73,6 +73,10 @@ class RefineConfig:
 
 STANDS = 0.04
 """m: kinds at least this tall at their default size (`sim.objects.nominal_height`) stand (`RefineConfig.stand`)."""
+RISE = 0.01
+"""m: how high above the table plane the colour part of an object that stands rises at least (its 95th-percentile
+height): what the policy's locator asks (`RefineConfig.stand`) and the effects monitor checks. A block's own part
+rises 4.4 cm or more after a slide, a pad taken for a block 0.2 cm (docs/policy/monitor_errors.md)."""
 
 
 FLAT = 0.005
@@ -316,9 +320,9 @@ def refine_parts(points: np.ndarray, colours: np.ndarray, references: np.ndarray
     if config.stand > 0 and kinds is not None and len(points):
         high = points[:, 2] > table + config.stand
         for i in range(len(located)):
-            rises = _rises(parts[i], table, config.stand)
             if not moves[i]:
                 continue
+            rises = _rises(parts[i], table, config.stand)
             if stands(kinds[i]) and not rises:
                 keep = high
             elif lies_flat(kinds[i]) and (accepted[i] is None or rises):

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from grounding.inputs import from_observation
+from grounding.refine import RISE
 from planner import Action
 from policy.executor import Prediction
 from policy.model import ARGUMENTS, KeypointNet, actions
@@ -43,9 +44,9 @@ from sim.keypoint import Keypoint, matrix_to_quaternion
 
 REFINED_ACTIONS: tuple[str, ...] = ("slide-on",)
 """The actions whose located arguments are refined by default (module doc)."""
-STAND = 0.01
-"""m: by default a refined argument of a kind that stands must rise this high above the table (`RefineConfig.stand`;
-a block is 4-6 cm tall, a pad 0.2 cm, docs/policy/locator_stand.md)."""
+STAND = RISE
+"""m: by default a refined argument of a kind that stands must rise this high above the table (`RefineConfig.stand`,
+`grounding.refine.RISE`; docs/policy/locator_stand.md)."""
 
 
 def checked_actions(names) -> tuple[str, ...] | None:

@@ -23,11 +23,8 @@ from typing import Mapping, NamedTuple
 
 import numpy as np
 
+from grounding.refine import RISE as SEEN      # m: how high a standing argument's part must rise to be seen
 from planner import Action, Atom
-
-SEEN = 0.01
-"""m: how high above the table its colour part must rise (95th-percentile height) to be seen standing:
-a block's own part rises 4.4 cm or more after a slide, a pad mistaken for it 0.2 cm (docs/policy/monitor_errors.md)."""
 
 
 def add_effects(domain, action: Action) -> list[Atom]:
