@@ -62,7 +62,8 @@ def markdown(trials: list[tuple[int, int, list[dict]]], far: float, command: str
              "Columns: the grounder's located centre; refined from the 128-px frames as in session 26 "
              "(`RefineConfig()`); refined asking standing kinds to stand and flat ones to lie "
              "(`RefineConfig(stand=policy.learned.STAND)` with the PDDL types, the policy's default).", "",
-             "| type | objects | " + " | ".join(f"{c}: median / p90 / more than {100 * far:g} cm off" for c in COLUMNS) + " |",
+             "| type | objects | " + " | ".join(f"{c}: median / p90 / more than {100 * far:g} cm off"
+                                                for c in COLUMNS) + " |",
              "|---|---|" + "---|" * len(COLUMNS)]
     for kind in sorted({o["kind"] for _, _, o in rows}):
         e = np.array([o["errors"] for _, _, o in rows if o["kind"] == kind]) * 100

@@ -7,7 +7,8 @@ the final observation against the simulator's truth.
 
 Each trial is `policy.evaluate`'s (the same tasks round-robin, scenes, expert prefix and seeds, a failed
 prefix retried on the next seed) with the committed policy, fine stage and grounder as locator (its
-positions refined for the policy's `REFINED_ACTIONS`, as `policy.evaluate` does) and the executor's defaults but `retries` 0, so it is the first attempt that is judged. The monitor is the
+positions refined for the policy's `REFINED_ACTIONS`, as `policy.evaluate` does) and the executor's
+defaults but `retries` 0, so it is the first attempt that is judged. The monitor is the
 grounder of `--locator` (`policy.monitor.load_monitor`, `judge`), on the cameras' images only; success is the
 simulator's (the action's add and delete effects hold). A row per threshold: the failed attempts it
 judges done (no second attempt: missed) and the successful ones it judges undone (tried again). The

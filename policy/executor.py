@@ -74,9 +74,13 @@ to its gripper and pose at the action's start (the gripper first, where the hand
 of a block caught between its fingers instead of carrying it off; then a transit; neither was
 predicted by the policy, so neither counts in the budget) and the action starts over from its first
 keypoint, on the objects as the first attempt left them: a slide whose block turned aside and was
-passed by the fist is pushed again from behind where it lies. Back where it began, the policy sees the hand as it learned its first
-keypoints; predicted from where the first attempt ended, right above the block, those came down on
-it (docs/policy/slide_retry.md). Without a monitor (no grounder given), no action is tried again.
+passed by the fist is pushed again from behind where it lies. Back where it began, the policy sees
+the hand as it learned its first keypoints; predicted from where the first attempt ended, right
+above the block, those came down on it (docs/policy/slide_retry.md). Without a monitor (no grounder
+given), no action is tried again.
+
+A policy that `needs_kinds` (the learned one whose locator asks standing and flat kinds for their
+height, `policy.learned.STAND`) is also given the problem's objects' PDDL types, as the planner knows them.
 
 `PolicyExecutor` implements the loop's skill-executor interface (`integration.interfaces`)
 without importing it.

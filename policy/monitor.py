@@ -43,7 +43,7 @@ class Judgement(NamedTuple):
     those not seen standing (below `SEEN` or NaN)."""
     probabilities: dict[Atom, float]
     unseen: tuple[str, ...]
-    rises: dict[str, float] = {}
+    rises: dict[str, float]
 
     def holds(self, threshold: float) -> bool:
         return not self.unseen and all(v >= threshold for v in self.probabilities.values())
