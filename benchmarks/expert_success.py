@@ -91,7 +91,7 @@ def main() -> int:
                   f"{mb / max(1, len(files)):.2f} |"]
         print("\n".join(lines[-4:]))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    from sim.scene import atomic_write_text
+    from common.files import atomic_write_text
     atomic_write_text(Path(args.out), "\n".join(lines) + "\n")
     print(f"wrote {args.out}")
     return 0

@@ -29,8 +29,9 @@ checkpoint); OUT/<row>/metrics.json holds its scores; the report is a Markdown t
 """
 from __future__ import annotations
 
+from common.report import command_line, publish
+
 import argparse
-import shlex
 import json
 import sys
 from dataclasses import dataclass, field
@@ -72,14 +73,14 @@ class Data:
     caches: Path = Path("data/cache")
 
     def split(self, size: int) -> dict[str, Path]:
-        from grounding.make_default import default_caches
+        from grounding.train.make_default import default_caches
         return default_caches(self.path, size, self.hard, root=self.caches)
 
 
 def scores(model, split: dict[str, Path]) -> dict:
     """The test split's metrics, with the harder split's macro-F1 as `hard_macro_f1` when there is one."""
-    from grounding.data import FrameCache
-    from grounding.evaluate import metrics, score
+    from grounding.train.cache import FrameCache
+    from grounding.evaluate.metrics import metrics, score
     m = metrics(score(model, FrameCache(split["test"])))
     if "hard" in split:
         m["hard_macro_f1"] = metrics(score(model, FrameCache(split["hard"])))["macro_f1"]
@@ -88,7 +89,8 @@ def scores(model, split: dict[str, Path]) -> dict:
 
 def run_row(row: Row, data: Data, out: Path, minutes: float, threads: int | None, seed: int,
             steps: int | None = None) -> dict:
-    from grounding.train import TrainConfig, load_checkpoint, train
+    from grounding.train.trainer import TrainConfig, train
+    from grounding.models import load_checkpoint
     done = out / row.name / "metrics.json"
     if done.is_file():
         return json.loads(done.read_text())
@@ -100,7 +102,7 @@ def run_row(row: Row, data: Data, out: Path, minutes: float, threads: int | None
     m = scores(model, split)
     m.update(parameters=sum(p.numel() for p in model.parameters()), steps=extra["state"]["step"],
              seconds=extra["state"]["seconds"])
-    from sim.scene import atomic_write_text
+    from common.files import atomic_write_text
     atomic_write_text(done, json.dumps(m, indent=1, default=float))
     return m
 
@@ -108,9 +110,9 @@ def run_row(row: Row, data: Data, out: Path, minutes: float, threads: int | None
 def run_calibrated(data: Data, out: Path) -> dict:
     """The default row's checkpoint, temperatures fitted on the training episodes it held out for
     validation, scored on the whole test split."""
-    from grounding.data import FrameCache
-    from grounding.evaluate import calibrate, held_out_scores
-    from grounding.train import load_checkpoint
+    from grounding.train.cache import FrameCache
+    from grounding.evaluate.metrics import calibrate, held_out_scores
+    from grounding.models import load_checkpoint
     done = out / CALIBRATED / "metrics.json"
     if done.is_file():
         return json.loads(done.read_text())
@@ -122,7 +124,7 @@ def run_calibrated(data: Data, out: Path) -> dict:
     m = scores(model, split)
     m.update(parameters=sum(p.numel() for p in model.parameters()), steps=extra["state"]["step"],
              seconds=extra["state"]["seconds"], calibrated_on=held)
-    from sim.scene import atomic_write_text
+    from common.files import atomic_write_text
     atomic_write_text(done, json.dumps(m, indent=1, default=float))
     return m
 
@@ -182,14 +184,9 @@ def main(argv: list[str] | None = None) -> int:
     except (DatasetError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    command = "python benchmarks/grounding_ablation.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    command = command_line(__file__, argv)
     text = report(results, args.minutes, command, args.steps)
-    from sim.scene import atomic_write_text
-    atomic_write_text(out / "ablation.md", text)
-    if args.report:
-        atomic_write_text(Path(args.report), text)
-    print(text)
-    return 0
+    return publish(text, out / "ablation.md", args.report)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """What the domain's definitions buy a grounder (`grounding.consistency`), rule by rule.
 
     python benchmarks/grounding_consistency.py grounding/checkpoints/grounder.safetensors \\
-        --data data/cache/val-64 --out docs/grounding/consistency_val.md [--rules 'none;clear;all']
+        --data data/cache/val-64 --out FILE.md [--rules 'none;clear;all']
 
 Scores every observation of the cache once (`grounding.evaluate.score`), then recomputes the
 metrics (`grounding.evaluate.metrics`) with each set of rules applied to every observation's state:
@@ -9,18 +9,19 @@ macro-F1, the worst predicate's F1, exact state, precision and ECE. A set is `no
 rule or rules joined by `+`. Choose on a validation cache; report the chosen set on the test split.
 `--sigmas`: the `geometry` rule's spread, each value with the default rules (the NLL of left/right/front/
 behind says which value is calibrated: `grounding.consistency.GEOMETRY_SIGMA`).
-`--frames`: a frame cache of the same episodes at the cameras' own resolution (python -m grounding.data
+`--frames`: a frame cache of the same episodes at the cameras' own resolution (python -m grounding.train.cache
 --size 128); every rule set with `geometry` then gets a second row, its positions refined from those
 frames (`grounding.refine`), and the spreads are tried on both. `--refine 'LABEL:JSON'` (repeatable) adds
-rows refined with other `RefineConfig` fields, e.g. `--refine 'session 18:{"table_cut": 0, "skip_kinds": []}'`.
+rows refined with other `RefineConfig` fields, e.g. `--refine 'no table cut:{"table_cut": 0, "skip_kinds": []}'`.
 `--head FILE` (with `--frames`, repeatable): rows whose probabilities a parts head (`grounding.parts_head`)
 revised from the default refinement's parts before the rules, labelled `+ head` (or `+ LABEL` with
 `LABEL=FILE`).
 """
 from __future__ import annotations
 
+from common.report import command_line
+
 import argparse
-import shlex
 import sys
 from pathlib import Path
 
@@ -68,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("checkpoint", help="a grounding checkpoint")
-    ap.add_argument("--data", required=True, help="a frame cache (python -m grounding.data)")
+    ap.add_argument("--data", required=True, help="a frame cache (python -m grounding.train.cache)")
     ap.add_argument("--out", help="the Markdown table (default: print it)")
     ap.add_argument("--rules", default="none;" + ";".join(RULES) + ";all",
                     help="';'-separated rule sets: none, all, default, a rule, or rules joined by '+' (default: none, each, all)")
@@ -94,9 +95,9 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("error: --sigmas: positive spreads (m)")
 
     from grounding.atoms import predicates
-    from grounding.data import FrameCache
-    from grounding.evaluate import metrics, score
-    from grounding.train import load_checkpoint
+    from grounding.train.cache import FrameCache
+    from grounding.evaluate.metrics import metrics, score
+    from grounding.models import load_checkpoint
     from sim.dataset import DatasetError
     try:
         model, _ = load_checkpoint(args.checkpoint)
@@ -117,10 +118,11 @@ def main(argv: list[str] | None = None) -> int:
                 if name == "refined":
                     default_parts = parts
             from grounding import parts_head
+            from grounding.train import fit_head
             for text in args.head:
                 label, _, path = text.rpartition("=")
                 head = parts_head.load(path, args.checkpoint)
-                variants.append((f"refined + {label or 'head'}", {**variants[0][1], "p": parts_head.revise_scores(
+                variants.append((f"refined + {label or 'head'}", {**variants[0][1], "p": fit_head.revise_scores(
                     head, s, default_parts, cache)}))
         except (DatasetError, ValueError) as err:
             print(f"error: {err}", file=sys.stderr)
@@ -132,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         sets = [(label, rules, s) for label, rules in sets]
     lines = [f"# {args.title}", ""] + ([args.note, ""] if args.note else [])
-    command = "python benchmarks/grounding_consistency.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    command = command_line(__file__, argv)
     lines += [f"Regenerate: `{command}`", "",
               f"Checkpoint `{args.checkpoint}`, cache `{args.data}` ({int(s['obs'].max()) + 1} observations, "
               f"{len(s['p'])} atoms).", "",
@@ -171,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(lines[-1], flush=True)
     text = "\n".join(lines) + "\n"
     if args.out:
-        from sim.scene import atomic_write_text
+        from common.files import atomic_write_text
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(Path(args.out), text)
         print(f"wrote {args.out}")

@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {label} | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
         print(lines[-1], flush=True)
     if args.out:
-        from sim.scene import atomic_write_text
+        from common.files import atomic_write_text
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out, "\n".join(lines) + "\n")

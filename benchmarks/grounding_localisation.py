@@ -18,6 +18,8 @@ table per object kind of the horizontal error located and refined with every kin
 """
 from __future__ import annotations
 
+from common.report import command_line, publish
+
 import argparse
 import sys
 from pathlib import Path
@@ -40,7 +42,7 @@ def localisation(model, cache, index: np.ndarray, frames=None) -> dict:
     {kind: (located, refined with every kind tried) horizontal errors (m)}."""
     import torch
     from grounding.atoms import predicate_index
-    from grounding.evaluate import score
+    from grounding.evaluate.metrics import score
     from planner import Atom
     from sim.predicates import direction_excess
     with torch.no_grad():
@@ -119,11 +121,10 @@ def markdown(result: dict, title: str, command: str, note: str = "") -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import shlex
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("checkpoint", help="a grounding checkpoint that locates objects (PerTAMP or OOTAMP with locate)")
-    ap.add_argument("--data", required=True, help="a frame cache (python -m grounding.data)")
+    ap.add_argument("--data", required=True, help="a frame cache (python -m grounding.train.cache)")
     ap.add_argument("--frames", help="the same episodes' frame cache at full resolution: also the refined centres' errors")
     ap.add_argument("--observations", type=int, default=1500, help="observations sampled from the cache")
     ap.add_argument("--seed", type=int, default=0)
@@ -133,10 +134,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
     import torch
-    from grounding.data import FrameCache
-    from grounding.train import load_checkpoint
+    from grounding.train.cache import FrameCache
+    from grounding.models import load_checkpoint
+    from common.checkpoints import CheckpointError
     from sim.dataset import DatasetError
-    from sim.scene import atomic_write_text
     if args.observations < 1:
         print("error: --observations: at least 1", file=sys.stderr)
         return 2
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         model, _ = load_checkpoint(args.checkpoint)
         cache = FrameCache(args.data)
         frames = FrameCache(args.frames) if args.frames else None
-    except (DatasetError, OSError) as err:
+    except (DatasetError, CheckpointError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     rng = np.random.default_rng(args.seed)
@@ -158,12 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     if not len(result["axes"]["x"]):
         print(f"error: {args.checkpoint}: the model locates no object (no `locate` output)", file=sys.stderr)
         return 2
-    command = "python benchmarks/grounding_localisation.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    command = command_line(__file__, argv)
     text = markdown(result, args.title, command, args.note)
-    if args.out:
-        atomic_write_text(Path(args.out), text)
-    print(text)
-    return 0
+    return publish(text, args.out)
 
 
 if __name__ == "__main__":

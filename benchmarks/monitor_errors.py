@@ -16,9 +16,11 @@ default seeds are the validation trials' (5,000,000+), not the test's.
 """
 from __future__ import annotations
 
+from common.report import command_line, publish
+
+from common.seeds import VALIDATION
 import argparse
 import json
-import shlex
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -35,19 +37,20 @@ def run_trial(job: tuple) -> dict:
     import torch
 
     from planner import Action
-    from policy import evaluate
+    from policy.evaluate.cli import locator_refinement
+    from policy.evaluate.trials import MAX_ATTEMPTS, PrefixFailure, attempt, quiet_drake, trial_seed
     from policy.monitor import load_monitor
     from sim.references import canonical_views
     from sim.tasks import get_task
     i, task_name, action_name, base, policy, fine, locator = job
     torch.set_num_threads(1)
-    evaluate.quiet_drake()
-    for k in range(evaluate.MAX_ATTEMPTS):
-        seed = evaluate.trial_seed(base, i, k)
+    quiet_drake()
+    for k in range(MAX_ATTEMPTS):
+        seed = trial_seed(base, i, k)
         try:
-            result, world = evaluate.attempt(task_name, action_name, seed, policy, executor={"retries": 0}, fine=fine,
-                                             locator=locator, locator_refine=evaluate.locator_refinement(None, locator))
-        except evaluate.PrefixFailure:
+            result, world = attempt(task_name, action_name, seed, policy, executor={"retries": 0}, fine=fine,
+                                             locator=locator, locator_refine=locator_refinement(None, locator))
+        except PrefixFailure:
             continue
         task = get_task(task_name)
         scene = task.scene(seed)
@@ -62,12 +65,12 @@ def run_trial(job: tuple) -> dict:
 
 def judged_done(trial: dict, threshold: float, seen: bool = True) -> bool:
     """The monitor's verdict at `threshold`: every judged add effect at least that likely and, with
-    `seen`, every argument that stands seen standing (`policy.monitor.SEEN`)."""
+    `seen`, every argument that stands seen standing (`grounding.refine.RISE`)."""
     return not (seen and trial.get("unseen")) and all(v >= threshold for v in trial["p"].values())
 
 
 def markdown(trials: list[dict], thresholds: list[float], command: str, action: str, base: int) -> str:
-    from policy.monitor import SEEN
+    from grounding.refine import RISE
     t = [x for x in trials if x["success"] is not None]
     good, bad = [x for x in t if x["success"]], [x for x in t if not x["success"]]
     lines = [f"# The effects monitor on {action}'s first attempts: failures judged done, successes judged undone", "",
@@ -76,7 +79,7 @@ def markdown(trials: list[dict], thresholds: list[float], command: str, action: 
              f"{len(good)} succeeded, {len(bad)} failed (the simulator's truth). The monitor judges the action done "
              "when every add effect has at least the threshold's probability by the grounder, on the cameras' images, "
              "and (the monitor's default; rows marked *probabilities only* without it) every argument of a kind that "
-             "stands was seen standing where the grounder located it (`policy.monitor.SEEN`).",
+             "stands was seen standing where the grounder located it (`grounding.refine.RISE`).",
              "", "| threshold | check | failures judged done (not tried again) | successes judged undone (tried again) |",
              "|---|---|---|---|"]
     for th in thresholds:
@@ -93,7 +96,7 @@ def markdown(trials: list[dict], thresholds: list[float], command: str, action: 
         if heights:
             low = ", ".join(f"{h:.1f}" for h in heights[:4])
             lines += ["", f"How high the colour part of each argument that stands rises above the table in the {label} "
-                      f"attempts (cm; `policy.monitor.SEEN` is {100 * SEEN:g}): lowest {low}; median "
+                      f"attempts (cm; `grounding.refine.RISE` is {100 * RISE:g}): lowest {low}; median "
                       f"{heights[len(heights) // 2]:.1f} of {len(heights)}."]
     unseen_good = [x for x in good if x.get("unseen")]
     if unseen_good:
@@ -106,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--action", default="slide-on")
     ap.add_argument("--trials", type=int, default=90)
-    ap.add_argument("--seed-base", type=int, default=5_000_000)
+    ap.add_argument("--seed-base", type=int, default=VALIDATION)
     ap.add_argument("--thresholds", default="0.3,0.5,0.7,0.9", help="comma-separated probabilities in (0, 1)")
     ap.add_argument("--policy", default=POLICY)
     ap.add_argument("--fine", default=FINE)
@@ -115,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", help="write the Markdown here (default: print it)")
     ap.add_argument("--jsonl", help="and every trial as a JSON line here")
     args = ap.parse_args(argv)
-    from policy.evaluate import ACTIONS, action_tasks, select_tasks
+    from policy.evaluate.trials import ACTIONS, action_tasks
+    from policy.evaluate.cli import select_tasks
     try:
         thresholds = [float(x) for x in args.thresholds.split(",") if x.strip()]
     except ValueError:
@@ -136,15 +140,12 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
     with ProcessPoolExecutor(args.workers) as pool:
         trials = list(tqdm(pool.map(run_trial, jobs), total=len(jobs), desc="trials"))
-    command = "python benchmarks/monitor_errors.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    command = command_line(__file__, argv)
     text = markdown(trials, thresholds, command, args.action, args.seed_base)
-    from sim.scene import atomic_write_text
+    from common.files import atomic_write_text
     if args.jsonl:
         atomic_write_text(Path(args.jsonl), "".join(json.dumps(x) + "\n" for x in trials))
-    if args.out:
-        atomic_write_text(Path(args.out), text)
-    print(text)
-    return 0
+    return publish(text, args.out)
 
 
 if __name__ == "__main__":

@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     from antlr4 import CommonTokenStream, InputStream
     from pddlpy.pddlLexer import pddlLexer
 
-    from planner.grounding import ground
+    from planner.instantiate import instantiate
     from planner.heuristics.lmcut import LMCut
     from planner.heuristics.relaxation import FFHeuristic, RelaxedTask
     from planner.ipc.generate import domain_path, generate
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     dom_text = domain_path("blocksworld").read_text()
     d = parse_domain_text(dom_text)
     p = parse_problem_text(generate("blocksworld", args.blocks, args.seed), d)
-    task = ground(d, p)
+    task = instantiate(d, p)
     states: list[int] = []
     ff_probe = FFHeuristic(task, compiled=True)
     orig = ff_probe.evaluate
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     succ = SuccessorKernel(task)
     ff_py = FFHeuristic(task, compiled=False)
     lm_py, lm_k = LMCut(task, compiled=False), LMCutKernels(LMCut(task, compiled=False))
-    py_task = ground(d, p)   # a fresh task: its successor generator is still in Python
+    py_task = instantiate(d, p)   # a fresh task: its successor generator is still in Python
     size = f"{args.blocks} blocks: {len(task.atoms)} atoms, {len(task.operators)} operators"
 
     def pair(label, py, kern, items):

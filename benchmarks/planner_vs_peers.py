@@ -505,7 +505,7 @@ def summarize(results: list[Result], limit: float, api_times: dict, api_note: st
     if tab:
         inner = []
         for r in tab:
-            g = sum(v for k, v in r.phases.items() if k in ("ground", "heuristic_setup", "search"))
+            g = sum(v for k, v in r.phases.items() if k in ("instantiate", "heuristic_setup", "search"))
             inner.append(g if r.phases else float("nan"))
         solved = sum(r.status == "solved" and bool(r.valid) for r in tab)
         if any(x == x for x in inner):

@@ -28,8 +28,9 @@ translation / rotation error).
 """
 from __future__ import annotations
 
+from common.report import command_line, publish
+
 import argparse
-import shlex
 import json
 import sys
 from dataclasses import dataclass, field
@@ -67,13 +68,14 @@ ROWS = (
 
 def run_row(row: Row, args, base: dict) -> dict:
     import numpy as np
-    from grounding.data import open_caches
-    from grounding.train import episode_observations, held_out_episodes
-    from policy import evaluate
-    from policy.make_default import dagger_cache
+    from grounding.train.cache import open_caches
+    from grounding.train.trainer import episode_observations, held_out_episodes
+    from policy.evaluate.cli import main as evaluate_policy
+    from policy.train.make_default import dagger_cache
     from policy.model import PolicyConfig
-    from policy.train import Batches, TrainConfig, load_checkpoint, metrics, train
-    from sim.scene import atomic_write_text
+    from policy.train.trainer import Batches, TrainConfig, metrics, train
+    from policy.model import load_checkpoint
+    from common.files import atomic_write_text
     out = Path(args.out) / row.name
     done = out / "row.json"
     if done.is_file():
@@ -101,7 +103,7 @@ def run_row(row: Row, args, base: dict) -> dict:
     m = metrics(net, batches, val, "cpu", train_cfg) if len(val) else {}
     result = {"row": row.name, "what": row.what, "val": m, "steps": info["state"]["step"], "success": None}
     if args.trials:
-        code = evaluate.main([str(best), "--actions", args.actions, "--trials", str(args.trials),
+        code = evaluate_policy([str(best), "--actions", args.actions, "--trials", str(args.trials),
                               "--out", str(out / "eval"), "--workers", str(args.workers), "--no-record", "--no-progress"])
         if code:
             raise ValueError(f"row {row.name}: policy.evaluate failed ({code})")
@@ -130,7 +132,7 @@ def report(results: dict[str, dict], args, command: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from policy.make_default import GROUNDER
+    from policy.train.make_default import GROUNDER
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="a dataset of python -m sim.generate (with train/ and test/)")
@@ -155,9 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"error: unknown row {', '.join(unknown)}; rows: {', '.join(names)}", file=sys.stderr)
         return 2
-    from grounding.make_default import default_caches
+    from grounding.train.make_default import default_caches
     from sim.dataset import DatasetError
-    from sim.scene import atomic_write_text
     results = {}
     try:
         overrides = json.loads(args.config)
@@ -169,14 +170,10 @@ def main(argv: list[str] | None = None) -> int:
     except (DatasetError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    command = "python benchmarks/policy_ablation.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    command = command_line(__file__, argv)
     text = report(results, args, command)
     out = Path(args.out)
-    atomic_write_text(out / "ablation.md", text)
-    if args.report:
-        atomic_write_text(Path(args.report), text)
-    print(text)
-    return 0
+    return publish(text, out / "ablation.md", args.report)
 
 
 if __name__ == "__main__":

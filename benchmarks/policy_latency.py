@@ -14,6 +14,7 @@ rendering the observation is not counted.
 """
 from __future__ import annotations
 
+from common.seeds import VALIDATION
 import argparse
 import shlex
 import sys
@@ -50,14 +51,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--task", default="stack_blocks")
     ap.add_argument("--refined-task", default="slide_block_to_target",
                     help="a task with an action whose located positions are refined (a row with the locator)")
-    ap.add_argument("--seed", type=int, default=5_000_000)
+    ap.add_argument("--seed", type=int, default=VALIDATION)
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--threads", type=int, default=1, help="torch threads (the closed loop's)")
     ap.add_argument("--out", help="also write the Markdown table here")
     args = ap.parse_args(argv)
     import torch
     from policy import load_policy
-    from policy.evaluate import camera_config, quiet_drake
+    from policy.evaluate.trials import camera_config, quiet_drake
     from sim.dataset import DatasetError
     from sim.references import canonical_views
     from sim.tasks import SETTLE, TaskError, get_task, plan_for
@@ -116,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
-        from sim.scene import atomic_write_text
+        from common.files import atomic_write_text
         atomic_write_text(Path(args.out), text)
     return 0
 

@@ -11,6 +11,8 @@ CPU figure is what one dedicated core gives. Writes a Markdown table (atomically
 """
 from __future__ import annotations
 
+from common.report import publish
+
 import argparse
 import os
 import platform
@@ -24,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from sim.kinematics import PandaKinematics, scripted_pick  # noqa: E402
-from sim.scene import SceneSpec, atomic_write_text, random_scene  # noqa: E402
+from sim.scene import SceneSpec, random_scene
 from sim.world import PhysicsConfig, World, WorldConfig  # noqa: E402
 
 FIVE = ("block", "block", "block", "cup", "bowl")
@@ -123,9 +125,7 @@ def main(argv=None) -> int:
         "particles do not tunnel through it.",
     ]
     text = "\n".join(lines) + "\n"
-    atomic_write_text(args.out, text)
-    print(text)
-    return 0
+    return publish(text, args.out)
 
 
 if __name__ == "__main__":

@@ -47,16 +47,16 @@ from sim.predicates import direction_excess
 RULES = ("on", "in", "free", "single", "clear", "ground", "over", "above", "geometry", "spatial", "empty")
 DEFAULT_RULES = tuple(r for r in RULES if r not in ("on", "in"))
 """What the learned grounder applies: every rule but `on` and `in`, the set with the best exact state,
-macro-F1 and on-F1 on validation scenes (docs/grounding/consistency_val.md; capping on and in by what
-they imply costs more true atoms than false ones; `over`, session 19: on the second validation split
-with refined centres above F1 0.912 -> 0.934, exact state 0.742 -> 0.751, docs/grounding/over_val2.md)."""
+macro-F1 and on-F1 on validation scenes (`benchmarks/grounding_consistency.py`; capping on and in by
+what they imply costs more true atoms than false ones; `over`: on the second validation split with
+refined centres above F1 0.912 -> 0.934, exact state 0.742 -> 0.751)."""
 GEOMETRY_SIGMA = 0.015
 """m: the spread of the `geometry` rule's soft threshold: of the spreads tried on validation scenes
-(`benchmarks/grounding_consistency.py --sigmas`, docs/grounding/consistency_val.md), the committed
+(`benchmarks/grounding_consistency.py --sigmas`), the committed
 grounder's lowest ECE, its left/right/front/behind NLL within 1.2% of the least (0.02 m)."""
 OVER_SIGMA = 0.005
 """m: the spread of the `over` rule's soft footprint edge (set, not tuned: refined centres are off by
-under 0.1 cm median, docs/grounding/localisation_val2.md)."""
+under 0.1 cm median, docs/grounding/localisation.md)."""
 
 
 def parse_rules(text: str) -> tuple[str, ...]:

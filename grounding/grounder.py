@@ -97,7 +97,7 @@ def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES,
     parts head file fitted to this checkpoint, "beside" (`grounding.parts_head.head_path`, where one
     lies; with `refine`) or None."""
     from grounding import parts_head
-    from grounding.train import load_checkpoint
+    from grounding.models import load_checkpoint
     device = "cuda" if torch.cuda.is_available() else "cpu"
     model, _ = load_checkpoint(checkpoint, device)
     if head == "beside":

@@ -22,8 +22,6 @@ from typing import Mapping, Sequence
 import numpy as np
 import torch
 
-from grounding.data import resize_depth, resize_rgb, scale_intrinsics
-
 
 def lift(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray) -> np.ndarray:
     """(..., S, S) depth (m), (..., 3, 3) K, (..., 4, 4) X_WC -> (..., S, S, 3) world points
@@ -73,3 +71,28 @@ def from_observation(observation, objects: Sequence[str], references: Mapping[st
     refs = np.stack([np.asarray(references[n], np.uint8) for n in objects])
     return scene_arrays(rgb[None], mm[None], K[None], X[None], robot[None], np.asarray(observation.ee_pose)[None],
                         refs[None], np.array([len(objects)]))
+
+
+def resize_rgb(rgb: np.ndarray, size: int) -> np.ndarray:
+    """(T, H, W, 3) uint8 -> (T, size, size, 3), box filter (an exact block mean for integer factors)."""
+    T, H, W, _ = rgb.shape
+    if H % size == 0 and W % size == 0:
+        f = H // size
+        return rgb.reshape(T, size, f, size, W // size, 3).mean(axis=(2, 4)).round().astype(np.uint8)
+    from PIL import Image
+    return np.stack([np.asarray(Image.fromarray(x).resize((size, size), Image.BOX)) for x in rgb])
+
+
+def resize_depth(depth: np.ndarray, size: int) -> np.ndarray:
+    """(T, H, W) -> (T, size, size), nearest neighbour at the centre of each output pixel."""
+    T, H, W = depth.shape
+    rows = ((np.arange(size) + 0.5) * H / size).astype(int)
+    cols = ((np.arange(size) + 0.5) * W / size).astype(int)
+    return depth[:, rows][:, :, cols]
+
+
+def scale_intrinsics(K: np.ndarray, from_size: tuple[int, int], size: int) -> np.ndarray:
+    """Intrinsics of an (H, W) image resized to (size, size) (pixel centres preserved)."""
+    H, W = from_size
+    S = np.diag([size / W, size / H, 1.0])
+    return S @ K

@@ -8,26 +8,19 @@ stands 1.2 cm lower than a raised one (`open`), a block on another starts where 
 `above`, `clear`, `ground`), which a 64-px frame barely resolves. The head reads, for each atom of its
 predicates, the grounder's logit, the predicate, and for each argument its part's shape, where the
 grounder located it and its PDDL type, plus for pairs how the two parts stand to each other; it adds a
-correction to the logit (`PartsHead.forward`). It is fitted after the grounder, on a split of its own
-(like calibration: the grounder's logits on its own training episodes are overconfident), in seconds:
-
-    python -m grounding.parts_head grounding/checkpoints/grounder.safetensors \\
-        --data data/cache/demos-fit-64-440 --frames data/cache/demos-fit-128-440 --every 2 --epochs 24
-    # -> grounding/checkpoints/grounder.head.safetensors (+ .json), beside the grounder
+correction to the logit (`PartsHead.forward`).
+It is fitted after the grounder, on a split of its own (`python -m grounding.train.fit_head`).
 
 It sees only the grounder's outputs and the refinement's measurements (images, calibration, reference
-images, the objects' PDDL types): no masks, no poses; true atoms only as the fit's labels.
-`grounding.grounder.load_grounder` uses the head saved beside a checkpoint (`head_path`), which must
-have been fitted to that checkpoint (its sha256 is in the head's metadata).
+images, the objects' PDDL types): no masks, no poses. `grounding.grounder.load_grounder` uses the head
+saved beside a checkpoint (`head_path`), which must have been fitted to that checkpoint (its sha256 is
+in the head's metadata).
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
-import sys
-import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Mapping
@@ -36,15 +29,22 @@ import numpy as np
 import torch
 from torch import nn
 
+from common.checkpoints import CheckpointError
 from grounding.refine import SHAPE_FIELDS
 
 FORMAT = "tampil-parts-head"
+
+
 PREDICATES = ("open", "on", "above", "clear", "ground", "holding", "empty")
 """The predicates the head revises by default: the ones about heights, contact and containment but
 `in` (on validation scenes revising it cost more than it bought); left/right/front/behind are read off
 the refined centres by `grounding.consistency`'s geometry rule."""
+
+
 _OBJECT = ("found", "high", "low", "top", "bottom", "width_x", "width_y", "log_points", "above_table",
            "located_height", "shift")
+
+
 _PAIR = ("both_found", "low_minus_high", "bottom_minus_top", "distance", "outside_second", "outside_first")
 
 
@@ -165,82 +165,6 @@ class PartsHead(nn.Module):
         return {**probabilities, **dict(zip(which, map(float, self.probabilities(x))))}
 
 
-def cached_features(config: HeadConfig, s: Mapping[str, np.ndarray], parts, cache) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, features) of the score rows `s` (`grounding.evaluate.score` over frame cache `cache`)
-    whose predicate is one of `config.predicates`: row indices into `s` and their `features`, from
-    `parts` (`grounding.refine.refine_cached` of the same observations; heights from its unrefined
-    `located`, `s["located"]`)."""
-    from grounding.atoms import predicates
-    from planner import Atom
-    own = {predicates().index(p): k for k, p in enumerate(config.predicates)}
-    wanted = np.isin(s["pred"], list(own))
-    rows_out, x_out = [], []
-    bounds = np.flatnonzero(np.diff(s["obs"])) + 1
-    templates = {}
-    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(s["p"])]):
-        rows = lo + np.flatnonzero(wanted[lo:hi])
-        if not len(rows):
-            continue
-        m = int(s["obs"][lo])
-        e = cache.episode_of(m)
-        if e not in templates:
-            ep = cache.episodes[e]
-            slot = {o: i for i, o in enumerate(ep["objects"])}
-            parsed = [Atom.parse(a).args for a in ep["atoms"]]
-            args = np.array([[slot[x] for x in a] + [-1] * (2 - len(a)) for a in parsed]).reshape(-1, 2)
-            templates[e] = (len(ep["objects"]), args, np.array([types().index(t) for t in ep["types"]]))
-        n, args, kinds = templates[e]
-        table = parts.table[m]
-        x = features(config, s["p"][rows], [own[k] for k in s["pred"][rows]], args[s["atom"][rows]],
-                     parts.shapes[m, :n], s["located"][m, :n, 2] - table, kinds)
-        rows_out.append(rows)
-        x_out.append(x)
-    if not rows_out:
-        return np.zeros(0, int), np.zeros((0, config.width), np.float32)
-    return np.concatenate(rows_out), np.concatenate(x_out)
-
-
-def revise_scores(head: PartsHead, s: Mapping[str, np.ndarray], parts, cache) -> np.ndarray:
-    """`s["p"]` with the head's predicates revised (`cached_features`)."""
-    rows, x = cached_features(head.config, s, parts, cache)
-    p = np.array(s["p"], np.float64)
-    p[rows] = head.probabilities(x)
-    return p
-
-
-def fit(x: np.ndarray, y: np.ndarray, config: HeadConfig = HeadConfig(), progress: bool = False) -> PartsHead:
-    """A head fitted to features `x` (A, width) and truths `y` (A,): each member on its own by binary
-    cross-entropy of the logit it corrects (AdamW, `config.epochs` passes in shuffled batches; member k
-    initialised and shuffled from seed `config.seed + k`)."""
-    from tqdm import tqdm
-    torch.manual_seed(config.seed)
-    head = PartsHead(config)
-    x = torch.as_tensor(x, dtype=torch.float32)
-    y = torch.as_tensor(y, dtype=torch.float32)
-    if len(x):
-        head.mean.copy_(x.mean(0))
-        head.scale.copy_(x.std(0).clamp_min(1e-6))
-        head.mean[0], head.scale[0] = 0.0, 1.0                   # the logit stays a logit
-    head.train()
-    bar = tqdm(total=config.members * config.epochs, desc="parts head", disable=not progress)
-    for k, net in enumerate(head.members):
-        torch.manual_seed(config.seed + k)
-        for layer in net:
-            if isinstance(layer, nn.Linear):
-                layer.reset_parameters()
-        opt = torch.optim.AdamW(net.parameters(), config.lr, weight_decay=config.weight_decay)
-        g = torch.Generator().manual_seed(config.seed + k)
-        for _ in range(config.epochs):
-            for batch in torch.randperm(len(x), generator=g).split(config.batch):
-                loss = nn.functional.binary_cross_entropy_with_logits(x[batch, 0] + head.correction(x[batch], k), y[batch])
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-            bar.update()
-    bar.close()
-    return head.eval()
-
-
 def sha256_16(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
@@ -251,82 +175,21 @@ def head_path(checkpoint: str | Path) -> Path:
     return checkpoint.with_name(checkpoint.stem + ".head.safetensors")
 
 
-def save(path: str | Path, head: PartsHead, extra: dict) -> None:
-    from grounding import checkpoint
-    checkpoint.write(path, head.state_dict(), {"format": FORMAT, "config": json.dumps(asdict(head.config)),
-                                               "extra": json.dumps(extra)})
-
-
 def load(path: str | Path, grounder: str | Path | None = None) -> PartsHead:
-    """A head from `path` (DatasetError naming the file when it is not one, or, with `grounder`, when it
+    """A head from `path` (CheckpointError naming the file when it is not one, or, with `grounder`, when it
     was fitted to another grounder checkpoint)."""
-    from grounding import checkpoint
-    from sim.dataset import DatasetError
-    state, meta = checkpoint.read(path, what="parts head")
+    from common import checkpoints
+    state, meta = checkpoints.read(path, what="parts head")
     if meta.get("format") != FORMAT:
-        raise DatasetError(f"{path}: not a tampil parts head (metadata {sorted(meta)})")
+        raise CheckpointError(f"{path}: not a tampil parts head (metadata {sorted(meta)})")
     try:
         raw = json.loads(meta["config"])
         config = HeadConfig(**{**raw, "predicates": tuple(raw["predicates"])})
         head = PartsHead(config)
         head.load_state_dict(state)
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
-        raise DatasetError(f"{path}: a parts head whose config or weights do not fit: {err}") from None
+        raise CheckpointError(f"{path}: a parts head whose config or weights do not fit: {err}") from None
     fitted_to = json.loads(meta.get("extra", "{}")).get("grounder_sha256_16")
     if grounder is not None and fitted_to != sha256_16(grounder):
-        raise DatasetError(f"{path}: fitted to grounder sha256 {fitted_to}, not to {grounder} ({sha256_16(grounder)})")
+        raise CheckpointError(f"{path}: fitted to grounder sha256 {fitted_to}, not to {grounder} ({sha256_16(grounder)})")
     return head.eval()
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m grounding.parts_head", description=__doc__.split("\n\n")[0])
-    ap.add_argument("grounder", help="the grounder checkpoint whose probabilities the head revises")
-    ap.add_argument("--data", required=True, help="a frame cache of the fit split (python -m grounding.data)")
-    ap.add_argument("--frames", required=True, help="the same episodes at the cameras' own resolution (--size 128)")
-    ap.add_argument("--out", help="the head (default: beside the grounder, NAME.head.safetensors)")
-    ap.add_argument("--predicates", default=",".join(PREDICATES), help="comma-separated predicates it revises")
-    ap.add_argument("--every", type=int, default=1, help="fit on every N-th observation of the split (default 1: all)")
-    ap.add_argument("--epochs", type=int, default=HeadConfig.epochs)
-    ap.add_argument("--hidden", type=int, default=HeadConfig.hidden)
-    ap.add_argument("--members", type=int, default=HeadConfig.members)
-    ap.add_argument("--seed", type=int, default=HeadConfig.seed)
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    args = ap.parse_args(argv)
-    from grounding.data import FrameCache
-    from grounding.evaluate import score
-    from grounding.refine import RefineConfig, refine_cached
-    from grounding.train import load_checkpoint
-    from sim.dataset import DatasetError
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    start = time.time()
-    try:
-        config = HeadConfig(tuple(p.strip() for p in args.predicates.split(",") if p.strip()), args.hidden,
-                            args.members, args.epochs, seed=args.seed)
-        if args.every < 1:
-            raise ValueError("--every: at least 1")
-        model, _ = load_checkpoint(args.grounder)
-        cache, frames = FrameCache(args.data), FrameCache(args.frames)
-        s = score(model, cache, index=np.arange(0, len(cache), args.every))   # the rest stays unscored (NaN)
-        parts = refine_cached(frames, s["located"], cache, RefineConfig(), progress=True)
-    except (DatasetError, OSError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    measured = time.time()
-    rows, x = cached_features(config, s, parts, cache)
-    head = fit(x, s["y"][rows] > 0.5, config, progress=True)
-    out = Path(args.out) if args.out else head_path(args.grounder)
-    seconds = time.time() - start
-    extra = {"grounder": str(args.grounder), "grounder_sha256_16": sha256_16(args.grounder), "data": args.data,
-             "frames": args.frames, "atoms": int(len(rows)), "observations": int(len(np.unique(s["obs"]))),
-             "seconds": round(seconds, 1), "seconds_scoring_and_refining": round(measured - start, 1),
-             "command": "python -m grounding.parts_head " + " ".join(argv if argv is not None else sys.argv[1:])}
-    save(out, head, extra)
-    from sim.scene import atomic_write_text
-    atomic_write_text(out.with_suffix(".json"), json.dumps({**extra, "config": asdict(config)}, indent=1) + "\n")
-    print(f"wrote {out} ({len(rows)} atoms of {extra['observations']} observations, {seconds:.0f} s)")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

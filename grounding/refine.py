@@ -26,7 +26,7 @@ size, `sim.objects.nominal_height`) whose part rises less than `stand` above the
 height), or that has none, is sought again among the points higher than that: the search starts over from the
 matched point nearest its located centre anywhere in the window (`seed` and `max_shift` then count from that
 point). A blue block beside a navy pad is located on the pad and its colour part is the pad's, a flat part no
-block has (docs/policy/locator_stand.md; `RISE` is the height used).
+block has (docs/policy/locator_stand_errors.md; `RISE` is the height used).
 Likewise an object of a kind that lies flat (`FLAT`: under 0.5 cm tall, a pad, a marker) whose part was refused,
 not found, or rises `stand` or more, is sought again among the points no higher than that (and above the table
 plane by `FLAT_CUT`): an olive pad beside a yellow block is located on the block, a navy pad 20 cm from where it

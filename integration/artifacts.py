@@ -8,7 +8,7 @@ from typing import TextIO
 
 import numpy as np
 
-from sim.figures import save_figure
+from common.figures import save_figure
 
 
 class EventLog:

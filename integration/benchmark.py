@@ -25,12 +25,11 @@ import multiprocessing as mp
 import sys
 import time
 import traceback
-from dataclasses import asdict
 from pathlib import Path
 
-from sim.stats import wilson
+from common.stats import wilson
 
-SEED_BASE = 2_000_000
+from common.seeds import BENCHMARK as SEED_BASE
 REPORT_FILES = ("results.md", "results.json", "success.png", "success_after_k.png")
 
 
@@ -51,18 +50,6 @@ def select_tasks(text: str) -> list[str]:
     return names
 
 
-def dataset_seeds(episodes: int = 100, test_episodes: int = 10, attempts: int = 3, base: int = 0) -> set[int]:
-    """Seeds the default dataset command can use (every task, split, index and attempt)."""
-    from sim.generate import episode_seed
-    from sim.tasks import task_names
-    out = set()
-    for task in task_names():
-        for split, n in (("train", episodes), ("test", test_episodes)):
-            for i in range(n):
-                out.update(episode_seed(base, split, task, i, a) for a in range(attempts))
-    return out
-
-
 def _run_job(job: dict) -> dict:
     """One episode in a worker process; never raises (an error is a failed episode)."""
     from integration.episode import EpisodeSpec, quiet_drake, run_episode
@@ -79,7 +66,7 @@ def _run_job(job: dict) -> dict:
                   "replans": 0, "wall_seconds": time.perf_counter() - t, "overhead": None,
                   "traceback": traceback.format_exc()[-2000:]}
     result["mode"] = job["mode"]
-    from sim.scene import atomic_write_text
+    from common.files import atomic_write_text
     atomic_write_text(Path(job["path"]), json.dumps(result, default=float))
     return result
 
@@ -123,7 +110,7 @@ def summarise(episodes: list[dict]) -> dict:
 
 def report(out: Path) -> dict:
     """Rebuild results.json, results.md and the plots from the episode files."""
-    from sim.scene import atomic_write_text
+    from common.files import atomic_write_text
     from sim.tasks import composition_names, task_names
     data = load_episodes(out)
     order = [t for t in task_names() + composition_names()]
@@ -187,7 +174,7 @@ def plot(results: dict, order: list[str], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-    from sim.figures import save_figure
+    from common.figures import save_figure
     modes = list(results)
     tasks = sorted({t for m in modes for t in results[m]}, key=lambda t: _rank(t, order))
     fig, ax = plt.subplots(figsize=(max(8, 0.55 * len(tasks) * max(1, len(modes)) ** 0.5 + 3), 4.5))
@@ -264,12 +251,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err.args[0] if err.args else err}", file=sys.stderr)
         return 2
     seeds = [SEED_BASE + i for i in range(args.episodes)]
+    from sim.generate import dataset_seeds
     clash = set(seeds) & dataset_seeds()
     if clash:
         print(f"error: benchmark seeds {sorted(clash)[:5]} are dataset seeds", file=sys.stderr)
         return 2
     mode = mode_name(args.grounding, args.policy, args.replans, disturb)
-    from sim.scene import atomic_write_text
+    from common.files import atomic_write_text
     command = "python -m integration.benchmark " + " ".join(
         a for a in (argv if argv is not None else sys.argv[1:]) if a != "--report-only")
     path = out / "episodes" / mode / "command.txt"    # every distinct command that added to this mode

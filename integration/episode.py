@@ -19,9 +19,8 @@ from sim.scene import SceneError, SceneSpec
 from integration.interfaces import ExpertExecutor, Grounder, OracleGrounder, SkillExecutor
 from integration.loop import Episode, EpisodeResult, LoopConfig
 
-GROUNDING_CHECKPOINT = Path(__file__).resolve().parents[1] / "grounding" / "checkpoints" / "grounder.safetensors"
-POLICY_CHECKPOINT = Path(__file__).resolve().parents[1] / "policy" / "checkpoints" / "policy.safetensors"
-FINE_CHECKPOINT = POLICY_CHECKPOINT.with_name("fine.safetensors")
+from grounding import DEFAULT_CHECKPOINT as GROUNDING_CHECKPOINT
+from policy import DEFAULT_CHECKPOINT as POLICY_CHECKPOINT, DEFAULT_FINE as FINE_CHECKPOINT
 NONE = "none"                      # a part of the learned policy left out (--fine-checkpoint none, ...)
 GROUNDINGS = ("oracle", "learned")
 POLICIES = ("expert", "learned")
@@ -167,7 +166,7 @@ def fine_checkpoint(spec: EpisodeSpec) -> Path | None:
     """The learned policy's fine stage: `spec.fine_checkpoint`, else the committed one when there is
     one; None for "none"."""
     return optional_checkpoint(spec.fine_checkpoint, FINE_CHECKPOINT, "--fine-checkpoint",
-                               "made by python -m policy.fine train", "runs the policy without one")
+                               "made by python -m policy.train.fine train", "runs the policy without one")
 
 
 def locator_checkpoint(spec: EpisodeSpec) -> Path | None:
@@ -185,12 +184,18 @@ def check_modes(spec: EpisodeSpec) -> None:
         raise BadInput(f"--grounding {spec.grounding!r}: choose from {', '.join(GROUNDINGS)}")
     if spec.policy not in POLICIES:
         raise BadInput(f"--policy {spec.policy!r}: choose from {', '.join(POLICIES)}")
+    paths = []
     if spec.grounding == "learned":
-        checkpoint("grounding", spec.grounding_checkpoint)
+        paths.append(checkpoint("grounding", spec.grounding_checkpoint))
     if spec.policy == "learned":
-        checkpoint("policy", spec.policy_checkpoint)
-        fine_checkpoint(spec)
-        locator_checkpoint(spec)
+        paths += [checkpoint("policy", spec.policy_checkpoint), fine_checkpoint(spec), locator_checkpoint(spec)]
+    from common.checkpoints import CheckpointError, verify
+    for path in paths:
+        if path is not None:
+            try:
+                verify(path)
+            except CheckpointError as err:
+                raise BadInput(str(err)) from None
 
 
 def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str | Path | None = None,

@@ -17,7 +17,7 @@ import numpy as np
 
 from planner import Action, Atom
 from sim.cameras import Observation
-from sim.skill import Outcome
+from common.outcome import Outcome
 
 
 @runtime_checkable

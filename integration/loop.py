@@ -15,7 +15,7 @@ scores the episode: a goal the grounding believes reached but the simulator does
 terminal printer, the JSON-lines log and the storyboard are listeners.
 
 Plans are optimal (A* with LM-cut, admissible) when that finishes within `optimal_time_limit`
-(milliseconds on tabletop problems: docs/integration_benchmark.md), else lama-first's.
+(milliseconds on tabletop problems: docs/integration_benchmark/results.md), else lama-first's.
 """
 from __future__ import annotations
 

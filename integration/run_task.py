@@ -71,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from integration.artifacts import Printer
+    from common.checkpoints import CheckpointError
     from integration.episode import BadInput, EpisodeSpec, quiet_drake, run_episode
     from integration.loop import LoopConfig
 
@@ -102,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             meshcat = start_meshcat()
         listeners = () if args.json else (Printer(sys.stdout),)
         result = run_episode(spec, config, out=args.out, record=args.record, meshcat=meshcat, listeners=listeners)
-    except BadInput as err:
+    except (BadInput, CheckpointError) as err:      # a damaged, truncated or foreign checkpoint is bad input
         return bad(str(err))
     if args.json:
         print(json.dumps(result.to_dict()))

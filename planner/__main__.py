@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="do not use preferred operators")
     ap.add_argument("--boost", type=int, help="preferred-queue boost on progress (default 1000)")
     ap.add_argument("--weight", type=float, help="weight of h in wastar (default 5)")
-    ap.add_argument("--time-limit", type=float, metavar="S", help="seconds for grounding + search")
+    ap.add_argument("--time-limit", type=float, metavar="S", help="seconds for instantiation + search")
     ap.add_argument("--memory-limit", type=float, metavar="MB", help="peak resident memory in MB")
     ap.add_argument("--plan-file", metavar="F", help="also write the plan here (IPC format)")
     ap.add_argument("--strict", action="store_true",

@@ -6,7 +6,7 @@ import time
 from dataclasses import dataclass, field
 
 from . import heuristics as H
-from .grounding import Unsolvable, ground
+from .instantiate import Unsolvable, instantiate
 from .pddl import Domain, PDDLError, Problem, parse_domain, parse_problem
 from .search import Limits, LimitReached, SearchStats, eager_search, lazy_greedy_search
 from .symbols import Action
@@ -134,19 +134,19 @@ def solve(domain: Domain, problem: Problem, config: SearchConfig | None = None, 
     times: dict[str, float] = {}
     t = time.perf_counter()
     try:
-        task = ground(domain, problem, limits.check)
+        task = instantiate(domain, problem, limits.check)
     except Unsolvable as e:
-        times["ground"] = time.perf_counter() - t
+        times["instantiate"] = time.perf_counter() - t
         return PlanResult(Status.UNSOLVABLE, times=times, message=str(e))
     except LimitReached as e:
-        times["ground"] = time.perf_counter() - t
+        times["instantiate"] = time.perf_counter() - t
         status = Status.TIME_LIMIT if e.kind == "time" else Status.MEMORY_LIMIT
-        return PlanResult(status, times=times, message=f"{e.kind} limit reached while grounding")
+        return PlanResult(status, times=times, message=f"{e.kind} limit reached while instantiating")
     except MemoryError:
-        return PlanResult(Status.MEMORY_LIMIT, times=times, message="out of memory while grounding")
+        return PlanResult(Status.MEMORY_LIMIT, times=times, message="out of memory while instantiating")
     except PDDLError as e:   # e.g. an action cost whose function value is missing
         return PlanResult(Status.BAD_INPUT, times=times, message=str(e))
-    times["ground"] = time.perf_counter() - t
+    times["instantiate"] = time.perf_counter() - t
     size = {"atoms": len(task.atoms), "operators": len(task.operators)}
     real = task
     if config.unit_costs and not task.unit_cost:

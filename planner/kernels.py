@@ -530,14 +530,14 @@ class SuccessorKernel:
 
 def warm() -> None:
     """Compile every kernel into numba's on-disk cache (`./tampil setup` runs this once)."""
-    from .grounding import ground
+    from .instantiate import instantiate
     from .heuristics.lmcut import LMCut
     from .heuristics.relaxation import RelaxedTask
     from .pddl import parse_domain_text, parse_problem_text
     from .task import bits
     d = parse_domain_text("(define (domain warm) (:predicates (p) (q))"
                           " (:action a :parameters () :precondition (p) :effect (q)))")
-    task = ground(d, parse_problem_text("(define (problem w) (:domain warm) (:init (p)) (:goal (q)))", d))
+    task = instantiate(d, parse_problem_text("(define (problem w) (:domain warm) (:init (p)) (:goal (q)))", d))
     k = Kernels(RelaxedTask(task))
     atoms = bits(task.init)
     for additive in (True, False):

@@ -2,7 +2,13 @@
 
 `load_executor(checkpoint, fine, locator)` is what `integration` uses (`--policy learned`, with the committed fine stage
 and the grounder as locator); `load_policy` gives
-the bare `KeypointPolicy`. Imports are lazy so that `import policy` stays light."""
+the bare `KeypointPolicy`. `DEFAULT_CHECKPOINT` and `DEFAULT_FINE` are the shipped policy and its fine
+stage. Imports are lazy so that `import policy` stays light."""
+from pathlib import Path
+
+CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
+DEFAULT_CHECKPOINT = CHECKPOINTS / "policy.safetensors"
+DEFAULT_FINE = CHECKPOINTS / "fine.safetensors"
 
 
 def load_policy(checkpoint, device: str = "cpu", fine=None, locator=None, **refinement):

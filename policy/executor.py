@@ -4,85 +4,36 @@
     outcome = executor.execute(world, Action("pick", "block1"), references=refs)
 
 Each round: observe, ask the policy for the next end-effector keypoint and whether the action is
-done; stop when it says done, else move there with the simulator's motion planner
+done; stop when it says done, else move there with the motion planner
 (`sim.motion.MotionPlanner.move_to_keypoint`: IK, a path, physics) and go on. Moves are the
 expert's kinds (`sim.expert`, `linear_move`): a collision-free transit to an action's first
-keypoint, straight lines after it (approach, contact, push, retreat), so a slide's push pushes
-instead of steering around the object; actions that start with the hand on a fixture's handle
-(`STRAIGHT_FROM_START`) move in straight lines throughout. An
-unreachable keypoint ends the action as a failure with the motion planner's cause, never a
-crash; a policy that never says done stops after a keypoint budget (`budget_factor` times the
-expert's keypoint count for that action) with cause `keypoint_budget`.
+keypoint, straight lines after it; actions that start with the hand on a fixture's handle
+(`STRAIGHT_FROM_START`) move in straight lines throughout. An unreachable keypoint ends the action
+with the motion planner's cause, never a crash; a policy that never says done stops after
+`budget_factor` times the expert's keypoint count (`keypoint_budget`).
 
-Looking again (`refine` > 0): a keypoint predicted at least `refine_distance` from the hand is
-approached only `refine_fraction` of the way (same move kind, gripper unchanged), observed from
-there and predicted again for the same step, up to `refine` times; then the last prediction is
-executed. Predictions from nearer are sharper (the wrist camera sees the target larger; the
-policy learned from intermediate observations on the way to every keypoint), as visual servoing.
-These re-predictions do not count towards the keypoint budget: at most `refine` per keypoint; where
-the pose on the way has no IK solution, the keypoint is approached without the second look. Only
-the actions in `refine_actions` look again (default: lift, whose one keypoint is a free-space target
-that only perception places; on validation seeds, with the grounder as locator, lift 28 -> 30 of 30,
-while a held bottle or block stopped near its goal is a state the policy did not learn from: put-in
-25 -> 12, docs/policy/locator.md; and slide-on, whose push is re-aimed 70% of the way from where the
-block then is, every expert push's intermediate observations being labelled with its end: 83 -> 85 of 90
-validation trials with its arguments' positions refined, docs/policy/slide_val.md). The move on the way
-keeps the predicted rotation (a push on the way turned square first made 83 of those 90).
+The rules below are `ExecutorConfig` fields; what each buys on the validation seeds is in
+docs/policy/executor.md.
+- Looking again (`refine`, `refine_actions`: lift and slide-on): a keypoint at least
+  `refine_distance` away is approached `refine_fraction` of the way, observed from there and
+  predicted again, up to `refine` times (not counted in the budget).
+- Pushing square (`square_push`): a straight, level move of at least `push_distance` by an empty
+  fist first turns the fist where it is so that its fingers lie across the move, as the expert pushes.
+- Gripping in place (`grip_in_place`): a predicted gripper change after an action's first keypoint
+  happens where the hand is, only the fingers moving, as every grasp and release of the expert.
+- One gripper change (`one_change`): after its first keypoint an action opens or closes the hand at
+  most once.
+- Grasping again (`regrasp`): a grasp gone wrong by the robot's own joint state (the hand stopped
+  more than `stall` short of its move, or closed on less than `empty_width`) is undone (open, back
+  off `retreat`) and the action starts over within the same budget.
+- Trying again (`retries`, `retry_actions`: slide-on): when the policy says done, the `monitor`
+  (`policy.monitor.EffectsMonitor`, the learned grounder on the cameras' images) is asked whether
+  the add effects hold; where not and the budget has room for a whole attempt, the hand opens, goes
+  back to its pose at the action's start (neither move counted) and the action starts over.
+  Without a monitor no action is tried again.
 
-Reaching as near as the arm can (`relax` > 0): when the motion planner finds no IK solution for a
-predicted keypoint (`ik_infeasible`), the executor tries the same position with the rotation turned
-only part of the way from the hand's (fractions k / (relax + 1), from the largest down, `toward`),
-as a real arm's controller settles for the nearest reachable pose; where none is reachable the
-action fails with the planner's cause, as without it.
-
-Turning first (`turn_first_deg` > 0): an open hand (so an empty one) whose next straight-line move also turns
-it by more than that angle turns in place first, then moves straight (an approach predicted from
-afar is the least precise keypoint: the descent from it then does not sweep the fingers sideways
-through what they are about to grasp). Moves with the gripper closed (carrying, turning a handle,
-pouring) are left as they are.
-
-Pushing square (`square_push`, on by default): a straight, level move of at least `push_distance` by an
-empty fist (the gripper closed on nothing, by its own opening: a slide's push) first turns the fist
-where it is so that its fingers lie across the move, the way the expert pushes (`sim.expert`: slide-on),
-then pushes. The policy's yaw for a fist is its least precise output, and a fist pushing with a
-corner first turns the block off its line.
-
-Gripping in place (`grip_in_place`, on by default): a predicted keypoint after an action's first that
-opens or closes the gripper is executed where the hand is (only the fingers move), as every grasp
-and release of the expert is (`sim.expert`: the closing and the opening keypoints repeat the pose
-before them). The policy's own pose for it would move the hand off the pose it was just refined
-to. A first keypoint's gripper is set on arrival, as the expert's are (push and slide-on close
-the hand into a fist on the way to the button or the block).
-
-One gripper change (`one_change`, on by default): after its first keypoint an action opens or closes
-the hand at most once (every action of the expert: a grasp closes once, a release opens once); a
-later predicted change is not made (the hand keeps what it holds, or keeps off what it let go).
-
-Grasping again (`regrasp` > 0, 1 by default): a grasp that went wrong, as the robot's own joint state tells, is
-undone and the action starts over from its first keypoint, up to `regrasp` times within the same
-keypoint budget (the retreat counts as a keypoint). It went wrong when the hand is about to close
-(after the action's first keypoint) but stopped more than `stall` short of where its last move went
-(the fingers came down on the object instead of around it), or when a closing caught nothing (the
-fingers' opening below `empty_width`).
-Undoing: the gripper opens, the hand backs off `retreat` along its approach axis.
-
-Trying again (`retries` > 0, 1 by default, for the actions in `retry_actions`: slide-on): when the
-policy says such an action is done, the executor's `monitor` (`policy.monitor.EffectsMonitor`: the
-learned grounder on the cameras' images) is asked whether its add effects hold; where they do not
-and the budget still has room for a whole attempt (the expert's keypoint count), the hand goes back
-to its gripper and pose at the action's start (the gripper first, where the hand is: a fist lets go
-of a block caught between its fingers instead of carrying it off; then a transit; neither was
-predicted by the policy, so neither counts in the budget) and the action starts over from its first
-keypoint, on the objects as the first attempt left them: a slide whose block turned aside and was
-passed by the fist is pushed again from behind where it lies. Back where it began, the policy sees
-the hand as it learned its first keypoints; predicted from where the first attempt ended, right
-above the block, those came down on it (docs/policy/slide_retry.md). Without a monitor (no grounder
-given), no action is tried again.
-
-A policy that `needs_kinds` (the learned one whose locator asks standing and flat kinds for their
-height, `policy.learned.STAND`) is also given the problem's objects' PDDL types, as the planner knows them.
-
-`PolicyExecutor` implements the loop's skill-executor interface (`integration.interfaces`)
+A policy that `needs_kinds` is also given the problem's objects' PDDL types, as the planner knows
+them. `PolicyExecutor` implements the loop's skill-executor interface (`integration.interfaces`)
 without importing it.
 """
 from __future__ import annotations
@@ -96,7 +47,7 @@ import numpy as np
 from planner import Action
 from sim.cameras import Observation
 from sim.keypoint import Keypoint
-from sim.skill import KEYPOINT_BUDGET, Outcome
+from common.outcome import KEYPOINT_BUDGET, Outcome
 
 EXPERT_KEYPOINTS: dict[str, int] = {
     "pick": 4, "pick-from": 4, "place": 4, "put-on": 4, "put-in": 4, "screw-in": 4, "lift": 1, "push": 3,
@@ -152,20 +103,6 @@ def partway(X_WE: np.ndarray, target: Keypoint, fraction: float, gripper_open: b
     return Keypoint(p, q / np.linalg.norm(q), gripper_open)
 
 
-def toward(X_WE: np.ndarray, target: Keypoint, fraction: float) -> Keypoint:
-    """`target` with its rotation only `fraction` of the way from the hand's (X_WE, 4x4): its
-    position and gripper as they are."""
-    turned = partway(X_WE, target, fraction, target.gripper_open)
-    return Keypoint(np.asarray(target.position, float), turned.quaternion, target.gripper_open)
-
-
-def turn_angle_deg(R_WE: np.ndarray, target: Keypoint) -> float:
-    """The angle (degrees) between the hand's rotation R_WE (3x3) and `target`'s."""
-    from sim.keypoint import quaternion_to_matrix
-    R = R_WE.T @ quaternion_to_matrix(target.quaternion)
-    return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(R)) - 1) / 2))))
-
-
 @dataclass(frozen=True)
 class ExecutorConfig:
     budget_factor: float = 2.0       # keypoint budget: this times EXPERT_KEYPOINTS[action]
@@ -174,8 +111,6 @@ class ExecutorConfig:
     refine_actions: tuple[str, ...] | None = ("lift", "slide-on")   # the actions that look again (None: every one)
     refine_distance: float = 0.05    # m: only of keypoints at least this far from the hand
     refine_fraction: float = 0.7     # share of the way moved before predicting again
-    relax: int = 0                   # an unreachable rotation: tries turned part of the way (0: none)
-    turn_first_deg: float = 0.0      # an open hand's straight move turning more than this turns in place first (0: off)
     square_push: bool = True         # an empty fist pushing sideways turns its fingers across the push first
     push_distance: float = 0.05      # m: a straight, level move of an empty fist at least this long is a push
     grip_in_place: bool = True       # a predicted gripper change happens where the hand is
@@ -188,10 +123,6 @@ class ExecutorConfig:
     retry_actions: tuple[str, ...] | None = ("slide-on",)   # the actions tried again (None: every one)
 
     def __post_init__(self):
-        if not self.turn_first_deg >= 0:
-            raise ValueError(f"turn_first_deg must be >= 0, got {self.turn_first_deg!r}")
-        if not isinstance(self.relax, int) or self.relax < 0:
-            raise ValueError(f"relax must be a non-negative integer, got {self.relax!r}")
         if not isinstance(self.refine, int) or self.refine < 0:
             raise ValueError(f"refine must be a non-negative integer, got {self.refine!r}")
         if self.refine_actions is not None:
@@ -374,30 +305,7 @@ class PolicyExecutor:
         self._motion.move_to_keypoint(Keypoint.from_matrix(X, True), linear=True)
 
     def _reach(self, keypoint: Keypoint, linear: bool) -> None:
-        """Move to `keypoint` (turning first, with `turn_first_deg`); with `relax`, an unreachable
-        rotation is turned less (module doc)."""
-        from sim.motion import MotionFailure
-        c, motion = self.config, self._motion
-        X = motion.world.ee_pose().GetAsMatrix4()
-        if c.square_push and linear:
-            keypoint = self._squared(X, keypoint)
-        if (c.turn_first_deg > 0 and linear and keypoint.gripper_open and motion.gripper_open()
-                and np.linalg.norm(keypoint.position - X[:3, 3]) > 0.01
-                and turn_angle_deg(X[:3, :3], keypoint) > c.turn_first_deg):
-            motion.move_to_keypoint(Keypoint(X[:3, 3].copy(), keypoint.quaternion, True), linear=True)
-        try:
-            motion.move_to_keypoint(keypoint, linear=linear)
-            return
-        except MotionFailure as err:
-            if err.cause != "ik_infeasible" or not c.relax:
-                raise
-            first = err
-        X_WE = motion.world.ee_pose().GetAsMatrix4()
-        for k in range(c.relax, 0, -1):
-            try:
-                motion.move_to_keypoint(toward(X_WE, keypoint, k / (c.relax + 1)), linear=linear)
-                return
-            except MotionFailure as err:
-                if err.cause != "ik_infeasible":
-                    raise
-        raise first
+        """Move to `keypoint`; an empty fist's push turns its fingers across the push first (`square_push`)."""
+        if self.config.square_push and linear:
+            keypoint = self._squared(self._motion.world.ee_pose().GetAsMatrix4(), keypoint)
+        self._motion.move_to_keypoint(keypoint, linear=linear)

@@ -12,18 +12,16 @@ stage, the one after the approach) is refined from a closer look at the full-res
 With a locator (a grounder with `locate`, `load_policy(..., locator=F)`), the arguments' positions that
 anchor its keypoints and make its pair geometry are the grounder's, which is shown every object of the
 scene that the references name, in place of the policy encoder's own (which sees only the arguments):
-the rest of the scene tells the grounder which object is which (docs/policy/locator.md). With
-`refine` (a `grounding.refine.RefineConfig`), those positions are first refined from the locator's
-cameras at full resolution, as the learned grounder refines its own (x and y; the height stays), for
-the actions in `refine_actions` (None: every one). By default only slide-on's are (`REFINED_ACTIONS`):
-a push through the block's centre must be on its line to about a centimetre (the expert's own keypoints
-moved 1, 2, 3 cm across the line succeed 95, 82, 33% of the time, docs/policy/push_tolerance.md), and the refined
-anchors are a few millimetres off where the located ones are 1-2 cm off now and then (on validation
-seeds slide-on 79 -> 83 of 90, docs/policy/slide_val.md), while the policy's grasps learned the
-grounder's own biases (every action refined: docs/policy/locator_refine.md). The refinement asks an argument
-of a kind that stands to be found standing (`STAND`, `grounding.refine.RefineConfig.stand`: a blue block beside
-a navy pad is otherwise located on the pad, docs/policy/locator_stand.md); it reads the objects' PDDL types,
-which the executor gives a policy that `needs_kinds` (the problem's objects, as the planner knows them).
+the rest of the scene tells the grounder which object is which. With `refine` (a
+`grounding.refine.RefineConfig`), those positions are first refined from the locator's cameras at full
+resolution, as the learned grounder refines its own (x and y; the height stays), for the actions in
+`refine_actions` (None: every one). By default only slide-on's are (`REFINED_ACTIONS`): a push through
+the block's centre must be on its line to about a centimetre (docs/policy/push_tolerance.md), while the
+policy's grasps learned the grounder's own biases (docs/policy/executor.md). The refinement asks an
+argument of a kind that stands to be found standing (`grounding.refine.RISE`, `RefineConfig.stand`: a
+blue block beside a navy pad is otherwise located on the pad, docs/policy/locator_stand_errors.md); it
+reads the objects' PDDL types, which the executor gives a policy that `needs_kinds` (the problem's
+objects, as the planner knows them).
 """
 from __future__ import annotations
 
@@ -44,9 +42,6 @@ from sim.keypoint import Keypoint, matrix_to_quaternion
 
 REFINED_ACTIONS: tuple[str, ...] = ("slide-on",)
 """The actions whose located arguments are refined by default (module doc)."""
-STAND = RISE
-"""m: by default a refined argument of a kind that stands must rise this high above the table (`RefineConfig.stand`,
-`grounding.refine.RISE`; docs/policy/locator_stand.md)."""
 
 
 def checked_actions(names) -> tuple[str, ...] | None:
@@ -169,12 +164,12 @@ def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None =
     """A `LearnedPolicy` from a checkpoint of `python -m policy.train`, with the fine stage of
     checkpoint `fine` and the arguments located by grounding checkpoint `locator` when given, its
     positions refined by `refine` (a `grounding.refine.RefineConfig`; "default": its defaults with `stand`
-    `STAND`; None: never) for `refine_actions` (None: every action) (DatasetError naming a bad file)."""
+    `RISE`; None: never) for `refine_actions` (None: every action) (DatasetError naming a bad file)."""
     if isinstance(refine, str) and refine == "default":      # grounding.refine's own, standing kinds asked to stand
         from grounding.refine import RefineConfig
-        refine = RefineConfig(stand=STAND)
+        refine = RefineConfig(stand=RISE)
     refine_actions = checked_actions(refine_actions)
-    from policy.train import load_checkpoint
+    from policy.model import load_checkpoint
     net, _ = load_checkpoint(path, device)
     stage = None
     if fine is not None:
@@ -182,7 +177,7 @@ def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None =
         stage = load_fine(fine, device)
     grounder = None
     if locator is not None:
-        from grounding.train import load_checkpoint as load_grounder_checkpoint
+        from grounding.models import load_checkpoint as load_grounder_checkpoint
         grounder, _ = load_grounder_checkpoint(locator, device)
     try:
         return LearnedPolicy(net, device, stage, grounder, refine, refine_actions)

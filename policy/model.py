@@ -26,7 +26,7 @@ each argument is (a target among look-alikes), as they tell the grounder (docs/p
   winner-takes-all, `policy.train.hypothesis_terms`), the keypoint being the
   chosen one's. One regressed answer to a label with two modes lands between them: pour's cup is
   tilted from one side of the target or the other, as the arm can reach, and a keypoint between
-  the sides pours on the table (docs/policy/trace_pour.md).
+  the sides pours on the table.
 
 Inputs are only what the robot has (images, calibration, joint state, the arguments' reference
 images, the step); masks and poses only supervise training (`policy.train`).
@@ -35,11 +35,13 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
+from common.checkpoints import CheckpointError
 from grounding.encoders import GEOMETRY, fourier, gather_slots, locate_objects, pair_geometry, pool_points
 
 ENCODERS = ("ootamp", "pertamp")
@@ -135,7 +137,7 @@ class KeypointNet(nn.Module):
 
     def __init__(self, config: PolicyConfig = PolicyConfig()):
         super().__init__()
-        from grounding.train import build_model
+        from grounding.models import build_model
         self.encoder = build_model(config.encoder, config.encoder_options)
         for name in DECODER_ONLY[config.encoder]:
             delattr(self.encoder, name)
@@ -339,7 +341,7 @@ def heading_frame(rotation: torch.Tensor) -> torch.Tensor:
     """(B, 3, 3) hand rotations -> (B, 3, 3) the hand's heading frame: x the horizontal direction of
     the hand's y axis (across its fingers; zero where that axis is vertical), y that turned a
     quarter about the vertical, z the vertical. Pour's first keypoint lies 6.1 cm along +-x of it
-    from the target, whichever way the held cup faces (docs/policy/pour_modes.md)."""
+    from the target, whichever way the held cup faces."""
     return horizontal_frame(F.normalize(rotation[:, :2, 1], dim=-1, eps=1e-6))
 
 
@@ -373,3 +375,38 @@ class PixelLocator(nn.Module):
 
 def parameter_count(net: nn.Module) -> int:
     return sum(p.numel() for p in net.parameters())
+
+
+FORMAT = "tampil-policy"
+
+
+HEAD_EXTENSIONS = ("hypotheses", "heading_offset", "pair_frame", "object_frames")
+"""Policy config fields a fine-tune (`--init`) may set, to extend the checkpoint's head (`extend_head`)."""
+
+
+def save_checkpoint(path: str | Path, net: KeypointNet, train=None,
+                    extra: dict | None = None) -> None:
+    """Atomically write `net` with its config (+ the training config and `extra`) as metadata."""
+    from common import checkpoints
+    checkpoints.write(path, net.state_dict(), {"format": FORMAT, "config": json.dumps(net.config.to_dict()),
+                                              "train": json.dumps(asdict(train) if train else {}),
+                                              "extra": json.dumps(extra or {})})
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[KeypointNet, dict]:
+    """(net in eval mode, {"train": its training config, **extra}); CheckpointError naming the file
+    when it is missing, damaged, or not a policy checkpoint."""
+    from common import checkpoints
+    state, meta = checkpoints.read(path, device, "policy checkpoint")
+    if meta.get("format") == "tampil-grounder":
+        raise CheckpointError(f"{path}: a grounding checkpoint (python -m grounding.train), not a tampil policy "
+                           f"checkpoint (python -m policy.train)")
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a tampil policy checkpoint (metadata {sorted(meta)})")
+    try:
+        net = KeypointNet(PolicyConfig.from_dict(json.loads(meta["config"])))
+        net.load_state_dict(state)
+        info = {"train": json.loads(meta.get("train", "{}")), **json.loads(meta.get("extra", "{}"))}
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(f"{path}: its weights or config do not make a policy: {err}") from None
+    return net.to(device).eval(), info

@@ -2,15 +2,15 @@
 check before it ends an action (`policy.executor.ExecutorConfig.retry_actions`).
 
 A slide that pushes a block 1-2 cm off its line turns it aside, and the policy, which pushes on
-towards the pad, then slides past it (docs/policy/slide_retry.md). Asked afterwards whether the
+towards the pad, then slides past it (docs/policy/executor.md). Asked afterwards whether the
 block is on the pad, the grounder tells: the executor then starts the action over from where the
 block lies, within the action's keypoint budget.
 
 The grounder's verdict is trusted only where its refinement saw the arguments it judged: an argument
 of a kind that stands (`grounding.refine.stands`: at least 4 cm tall at its default size)
-must have a colour part that rises at least `SEEN` above the table where the grounder located it
+must have a colour part that rises at least `RISE` above the table where the grounder located it
 (`grounding.refine.Parts.shapes`, its 95th-percentile height). A blue block beside a navy pad is
-otherwise located on the pad, whose part is flat, and judged on it (docs/policy/locator_stand.md).
+otherwise located on the pad, whose part is flat, and judged on it (docs/policy/locator_stand_errors.md).
 Kinds the refinement leaves as located (`RefineConfig.skip_kinds`) are not asked to be seen.
 
 The check sees only what the robot has: the cameras' images, their calibration, the objects'
@@ -23,7 +23,7 @@ from typing import Mapping, NamedTuple
 
 import numpy as np
 
-from grounding.refine import RISE as SEEN      # m: how high a standing argument's part must rise to be seen
+from grounding.refine import RISE      # m: how high a standing argument's part must rise to be seen
 from planner import Action, Atom
 
 
@@ -40,7 +40,7 @@ def add_effects(domain, action: Action) -> list[Atom]:
 class Judgement(NamedTuple):
     """The monitor's reading of one observation: each add effect the grounder judges -> its probability;
     each argument that should stand -> how high (m) its colour part rises above the table (NaN: no part);
-    those not seen standing (below `SEEN` or NaN)."""
+    those not seen standing (below `RISE` or NaN)."""
     probabilities: dict[Atom, float]
     unseen: tuple[str, ...]
     rises: dict[str, float]
@@ -81,7 +81,7 @@ class EffectsMonitor:
                 if kind is None or kind in skip or not stands(kind):
                     continue
                 rises[arg] = float(parts.shapes[names.index(arg), high])
-        unseen = tuple(a for a, h in rises.items() if not h >= SEEN)     # flat, or no part at all (NaN)
+        unseen = tuple(a for a, h in rises.items() if not h >= RISE)     # flat, or no part at all (NaN)
         return Judgement(effects, unseen, rises)
 
     def probabilities(self, observation, action: Action, objects: Mapping[str, str],

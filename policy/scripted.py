@@ -46,14 +46,14 @@ class ExpertPolicy:
 
     def predict(self, observation, action: Action, references: Mapping[str, np.ndarray],
                 step: int) -> Prediction:
-        from sim.expert import GENERATORS, _Context
+        from sim.expert import GENERATORS, Context
         from sim.motion import MotionFailure
         expert = self._expert_for(self.world)
         if step == 0:
             if action.name not in GENERATORS:
                 raise ValueError(f"the expert has no keypoints for {action}")
             try:
-                self._segments = GENERATORS[action.name](_Context(expert, self.upcoming), action.args)
+                self._segments = GENERATORS[action.name](Context(expert, self.upcoming), action.args)
             except MotionFailure as err:   # e.g. no free spot: the policy fails, the executor says why
                 raise RuntimeError(str(err)) from None
             self._next = 0

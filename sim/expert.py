@@ -98,7 +98,7 @@ def _wrap(a: float, period: float) -> float:
     return float((a + period / 2) % period - period / 2)
 
 
-class _Context:
+class Context:
     """What generators read: the snapshot, the kinematics, the current ee pose, an rng."""
 
     def __init__(self, expert: "Expert", rest: list[Action] = ()):
@@ -162,13 +162,13 @@ POUR_LEAD = 0.04               # m the mouth's centre stays short of the target'
 POUR_STEPS = 3                 # keypoints of the roll (more, slower steps splashed more: measured)
 POUR_CLEARANCE = 0.09          # m the cup is raised above its pouring position while upright
 
-Generator = Callable[[_Context, tuple[str, ...]], list[Segment]]
+Generator = Callable[[Context, tuple[str, ...]], list[Segment]]
 
 
 def _centre_of_mass(spec) -> np.ndarray:
     """Centre of mass of a one-link object in its base frame."""
-    from sim.objects import _link_inertia
-    return np.asarray(_link_inertia(spec.model().links[0]).get_com())
+    from sim.objects import link_inertia
+    return np.asarray(link_inertia(spec.model().links[0]).get_com())
 
 
 def _axis_rotation(axis, angle: float) -> np.ndarray:
@@ -183,11 +183,11 @@ def _side_rotation(approach: np.ndarray, fingers: np.ndarray) -> np.ndarray:
     return np.column_stack([np.cross(fingers, approach), fingers, approach])
 
 
-def _reachable(ctx: _Context, p, R) -> bool:
+def _reachable(ctx: Context, p, R) -> bool:
     return ctx.kin.solve(np.asarray(p, float), RotationMatrix(R), q_seed=ctx.world.q()) is not None
 
 
-def _side_pick(ctx: _Context, name: str) -> list[Segment]:
+def _side_pick(ctx: Context, name: str) -> list[Segment]:
     """Cups are taken from the side (hand horizontal, fingers on two opposite walls) so that the
     mouth stays free for pouring: approach along the wall normal nearest the radial direction
     (the others when its way in collides or is out of reach)."""
@@ -230,10 +230,10 @@ POUR_ROLLS = (-1, 1)
 in the upper half of its range (+-2.9 rad), where the +1 roll (about +2.3 rad on joint 7) ends at its
 limit and is out of reach in about half of the scenes; -1 keeps a margin. One roll nearly everywhere
 makes the demonstrations' first keypoint one point in the hand's frame rather than two, 12 cm apart,
-chosen by reachability (docs/policy/pour_modes.md)."""
+chosen by reachability."""
 
 
-def _pour(ctx: _Context, args) -> list[Segment]:
+def _pour(ctx: Context, args) -> list[Segment]:
     """Hold the side-grasped cup beside the target cup, roll the wrist (about the hand's
     horizontal z) in steps to POUR_ANGLE so the mouth's centre is over the target, wait, roll back;
     the roll's direction: the first of POUR_ROLLS whose whole roll is reachable."""
@@ -272,7 +272,7 @@ def _pour(ctx: _Context, args) -> list[Segment]:
     return out
 
 
-def _sweep(ctx: _Context, args) -> list[Segment]:
+def _sweep(ctx: Context, args) -> list[Segment]:
     """Turn the held broom's head to face along the dustpan's opening axis, lower it behind the
     debris (head just above the table), push through to the dustpan's middle, lift."""
     broom, debris, pan = args
@@ -299,7 +299,7 @@ def _sweep(ctx: _Context, args) -> list[Segment]:
     ]
 
 
-def _pick(ctx: _Context, args) -> list[Segment]:
+def _pick(ctx: Context, args) -> list[Segment]:
     name = args[0]
     if ctx.scene.object(name).kind == "cup":
         return _side_pick(ctx, name)
@@ -322,7 +322,7 @@ def _pick(ctx: _Context, args) -> list[Segment]:
     ]
 
 
-def _release_over(ctx: _Context, name: str, xy, support_top: float, target: ObjectState | None,
+def _release_over(ctx: Context, name: str, xy, support_top: float, target: ObjectState | None,
                   extra_drop: float = 0.0, R=None) -> list[Segment]:
     """Carry the held object's centre over `xy`, its bottom `release_gap` (+ `extra_drop`) above
     `support_top`, down, open, up; the hand turned by `release_rotation` unless `R` is given."""
@@ -343,7 +343,7 @@ def _release_over(ctx: _Context, name: str, xy, support_top: float, target: Obje
     ]
 
 
-def _put_on(ctx: _Context, args) -> list[Segment]:
+def _put_on(ctx: Context, args) -> list[Segment]:
     name, target = args
     t = ctx.snap.objects[target]
     return _release_over(ctx, name, t.position[:2], _top(t), t)
@@ -360,7 +360,7 @@ def _footprint(R: np.ndarray, half: np.ndarray, axes: np.ndarray) -> np.ndarray:
     return np.abs(axes.T @ R) @ half
 
 
-def _inside(ctx: _Context, container: str, exclude: str) -> list[str]:
+def _inside(ctx: Context, container: str, exclude: str) -> list[str]:
     """Objects (other than `exclude`) whose centre lies in `container`'s interior box, grown by 1 cm."""
     it = ctx.scene.object(container).model().interior
     X = ctx.world.link_pose(container, it.link).GetAsMatrix4()
@@ -369,7 +369,7 @@ def _inside(ctx: _Context, container: str, exclude: str) -> list[str]:
             and np.all(np.abs(X[:3, :3].T @ (o.position - X[:3, 3]) - it.center) <= grown)]
 
 
-def _free_spot(ctx: _Context, name: str, container: str, R_held: np.ndarray) -> tuple[np.ndarray, float]:
+def _free_spot(ctx: Context, name: str, container: str, R_held: np.ndarray) -> tuple[np.ndarray, float]:
     """Where in `container`'s interior the held `name` (rotated to R_held) is released: (world
     xy of its centre, the interior's floor height). Candidates on a grid in the interior keep
     its footprint inside the walls (and, in a drawer, in front of the cabinet, with room for the
@@ -419,7 +419,7 @@ def _free_spot(ctx: _Context, name: str, container: str, R_held: np.ndarray) -> 
     return centre[:2] + axes[:2] @ uv[best], floor
 
 
-def _put_in(ctx: _Context, args) -> list[Segment]:
+def _put_in(ctx: Context, args) -> list[Segment]:
     """Release the held object low in a free spot of the container's interior (`_free_spot`),
     turned to the container's axes (in a drawer: fingers along the cabinet's front)."""
     name, container = args
@@ -471,7 +471,7 @@ PLACE_REACH = (0.34, 0.66)                      # m from the base (top-down reac
 PLACE_CLEARANCE = 0.04                          # m between the placed footprint and any other's box (open fingers fit)
 
 
-def _place(ctx: _Context, args) -> list[Segment]:
+def _place(ctx: Context, args) -> list[Segment]:
     """Put the held object down on the table, turned as it is held, at the spot of a grid over
     PLACE_REGION whose footprint is farthest (up to 5 cm more than PLACE_CLEARANCE) from every
     other object's box; ties: nearer the middle of the reach."""
@@ -493,7 +493,7 @@ def _place(ctx: _Context, args) -> list[Segment]:
     return _release_over(ctx, name, g[best], ctx.table, None)
 
 
-def _lift(ctx: _Context, args) -> list[Segment]:
+def _lift(ctx: Context, args) -> list[Segment]:
     name, marker = args
     m = ctx.snap.objects[marker]
     z = max(float(ctx.ee[2, 3]), ctx.table + ctx.config.carry_height + ctx.hang(name))
@@ -503,7 +503,7 @@ def _lift(ctx: _Context, args) -> list[Segment]:
 HAND_HALF = (0.11, 0.04)   # m: half the hand's footprint along and across the finger axis
 
 
-def _hand_crowding(ctx: _Context, xy, finger_yaw: float, below: float) -> tuple[int, float]:
+def _hand_crowding(ctx: Context, xy, finger_yaw: float, below: float) -> tuple[int, float]:
     """How crowded a top-down hand over `xy` with its finger axis along `finger_yaw` is by the
     objects whose top is at or above `below` (lower ones pass under the palm): the points of its
     footprint within 1 cm of their boxes, then minus the least gap (lower is clearer)."""
@@ -514,7 +514,7 @@ def _hand_crowding(ctx: _Context, xy, finger_yaw: float, below: float) -> tuple[
     return int((gap < 0.01).sum()), -float(gap.min())
 
 
-def _push(ctx: _Context, args) -> list[Segment]:
+def _push(ctx: Context, args) -> list[Segment]:
     (name,) = args
     b = ctx.snap.objects[name]
     c = ctx.config
@@ -533,13 +533,13 @@ def _push(ctx: _Context, args) -> list[Segment]:
     ]
 
 
-def _button_travel(ctx: _Context, name: str) -> float:
+def _button_travel(ctx: Context, name: str) -> float:
     """How far the cap still is above its pressed position."""
     travel = float(ctx.scene.object(name).resolved_size[1])
     return travel * (1.0 - float(ctx.snap.objects[name].joint or 0.0))
 
 
-def _slide_on(ctx: _Context, args) -> list[Segment]:
+def _slide_on(ctx: Context, args) -> list[Segment]:
     name, pad = args
     o, t = ctx.snap.objects[name], ctx.snap.objects[pad]
     c = ctx.config
@@ -585,7 +585,7 @@ HANDLES = {"tap": ("lever", _tap_handle), "drawer": ("drawer", _drawer_handle)}
 TURN_TARGET = 0.85      # normalised joint a turn-on / open-drawer drives to (open holds from 0.5)
 
 
-def _handle_grasp(ctx: _Context, name: str, extra_yaw: float = 0.0) -> tuple[np.ndarray, RotationMatrix]:
+def _handle_grasp(ctx: Context, name: str, extra_yaw: float = 0.0) -> tuple[np.ndarray, RotationMatrix]:
     """(grasp point, hand rotation) on `name`'s handle; `extra_yaw` is a rotation about the
     vertical still to come (turn-on): the hand yaw half-way through it is the one nearest home."""
     spec = ctx.scene.object(name)
@@ -599,13 +599,13 @@ def _handle_grasp(ctx: _Context, name: str, extra_yaw: float = 0.0) -> tuple[np.
     return p, RotationMatrix(_rz(-extra_yaw / 2) @ mid)
 
 
-def _turn_angle(ctx: _Context, name: str) -> float:
+def _turn_angle(ctx: Context, name: str) -> float:
     a = ctx.scene.object(name).model().articulation
     now = float(ctx.snap.objects[name].joint or 0.0)
     return max(0.0, TURN_TARGET - now) * (a.open - a.closed)
 
 
-def _grasp(ctx: _Context, args) -> list[Segment]:
+def _grasp(ctx: Context, args) -> list[Segment]:
     (name,) = args
     c = ctx.config
     spec = ctx.scene.object(name)
@@ -620,12 +620,12 @@ def _grasp(ctx: _Context, args) -> list[Segment]:
     ]
 
 
-def _release_up(ctx: _Context, p, R) -> list[Segment]:
+def _release_up(ctx: Context, p, R) -> list[Segment]:
     return [Segment(ctx.kp(p, R, True), linear=True, must_release=True),
             Segment(ctx.kp(p + [0, 0, ctx.config.approach], R, True), linear=True)]
 
 
-def _turn_on(ctx: _Context, args) -> list[Segment]:
+def _turn_on(ctx: Context, args) -> list[Segment]:
     """Carry the grasp point around the tap's vertical axis in steps of at most 20 degrees."""
     (name,) = args
     turn = _turn_angle(ctx, name)
@@ -640,7 +640,7 @@ def _turn_on(ctx: _Context, args) -> list[Segment]:
     return out + _release_up(ctx, axis + Rz @ (p0 - axis), Rz @ R0)
 
 
-def _open_drawer(ctx: _Context, args) -> list[Segment]:
+def _open_drawer(ctx: Context, args) -> list[Segment]:
     """Pull the handle along the drawer's opening axis to TURN_TARGET of its travel, let go."""
     (name,) = args
     spec = ctx.scene.object(name)
@@ -711,7 +711,7 @@ class Expert:
         trace = Trace()
         self._observe(trace, 0, None, True)
         for a, action in enumerate(plan):
-            ctx = _Context(self, list(plan[a + 1:]) + list(then))
+            ctx = Context(self, list(plan[a + 1:]) + list(then))
             segments = GENERATORS[action.name](ctx, action.args)
             reached = []   # the arm's configuration after each keypoint of this action
             for seg in segments:

@@ -72,9 +72,17 @@ class GenerationConfig:
 
 
 def episode_seed(base: int, split: str, task: str, index: int, attempt: int) -> int:
-    """Deterministic 63-bit seed of one attempt at one episode."""
+    """Deterministic 60-bit seed of one attempt at one episode (the dataset's range, `common.seeds`)."""
     digest = hashlib.sha256(f"{base}/{split}/{task}/{index}/{attempt}".encode()).hexdigest()
     return int(digest[:15], 16)
+
+
+def dataset_seeds(episodes: int = 100, test_episodes: int = 10, attempts: int = 5, base: int = 0) -> set[int]:
+    """Seeds the default dataset command can use (every task, split, index and attempt): what the
+    benchmark and the closed-loop trials must never reuse."""
+    from sim.tasks import task_names
+    return {episode_seed(base, split, task, i, a) for task in task_names()
+            for split, n in (("train", episodes), ("test", test_episodes)) for i in range(n) for a in range(attempts)}
 
 
 @dataclass
@@ -195,7 +203,7 @@ def summarise(entries: dict[str, dict]) -> dict:
 
 
 def write_manifest(out: Path, args: dict, config: GenerationConfig, entries: dict) -> None:
-    from sim.scene import atomic_write_text
+    from common.files import atomic_write_text
 
     manifest = {"format": "tampil-dataset-manifest", "software": software_versions(), "arguments": args,
                 "config": asdict(config), "counts": summarise(entries), "episodes": dict(sorted(entries.items()))}

@@ -500,7 +500,7 @@ def add_object(plant: MultibodyPlant, name: str, model: ObjectModel, *, kind: st
     relax = contact.relaxation_time if contact.relaxation_time is not None else plant.time_step() or None
     bodies, gids = {}, []
     for link in model.links:
-        body = plant.AddRigidBody(link.name, instance, _link_inertia(link))
+        body = plant.AddRigidBody(link.name, instance, link_inertia(link))
         bodies[link.name] = body
         for i, part in enumerate(link.parts):
             pname = f"{link.name}_{i}"
@@ -645,7 +645,7 @@ def _fixed_frame(name, body, X_BF):
     return FixedOffsetFrame(name, body.body_frame(), X_BF)
 
 
-def _link_inertia(link: Link) -> SpatialInertia:
+def link_inertia(link: Link) -> SpatialInertia:
     """Link mass spread over its collision parts in proportion to their volume."""
     parts = [p for p in link.parts if p.collide] or list(link.parts)
     unit = [CalcSpatialInertia(p.shape, 1.0) for p in parts]

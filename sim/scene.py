@@ -305,13 +305,13 @@ def opening_room(scene: "SceneSpec", hand: float = 0.06, cell: float = 0.06) -> 
     return out
 
 
-def _rectangle(lo, hi, x, y, yaw) -> np.ndarray:
+def rectangle(lo, hi, x, y, yaw) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     local = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
     return local @ np.array([[c, s], [-s, c]]) + [x, y]
 
 
-def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
+def overlap(a: np.ndarray, b: np.ndarray) -> bool:
     """Separating-axis test of two convex quadrilaterals (4, 2)."""
     for poly in (a, b):
         for i in range(4):
@@ -364,9 +364,9 @@ def random_scene(seed: int, kinds: Sequence[str] = DEFAULT_KINDS, *, colors: Seq
             yaw = rng.uniform(-np.pi, np.pi) if s.kind_info.movable else rng.uniform(-np.pi / 6, np.pi / 6)
             if reach is not None and not reach[0] <= np.hypot(x, y) <= reach[1]:
                 continue
-            rect = _rectangle(lo, hi, x, y, yaw)
+            rect = rectangle(lo, hi, x, y, yaw)
             on_table = np.all(rect[:, 0] >= TABLE_X[0]) and np.all(rect[:, 0] <= TABLE_X[1]) and np.all(np.abs(rect[:, 1]) <= TABLE_Y)
-            if on_table and not any(_overlap(rect, other) for other in placed):
+            if on_table and not any(overlap(rect, other) for other in placed):
                 break
         else:
             raise SceneError(f"random_scene(seed={seed}): could not place {s.name} without overlap")

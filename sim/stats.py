@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
-    from sim.scene import atomic_write_text
+    from common.files import atomic_write_text
     atomic_write_text(out / "stats.json", json.dumps(s, indent=1))
     atomic_write_text(out / "stats.md", to_markdown(s))
     pngs = example_frames(root, out)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from pydrake.geometry import Meshcat, MeshcatParams, MeshcatVisualizer, MeshcatVisualizerParams, Role
 
-from sim.scene import atomic_write_text
+from common.files import atomic_write_text
 
 
 def start_meshcat(port: int | None = None, host: str = "localhost") -> Meshcat:

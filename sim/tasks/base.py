@@ -109,7 +109,7 @@ def nominal_plan(task: Task, scene: SceneSpec) -> list[Action]:
     return plan_for(task, scene, settled_world(scene).snapshot())
 
 
-def _with(scene: SceneSpec, name: str, **changes) -> SceneSpec:
+def replace_object(scene: SceneSpec, name: str, **changes) -> SceneSpec:
     objs = []
     for o in scene.objects:
         if o.name == name:

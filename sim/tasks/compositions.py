@@ -17,8 +17,8 @@ import numpy as np
 
 from planner import Literal
 from sim.scene import ObjectSpec, Pose, SceneSpec
-from sim.tasks.base import SceneVariation, Task, TaskError, _with
-from sim.tasks.library import L, MeatOffGrill, _segment_clear
+from sim.tasks.base import SceneVariation, Task, TaskError, replace_object
+from sim.tasks.library import L, MeatOffGrill, segment_clear
 
 
 class Composition(Task):
@@ -90,7 +90,7 @@ class ComposeKitchen(Composition):
         raise TaskError(f"{self.name}(seed={seed}): no layout in {self.tries} tries ({err})")
 
     def arrange(self, scene, seed, attempt=0):
-        from sim.scene import _overlap, _rectangle
+        from sim.scene import overlap, rectangle
         rng = np.random.default_rng([seed, 29, attempt])
         side = float(rng.choice([-1.0, 1.0]))
         placed, push = {}, None
@@ -101,12 +101,12 @@ class ComposeKitchen(Composition):
             nonlocal scene
             spec = scene.object(name)
             lo, hi = prints[name]
-            rect = _rectangle(lo - margin, hi + margin, x, y, yaw)
-            if any(_overlap(rect, r) for r in placed.values()):
+            rect = rectangle(lo - margin, hi + margin, x, y, yaw)
+            if any(overlap(rect, r) for r in placed.values()):
                 return False
             if push is not None and _rect_distance(push, rect) <= clear[name]:
                 return False
-            scene = _with(scene, name, pose=Pose(round(float(x), 4), round(float(y), 4), spec.pose.z, round(float(yaw), 4)))
+            scene = replace_object(scene, name, pose=Pose(round(float(x), 4), round(float(y), 4), spec.pose.z, round(float(yaw), 4)))
             placed[name] = rect
             return True
 
@@ -161,7 +161,7 @@ class ComposePourThenPlace(Composition):
 
     def arrange(self, scene, seed):
         n = int(np.random.default_rng([seed, 13]).integers(3, 7))
-        return _with(_with(scene, "cup1", particles=n), "cup2", particles=0)
+        return replace_object(replace_object(scene, "cup1", particles=n), "cup2", particles=0)
 
     def goal(self, scene):
         return [L("empty", "cup2", negated=True), L("on", "cup1", "pad1")]
@@ -218,9 +218,9 @@ class ComposeSlideThenJar(Composition):
             behind = Pose(b.x - 0.07 * u[0], b.y - 0.07 * u[1])
             if (self.reach[0] <= np.hypot(x, y) <= self.reach[1] and np.hypot(behind.x, behind.y) <= self.reach[1] + 0.04
                     and abs(y) <= 0.35 and all(np.hypot(x - o.x, y - o.y) > 0.13
-                                               and _segment_clear(behind, (x, y), o, self.clearance) for o in others)):
+                                               and segment_clear(behind, (x, y), o, self.clearance) for o in others)):
                 pad = scene.object("pad1").pose
-                return _with(scene, "pad1", pose=Pose(round(float(x), 4), round(float(y), 4), pad.z, pad.yaw))
+                return replace_object(scene, "pad1", pose=Pose(round(float(x), 4), round(float(y), 4), pad.z, pad.yaw))
         raise TaskError(f"{self.name}(seed={seed}): no place for the pad")
 
     def goal(self, scene):
@@ -238,10 +238,10 @@ class ComposeDrawerThenPut(Composition):
     the side walls (it bounces and tumbles)."""
 
     def arrange(self, scene, seed):
-        from sim.scene import _overlap, _rectangle, footprint
-        scene = _with(scene, "drawer1", size=self.drawer_size)
-        rects = [_rectangle(*footprint(o), o.pose.x, o.pose.y, o.pose.yaw) for o in scene.objects]
-        if any(_overlap(rects[0], r) for r in rects[1:]):
+        from sim.scene import overlap, rectangle, footprint
+        scene = replace_object(scene, "drawer1", size=self.drawer_size)
+        rects = [rectangle(*footprint(o), o.pose.x, o.pose.y, o.pose.yaw) for o in scene.objects]
+        if any(overlap(rects[0], r) for r in rects[1:]):
             raise TaskError(f"{self.name}(seed={seed}): the wide drawer overlaps another object")
         return scene
 
@@ -305,7 +305,7 @@ def _stack(scene: SceneSpec, names: list[str]) -> SceneSpec:
     for i, name in enumerate(names):
         spec = scene.object(name)
         if i:
-            scene = _with(scene, name, pose=Pose(base.pose.x, base.pose.y, round(z, 4), spec.pose.yaw))
+            scene = replace_object(scene, name, pose=Pose(base.pose.x, base.pose.y, round(z, 4), spec.pose.yaw))
         z += spec.resolved_size[2]
     return scene
 

@@ -5,10 +5,10 @@ import numpy as np
 
 from planner import Action, Atom, Literal
 from sim.scene import ObjectSpec, Pose, SceneSpec
-from sim.tasks.base import Task, TaskError, _with
+from sim.tasks.base import Task, TaskError, replace_object
 
 
-def _segment_clear(start: Pose, end, other: Pose, clearance: float = 0.09) -> bool:
+def segment_clear(start: Pose, end, other: Pose, clearance: float = 0.09) -> bool:
     """Whether `other`'s centre is more than `clearance` from the segment start -> end."""
     p, q, o = np.array([start.x, start.y]), np.asarray(end, float), np.array([other.x, other.y])
     t = np.clip((o - p) @ (q - p) / max(1e-9, (q - p) @ (q - p)), 0.0, 1.0)
@@ -69,12 +69,12 @@ class SlideBlockToTarget(Task):
                 behind = np.hypot(b.x - 0.07 * np.cos(a), b.y - 0.07 * np.sin(a))
                 if (self.reach[0] <= np.hypot(x, y) <= self.reach[1] and behind <= self.reach[1] + 0.04
                         and abs(y) <= 0.35
-                        and all(np.hypot(x - o.x, y - o.y) > 0.13 and _segment_clear(b, (x, y), o) for o in others)):
+                        and all(np.hypot(x - o.x, y - o.y) > 0.13 and segment_clear(b, (x, y), o) for o in others)):
                     pad = scene.object("pad1").pose
                     if not keep_distractors:
                         scene = SceneSpec(tuple(o for o in scene.objects if o.name in ("block1", "pad1")),
                                           scene.robot_q, scene.gripper, scene.table_height)
-                    return _with(scene, "pad1", pose=Pose(round(float(x), 4), round(float(y), 4), pad.z, pad.yaw))
+                    return replace_object(scene, "pad1", pose=Pose(round(float(x), 4), round(float(y), 4), pad.z, pad.yaw))
         raise TaskError(f"{self.name}(seed={seed}): no place for the pad")
 
     def goal(self, scene):
@@ -121,14 +121,14 @@ class SweepToDustpan(Task):
             p = np.array([x, y])
             if (self.reach[0] <= np.hypot(x, y) <= self.reach[1] and np.linalg.norm(p - d) > 0.25
                     and np.linalg.norm(p - [pan.x, pan.y]) > 0.3
-                    and _segment_clear(Pose(*start), [pan.x, pan.y], Pose(x, y), clearance=0.2)):
+                    and segment_clear(Pose(*start), [pan.x, pan.y], Pose(x, y), clearance=0.2)):
                 yaw = float(np.arctan2(u[1], u[0]) + rng.uniform(-0.4, 0.4))
                 broom = Pose(round(float(x), 4), round(float(y), 4), 0.0, round(yaw, 4))
                 break
         else:
             raise TaskError(f"{self.name}(seed={seed}): no place for the broom")
         for name, pose in (("dustpan1", pan), ("debris1", debris), ("broom1", broom)):
-            scene = _with(scene, name, pose=pose)
+            scene = replace_object(scene, name, pose=pose)
         return scene
 
     def goal(self, scene):
@@ -210,7 +210,7 @@ class PourFromCupToCup(Task):
 
     def arrange(self, scene, seed):
         n = int(np.random.default_rng([seed, 13]).integers(3, 7))
-        return _with(_with(scene, "cup1", particles=n), "cup2", particles=0)
+        return replace_object(replace_object(scene, "cup1", particles=n), "cup2", particles=0)
 
     def goal(self, scene):
         return [L("empty", "cup2", negated=True), L("empty", "cup1")]

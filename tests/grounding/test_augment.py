@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from grounding.augment import AugmentConfig, augment, colour_matrices, turn_cameras
-from grounding.data import resize_depth, resize_rgb, scale_intrinsics
+from grounding.train.augment import AugmentConfig, augment, colour_matrices, turn_cameras
+from grounding.inputs import resize_depth, resize_rgb, scale_intrinsics
 from grounding.inputs import scene_arrays
 from sim.cameras import CameraConfig, CameraSpec
 from sim.scene import random_scene

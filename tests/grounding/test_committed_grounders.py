@@ -1,6 +1,7 @@
 """The committed grounders (OOTAMP and PerTAMP, grounding/checkpoints/): each loads without
 unpickling and grounds the first observation of fresh task scenes (seeds no split of the dataset
 uses) well, from what a real robot has: rendered RGB-D, calibration, joint state, references."""
+from common.seeds import UNIT_TESTS
 from pathlib import Path
 
 import pytest
@@ -18,7 +19,7 @@ def scenes():
     from sim.references import canonical_views
     out = []
     for i, task in enumerate(TASKS):
-        start = start_episode(task, 7_000_000 + i, GenerationConfig())
+        start = start_episode(task, UNIT_TESTS + i, GenerationConfig())
         refs = dict(canonical_views(start.scene))
         snap = start.world.snapshot()
         centres = {n: snap.objects[n].position for n in start.objects}
@@ -30,7 +31,7 @@ def scenes():
 def test_each_committed_grounder_grounds_fresh_task_scenes(name, scenes):
     from grounding.grounder import load_grounder
     path = CHECKPOINTS / f"{name}.safetensors"
-    assert path.is_file(), f"{path}: the committed {name} grounder (python -m grounding.make_default --model {name} ...)"
+    assert path.is_file(), f"{path}: the committed {name} grounder (python -m grounding.train.make_default --model {name} ...)"
     assert path.stat().st_size <= 20 * 2 ** 20
     grounder = load_grounder(path)
     assert grounder.model.config.__class__.__name__.lower().startswith(name)
@@ -56,7 +57,7 @@ def test_the_default_grounder_revises_its_atoms_with_its_parts_head(scenes):
     from grounding import parts_head
     from grounding.grounder import load_grounder
     path = CHECKPOINTS / "grounder.safetensors"
-    assert parts_head.head_path(path).is_file(), "python -m grounding.parts_head grounding/checkpoints/grounder.safetensors ..."
+    assert parts_head.head_path(path).is_file(), "python -m grounding.train.fit_head grounding/checkpoints/grounder.safetensors ..."
     with_head, without = load_grounder(path), load_grounder(path, head=None)
     assert with_head.head is not None and without.head is None
     torch.set_num_threads(1)

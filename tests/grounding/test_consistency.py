@@ -76,7 +76,7 @@ def test_the_simulators_true_states_satisfy_every_rule(tiny_demos, tmp_path):
     """The rules are the simulator's own definitions: applied to true states (probabilities 0/1 of a
     generated dataset's atoms) they change nothing; applied to a perturbed one they move it back."""
     from grounding.consistency import on_scores
-    from grounding.data import CacheConfig, FrameCache, build
+    from grounding.train.cache import CacheConfig, FrameCache, build
     cache = FrameCache(build(tiny_demos / "train", tmp_path / "cache", CacheConfig(size=16), progress=False))
     rows = [(m, cache.state(m).astype(float)) for m in range(len(cache))]
     s = {"p": np.concatenate([y for _, y in rows]), "obs": np.concatenate([np.full(len(y), m) for m, y in rows])}
@@ -113,7 +113,7 @@ def test_geometry_reads_the_horizontal_relations_off_the_located_positions():
 def test_geometry_on_true_positions_keeps_the_true_horizontal_relations(tiny_demos, tmp_path):
     """Read off the objects' true positions, the rule decides left/right/front/behind as the simulator does."""
     from grounding.consistency import on_scores
-    from grounding.data import CacheConfig, FrameCache, build
+    from grounding.train.cache import CacheConfig, FrameCache, build
     cache = FrameCache(build(tiny_demos / "train", tmp_path / "cache", CacheConfig(size=16), progress=False))
     rows = [(m, cache.state(m).astype(float)) for m in range(len(cache))]
     s = {"p": np.concatenate([y for _, y in rows]), "obs": np.concatenate([np.full(len(y), m) for m, y in rows]),
@@ -149,7 +149,7 @@ def test_over_caps_above_where_neither_centre_lies_over_the_other_part():
 def test_over_on_true_boxes_keeps_every_true_above(tiny_demos, tmp_path):
     """With the objects' true centres and (axis-aligned) box extents, the cap leaves every true above atom true."""
     from grounding.consistency import on_scores
-    from grounding.data import CacheConfig, FrameCache, build
+    from grounding.train.cache import CacheConfig, FrameCache, build
     cache = FrameCache(build(tiny_demos / "train", tmp_path / "cache", CacheConfig(size=16), progress=False))
     rows = [(m, cache.state(m).astype(float)) for m in range(len(cache))]
     poses, half = np.asarray(cache.array("poses"), float), np.asarray(cache.array("half_extents"), float)

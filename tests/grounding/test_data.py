@@ -4,7 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from grounding.data import CacheConfig, FrameCache, build, main, resize_depth, resize_rgb, scale_intrinsics
+from grounding.train.cache import CacheConfig, FrameCache, build, main
+from grounding.inputs import resize_depth, resize_rgb, scale_intrinsics
 from sim.dataset import DatasetError, EpisodeFile, episode_files
 
 
@@ -67,7 +68,7 @@ def test_rescaled_intrinsics_project_the_same_point():
 
 
 def test_an_interrupted_cache_resumes_and_a_finished_one_is_kept(dataset, tmp_path, monkeypatch):
-    import grounding.data as data
+    import grounding.train.cache as data
     calls = []
     real = data.resize_rgb
 

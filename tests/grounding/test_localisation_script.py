@@ -2,9 +2,9 @@
 import numpy as np
 import torch
 
-from grounding.data import CacheConfig, FrameCache, build
+from grounding.train.cache import CacheConfig, FrameCache, build
 from grounding.pertamp import PerTAMP, PerTAMPConfig
-from grounding.train import save_checkpoint
+from grounding.models import save_checkpoint
 
 
 def test_tiny_grounder_errors_per_axis_and_dead_band_bins(tiny_demos, tmp_path, load_script, capsys):

@@ -1,11 +1,11 @@
-"""python -m grounding.make_default: caches, training, calibration, evaluation and installation in one command."""
+"""python -m grounding.train.make_default: caches, training, calibration, evaluation and installation in one command."""
 import json
 
 import pytest
 
 
 def test_one_command_makes_and_installs_a_calibrated_checkpoint(tiny_demos, tmp_path, monkeypatch, capsys):
-    import grounding.make_default as make
+    import grounding.train.make_default as make
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(make, "CHECKPOINTS", tmp_path / "checkpoints")
     args = ["--data", str(tiny_demos), "--minutes", "0.03", "--size", "16", "--threads", "1", "--install", "--as-default",
@@ -15,10 +15,10 @@ def test_one_command_makes_and_installs_a_calibrated_checkpoint(tiny_demos, tmp_
     stale.write_bytes(b"a head fitted to the grounder this install replaces")
     assert make.main(args) == 0
     assert not stale.exists()                     # load_grounder would refuse it: removed, to be fitted anew
-    assert "fit a new one: python -m grounding.parts_head" in capsys.readouterr().out
+    assert "fit a new one: python -m grounding.train.fit_head" in capsys.readouterr().out
     card = json.loads((tmp_path / "checkpoints" / "ootamp.json").read_text())
     assert card["steps"] >= 1 and 0.0 <= card["test"]["macro_f1"] <= 1.0 and "make_default" in card["command"]
-    from grounding.train import load_checkpoint
+    from grounding.models import load_checkpoint
     model, extra = load_checkpoint(tmp_path / "checkpoints" / "grounder.safetensors")
     assert "held-out episodes" in extra["calibrated_on"] and model.config.size == 16
     assert (tmp_path / "runs" / "ootamp" / "eval" / "metrics.md").is_file()

@@ -1,5 +1,6 @@
 """OOTAMP: shapes and masking, converse consistency, overfitting a tiny dataset, checkpoints,
 resumed training."""
+from common.checkpoints import CheckpointError
 import json
 import math
 
@@ -8,9 +9,10 @@ import pytest
 import torch
 
 from grounding.atoms import atom_rows, predicate_index
-from grounding.data import CacheConfig, FrameCache, build
+from grounding.train.cache import CacheConfig, FrameCache, build
 from grounding.ootamp import OOTAMP, OOTAMPConfig
-from grounding.train import Batches, TrainConfig, load_checkpoint, macro_f1, predict, save_checkpoint, train
+from grounding.train.trainer import Batches, TrainConfig, macro_f1, predict, train
+from grounding.models import load_checkpoint, save_checkpoint
 from planner import Atom
 from sim.dataset import DatasetError
 from sim.predicates import all_ground_atoms
@@ -135,13 +137,13 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
     assert extra == {"note": 1}
     assert torch.equal(model(_scene(), rows)[0], back(_scene(), rows)[0])
     (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 64)
-    with pytest.raises(DatasetError, match=r"bad\.safetensors"):
+    with pytest.raises(CheckpointError, match=r"bad\.safetensors"):
         load_checkpoint(tmp_path / "bad.safetensors")
     from safetensors.torch import save_file
     save_file({"x": torch.zeros(1)}, str(tmp_path / "foreign.safetensors"))
-    with pytest.raises(DatasetError, match="not a tampil grounder checkpoint"):
+    with pytest.raises(CheckpointError, match="not a tampil grounder checkpoint"):
         load_checkpoint(tmp_path / "foreign.safetensors")
-    with pytest.raises(DatasetError, match="no such checkpoint"):
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
         load_checkpoint(tmp_path / "missing.safetensors")
 
 
@@ -202,7 +204,7 @@ def test_learned_grounder_grounds_a_live_observation_like_the_cache(tiny_cache, 
 
 
 def test_metrics_on_a_hand_made_confusion_case():
-    from grounding.evaluate import fit_calibration, metrics
+    from grounding.evaluate.metrics import fit_calibration, metrics
     on, left = predicate_index("on"), predicate_index("left")
     # observation 0: on TP, on FP, left TN; observation 1: on FN, left TP, left TN (confident)
     s = {"p": np.array([0.9, 0.8, 0.1, 0.2, 0.7, 0.0]), "y": np.array([1, 0, 0, 1, 1, 0.0]),
@@ -230,7 +232,7 @@ def test_metrics_on_a_hand_made_confusion_case():
 
 
 def test_evaluate_cli_writes_the_report(tiny_cache, tmp_path):
-    from grounding.evaluate import main as evaluate
+    from grounding.evaluate.metrics import main as evaluate
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "g.safetensors", OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)})), "ootamp")
     assert evaluate([str(tmp_path / "g.safetensors"), "--data", str(tiny_cache), "--out", str(tmp_path / "ev"),
@@ -246,7 +248,7 @@ def test_evaluate_cli_writes_the_report(tiny_cache, tmp_path):
 
 
 def test_mask_targets_are_each_objects_share_of_the_cells():
-    from grounding.train import mask_targets
+    from grounding.train.trainer import mask_targets
     masks = torch.zeros(1, 2, 8, 8, dtype=torch.uint8)
     masks[0, 0, :2, :2] = 1            # object slot 0: one whole 4x4 cell's corner in camera 0 ...
     masks[0, 1, 4:, 4:] = 1            # ... and a whole cell in camera 1
@@ -260,7 +262,7 @@ def test_mask_targets_are_each_objects_share_of_the_cells():
 
 def test_mask_supervision_teaches_where_each_object_is(tiny_cache, tmp_path):
     """Mask supervision teaches the soft segmentation where each object is."""
-    from grounding.train import loss_fn
+    from grounding.train.trainer import loss_fn
     cache = FrameCache(tiny_cache)
     torch.manual_seed(0)
     model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)}))
@@ -289,7 +291,7 @@ def test_the_learning_rate_warms_up_and_decays_over_the_budget():
 
 def test_validation_holds_out_training_episodes_per_task_never_the_test_split():
     from types import SimpleNamespace
-    from grounding.train import episode_observations, held_out_episodes
+    from grounding.train.trainer import episode_observations, held_out_episodes
     episodes = [{"task": t, "start": 10 * i, "steps": 10} for i, t in enumerate(["a"] * 40 + ["b"] * 20 + ["c"])]
     cache = SimpleNamespace(episodes=episodes)
     held = held_out_episodes(cache, 0.05, seed=0)

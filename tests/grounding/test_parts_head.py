@@ -1,9 +1,11 @@
 """grounding.parts_head: features from the refined parts, fitting, files, and the grounder that uses one."""
+from common.checkpoints import CheckpointError
 import numpy as np
 import pytest
 import torch
 
 from grounding import parts_head as H
+from grounding.train import fit_head as F
 from grounding.refine import SHAPE_FIELDS, Parts
 from planner import Atom
 from sim.dataset import DatasetError
@@ -50,7 +52,7 @@ def synthetic(rng, n):
 def test_a_head_learns_what_only_the_part_shows():
     rng = np.random.default_rng(0)
     config, x, y = synthetic(rng, 600)
-    head = H.fit(x, y, config)
+    head = F.fit(x, y, config)
     _, x_new, y_new = synthetic(rng, 200)
     assert ((head.probabilities(x_new) >= 0.5) == y_new).mean() > 0.95
 
@@ -58,33 +60,33 @@ def test_a_head_learns_what_only_the_part_shows():
 def test_file_round_trip_and_clear_errors(tmp_path):
     rng = np.random.default_rng(1)
     config, x, y = synthetic(rng, 100)
-    head = H.fit(x, y, config)
+    head = F.fit(x, y, config)
     grounder = tmp_path / "g.safetensors"
     grounder.write_bytes(b"a grounder")
     path = H.head_path(grounder)
     assert path.name == "g.head.safetensors"
-    H.save(path, head, {"grounder_sha256_16": H.sha256_16(grounder)})
+    F.save(path, head, {"grounder_sha256_16": H.sha256_16(grounder)})
     again = H.load(path, grounder)
     assert again.config == head.config
     np.testing.assert_array_equal(again.probabilities(x), head.probabilities(x))
     other = tmp_path / "other.safetensors"
     other.write_bytes(b"another grounder")
-    with pytest.raises(DatasetError, match="fitted to grounder sha256"):
+    with pytest.raises(CheckpointError, match="fitted to grounder sha256"):
         H.load(path, other)
     bad = tmp_path / "bad.head.safetensors"
     bad.write_bytes(b"not safetensors")
-    with pytest.raises(DatasetError, match="bad.head.safetensors"):
+    with pytest.raises(CheckpointError, match="bad.head.safetensors"):
         H.load(bad)
-    from grounding import checkpoint
+    from common import checkpoints as checkpoint
     checkpoint.write(tmp_path / "foreign.safetensors", {"w": torch.zeros(1)}, {"format": "something-else"})
-    with pytest.raises(DatasetError, match="not a tampil parts head"):
+    with pytest.raises(CheckpointError, match="not a tampil parts head"):
         H.load(tmp_path / "foreign.safetensors")
 
 
 def test_revise_state_changes_only_the_heads_predicates():
     rng = np.random.default_rng(2)
     config, x, y = synthetic(rng, 200)
-    head = H.fit(x, y, config)
+    head = F.fit(x, y, config)
     objects = {"button1": "button", "block1": "block"}
     parts = Parts(np.array([[0.0, 0.0, 0.03], [0.2, 0.0, 0.02]]), np.full((2, 2, 2), np.nan),
                   np.stack([shape(0.0, 0.0, 0.025, 0.033), shape(0.2, 0.0, 0.02, 0.04)]), 0.0)
@@ -95,7 +97,7 @@ def test_revise_state_changes_only_the_heads_predicates():
 
 
 def test_cached_features_match_the_live_ones(tiny_demos, tmp_path):
-    from grounding.data import CacheConfig, FrameCache, build
+    from grounding.train.cache import CacheConfig, FrameCache, build
     from grounding.refine import refine_cached
     cache = FrameCache(build(tiny_demos / "train", tmp_path / "cache", CacheConfig(size=32, cameras=("front",)),
                              progress=False))
@@ -110,12 +112,12 @@ def test_cached_features_match_the_live_ones(tiny_demos, tmp_path):
     s = {"p": np.full(len(atoms), 0.3), "pred": np.array([predicates().index(a.name) for a in atoms]),
          "obs": np.full(len(atoms), m), "atom": np.arange(len(atoms)), "located": located}
     parts = refine_cached(cache, located, cache)
-    rows, x = H.cached_features(config, s, parts, cache)
+    rows, x = F.cached_features(config, s, parts, cache)
     assert len(rows) == sum(a.name in config.predicates for a in atoms)
     head = H.PartsHead(config)
     live = head.revise_state({a: 0.3 for a in atoms}, dict(zip(e["objects"], e["types"])),
                              Parts(parts.centres[m], parts.extents[m], parts.shapes[m], parts.table[m]))
-    np.testing.assert_allclose(H.revise_scores(head, s, parts, cache)[rows], [live[atoms[i]] for i in rows], rtol=1e-5)
+    np.testing.assert_allclose(F.revise_scores(head, s, parts, cache)[rows], [live[atoms[i]] for i in rows], rtol=1e-5)
 
 
 def test_an_object_of_a_foreign_type_is_a_clear_error():

@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from grounding.atoms import atom_rows, predicate_index, predicates
-from grounding.data import FrameCache
+from grounding.train.cache import FrameCache
 from grounding.pertamp import PerTAMP, PerTAMPConfig
-from grounding.train import Batches, load_checkpoint, predict, save_checkpoint
+from grounding.train.trainer import Batches, predict
+from grounding.models import load_checkpoint, save_checkpoint
 from sim.predicates import all_ground_atoms
 from test_ootamp import _scene, tiny_cache  # noqa: F401  (tiny_cache: the shared frame-cache fixture)
 
@@ -155,7 +156,7 @@ def test_checkpoint_round_trip(tmp_path):
 
 def test_training_cli_runs_and_the_grounder_reads_its_checkpoint(tiny_cache, tmp_path, capsys):  # noqa: F811
     from grounding.grounder import load_grounder
-    from grounding.train import main
+    from grounding.train.trainer import main
     from sim.dataset import EpisodeFile, episode_files
     out = tmp_path / "run"
     assert main(["--model", "pertamp", "--data", str(tiny_cache), "--val", str(tiny_cache), "--out", str(out),

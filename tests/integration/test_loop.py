@@ -180,7 +180,10 @@ def test_a_wrong_grounding_never_crashes_the_loop(seed):
     r = ep.run()
     assert events[-1]["event"] == "end"
     assert r.success or r.reason
-    assert r.false_success == (r.believed and not r.achieved)
+    # success is judged by the simulator, never by the (noisy) grounding
+    task = get_task("stack_blocks")
+    assert r.achieved == task.success(ep.world)
+    assert not (r.success and not task.success(ep.world))
 
 
 def test_the_loop_passes_every_upcoming_action_to_the_expert():

@@ -120,17 +120,18 @@ def test_learned_grounding_plugs_into_the_loop_from_a_checkpoint(tmp_path, capsy
     change to it: it grounds rendered observations, and a wrong belief is a failure, not a crash."""
     import torch
     from grounding.ootamp import OOTAMP, OOTAMPConfig
-    from grounding.train import save_checkpoint
+    from grounding.models import save_checkpoint
     torch.manual_seed(0)
     model = OOTAMP(OOTAMPConfig(size=16, cameras=("front",), dim=32, layers=1, heads=2, patch=8))
     save_checkpoint(tmp_path / "g.safetensors", model, "ootamp")
     code = main(["--task", "pick_and_lift", "--grounding", "learned", "--grounding-checkpoint", str(tmp_path / "g.safetensors"),
                  "--replans", "0", "--out", str(tmp_path / "ep"), "--json"])
-    assert code in (0, 1)
     result = json.loads(capsys.readouterr().out)
-    assert result["false_success"] in (True, False) and result["task"] == "pick_and_lift"
+    assert result["task"] == "pick_and_lift" and code == (0 if result["success"] else 1)
+    assert not (result["success"] and result["false_success"])
     groundings = [e for e in read_log(tmp_path / "ep" / "log.jsonl") if e["event"] == "grounding"]
     assert groundings and all(0.0 <= p <= 1.0 for p in groundings[0]["probabilities"].values())
+    assert any(0.0 < p < 1.0 for p in groundings[0]["probabilities"].values())    # the network's, not the oracle's
 
 
 @pytest.mark.parametrize("field, default, resolve", [

@@ -4,7 +4,7 @@ import random
 import pytest
 
 from planner import SearchConfig, solve
-from planner.grounding import ground
+from planner.instantiate import instantiate
 from planner import warmup
 from planner.kernels import INF as KERNEL_INF, Kernels, SuccessorKernel
 from planner.heuristics.lmcut import LMCut
@@ -39,7 +39,7 @@ def _with_random_costs(task, rng):
 def _task(instance, name, size, seed, costs):
     """The grounded instance (with random costs if asked) and the seeded generator for its walk."""
     rng = random.Random(seed)
-    task = ground(*instance(name, size, seed))
+    task = instantiate(*instance(name, size, seed))
     if costs == "random":
         _with_random_costs(task, rng)
     return task, rng
@@ -77,7 +77,7 @@ def test_lmcut_kernel_agrees_with_the_python_lmcut(instance, name, size, seed, c
 
 @pytest.mark.parametrize("name, size, seed", INSTANCES)
 def test_successor_kernel_agrees_with_the_python_successor_generator(instance, name, size, seed):
-    task = ground(*instance(name, size, seed))
+    task = instantiate(*instance(name, size, seed))
     kernel = SuccessorKernel(task)
     assert task.kernels is None   # a fresh task generates successors in Python
     for s in _walk(task, random.Random(seed)):
@@ -85,7 +85,7 @@ def test_successor_kernel_agrees_with_the_python_successor_generator(instance, n
 
 
 def test_too_few_cost_buckets_are_grown_and_the_result_is_unchanged(instance):
-    task = ground(*instance("blocksworld", 10, 3))
+    task = instantiate(*instance("blocksworld", 10, 3))
     kernels = Kernels(RelaxedTask(task))
     atoms = bits(task.init)
     expected = kernels.ff(atoms, task.applicable(task.init))
@@ -100,7 +100,7 @@ def test_dead_ends_are_reported_by_the_kernels():
                           " (:action a :parameters () :precondition (p) :effect (and (q) (not (p))))"
                           " (:action b :parameters () :precondition (and (p) (q)) :effect (r)))")
     p = parse_problem_text("(define (problem x) (:domain d) (:init (p)) (:goal (r)))", d)
-    task = ground(d, p)
+    task = instantiate(d, p)
     k = Kernels(RelaxedTask(task))
     assert k.value(bits(task.init), True) == 2 and k.ff(bits(task.init), None) == (2, [])
     a = next(op for op in task.operators if op.schema == "a")
@@ -111,7 +111,7 @@ def test_dead_ends_are_reported_by_the_kernels():
 
 def test_switching_to_the_kernels_mid_search_changes_nothing(instance, monkeypatch):
     d, p = instance("blocksworld", 14, 2)
-    task = ground(d, p)
+    task = instantiate(d, p)
     runs = {}
     for mode in ("python", "compiled", "switch"):
         if mode == "switch":

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from planner import PDDLError, SearchConfig, Status, solve, validate
-from planner.grounding import ground
+from planner.instantiate import instantiate
 from planner.pddl import parse_domain_text, parse_problem_text
 
 ROADS = """(define (domain roads)
@@ -67,7 +67,7 @@ def test_costs_come_from_constants_and_functions_and_missing_effects_cost_nothin
     assert d.schema("drive").cost == (("length", "?a", "?b"),)
     assert d.schema("teleport").cost == (50,) and d.schema("wait").cost == ()
     text, edges = roads_problem(5, 1)
-    task = ground(d, parse_problem_text(text, d))
+    task = instantiate(d, parse_problem_text(text, d))
     costs = {op.name: op.cost for op in task.operators}
     for (a, b), v in edges.items():
         if f"(drive {a} {b})" in costs:
@@ -75,7 +75,7 @@ def test_costs_come_from_constants_and_functions_and_missing_effects_cost_nothin
     assert costs["(teleport p0 p3)"] == 50 and costs["(wait p0)"] == 0
     # without a metric every action costs 1, as in Fast Downward
     plain, _ = roads_problem(5, 1, metric=False)
-    assert {op.cost for op in ground(d, parse_problem_text(plain, d)).operators} == {1}
+    assert {op.cost for op in instantiate(d, parse_problem_text(plain, d)).operators} == {1}
 
 
 @pytest.mark.parametrize("seed", range(6))

@@ -1,5 +1,5 @@
 """Landmarks: atomic and disjunctive ones are real landmarks, and the count uses them."""
-from planner.grounding import ground
+from planner.instantiate import instantiate
 from planner.heuristics.landmarks import LandmarkCount, LandmarkGraph
 from planner.pddl import parse_domain_text, parse_problem_text
 from planner.task import bits
@@ -26,7 +26,7 @@ PROBLEM = """(define (problem p) (:domain delivery)
 
 def _task():
     d = parse_domain_text(DELIVERY)
-    return ground(d, parse_problem_text(PROBLEM, d))
+    return instantiate(d, parse_problem_text(PROBLEM, d))
 
 
 def _plans(task, limit=6):

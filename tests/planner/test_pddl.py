@@ -71,8 +71,8 @@ def test_equality_is_pruned_and_untyped_parameters_ground(tmp_path):
     d = parse_domain_text(text)
     p = parse_problem_text("(define (problem p) (:domain d) (:objects b - ball r1 r2 - room)"
                            " (:init (at b hall)) (:goal (at b r2)))", d)
-    from planner.grounding import ground
-    task = ground(d, p)
+    from planner.instantiate import instantiate
+    task = instantiate(d, p)
     names = {op.name for op in task.operators}
     assert "(move b hall r2)" in names
     assert not any(op.args[1] == op.args[2] for op in task.operators)
@@ -220,8 +220,8 @@ def test_either_types_and_a_type_moved_from_object_to_a_subtype():
     p = parse_problem_text("(define (problem q) (:domain store) (:objects c1 - crate s1 - storearea"
                            " t1 - transitarea h - hoist p - place)"
                            " (:init (at h s1) (clear c1) (clear s1) (clear t1)) (:goal (in c1 p)))", d)
-    from planner.grounding import ground
-    tagged = {op.args[0] for op in ground(d, p).operators}
+    from planner.instantiate import instantiate
+    tagged = {op.args[0] for op in instantiate(d, p).operators}
     assert tagged == {"c1", "s1"}   # the transit area is not in the union
     r = solve(d, p)
     assert r.solved and [str(a) for a in r.plan] == ["(tag c1 p h s1)"]

@@ -2,7 +2,7 @@
 import pytest
 
 from planner import SearchConfig, Status, solve
-from planner.grounding import ground
+from planner.instantiate import instantiate
 from planner.heuristics import HEURISTICS, make
 from planner.pddl import parse_domain_text, parse_problem_text
 from planner.task import bits
@@ -42,7 +42,7 @@ def test_optimal_searches_agree_on_plan_length(instance, name, size, seed):
 def test_admissible_heuristics_bound_the_optimum_and_each_other(instance, name, size, seed):
     d, p = instance(name, size, seed)
     opt = solve(d, p, SearchConfig("astar", ("lmcut",), False)).cost
-    task = ground(d, p)
+    task = instantiate(d, p)
     s, atoms = task.init, bits(task.init)
     hmax = make("hmax", task).evaluate(s, atoms)[0]
     lmcut = make("lmcut", task).evaluate(s, atoms)[0]
@@ -88,7 +88,7 @@ def test_memory_limit_is_reported_not_raised(instance):
 def test_every_heuristic_is_zero_at_a_goal_state_and_registered():
     d = parse_domain_text(UNSOLVABLE_DOMAIN)
     p = parse_problem_text("(define (problem p) (:domain one-shot) (:init (a) (token)) (:goal (a)))", d)
-    task = ground(d, p)
+    task = instantiate(d, p)
     for name in HEURISTICS:
         h, _ = make(name, task).evaluate(task.init, bits(task.init))
         assert h == 0, name
@@ -104,7 +104,7 @@ def test_lama_first_takes_preferred_operators_from_ff_only_as_fast_downward(inst
     from planner.heuristics.relaxation import FFHeuristic
     from planner.search import lazy_greedy_search
     d, p = instance("logistics", 4, 3)
-    task = ground(d, p)
+    task = instantiate(d, p)
     asked = {"ff": 0, "landmark": 0}
 
     def spy(h, name):

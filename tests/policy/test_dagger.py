@@ -4,10 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from grounding.data import CacheConfig, ConcatCache, FrameCache, _Stacked, build, open_caches
-from policy.dagger import DaggerConfig, episode, main
+from grounding.train.cache import CacheConfig, ConcatCache, FrameCache, _Stacked, build, open_caches
+from policy.train.dagger import DaggerConfig, episode, main
 from policy.executor import Prediction
-from policy.train import policy_samples
+from policy.train.trainer import policy_samples
 from sim.dataset import EpisodeFile, write_episode
 from sim.keypoint import Keypoint
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from policy.descents import DescentConfig, collect, episode, main, perturbed
-from policy.fine import (FineBatches, FineCache, FineConfig, FineNet, FineStage, FineTrainConfig, build_cache,
-                         evaluate, load_checkpoint, save_checkpoint, train)
+from policy.train.descents import DescentConfig, collect, episode, main, perturbed
+from policy.train.fine import FineBatches, FineCache, FineTrainConfig, build_cache, evaluate, train
+from policy.fine import FineConfig, FineNet, FineStage, load_checkpoint, save_checkpoint
 from sim.dataset import DatasetError
 
 SMALL = DescentConfig(per_action=2, size=32, cameras=("front", "wrist"))
@@ -39,7 +39,7 @@ def test_a_perturbed_approach_stays_within_its_bounds():
 
 def test_samples_are_the_experts_second_keypoint_seen_from_a_perturbed_approach(descents):
     from policy.model import actions
-    from sim.expert import GENERATORS, Expert, _Context
+    from sim.expert import GENERATORS, Expert, Context
     from sim.generate import GenerationConfig, episode_seed, start_episode
     out, summary = descents
     cache = FineCache(out)
@@ -52,7 +52,7 @@ def test_samples_are_the_experts_second_keypoint_seen_from_a_perturbed_approach(
     shard = json.loads(str(np.load(out / "shards" / "pick_and_lift_0000.npz")["summary"]))
     start = start_episode("pick_and_lift", shard["seed"], GenerationConfig(size=32, cameras=("front", "wrist")))
     expert = Expert(start.world, start.atoms, seed=shard["seed"], record=False)
-    segs = GENERATORS["pick"](_Context(expert, list(start.plan[1:])), start.plan[0].args)
+    segs = GENERATORS["pick"](Context(expert, list(start.plan[1:])), start.plan[0].args)
     assert np.allclose(a["keypoint"][0, :3], segs[1].keypoint.position, atol=1e-4)
     assert np.allclose(a["keypoint"][1, :3], a["keypoint"][0, :3], atol=1e-4)
     assert np.asarray(a["episode"]).tolist() == [0, 0, 1, 1]
@@ -77,7 +77,7 @@ def test_collection_resumes_and_the_cli_refuses_bad_input(descents, capsys):
 
 
 def test_a_two_step_stage_learns_from_both_and_refines_the_descent_live(descents, tiny_demos, tmp_path):
-    from grounding.data import CacheConfig, build
+    from grounding.train.cache import CacheConfig, build
     out, _ = descents
     build(tiny_demos / "train", tmp_path / "frames", CacheConfig(size=16, cameras=("front", "wrist")), progress=False)
     build_cache(tmp_path / "frames", tmp_path / "first", progress=False)
@@ -126,20 +126,3 @@ def test_a_two_step_stage_learns_from_both_and_refines_the_descent_live(descents
         FineConfig(descents=("pick",))
     with pytest.raises(DatasetError, match="no coarse"):
         evaluate(tmp_path / "run" / "last.safetensors", tmp_path / "none", str(out), tmp_path / "ev")
-
-
-def test_descent_views_draws_the_three_points_in_every_camera(descents, tmp_path, load_script, capsys):
-    out, _ = descents
-    views = load_script("descent_views")
-    two = FineNet(dataclasses.replace(STAGE, steps=2, descents=("pick",)))
-    save_checkpoint(tmp_path / "two.safetensors", two)
-    save_checkpoint(tmp_path / "one.safetensors", FineNet(STAGE))
-    png = tmp_path / "views.png"
-    assert views.main([str(tmp_path / "two.safetensors"), "--data", str(out), "--actions", "pick", "--out", str(png)]) == 0
-    assert png.stat().st_size > 5000 and "2 samples" in capsys.readouterr().out       # the held-out episode's two
-    assert views.main([str(tmp_path / "two.safetensors"), "--data", str(out), "--actions", "push", "--out", str(png)]) == 2
-    assert "no validation samples of push" in capsys.readouterr().err
-    assert views.main([str(tmp_path / "one.safetensors"), "--data", str(out), "--out", str(png)]) == 2
-    assert "one-step" in capsys.readouterr().err
-    K = np.array([[100.0, 0, 50], [0, 100, 50], [0, 0, 1]])
-    assert views.project(K, np.eye(4), [0.0, 0.0, 1.0]) == (50.0, 50.0) and views.project(K, np.eye(4), [0, 0, -1.0]) is None

@@ -4,8 +4,10 @@ import json
 import pytest
 
 from planner import Atom, load_domain
-from policy import evaluate
-from policy.evaluate import ACTIONS, SEED_BASE, action_tasks, attempt, main
+from policy.evaluate import cli, trials
+from common.seeds import CLOSED_LOOP_TEST as SEED_BASE
+from policy.evaluate.trials import ACTIONS, action_tasks, attempt
+from policy.evaluate.cli import main
 from policy.executor import Prediction
 
 
@@ -28,7 +30,7 @@ def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, 
     assert (out / "recordings" / "pick" / "success.html").stat().st_size > 1000
 
     # a rerun finds the trial done and runs nothing
-    monkeypatch.setattr(evaluate, "run_trial", lambda job: pytest.fail(f"ran {job}"))
+    monkeypatch.setattr(cli, "run_trial", lambda job: pytest.fail(f"ran {job}"))
     capsys.readouterr()
     assert main(args) == 0
     assert "0 trials to run (1 already done)" in capsys.readouterr().out
@@ -50,10 +52,6 @@ def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, 
     (out / "config.json").write_text(json.dumps({**config, "executor": {},
                                                  "executor_all": {**config["executor_all"], "refine_actions": ["lift"]}}))
     assert main(args + ["--refine-actions", "lift"]) == 0
-    # a directory of an older run (its options as refine/relax/turn_first keys) still resumes
-    del config["executor"], config["executor_all"], config["fine"], config["fine_id"]
-    (out / "config.json").write_text(json.dumps({**config, "refine": 0, "relax": 0, "turn_first": 0.0}))
-    assert main(args) == 0
 
 
 class DoneAtOnce:
@@ -127,8 +125,9 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
 
 
 def test_a_failed_expert_prefix_is_retried_with_the_next_seed_and_counted_apart(tmp_path, monkeypatch):
-    from policy.evaluate import RETRY_STRIDE, PrefixFailure, run_trial, summarise
-    real = evaluate.attempt
+    from policy.evaluate.trials import RETRY_STRIDE, PrefixFailure, run_trial
+    from policy.evaluate.report import summarise
+    real = attempt
 
     def flaky(task, action, seed, checkpoint, record=False, executor=None, fine=None, locator=None, locator_refine=False,
               locator_stand=None):
@@ -136,14 +135,14 @@ def test_a_failed_expert_prefix_is_retried_with_the_next_seed_and_counted_apart(
             raise PrefixFailure("expert_slipped", "expert prefix (pick block2): slipped")
         return real(task, action, seed, checkpoint, record, executor, fine, locator, locator_refine, locator_stand)
 
-    monkeypatch.setattr(evaluate, "attempt", flaky)
+    monkeypatch.setattr(trials, "attempt", flaky)
     job = {"action": "pick", "trial": 0, "task": "stack_blocks", "seed_base": SEED_BASE, "max_attempts": 2,
            "checkpoint": "expert", "path": str(tmp_path / "0.json"), "recordings": None}
     r = run_trial(job)
     assert r["status"] == "ok" and r["success"] and r["seed"] == SEED_BASE + RETRY_STRIDE and r["attempt"] == 1
     assert [f["cause"] for f in r["prefix_failures"]] == ["expert_slipped"]
     assert json.loads((tmp_path / "0.json").read_text())["seed"] == r["seed"]
-    monkeypatch.setattr(evaluate, "attempt", lambda *a, **k: (_ for _ in ()).throw(PrefixFailure("no_plan", "x")))
+    monkeypatch.setattr(trials, "attempt", lambda *a, **k: (_ for _ in ()).throw(PrefixFailure("no_plan", "x")))
     never = run_trial({**job, "trial": 1, "path": str(tmp_path / "1.json")})
     assert never["status"] == "prefix_failed" and len(never["prefix_failures"]) == 2
     s = summarise([r, never])
@@ -160,7 +159,8 @@ def test_the_expert_policy_through_the_executor_succeeds(task, action):
 
 
 def test_the_locator_refines_slide_on_by_default_and_what_refine_locator_names():
-    from policy.evaluate import BadInput, locator_refinement, refinement
+    from policy.evaluate.trials import BadInput, refinement
+    from policy.evaluate.cli import locator_refinement
     assert locator_refinement(None, "g.safetensors") == ["slide-on"]      # policy.learned.REFINED_ACTIONS
     assert locator_refinement(None, None) is False                       # no locator: nothing to refine
     assert locator_refinement("all", "g.safetensors") is True
@@ -168,7 +168,7 @@ def test_the_locator_refines_slide_on_by_default_and_what_refine_locator_names()
     assert locator_refinement("pick,slide-on", "g.safetensors") == ["pick", "slide-on"]
     with pytest.raises(BadInput, match="--locator"):
         locator_refinement("pick", None)
-    # a run's setting as load_policy's arguments (True: a run from before session 25, every action)
+    # a run's setting as load_policy's arguments (True: every action)
     assert refinement(False) == {"refine": None} and refinement(None) == {"refine": None}
     from grounding.refine import RefineConfig
     assert refinement(True) == {"refine": RefineConfig(), "refine_actions": None}
@@ -177,17 +177,19 @@ def test_the_locator_refines_slide_on_by_default_and_what_refine_locator_names()
 
 def test_a_runs_configuration_keeps_how_high_a_standing_kind_must_rise(tmp_path):
     """Kept where it is asked (> 0), so a run from before it existed (none) resumes only without it."""
-    from policy.evaluate import BadInput, default_stand, executor_text, prepare, write_config
-    from policy.learned import STAND
+    from policy.evaluate.trials import BadInput, default_stand
+    from policy.evaluate.report import executor_text
+    from policy.evaluate.cli import prepare, write_config
+    from grounding.refine import RISE
     GROUNDER = "grounding/checkpoints/grounder.safetensors"
-    assert default_stand() == STAND > 0
+    assert default_stand() == RISE > 0
     config = prepare(tmp_path, "expert", SEED_BASE, ["slide_block_to_target"], 2, locator=GROUNDER,
-                     locator_refine=["slide-on"], locator_stand=STAND)
-    assert config["locator_stand"] == STAND
+                     locator_refine=["slide-on"], locator_stand=RISE)
+    assert config["locator_stand"] == RISE
     write_config(tmp_path, {k: v for k, v in config.items() if k != "locator_stand"})     # an older run
     with pytest.raises(BadInput, match="locator_stand"):
         prepare(tmp_path, "expert", SEED_BASE, ["slide_block_to_target"], 2, locator=GROUNDER,
-                locator_refine=["slide-on"], locator_stand=STAND)
+                locator_refine=["slide-on"], locator_stand=RISE)
     assert "locator_stand" not in prepare(tmp_path, "expert", SEED_BASE, ["slide_block_to_target"], 2,
                                           locator=GROUNDER, locator_refine=["slide-on"], locator_stand=0.0)
     text = executor_text({"executor": {}, "locator": "g.safetensors", "locator_refine": ["slide-on"], "locator_stand": 0.01})
@@ -195,7 +197,7 @@ def test_a_runs_configuration_keeps_how_high_a_standing_kind_must_rise(tmp_path)
 
 
 def test_the_report_names_the_retry_only_with_a_grounder_to_judge():
-    from policy.evaluate import executor_text
+    from policy.evaluate.report import executor_text
     with_grounder = executor_text({"executor": {}, "locator": "g.safetensors"})
     assert "slide-on was done, the grounder `g.safetensors` judged" in with_grounder
     assert "judged" not in executor_text({"executor": {}})

@@ -8,7 +8,7 @@ from sim.cameras import CameraConfig
 from sim.keypoint import Keypoint, matrix_to_quaternion
 from sim.predicates import true_atoms
 from sim.scene import ObjectSpec, Pose, SceneSpec
-from sim.skill import KEYPOINT_BUDGET
+from common.outcome import KEYPOINT_BUDGET
 from sim.tasks import settled_world
 
 
@@ -158,64 +158,6 @@ def test_looking_again_on_the_way_corrects_a_far_prediction():
     assert default.looks_again("lift") and default.looks_again("slide-on")
     assert not default.looks_again("pick") and not default.looks_again("put-in")
     assert every.looks_again("pick") and not never.looks_again("lift")
-
-
-def test_relax_reaches_an_unreachable_rotation_part_of_the_way_but_not_an_unreachable_place():
-    """A keypoint over the block with the hand turned 150 degrees from top-down (pointing up): no IK
-    solution. With `relax` the executor turns it only part of the way from the hand's rotation,
-    at the same position; a keypoint out of the arm's reach still fails with the planner's cause."""
-    from pydrake.math import RotationMatrix
-
-    from sim.keypoint import quaternion_to_matrix
-    k = _top_down_pick(_world(), "block1")[0]
-    R = quaternion_to_matrix(k.quaternion) @ RotationMatrix.MakeXRotation(np.radians(150)).matrix()
-    upturned = Keypoint(k.position, matrix_to_quaternion(R), True)
-    plain = PolicyExecutor(Scripted([upturned])).execute(_world(), Action("lift", "block1"))
-    assert not plain.completed and plain.cause == "ik_infeasible"
-    world = _world()
-    relaxed = PolicyExecutor(Scripted([upturned]), ExecutorConfig(relax=2, refine=0)).execute(world, Action("lift", "block1"))
-    assert relaxed.completed and relaxed.keypoints == 1
-    X = world.ee_pose()
-    assert np.linalg.norm(X.translation() - k.position) < 0.01
-    turned = np.degrees(RotationMatrix(R).InvertAndCompose(X.rotation()).ToAngleAxis().angle())
-    assert 40 < turned < 140                                   # part of the way, not all of it
-    far = Keypoint(np.array([1.6, 0.0, 0.3]), k.quaternion, True)
-    outcome = PolicyExecutor(Scripted([far]), ExecutorConfig(relax=2)).execute(_world(), Action("pick", "block1"))
-    assert not outcome.completed and outcome.cause == "ik_infeasible"
-    with pytest.raises(ValueError, match="relax"):
-        ExecutorConfig(relax=-1)
-
-
-def test_turn_first_turns_an_open_hand_in_place_before_a_straight_move(monkeypatch):
-    """An approach 20 degrees off in yaw, then the grasp: with `turn_first_deg` the open hand turns
-    over the approach point before it descends; the pick still completes. Moves of a closed hand
-    (the lift) are not split, and without the option every keypoint is one move."""
-    from pydrake.math import RotationMatrix
-
-    from sim.keypoint import quaternion_to_matrix
-    from sim.motion import MotionPlanner
-    truth = _top_down_pick(_world(), "block1")
-    R = RotationMatrix.MakeZRotation(np.radians(20)).matrix() @ quaternion_to_matrix(truth[0].quaternion)
-    off = [Keypoint(truth[0].position, matrix_to_quaternion(R), True)] + truth[1:]
-    moves = []
-    real = MotionPlanner.move_to_keypoint
-
-    def spy(self, keypoint, linear=None, samples=0, on_sample=None):
-        moves.append(keypoint)
-        return real(self, keypoint, linear=linear, samples=samples, on_sample=on_sample)
-
-    monkeypatch.setattr(MotionPlanner, "move_to_keypoint", spy)
-    world = _world()
-    outcome = PolicyExecutor(Scripted(off), ExecutorConfig(turn_first_deg=10.0)).execute(world, Action("pick", "block1"))
-    assert outcome.completed and outcome.keypoints == 4 and Atom("holding", "block1") in true_atoms(world.snapshot())
-    assert len(moves) == 5                                     # approach, turn in place, descend, close, lift
-    assert np.linalg.norm(moves[1].position - moves[0].position) < 0.01    # where the hand came to rest
-    assert np.allclose(moves[1].quaternion, moves[2].quaternion)        # turned to the descent's rotation
-    moves.clear()
-    PolicyExecutor(Scripted(off)).execute(_world(), Action("pick", "block1"))
-    assert len(moves) == 4                                     # off: one move per keypoint
-    with pytest.raises(ValueError, match="turn_first"):
-        ExecutorConfig(turn_first_deg=-1.0)
 
 
 def _spy_moves(monkeypatch):

@@ -1,15 +1,17 @@
 """The fine stage (policy.fine): windows around a point, the model's shapes, a fine cache of the
 first keypoints, a tiny stage learning to correct a coarse keypoint, resume, checkpoints, and the
 learned policy refining only an action's first keypoint."""
+from common.checkpoints import CheckpointError
 import json
 
 import numpy as np
 import pytest
 import torch
 
-from grounding.data import CacheConfig, build
-from policy.fine import (CHANNELS, REFINED, FineBatches, FineCache, FineConfig, FineNet, FineStage, build_cache,
-                         context_map, load_checkpoint, main, predict, save_checkpoint, train, window)
+from grounding.train.cache import CacheConfig, build
+from policy.fine import (CHANNELS, REFINED, FineConfig, FineNet, FineStage, context_map, load_checkpoint,
+                         save_checkpoint, window)
+from policy.train.fine import FineBatches, FineCache, build_cache, main, predict, train
 from sim.dataset import DatasetError
 
 TINY = FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8)
@@ -104,7 +106,7 @@ def test_a_hand_camera_context_is_pooled_in_its_own_frame_and_conditions_the_sta
 
 
 def test_a_fine_cache_holds_each_first_keypoint_at_full_resolution(tiny):
-    from grounding.data import FrameCache
+    from grounding.train.cache import FrameCache
     from policy.model import actions
     cache = FineCache(tiny / "fine")
     frames = FrameCache(tiny / "frames")
@@ -120,7 +122,7 @@ def test_a_fine_cache_holds_each_first_keypoint_at_full_resolution(tiny):
 
 def test_a_tiny_stage_learns_to_correct_a_coarse_keypoint_and_resumes(tiny, tmp_path):
     config = FineConfig(cameras=("front",), size=32, window=16, dim=32, width=16, noise=0.02, rotation_noise_deg=10.0)
-    from policy.fine import FineTrainConfig
+    from policy.train.fine import FineTrainConfig
     tc = FineTrainConfig(batch=8, lr=3e-3, eval_every=50, val_fraction=0.0)
     batches = FineBatches([FineCache(tiny / "fine")], config)
     idx = np.repeat(np.arange(len(batches)), 20)
@@ -138,9 +140,10 @@ def test_a_tiny_stage_learns_to_correct_a_coarse_keypoint_and_resumes(tiny, tmp_
     assert rows[0].startswith("step,") and [r.split(",")[0] for r in rows[1:]] == ["50", "100", "150", "200", "250", "300"]
 
     # installed beside a (tiny, untrained) coarse policy: the card holds both's first-keypoint errors
-    from policy.fine import install
+    from policy.train.fine import install
     from policy.model import PolicyConfig
-    from policy.train import initial_net, save_checkpoint as save_policy
+    from policy.train.trainer import initial_net
+    from policy.model import save_checkpoint as save_policy
     torch.manual_seed(0)
     coarse = tmp_path / "policy.safetensors"
     save_policy(coarse, initial_net(PolicyConfig(encoder_config={"size": 16, "cameras": ["front"], "dim": 32,
@@ -186,14 +189,14 @@ def test_checkpoints_round_trip_and_bad_files_are_named(tmp_path):
     assert torch.equal(a["delta"], b["delta"]) and torch.equal(a["rotation"], b["rotation"])
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"\x00garbage")
-    with pytest.raises(DatasetError, match="bad.safetensors"):
+    with pytest.raises(CheckpointError, match="bad.safetensors"):
         load_checkpoint(bad)
     from safetensors.torch import save_file
     foreign = tmp_path / "policy.safetensors"
     save_file({"w": torch.zeros(1)}, str(foreign), metadata={"format": "tampil-policy"})
-    with pytest.raises(DatasetError, match="not a fine-stage checkpoint"):
+    with pytest.raises(CheckpointError, match="not a fine-stage checkpoint"):
         load_checkpoint(foreign)
-    with pytest.raises(DatasetError, match="no such"):
+    with pytest.raises(CheckpointError, match="no such"):
         load_checkpoint(tmp_path / "missing.safetensors")
     assert main(["evaluate", str(bad), "--policy", str(bad), "--data", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
 
@@ -202,7 +205,7 @@ def test_the_learned_policy_refines_only_the_first_keypoint_of_an_action_it_know
     from planner import Action
     from policy.learned import LearnedPolicy
     from policy.model import PolicyConfig
-    from policy.train import initial_net
+    from policy.train.trainer import initial_net
     from sim.dataset import EpisodeFile, episode_files
     from sim.keypoint import Keypoint
 
@@ -277,21 +280,6 @@ def test_the_committed_fine_stage_loads_and_matches_its_card():
     assert set(card["refines"]) <= set(REFINED) and "slide-on" not in card["refines"]
     # (cards from before FineConfig.passes, .context and .steps lack them: one pass, no context, one step)
     assert {"passes": 1, "context": "", "steps": 1, "descents": [], **card["config"]} == json.loads(json.dumps(net.config.__dict__)) and info["train"] == card["train"]
-    assert card["test_first_keypoint"]["all"]["fine_cm"] < card["test_first_keypoint"]["all"]["coarse_cm"]
+    from common.checkpoints import verify
+    assert verify(path) == card["sha256"]           # the card describes this very file
     assert list(net.config.descents) == card.get("refines_after_approach", [])
-
-
-def test_fine_variants_puts_stages_side_by_side_on_held_out_episodes(tiny, tmp_path, load_script, capsys):
-    variants = load_script("fine_variants")
-    torch.manual_seed(4)
-    path = tmp_path / "stage.safetensors"
-    save_checkpoint(path, FineNet(FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8, actions=("grasp",))))
-    out = tmp_path / "v.md"
-    assert variants.main(["--data", str(tiny / "fine"), "--stage", f"one={path}", "--stage", f"two={path}:2",
-                          "--out", str(out)]) == 0
-    text = out.read_text()
-    assert "| pick | 1 |" in text and "| all | 1 |" in text and "| one | two |" in text   # refined though it lists grasp only
-    e1, e2 = variants.errors(str(path), str(tiny / "fine")), variants.errors(str(path), str(tiny / "fine"), passes=2)
-    assert np.allclose(e1["coarse"], e2["coarse"]) and not np.allclose(e1["all"], e2["all"])
-    assert variants.main(["--data", str(tiny / "fine"), "--stage", f"bad={path}:0"]) == 2
-    assert "PASSES" in capsys.readouterr().err

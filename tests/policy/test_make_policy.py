@@ -1,4 +1,4 @@
-"""python -m policy.make_default: caches, training, dataset losses and installation in one command."""
+"""python -m policy.train.make_default: caches, training, dataset losses and installation in one command."""
 import json
 
 import pytest
@@ -6,7 +6,7 @@ import pytest
 
 def test_one_command_makes_and_installs_a_policy_checkpoint(tiny_demos, tmp_path, monkeypatch, capsys):
     import torch
-    import policy.make_default as make
+    import policy.train.make_default as make
     threads = torch.get_num_threads()
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(make, "CHECKPOINTS", tmp_path / "checkpoints")
@@ -29,8 +29,8 @@ def test_one_command_makes_and_installs_a_policy_checkpoint(tiny_demos, tmp_path
 
 def test_fine_tuning_on_demonstrations_and_dagger_episodes_sums_the_budgets(tiny_demos, tmp_path, monkeypatch):
     import torch
-    import policy.make_default as make
-    from policy.dagger import DaggerConfig, episode
+    import policy.train.make_default as make
+    from policy.train.dagger import DaggerConfig, episode
     from policy.executor import Prediction
     from sim.dataset import write_episode
     from sim.keypoint import Keypoint

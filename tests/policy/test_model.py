@@ -1,10 +1,11 @@
 """KeypointNet: shapes for arity 1 and 2, masking of a missing argument, rotations, size,
 checkpoints and bad files."""
+from common.checkpoints import CheckpointError
 import pytest
 import torch
 
 from policy.model import KeypointNet, PolicyConfig, actions, gram_schmidt, parameter_count, rotation_error_deg
-from policy.train import load_checkpoint, save_checkpoint
+from policy.model import load_checkpoint, save_checkpoint
 from sim.dataset import DatasetError
 
 TINY = {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2, "patch": 8}
@@ -223,21 +224,21 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
         assert torch.equal(a[k], b[k])
     assert (tmp_path / "p.safetensors").stat().st_size < 30e6
     (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 64)
-    with pytest.raises(DatasetError, match=r"bad\.safetensors"):
+    with pytest.raises(CheckpointError, match=r"bad\.safetensors"):
         load_checkpoint(tmp_path / "bad.safetensors")
     from grounding.ootamp import OOTAMP, OOTAMPConfig
-    from grounding.train import save_checkpoint as save_grounder
+    from grounding.models import save_checkpoint as save_grounder
     save_grounder(tmp_path / "g.safetensors", OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)})), "ootamp")
-    with pytest.raises(DatasetError, match=r"g\.safetensors: a grounding checkpoint"):
+    with pytest.raises(CheckpointError, match=r"g\.safetensors: a grounding checkpoint"):
         load_checkpoint(tmp_path / "g.safetensors")
     from safetensors.torch import save_file
     save_file({"x": torch.zeros(1)}, str(tmp_path / "foreign.safetensors"))
-    with pytest.raises(DatasetError, match=r"foreign\.safetensors: not a tampil policy checkpoint"):
+    with pytest.raises(CheckpointError, match=r"foreign\.safetensors: not a tampil policy checkpoint"):
         load_checkpoint(tmp_path / "foreign.safetensors")
-    with pytest.raises(DatasetError, match=r"missing\.safetensors: no such policy checkpoint"):
+    with pytest.raises(CheckpointError, match=r"missing\.safetensors: no such policy checkpoint"):
         load_checkpoint(tmp_path / "missing.safetensors")
     import policy
-    with pytest.raises(DatasetError, match=r"g\.safetensors"):
+    with pytest.raises(CheckpointError, match=r"g\.safetensors"):
         policy.load_executor(tmp_path / "g.safetensors")
 
 

@@ -7,7 +7,8 @@ import pytest
 
 from grounding.refine import SHAPE_FIELDS, Parts, RefineConfig
 from planner import Action, Atom, load_domain
-from policy.monitor import SEEN, EffectsMonitor, add_effects, load_monitor
+from grounding.refine import RISE
+from policy.monitor import EffectsMonitor, add_effects, load_monitor
 
 GROUNDER = Path(__file__).resolve().parents[2] / "grounding" / "checkpoints" / "grounder.safetensors"
 
@@ -45,7 +46,7 @@ def test_an_argument_that_stands_must_be_seen_standing():
     slide, objects = Action("slide-on", "block1", "pad1"), {"block1": "block", "pad1": "pad"}
     seen = EffectsMonitor(PartsGrounder(0.9, {"block1": 0.045, "pad1": 0.002})).judge(None, slide, objects, {})
     assert seen.unseen == () and seen.holds(0.5) and not seen.holds(0.95) and seen.rises == {"block1": 0.045}
-    for high in (0.002, SEEN - 1e-3, None):
+    for high in (0.002, RISE - 1e-3, None):
         m = EffectsMonitor(PartsGrounder(0.99, {"block1": high} if high is not None else {}))
         judged = m.judge(None, slide, objects, {})
         assert judged.unseen == ("block1",) and not judged.holds(0.5)

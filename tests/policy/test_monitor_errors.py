@@ -24,7 +24,7 @@ def test_the_table_counts_missed_failures_and_retried_successes_per_threshold(lo
     assert "| 0.5 | seen standing too | 0/2 | 0/1 |" in text and "| 0.9 | seen standing too | 0/2 | 1/1 |" in text
     assert "3 trials" in text and "Regenerate: `cmd`" in text and "- 1 (seed 2): (on a b) 0.80, (above a b) 0.40" in text
     assert "- 2 (seed 3): (on a b) 0.95; not seen: a" in text
-    assert "in the failed attempts (cm; `policy.monitor.SEEN` is 1): lowest 0.2; median 0.2 of 1." in text
+    assert "in the failed attempts (cm; `grounding.refine.RISE` is 1): lowest 0.2; median 0.2 of 1." in text
 
 
 def test_bad_arguments_are_named(load_script, capsys):

@@ -18,7 +18,7 @@ def test_rows_train_evaluate_report_and_resume(tiny_demos, load_script, tmp_path
         torch.set_num_threads(threads)
     row = json.loads((tmp_path / "runs" / "regress" / "row.json").read_text())
     assert set(row["success"]) == {"lift"} and row["steps"] >= 1 and row["val"]["translation_m"] >= 0
-    from policy.train import load_checkpoint
+    from policy.model import load_checkpoint
     net, _ = load_checkpoint(tmp_path / "runs" / "regress" / "last.safetensors")
     assert net.config.translation == "regress"
     table = (tmp_path / "a.md").read_text()

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from grounding.data import CacheConfig, FrameCache, build
+from grounding.train.cache import CacheConfig, FrameCache, build
 from policy.model import PolicyConfig, actions
-from policy.train import Batches, TrainConfig, dataset_losses, initial_net, load_checkpoint, metrics, policy_samples, train
+from policy.train.trainer import Batches, TrainConfig, dataset_losses, initial_net, metrics, policy_samples, train
+from policy.model import load_checkpoint
 from sim.dataset import DatasetError
 
 TINY = {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2, "patch": 8}
@@ -105,7 +106,7 @@ def test_validation_metrics_on_held_out_episodes_and_a_best_checkpoint(tiny, tmp
 
 def test_init_encoder_copies_a_grounding_checkpoint(tmp_path):
     from grounding.ootamp import OOTAMP, OOTAMPConfig
-    from grounding.train import save_checkpoint
+    from grounding.models import save_checkpoint
     torch.manual_seed(3)
     grounder = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)}))
     save_checkpoint(tmp_path / "g.safetensors", grounder, "ootamp")
@@ -133,7 +134,7 @@ def test_init_fine_tunes_a_policy_checkpoint(tiny, trained, tmp_path):
 
 
 def test_balanced_drawing_gives_every_action_the_same_share():
-    from policy.train import Samples, draw, group_by_action
+    from policy.train.trainer import Samples, draw, group_by_action
     action = np.array([0] * 90 + [1] * 10)
     s = Samples(*(np.arange(100) for _ in range(2)), action, np.zeros((100, 2), int), np.zeros(100, int),
                 np.zeros(100, bool), np.ones(100, bool))
@@ -146,7 +147,7 @@ def test_balanced_drawing_gives_every_action_the_same_share():
 
 
 def test_heat_target_peaks_on_the_nearest_surface_and_ignores_cells_without_depth():
-    from policy.train import heat_target
+    from policy.train.trainer import heat_target
     # cells on a table (z = 0) 1 cm apart along x, and a block top (z = 0.05) over x in [0.10, 0.12]
     x = torch.arange(30) * 0.01
     z = torch.where((x > 0.095) & (x < 0.125), 0.05, 0.0)
@@ -162,7 +163,7 @@ def test_heat_target_peaks_on_the_nearest_surface_and_ignores_cells_without_dept
 
 
 def test_heat_loss_is_zero_at_the_target_and_grows_away_from_it():
-    from policy.train import heat_loss, heat_target
+    from policy.train.trainer import heat_loss, heat_target
     cells = torch.stack([torch.arange(20) * 0.01, torch.zeros(20), torch.zeros(20)], -1).reshape(1, 1, 4, 5, 3)
     valid = torch.ones(1, 1, 4, 5, dtype=torch.bool)
     target = torch.tensor([[0.05, 0.0, 0.0]])
@@ -174,7 +175,7 @@ def test_heat_loss_is_zero_at_the_target_and_grows_away_from_it():
 
 
 def test_anchor_loss_asks_for_the_present_anchor_nearest_the_keypoint():
-    from policy.train import anchor_loss
+    from policy.train.trainer import anchor_loss
     points = torch.tensor([[[0.5, 0.0, 0.0], [0.0, 0.0, 0.0], [0.3, 0.3, 0.3], [0.12, 0.0, 0.0]]])
     target = torch.tensor([[0.1, 0.0, 0.0]])
     sure = torch.tensor([[0.01, 0.01, 0.01, 0.97]])
@@ -196,7 +197,7 @@ def test_hypotheses_fit_both_modes_of_a_label_where_one_answer_fits_neither():
     """Labels at -6 and +6 cm, half each: two hypotheses trained by `hypothesis_terms` go one to
     each mode; a single regressed answer sits between them, where pour spills."""
     from policy.model import gram_schmidt
-    from policy.train import TrainConfig, hypothesis_terms
+    from policy.train.trainer import TrainConfig, hypothesis_terms
     torch.manual_seed(0)
     cfg = TrainConfig()
     labels = torch.tensor([[0.06, 0, 0], [-0.06, 0, 0]]).repeat(8, 1)
@@ -230,7 +231,7 @@ def test_hypotheses_split_only_over_modes_farther_apart_than_the_temperature(tem
     hypotheses over the halves of the scatter, which no choice can tell apart; the default
     temperature keeps them one. Labels at +-6 cm split either way (the test above)."""
     from policy.model import gram_schmidt
-    from policy.train import TrainConfig, hypothesis_terms
+    from policy.train.trainer import TrainConfig, hypothesis_terms
     torch.manual_seed(0)
     cfg = TrainConfig(hypothesis_temperature=temperature)
     labels = torch.zeros(64, 3)
@@ -265,7 +266,7 @@ def test_a_tiny_policy_of_two_hypotheses_trains_and_round_trips(tiny, tmp_path):
 
 
 def test_cli(tiny, tmp_path, capsys):
-    from policy.train import main
+    from policy.train.trainer import main
     with pytest.raises(SystemExit) as e:
         main(["--help"])
     assert e.value.code == 0 and "--init-encoder" in capsys.readouterr().out
@@ -295,7 +296,7 @@ def test_learned_policy_on_live_observations_and_in_the_closed_loop(tiny, traine
     from sim.cameras import DEFAULT_CAMERAS, CameraConfig
     from sim.dataset import EpisodeFile, episode_files
     from sim.scene import SceneSpec
-    from sim.skill import Outcome
+    from common.outcome import Outcome
     from sim.tasks import settled_world
     learned = policy.load_policy(trained)
     assert isinstance(learned, KeypointPolicy) and learned.needs_observation
@@ -328,7 +329,7 @@ def test_a_locator_places_the_arguments_from_the_whole_scene(tiny, trained, tmp_
     import policy
     from grounding.inputs import from_observation
     from grounding.pertamp import PerTAMP, PerTAMPConfig
-    from grounding.train import save_checkpoint
+    from grounding.models import save_checkpoint
     from planner import Action
     from sim.dataset import EpisodeFile, episode_files
     torch.manual_seed(0)
@@ -366,7 +367,7 @@ def test_a_refining_locator_anchors_on_its_positions_refined_from_the_full_frame
     from grounding.inputs import from_observation
     from grounding.pertamp import PerTAMP, PerTAMPConfig
     from grounding.refine import RefineConfig, refine_centres, scene_points
-    from grounding.train import save_checkpoint
+    from grounding.models import save_checkpoint
     from planner import Action
     from sim.dataset import EpisodeFile, episode_files
     torch.manual_seed(0)
@@ -402,9 +403,9 @@ def test_a_refining_locator_anchors_on_its_positions_refined_from_the_full_frame
     # asking standing kinds to stand needs the objects' types, which the executor then gives
     from dataclasses import replace
 
-    from policy.learned import STAND
-    assert policy.load_policy(trained, locator=tmp_path / "g.safetensors").refine.stand == STAND
-    standing = policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=replace(config, stand=STAND),
+    from grounding.refine import RISE
+    assert policy.load_policy(trained, locator=tmp_path / "g.safetensors").refine.stand == RISE
+    standing = policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=replace(config, stand=RISE),
                                   refine_actions=None)
     assert standing.needs_kinds and not refining.needs_kinds and not policy.load_policy(trained).needs_kinds
     kinds = {n: n.rstrip("0123456789") for n in names}
@@ -479,7 +480,7 @@ def test_a_whole_scene_policy_with_a_locator_anchors_on_the_grounders_positions_
     import policy
     from grounding.inputs import from_observation
     from grounding.pertamp import PerTAMP, PerTAMPConfig
-    from grounding.train import save_checkpoint
+    from grounding.models import save_checkpoint
     from planner import Action
     from sim.dataset import EpisodeFile, episode_files
     torch.manual_seed(0)
@@ -501,7 +502,7 @@ def test_a_whole_scene_policy_with_a_locator_anchors_on_the_grounders_positions_
 
 
 def test_a_resumed_log_of_other_columns_is_rewritten_under_the_new_header(tmp_path):
-    from policy.train import open_log
+    from policy.train.trainer import open_log
     log = tmp_path / "log.csv"
     log.write_text("step,loss\n1,0.5\n2,0.4\n")
     with open_log(log, ["step", "loss", "choice"], resuming=True) as f:
@@ -526,24 +527,8 @@ def test_fine_tuning_widens_a_one_hypothesis_policy(tiny, tmp_path):
     assert net.config.hypotheses == 2 and net.config.dim == 64 and info["init"].endswith("last.safetensors")
 
 
-def test_keypoint_modes_reports_offsets_in_both_frames(tiny, trained, tmp_path, load_script):
-    modes = load_script("keypoint_modes")
-    xy = np.array([[0.061, 0.002], [0.060, 0.001], [-0.061, 0.002]])
-    assert modes.clusters(xy) == "2 at (+6.0, +0.1) cm, spread 0.1 cm; 1 at (-6.1, +0.2) cm, spread 0.0 cm"
-    cache = FrameCache(tiny / "cache")
-    fk = modes.first_keypoints(cache, policy_samples(cache), actions().index("lift"))
-    assert len(fk["index"]) == 2
-    assert np.allclose(np.linalg.norm(fk["heading"][:, :2], axis=1), np.linalg.norm(fk["world"][:, :2], axis=1), atol=1e-6)
-    assert np.allclose(fk["heading"][:, 2], fk["world"][:, 2])
-    out = tmp_path / "modes.md"
-    assert modes.main([str(tiny / "cache"), "--action", "lift", "--policy", str(trained), "--all", "--out", str(out)]) == 0
-    text = out.read_text()
-    assert "heading frame" in text and "(K = 1): 2 (training and held-out) samples" in text
-    assert modes.main([str(tiny / "cache"), "--action", "fly"]) == 2
-
-
 def test_fine_tuning_into_pair_and_object_frames_with_yaw_targets_of_fixtures_only(tiny, trained, tmp_path):
-    from policy.train import YAW_TYPES, yaw_loss
+    from policy.train.trainer import YAW_TYPES, yaw_loss
     from sim.objects import KINDS
     assert YAW_TYPES <= {k.pddl_type for k in KINDS.values() if not k.movable}
     cache = FrameCache(tiny / "cache")
@@ -575,7 +560,7 @@ def test_dataset_losses_of_a_policy_with_object_frames(tiny, trained):
 def test_precise_anchors_are_the_true_positions_of_their_actions_only():
     """`TrainConfig.precise_anchors`: the named actions' samples anchor on their arguments' true
     positions plus seeded noise, the others keep the encoder's own (NaN); none named, no `located`."""
-    from policy.train import precise_anchors
+    from policy.train.trainer import precise_anchors
     names = actions()
     action = torch.tensor([names.index("slide-on"), names.index("pick")])
     true = torch.tensor([[[0.5, 0.1, 0.02], [0.3, -0.1, 0.0]], [[0.4, 0.2, 0.03], [0.0, 0.0, 0.0]]])

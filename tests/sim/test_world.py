@@ -9,7 +9,7 @@ from pydrake.math import RigidTransform
 
 from sim import objects as lib
 from sim.kinematics import PandaKinematics
-from sim.scene import ObjectSpec, Pose, SceneError, SceneSpec, footprint, random_scene, _overlap, _rectangle
+from sim.scene import ObjectSpec, Pose, SceneError, SceneSpec, footprint, random_scene, overlap, rectangle
 from sim.world import World, WorldConfig
 
 ALL_KINDS = tuple(lib.KINDS)
@@ -116,10 +116,10 @@ def test_same_seed_same_scene_and_no_overlap():
     assert a != random_scene(8, kinds)
     for seed in range(5):
         scene = random_scene(seed, kinds)
-        rects = [_rectangle(*footprint(o), o.pose.x, o.pose.y, o.pose.yaw) for o in scene.objects]
+        rects = [rectangle(*footprint(o), o.pose.x, o.pose.y, o.pose.yaw) for o in scene.objects]
         for i in range(len(rects)):
             for j in range(i):
-                assert not _overlap(rects[i], rects[j]), (seed, scene.objects[i].name, scene.objects[j].name)
+                assert not overlap(rects[i], rects[j]), (seed, scene.objects[i].name, scene.objects[j].name)
     assert [o.name for o in a.objects] == ["block1", "block2", "cup1", "bowl1", "drawer1", "button1", "pad1"]
 
 

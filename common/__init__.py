@@ -1,0 +1,1 @@
+"""The floor every package stands on: files, checkpoints, pools, statistics, seeds."""

@@ -1,0 +1,1 @@
+"""Scoring a grounder on a frame cache (`python -m grounding.evaluate`, `metrics`)."""

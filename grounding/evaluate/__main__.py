@@ -1,0 +1,5 @@
+import sys
+
+from grounding.evaluate.metrics import main
+
+sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from grounding.train.trainer import main
+
+sys.exit(main())

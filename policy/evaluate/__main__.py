@@ -1,0 +1,5 @@
+import sys
+
+from policy.evaluate.cli import main
+
+sys.exit(main())

@@ -1,0 +1,281 @@
+"""The report of a `policy.evaluate` run: per-action success with Wilson intervals beside the thesis's
+table 5.7, per task, failure causes, a plot, and the run's executor in words.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from common.stats import wilson
+from policy.evaluate.trials import ACTIONS, EXPERT, BadInput, load
+
+CONFIG_FILE = "config.json"
+
+
+DATASET_FILE = "dataset.json"
+
+
+def executor_options(config: dict) -> dict:
+    """The `ExecutorConfig` fields a run set (its config's "executor")."""
+    return dict(config.get("executor", {}))
+
+
+TARGET = 0.90
+
+
+THESIS = {"push": (5, 10), "slide-on": (6, 10), "pick": (1, 10), "put-in": (0, 10), "pour": (0, 10)}
+"""Thesis table 5.7: closed-loop successes out of 10 of its learned policy; the other actions were
+reported at no more than 4/10 each, without a number."""
+
+
+def load_trials(out: Path) -> dict[str, list[dict]]:
+    """action -> its trial results (by trial index), from OUT/trials."""
+    found: dict[str, list[dict]] = {}
+    for path in sorted((out / "trials").glob("*/*.json")):
+        try:
+            r = json.loads(path.read_text())
+        except (json.JSONDecodeError, OSError):
+            continue
+        found.setdefault(path.parent.name, []).append(r)
+    for trials in found.values():
+        trials.sort(key=lambda r: r.get("trial", 0))
+    return found
+
+
+def summarise(trials: list[dict]) -> dict:
+    done = [t for t in trials if t.get("status") == "ok"]
+    n, k = len(done), sum(bool(t["success"]) for t in done)
+    causes: dict[str, int] = {}
+    for t in done:
+        if not t["success"]:
+            causes[t.get("cause") or "unknown"] = causes.get(t.get("cause") or "unknown", 0) + 1
+    prefix: dict[str, int] = {}
+    for t in trials:
+        for f in t.get("prefix_failures", []):
+            prefix[f["cause"]] = prefix.get(f["cause"], 0) + 1
+    secs = [t["trial_wall_seconds"] for t in trials if "trial_wall_seconds" in t]
+    per_task: dict[str, list[int]] = {}
+    for t in done:
+        per_task.setdefault(t["task"], [0, 0])
+        per_task[t["task"]][0] += bool(t["success"])
+        per_task[t["task"]][1] += 1
+    return {"trials": n, "successes": k, "rate": k / n if n else None, "wilson95": list(wilson(k, n)),
+            "failures": dict(sorted(causes.items(), key=lambda kv: -kv[1])), "prefix_failures": prefix,
+            "prefix_failed_trials": sum(t.get("status") == "prefix_failed" for t in trials),
+            "errors": sum(t.get("status") == "error" for t in trials),
+            "keypoints_mean": (sum(t["keypoints"] or 0 for t in done) / n) if n else None,
+            "wall_seconds_mean": sum(secs) / len(secs) if secs else None,
+            "policy_seconds_mean": (sum(t["policy_seconds"] for t in done) / n) if n else None,
+            "per_task": per_task}
+
+
+def thesis_cell(action: str) -> str:
+    if action in THESIS:
+        k, n = THESIS[action]
+        return f"{k}/{n}"
+    return "≤4/10¹"
+
+
+def report(out: Path, config: dict, command: str, json_path: Path | None = None,
+           dataset: dict | None = None) -> dict:
+    """Rebuild results.json, results.md and success.png from the trial files present."""
+    from common.files import atomic_write_text
+    trials = load_trials(out)
+    table = config["action_tasks"]
+    per_action = {a: summarise(trials.get(a, [])) for a in ACTIONS if table.get(a) or trials.get(a)}
+    success = {a: s["rate"] for a, s in per_action.items() if s["rate"] is not None}
+    rates = list(success.values())
+    recordings = {a: {kind: str(Path("recordings", a, f"{kind}.html"))
+                      for kind in ("success", "failure") if (out / "recordings" / a / f"{kind}.html").is_file()}
+                  for a in ACTIONS}
+    results = {"success": success, "mean_success": sum(rates) / len(rates) if rates else None,
+               "checkpoint": config["checkpoint"], "checkpoint_sha256_16": config["checkpoint_id"],
+               "command": command, "seed_base": config["seed_base"], "executor": executor_options(config),
+               "fine": config.get("fine"), "locator": config.get("locator"),
+               "locator_refine": config.get("locator_refine", False),
+               "locator_stand": config.get("locator_stand", 0.0), "target": TARGET,
+               "not_used": [a for a in ACTIONS if not table.get(a)], "action_tasks": table,
+               "per_action": per_action, "thesis_table_5_7": {a: thesis_cell(a).rstrip("¹") for a in ACTIONS},
+               "recordings": {a: r for a, r in recordings.items() if r},
+               "trials": [t for a in ACTIONS for t in trials.get(a, [])]}
+    saved = out / DATASET_FILE    # the last --data run's metrics stay in the report of later runs
+    if dataset is not None:
+        atomic_write_text(saved, json.dumps(dataset, indent=1, default=float))
+    elif saved.is_file():
+        dataset = json.loads(saved.read_text())
+    if dataset is not None:
+        results["dataset"] = dataset
+    text = json.dumps(results, indent=1, default=float)
+    atomic_write_text(out / "results.json", text)
+    if json_path is not None:
+        atomic_write_text(Path(json_path), text)
+    atomic_write_text(out / "results.md", markdown(results))
+    plot(results, out / "success.png")
+    return results
+
+
+def markdown(results: dict) -> str:
+    per, table = results["per_action"], results["action_tasks"]
+    lines = ["# Closed-loop success per action", "",
+             f"`{results['command']}`", "",
+             f"Checkpoint `{results['checkpoint']}` (sha256 {results['checkpoint_sha256_16']}). A trial: the "
+             "expert executes the task's plan up to the action's first occurrence, then the policy executes "
+             "the action through `PolicyExecutor`; success = the action's PDDL add and delete effects hold in "
+             "the simulator's symbolic state afterwards. Tasks are taken round-robin; seeds "
+             f"{results['seed_base']} + trial (+ 100,000 per retry of a failed expert prefix, counted apart). "
+             + executor_text(results)
+             + f"Target: {TARGET:.0%}. Interval: 95% Wilson.", "",
+             "| action | tasks | successes / trials | rate | 95% interval | main failure causes | expert-prefix "
+             "retries | thesis (table 5.7) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for a in ACTIONS:
+        if not table.get(a) and a not in per:
+            lines.append(f"| {a} | not used | - | - | - | - | - | {thesis_cell(a)} |")
+            continue
+        s = per[a]
+        tasks = ", ".join(table.get(a, [])) or "not used"
+        if s["trials"] == 0:
+            ran = s["prefix_failed_trials"] or s["errors"]
+            lines.append(f"| {a} | {tasks} | {'0 / 0' if ran else 'not run'} | - | - | - | {_prefix(s)} | "
+                         f"{thesis_cell(a)} |")
+            continue
+        fails = ", ".join(f"{c}: {n}" for c, n in list(s["failures"].items())[:3]) or "-"
+        lo, hi = s["wilson95"]
+        lines.append(f"| {a} | {tasks} | {s['successes']} / {s['trials']} | {s['rate']:.0%} | {lo:.0%}-{hi:.0%} | "
+                     f"{fails} | {_prefix(s)} | {thesis_cell(a)} |")
+    mean = results["mean_success"]
+    lines += ["", f"Mean over actions: {'-' if mean is None else f'{mean:.1%}'}"
+              f"{'' if not results['not_used'] else '; not used by the tasks: ' + ', '.join(results['not_used'])}.",
+              "", "¹ The thesis's table 5.7 reports closed-loop successes out of 10 for push (5), slide-on (6), "
+              "pick (1), put-in (0) and pour (0); it gives no number for the other actions, only that each "
+              "reached at most 4/10.", ""]
+    if results.get("recordings"):
+        lines += ["## Recordings (Meshcat HTML)", ""]
+        for a, r in results["recordings"].items():
+            lines.append(f"- {a}: " + ", ".join(f"[{k}]({p})" for k, p in r.items()))
+        lines.append("")
+    d = results.get("dataset")
+    if d is not None:
+        lines += ["## Dataset metrics (thesis table 5.7)", ""]
+        if isinstance(d, str):
+            lines += [d, ""]
+        else:
+            lines += ["| action | loss | keypoint loss | n | median error at keypoints: translation (cm) | "
+                      "of it vertical (cm) | rotation (deg) | first keypoint: translation (cm) | rotation (deg) |",
+                      "|---|---|---|---|---|---|---|---|---|"]
+            for a in ACTIONS:
+                if a in d:
+                    m = d[a]
+                    errs = " | ".join(f"{m[k]:.2f}" if k in m else "-" for k in (
+                        "translation_cm", "height_cm", "rotation_deg", "first_translation_cm", "first_rotation_deg"))
+                    lines.append(f"| {a} | {m['loss']:.4f} | {m['loss_keypoints']:.4f} | {m['n']} | {errs} |")
+            lines.append("")
+    lines += ["## Per task", "", "| action | task | successes / trials |", "|---|---|---|"]
+    for a, s in per.items():
+        for t, (k, n) in s["per_task"].items():
+            lines.append(f"| {a} | {t} | {k} / {n} |")
+    return "\n".join(lines) + "\n"
+
+
+def _prefix(s: dict) -> str:
+    n = sum(s["prefix_failures"].values())
+    text = "-" if not n else f"{n} ({', '.join(f'{c}: {k}' for c, k in s['prefix_failures'].items())})"
+    if s["prefix_failed_trials"]:
+        text += f"; {s['prefix_failed_trials']} trial(s) never reached the action"
+    return text
+
+
+def plot(results: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from common.figures import save_figure
+    per = results["per_action"]
+    actions = [a for a in ACTIONS if a in per]
+    fig, ax = plt.subplots(figsize=(max(7.0, 0.6 * len(actions) + 4), 4.2))
+    xs = range(len(actions))
+    rates = [per[a]["rate"] or 0.0 for a in actions]
+    lo = [max(0.0, r - per[a]["wilson95"][0]) if per[a]["trials"] else 0.0 for r, a in zip(rates, actions)]
+    hi = [max(0.0, per[a]["wilson95"][1] - r) if per[a]["trials"] else 0.0 for r, a in zip(rates, actions)]
+    ax.bar(xs, rates, 0.6, yerr=[lo, hi], capsize=2, color="tab:blue", label="this policy (95% Wilson)")
+    tx = [i for i, a in enumerate(actions) if a in THESIS]
+    ax.scatter(tx, [THESIS[actions[i]][0] / THESIS[actions[i]][1] for i in tx], marker="_", s=300, color="tab:red",
+               zorder=3, label="thesis table 5.7")
+    ax.axhline(TARGET, color="gray", lw=0.8, ls="--", label=f"target {TARGET:.0%}")
+    for i, a in enumerate(actions):
+        ax.text(i, 1.02, f"{per[a]['successes']}/{per[a]['trials']}", ha="center", fontsize=7)
+    ax.set_xticks(list(xs))
+    ax.set_xticklabels(actions, rotation=45, ha="right", fontsize=8)
+    ax.set_ylim(0, 1.1)
+    ax.set_ylabel("closed-loop success")
+    ax.set_title(f"{Path(str(results['checkpoint'])).name}: success per action", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+def dataset_metrics(checkpoint: str, cache: str) -> dict | str:
+    """{action: {loss, loss_keypoints, n, median keypoint errors}} on a test cache (`policy.train.dataset_losses`), or
+    the reason there are none."""
+    if checkpoint == EXPERT:
+        return "The expert has no network: no dataset metrics (--data is ignored for CHECKPOINT expert)."
+    if not Path(cache).exists():
+        raise BadInput(f"--data {cache}: no such cache")
+    policy = load(checkpoint)
+    try:
+        from policy.train.trainer import dataset_losses
+    except ImportError as err:
+        raise BadInput(f"--data: policy.train.dataset_losses is not available ({err})") from None
+    from sim.dataset import DatasetError
+    net = getattr(policy, "net", None) or getattr(policy, "model", None) or policy
+    try:
+        return dataset_losses(net, cache)
+    except (DatasetError, OSError, ValueError, KeyError) as err:   # a cache that does not fit the network
+        raise BadInput(f"--data {cache}: {type(err).__name__}: {err}") from None
+
+
+def executor_text(results: dict) -> str:
+    """The report's sentences on the executor's options and the fine stage."""
+    from policy.executor import ExecutorConfig
+    ex = executor_options(results)
+    full = ExecutorConfig(**ex)
+    text = ""
+    if full.refine:
+        which = "every action's" if full.refine_actions is None else "each " + ", ".join(full.refine_actions) + "'s"
+        text += (f"On the way to {which} keypoints at least 5 cm away the executor looked again up to {full.refine} "
+                 "time(s) (`ExecutorConfig.refine`, `refine_actions`). ")
+    if full.grip_in_place:
+        text += ("A predicted gripper change happened where the hand was, only the fingers moving "
+                 "(`ExecutorConfig.grip_in_place`). ")
+    else:
+        text += "Gripper changes moved to the predicted pose first (`grip_in_place` off). "
+    if full.one_change:
+        text += ("After its first keypoint an action changed the gripper at most once; a later predicted change was "
+                 "not made (`ExecutorConfig.one_change`). ")
+    if full.square_push:
+        text += ("An empty fist's level push turned its fingers across the push first, where it was "
+                 "(`ExecutorConfig.square_push`). ")
+    if full.regrasp:
+        text += (f"A grasp gone wrong (the hand stopped short of its descent, or closed on nothing: its own joint "
+                 f"state) was undone and the action started over, up to {full.regrasp} time(s) (`ExecutorConfig.regrasp`). ")
+    if full.retries and results.get("locator"):
+        which = "every action" if full.retry_actions is None else ", ".join(full.retry_actions) or "no action"
+        text += (f"When the policy said {which} was done, the grounder `{results['locator']}` judged on the cameras' "
+                 "images whether its add effects held; where they did not, it was started over within its keypoint "
+                 f"budget, up to {full.retries} time(s) (`ExecutorConfig.retries`, `retry_actions`, `policy.monitor`). ")
+    if results.get("locator"):
+        refined = results.get("locator_refine")
+        text += (f"The action's arguments were located by the grounder `{results['locator']}` (its own positions in "
+                 "place of the policy encoder's: anchors and pair geometry, `policy.learned`)")
+        if refined:
+            text += ", refined from the full-resolution frames (`grounding.refine`)"
+            text += "" if refined is True else " for " + ", ".join(refined)
+            if results.get("locator_stand"):
+                text += (f", an argument of a kind that stands sought where its part rises {results['locator_stand']:g} m "
+                         "above the table (`RefineConfig.stand`)")
+        text += ". "
+    if results.get("fine"):
+        text += (f"First keypoints (with a two-step stage, also those after the approach) were refined by the fine "
+                 f"stage `{results['fine']}` (`policy.fine`, its card says which actions). ")
+    return text

@@ -1,0 +1,5 @@
+import sys
+
+from policy.train.trainer import main
+
+sys.exit(main())
