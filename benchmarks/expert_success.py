@@ -11,7 +11,8 @@ second, megabytes per episode.
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
 import os
 import sys
 import tempfile
@@ -55,7 +56,7 @@ def success_rate(task_name: str, seeds: list[int]) -> tuple[int, Counter, float]
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__)
     ap.add_argument("--tasks", default=",".join(DEFAULT_TASKS))
     ap.add_argument("--seeds", type=int, default=50)
     ap.add_argument("--throughput", type=int, default=0, help="episodes per task for the throughput run (0: skip)")

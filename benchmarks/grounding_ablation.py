@@ -29,9 +29,10 @@ checkpoint); OUT/<row>/metrics.json holds its scores; the report is a Markdown t
 """
 from __future__ import annotations
 
-from common.report import command_line, publish
+from common.cli import command_parser
 
-import argparse
+from common.report import command_line, fail, publish
+
 import json
 import sys
 from dataclasses import dataclass, field
@@ -148,8 +149,7 @@ def report(results: dict[str, dict], minutes: float, command: str, steps: int | 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = command_parser(__doc__, epilog=1)
     ap.add_argument("--data", required=True, help="a dataset of python -m sim.generate (with train/ and test/)")
     ap.add_argument("--out", required=True, help="runs and caches (resumed)")
     ap.add_argument("--minutes", type=float,
@@ -182,8 +182,7 @@ def main(argv: list[str] | None = None) -> int:
                 results[name] = run_row(row, data, out, args.minutes, args.threads, args.seed, args.steps)
             print(f"{name}: macro-F1 {results[name]['macro_f1']:.3f}", flush=True)
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     command = command_line(__file__, argv)
     text = report(results, args.minutes, command, args.steps)
     return publish(text, out / "ablation.md", args.report)

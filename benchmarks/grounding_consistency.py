@@ -12,16 +12,17 @@ behind says which value is calibrated: `grounding.consistency.GEOMETRY_SIGMA`).
 `--frames`: a frame cache of the same episodes at the cameras' own resolution (python -m grounding.train.cache
 --size 128); every rule set with `geometry` then gets a second row, its positions refined from those
 frames (`grounding.refine`), and the spreads are tried on both. `--refine 'LABEL:JSON'` (repeatable) adds
-rows refined with other `RefineConfig` fields, e.g. `--refine 'no table cut:{"table_cut": 0, "skip_kinds": []}'`.
+rows refined with other `RefineConfig` fields, e.g. `--refine 'no table cut:{"table_cut": 0, "skip_types": []}'`.
 `--head FILE` (with `--frames`, repeatable): rows whose probabilities a parts head (`grounding.parts_head`)
 revised from the default refinement's parts before the rules, labelled `+ head` (or `+ LABEL` with
 `LABEL=FILE`).
 """
 from __future__ import annotations
 
-from common.report import command_line
+from common.cli import command_parser
 
-import argparse
+from common.report import command_line, fail
+
 import sys
 from pathlib import Path
 
@@ -59,15 +60,14 @@ def refine_option(text: str):
     known = {f.name for f in fields(RefineConfig)}
     if not isinstance(overrides, dict) or not label.strip() or set(overrides) - known:
         raise ValueError(f"--refine {text!r}: LABEL:{{field: value}} with fields of RefineConfig ({', '.join(sorted(known))})")
-    for key in ("brightness", "skip_kinds"):
+    for key in ("brightness", "skip_types"):
         if key in overrides:
             overrides[key] = tuple(overrides[key])
     return label.strip(), RefineConfig(**overrides)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = command_parser(__doc__, epilog=2)
     ap.add_argument("checkpoint", help="a grounding checkpoint")
     ap.add_argument("--data", required=True, help="a frame cache (python -m grounding.train.cache)")
     ap.add_argument("--out", help="the Markdown table (default: print it)")
@@ -103,8 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         model, _ = load_checkpoint(args.checkpoint)
         cache = FrameCache(args.data)
     except (DatasetError, OSError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     s = score(model, cache)
     if args.frames:
         from grounding.refine import RefineConfig, refine_cached
@@ -125,8 +124,7 @@ def main(argv: list[str] | None = None) -> int:
                 variants.append((f"refined + {label or 'head'}", {**variants[0][1], "p": fit_head.revise_scores(
                     head, s, default_parts, cache)}))
         except (DatasetError, ValueError) as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
+            return fail(err)
         refined = variants[0][1]
         sets = [row for label, rules in sets for row in
                 [(label, rules, s)] + ([(f"{label} + {name}", rules, v) for name, v in variants]

@@ -11,7 +11,10 @@ repeats, one thread by default; rendering the observation is not counted.
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail
+
 import shlex
 import sys
 import time
@@ -49,7 +52,7 @@ class PerAtom:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__)
     ap.add_argument("--checkpoint", default="grounding/checkpoints/grounder.safetensors")
     ap.add_argument("--kinds", default="block,block,block,cup,bowl,lid", help="the scene's objects (sim.scene.random_scene)")
     ap.add_argument("--seed", type=int, default=3)
@@ -81,8 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(("one forward pass per atom (the thesis's decoding), as located, no rules",
                          PerAtom(rows[-1][1]), args.per_atom_repeats))
     except (DatasetError, OSError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     obs = World(scene, WorldConfig(cameras=CameraConfig())).observe()
     objects = {o.name: o.pddl_type for o in scene.objects}
     refs = dict(canonical_views(scene))

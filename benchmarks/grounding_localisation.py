@@ -13,14 +13,15 @@ difference lies from the band's edge, and the error of the located pair differen
 The true poses are read for scoring only. `--frames CACHE_128` (the same episodes at the cameras' own
 resolution) adds the error per axis of the centres refined from those frames (`grounding.refine`), and a
 table per object kind of the horizontal error located and refined with every kind tried (what
-`RefineConfig.skip_kinds` is chosen by: the kinds whose refined centres are over 2 cm off in at least
+`RefineConfig.skip_types` is chosen by: the types whose refined centres are over 2 cm off in at least
 `SKIP_MARGIN` more of their observations than located).
 """
 from __future__ import annotations
 
-from common.report import command_line, publish
+from common.cli import command_parser
 
-import argparse
+from common.report import command_line, fail, publish
+
 import sys
 from pathlib import Path
 
@@ -31,14 +32,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 BINS = (0.0, 0.005, 0.01, 0.02, 0.05, np.inf)
 """m: the edges of the |true difference - dead band| bins."""
 SKIP_MARGIN = 0.05
-"""A kind is marked for `RefineConfig.skip_kinds` where refining puts this much more of it over 2 cm off."""
+"""A kind is marked for `RefineConfig.skip_types` where refining puts this much more of it over 2 cm off."""
 
 
 def localisation(model, cache, index: np.ndarray, frames=None) -> dict:
     """{"axes": {x|y|z: located - true centre errors (m)}, "left"/"front": {"wrong": bool per atom,
     "distance": |true difference - margin| (m), "pair_error": located - true difference along the axis (m)}}
     (the differences past the dead band by `sim.predicates.direction_excess`, the predicates' own);
-    with frame cache `frames`, also "refined": {x|y|z: refined - true centre errors (m)} and "kinds":
+    with frame cache `frames`, also "refined": {x|y|z: refined - true centre errors (m)} and "types":
     {kind: (located, refined with every kind tried) horizontal errors (m)}."""
     import torch
     from grounding.atoms import predicate_index
@@ -57,14 +58,14 @@ def localisation(model, cache, index: np.ndarray, frames=None) -> dict:
         from grounding.refine import RefineConfig
         refined = refine_cached(frames, s["located"], cache)[0][index]
         out["refined"] = {k: (refined - true)[valid][:, i] for i, k in enumerate("xyz")}
-        every = refine_cached(frames, s["located"], cache, RefineConfig(skip_kinds=()))[0][index]
-        kinds = np.full(true.shape[:2], "", dtype=object)                 # each object slot's kind
+        every = refine_cached(frames, s["located"], cache, RefineConfig(skip_types=()))[0][index]
+        types = np.full(true.shape[:2], "", dtype=object)                 # each object slot's kind
         for r, m in enumerate(index):
             types = cache.episodes[cache.episode_of(int(m))]["types"]
-            kinds[r, :len(types)] = types
-        kinds = kinds[valid]
+            types[r, :len(types)] = types
+        types = types[valid]
         horizontal = lambda c: np.linalg.norm((c - true)[valid][:, :2], axis=1)  # noqa: E731
-        out["kinds"] = {k: (horizontal(located)[kinds == k], horizontal(every)[kinds == k]) for k in sorted(set(kinds))}
+        out["types"] = {k: (horizontal(located)[types == k], horizontal(every)[types == k]) for k in sorted(set(types))}
     row_of = {int(m): i for i, m in enumerate(index)}
     excess = [(direction_excess(true[r]), direction_excess(np.nan_to_num(located[r]))) for r in range(len(index))]
     for name in ("left", "front"):
@@ -93,14 +94,14 @@ def markdown(result: dict, title: str, command: str, note: str = "") -> str:
             if len(e):
                 lines.append(f"| {label} | {k} | {len(e)} | {cm(e.mean())} | {cm(np.median(np.abs(e)))} | "
                              f"{cm(np.percentile(np.abs(e), 90))} |")
-    if result.get("kinds"):
-        lines += ["", "Horizontal error per object kind, located and refined with every kind tried (cm; the kinds that "
+    if result.get("types"):
+        lines += ["", "Horizontal error per object kind, located and refined with every kind tried (cm; the types that "
                       f"refining puts over 2 cm off in at least {100 * SKIP_MARGIN:g} percentage points more of their "
                       "observations: "
-                      f"{', '.join(k for k, (a, b) in result['kinds'].items() if (b > 0.02).mean() >= (a > 0.02).mean() + SKIP_MARGIN) or 'none'}):",
+                      f"{', '.join(k for k, (a, b) in result['types'].items() if (b > 0.02).mean() >= (a > 0.02).mean() + SKIP_MARGIN) or 'none'}):",
                   "", "| kind | objects | located median | located > 2 cm | refined median | refined > 2 cm |",
                   "|---|---|---|---|---|---|"]
-        for k, (a, b) in result["kinds"].items():
+        for k, (a, b) in result["types"].items():
             lines.append(f"| {k} | {len(a)} | {cm(np.median(a))} | {100 * (a > 0.02).mean():.1f}% | {cm(np.median(b))} | "
                          f"{100 * (b > 0.02).mean():.1f}% |")
     for name in ("left", "front"):
@@ -121,8 +122,7 @@ def markdown(result: dict, title: str, command: str, note: str = "") -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = command_parser(__doc__, epilog=2)
     ap.add_argument("checkpoint", help="a grounding checkpoint that locates objects (PerTAMP or OOTAMP with locate)")
     ap.add_argument("--data", required=True, help="a frame cache (python -m grounding.train.cache)")
     ap.add_argument("--frames", help="the same episodes' frame cache at full resolution: also the refined centres' errors")
@@ -147,15 +147,13 @@ def main(argv: list[str] | None = None) -> int:
         cache = FrameCache(args.data)
         frames = FrameCache(args.frames) if args.frames else None
     except (DatasetError, CheckpointError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     rng = np.random.default_rng(args.seed)
     index = np.sort(rng.choice(len(cache), min(len(cache), args.observations), replace=False))
     try:
         result = localisation(model, cache, index, frames)
     except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     if not len(result["axes"]["x"]):
         print(f"error: {args.checkpoint}: the model locates no object (no `locate` output)", file=sys.stderr)
         return 2

@@ -16,10 +16,11 @@ default seeds are the validation trials' (5,000,000+), not the test's.
 """
 from __future__ import annotations
 
+from common.cli import command_parser
+
 from common.report import command_line, publish
 
 from common.seeds import VALIDATION
-import argparse
 import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -106,7 +107,7 @@ def markdown(trials: list[dict], thresholds: list[float], command: str, action: 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__)
     ap.add_argument("--action", default="slide-on")
     ap.add_argument("--trials", type=int, default=90)
     ap.add_argument("--seed-base", type=int, default=VALIDATION)

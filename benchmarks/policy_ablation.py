@@ -28,9 +28,10 @@ translation / rotation error).
 """
 from __future__ import annotations
 
-from common.report import command_line, publish
+from common.cli import command_parser
 
-import argparse
+from common.report import command_line, fail, publish
+
 import json
 import sys
 from dataclasses import dataclass, field
@@ -133,8 +134,7 @@ def report(results: dict[str, dict], args, command: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     from policy.train.make_default import GROUNDER
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = command_parser(__doc__, epilog=1)
     ap.add_argument("--data", required=True, help="a dataset of python -m sim.generate (with train/ and test/)")
     ap.add_argument("--out", required=True, help="runs (resumed)")
     ap.add_argument("--minutes", type=float, default=30.0, help="training budget of every row")
@@ -168,8 +168,7 @@ def main(argv: list[str] | None = None) -> int:
             results[name] = run_row(next(r for r in ROWS if r.name == name), args, base)
             print(f"{name}: closed-loop mean {results[name].get('mean_success')}", flush=True)
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     command = command_line(__file__, argv)
     text = report(results, args, command)
     out = Path(args.out)

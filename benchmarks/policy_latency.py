@@ -14,8 +14,11 @@ rendering the observation is not counted.
 """
 from __future__ import annotations
 
+from common.cli import command_parser
+
+from common.report import fail, publish
+
 from common.seeds import VALIDATION
-import argparse
 import shlex
 import sys
 import time
@@ -43,7 +46,7 @@ def timings(policy, observation, action, references, step: int, repeats: int) ->
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__)
     ap.add_argument("--policy", default="policy/checkpoints/policy.safetensors")
     ap.add_argument("--fine", default="policy/checkpoints/fine.safetensors")
     ap.add_argument("--locator", default="grounding/checkpoints/grounder.safetensors",
@@ -75,8 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         scene = task.scene(args.seed)
         refined_task = get_task(args.refined_task) if locator is not None else None
     except (DatasetError, TaskError, ValueError, KeyError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     world = World(scene, WorldConfig(cameras=camera_config(coarse)))
     world.step(SETTLE)
     action = plan_for(task, scene, world.snapshot())[0]
@@ -85,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     stage = fine.fine
     rows = [("coarse network alone", coarse, 0)]
     for step, what in ((0, "first keypoint"), (1, "after the approach"), (2, "a later keypoint")):
-        refined = stage.refines(action.name, step)
+        refined = stage.corrects(action.name, step)
         rows.append((f"with the fine stage, {what} ({'refined' if refined else 'not refined'})", fine, step))
     if locator is not None:
         rows += [(f"{label}, located by the grounder", locator, step) for label, _, step in rows[1:]]
@@ -104,9 +106,9 @@ def main(argv: list[str] | None = None) -> int:
         chosen = [a for a in plan_for(refined_task, scene2, world2.snapshot()) if locator.refines(a.name)]
         if chosen:
             refs2, obs2 = dict(canonical_views(scene2, seed=args.seed)), world2.observe()
-            objects = refined_task.objects(scene2)              # the types the executor gives (`needs_kinds`)
-            kinds = {"kinds": objects} if locator.needs_kinds else {}
-            t = timed(lambda: locator.predict(obs2, chosen[0], refs2, 0, **kinds), args.repeats)
+            objects = refined_task.objects(scene2)              # the types the executor gives (`needs_types`)
+            types = {"types": objects} if locator.needs_types else {}
+            t = timed(lambda: locator.predict(obs2, chosen[0], refs2, 0, **types), args.repeats)
             lines.append(f"| `{chosen[0]}` in {args.refined_task}: with the fine stage, first keypoint, located by the "
                          f"grounder and refined (grounding.refine) | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
             from policy.monitor import load_monitor
@@ -115,11 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(f"| `{chosen[0]}`'s effects judged by the grounder (policy.monitor; once, when the policy says "
                          f"it is done; not a prediction) | {np.median(t):.1f} | {np.percentile(t, 90):.1f} |")
     text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        from common.files import atomic_write_text
-        atomic_write_text(Path(args.out), text)
-    return 0
+    return publish(text, args.out)
 
 
 if __name__ == "__main__":

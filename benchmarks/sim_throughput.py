@@ -11,9 +11,10 @@ CPU figure is what one dedicated core gives. Writes a Markdown table (atomically
 """
 from __future__ import annotations
 
+from common.cli import command_parser
+
 from common.report import publish
 
-import argparse
 import os
 import platform
 import sys
@@ -73,7 +74,7 @@ def bench_grasp(physics: PhysicsConfig, trials: int, particles: int) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = command_parser(__doc__)
     p.add_argument("--renders", type=int, default=60, help="observation sets to time (default 60)")
     p.add_argument("--trials", type=int, default=3, help="pick-and-lift trials per physics setting (default 3)")
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "sim_benchmark.md")

@@ -52,3 +52,11 @@ def atomic_torch_save(obj, path: str | Path) -> None:
     import torch
     with atomic(path) as tmp:
         torch.save(obj, tmp)
+
+
+def read_json(path: str | Path, error: type[Exception] = ValueError):
+    """The JSON value in the file at `path`; `error` naming the file when it is not valid JSON."""
+    try:
+        return json.loads(Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise error(f"{path}: not valid JSON: {err}") from None

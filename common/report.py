@@ -26,3 +26,9 @@ def publish(text: str, *paths: str | Path | None) -> int:
             atomic_write_text(Path(path), text)
     print(text)
     return 0
+
+
+def fail(error) -> int:
+    """Say `error` on one line of stderr (`error: ...`) and return 2, a command line's exit for bad input."""
+    print(f"error: {error}", file=sys.stderr)
+    return 2

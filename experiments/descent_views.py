@@ -8,7 +8,10 @@ caches, each camera's image with the expert's keypoint (green), the coarse keypo
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail
+
 import sys
 from pathlib import Path
 
@@ -27,7 +30,7 @@ def project(K: np.ndarray, X_WC: np.ndarray, p: np.ndarray) -> tuple[float, floa
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__)
     ap.add_argument("checkpoint", help="a two-step fine stage (policy.fine train --steps 2)")
     ap.add_argument("--data", required=True, help="comma-separated fine caches, as the stage was trained on (its validation split)")
     ap.add_argument("--actions", default="grasp,put-on,push")
@@ -64,8 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         if not rows:
             raise ValueError(f"{args.data}: no validation samples of {', '.join(wanted)} after the approach")
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     cams = net.config.cameras
     fig, axes = plt.subplots(len(rows), len(cams), figsize=(2.6 * len(cams), 2.6 * len(rows)), squeeze=False)
     net.eval()

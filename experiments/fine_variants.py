@@ -13,9 +13,10 @@ stages trained on the same caches.
 """
 from __future__ import annotations
 
-from common.report import command_line, publish
+from common.cli import command_parser
 
-import argparse
+from common.report import command_line, fail, publish
+
 import sys
 from pathlib import Path
 
@@ -69,8 +70,7 @@ def markdown(results: dict[str, dict[str, np.ndarray]], command: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = command_parser(__doc__, epilog=1)
     ap.add_argument("--data", required=True, help="comma-separated fine caches (python -m policy.train.fine build)")
     ap.add_argument("--stage", action="append", required=True, metavar="LABEL=CHECKPOINT[:PASSES]")
     ap.add_argument("--out", help="write the Markdown here (default: print it)")
@@ -87,8 +87,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--stage {item!r}: PASSES a whole number >= 1")
             results[label] = errors(path, args.data, int(passes or 1))
     except (ValueError, DatasetError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     text = markdown(results, command_line(__file__, argv))
     return publish(text, args.out)
 

@@ -12,7 +12,10 @@ answer fits them.
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail, publish
+
 import sys
 from pathlib import Path
 
@@ -72,7 +75,7 @@ def hypothesis_gaps(checkpoint: str, cache, samples, index: np.ndarray, held_out
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__)
     ap.add_argument("cache", help="a frame cache (python -m grounding.train.cache)")
     ap.add_argument("--action", default="pour")
     ap.add_argument("--policy", action="append", default=[], help="a policy checkpoint (repeatable)")
@@ -95,14 +98,9 @@ def main(argv: list[str] | None = None) -> int:
                  f"- the hand's heading frame: {clusters(fk['heading'][:, :2])}",
                  *(f"- {hypothesis_gaps(p, cache, samples, fk['index'], not args.all)}" for p in args.policy)]
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        from common.files import atomic_write_text
-        atomic_write_text(Path(args.out), text)
-    return 0
+    return publish(text, args.out)
 
 
 if __name__ == "__main__":

@@ -12,9 +12,10 @@ percentile and the share more than 3 cm off, per action and argument slot.
 """
 from __future__ import annotations
 
-from common.report import command_line, publish
+from common.cli import command_parser
 
-import argparse
+from common.report import command_line, fail, publish
+
 import sys
 from pathlib import Path
 
@@ -71,7 +72,7 @@ def markdown(table: dict, command: str, title: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__)
     ap.add_argument("checkpoint", help="a policy checkpoint")
     ap.add_argument("--locator", required=True, help="a grounding checkpoint with locate")
     ap.add_argument("--data", required=True, help="a frame cache (python -m grounding.train.cache)")
@@ -98,8 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         cache = FrameCache(args.data)
         table = errors(net, locator, cache, chosen)
     except (DatasetError, OSError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     command = command_line(__file__, argv)
     text = markdown(table, command, f"Where the policy's arguments are: its encoder or the grounder ({args.data})")
     return publish(text, args.out)

@@ -1,5 +1,5 @@
 """Where the policy's locator puts every object at the start of a task's episodes, as located, refined
-as located and refined asking standing and flat kinds for their height (`grounding.refine.RefineConfig.stand`).
+as located and refined asking standing and flat types for their height (`grounding.refine.RefineConfig.stand`).
 
     python experiments/locator_stand.py [--task slide_block_to_target] [--trials 290] [--seed-base 5000000] \\
         [--locator grounding/checkpoints/grounder.safetensors] [--far 0.05] [--out FILE.md]
@@ -13,10 +13,11 @@ more than `--far` off, then every object more than `--far` off in some column.
 """
 from __future__ import annotations
 
+from common.cli import command_parser
+
 from common.report import command_line, publish
 
 from common.seeds import VALIDATION
-import argparse
 import sys
 from pathlib import Path
 
@@ -25,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 LOCATOR = "grounding/checkpoints/grounder.safetensors"
-COLUMNS = ("located", "refined", "refined, standing and flat kinds asked")
+COLUMNS = ("located", "refined", "refined, standing and flat types asked")
 
 
 def trial_errors(locator, task: str, seed: int) -> list[dict]:
@@ -44,14 +45,14 @@ def trial_errors(locator, task: str, seed: int) -> list[dict]:
         located = locator.encode(from_observation(obs, names, refs, c.size, c.cameras))["position"][0]
     located = located.double().cpu().numpy()
     images = np.stack([refs[n] for n in names])
-    kinds = {o.name: o.pddl_type for o in start.scene.objects}
+    types = {o.name: o.pddl_type for o in start.scene.objects}
     centres = [located,
                refine_observation(obs, c.cameras, images, located, RefineConfig()).centres,
                refine_observation(obs, c.cameras, images, located, RefineConfig(stand=RISE),
-                                  [kinds[n] for n in names]).centres]
+                                  [types[n] for n in names]).centres]
     snapshot = start.world.snapshot()
     colours = {o.name: o.color for o in start.scene.objects}
-    return [{"name": n, "kind": kinds[n], "colour": colours[n],
+    return [{"name": n, "kind": types[n], "colour": colours[n],
              "errors": [float(np.linalg.norm(x[i, :2] - snapshot.objects[n].position[:2])) for x in centres]}
             for i, n in enumerate(names)]
 
@@ -62,7 +63,7 @@ def markdown(trials: list[tuple[int, int, list[dict]]], far: float, command: str
              f"Regenerate: `{command}`", "",
              f"{len(trials)} episode starts, {len(rows)} objects; horizontal error against the simulator's pose (cm). "
              "Columns: the grounder's located centre; refined from the 128-px frames "
-             "(`RefineConfig()`); refined asking standing kinds to stand and flat ones to lie "
+             "(`RefineConfig()`); refined asking standing types to stand and flat ones to lie "
              "(`RefineConfig(stand=grounding.refine.RISE)` with the PDDL types, the policy's default).", "",
              "| type | objects | " + " | ".join(f"{c}: median / p90 / more than {100 * far:g} cm off"
                                                 for c in COLUMNS) + " |",
@@ -81,7 +82,7 @@ def markdown(trials: list[tuple[int, int, list[dict]]], far: float, command: str
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__)
     ap.add_argument("--task", default="slide_block_to_target")
     ap.add_argument("--trials", type=int, default=290)
     ap.add_argument("--seed-base", type=int, default=VALIDATION)

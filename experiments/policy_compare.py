@@ -13,9 +13,12 @@ actions on the same seeds, counted as one run.
 """
 from __future__ import annotations
 
-from common.report import command_line
+from common.files import read_json
 
-import argparse
+from common.cli import command_parser
+
+from common.report import command_line, fail
+
 import json
 import sys
 from pathlib import Path
@@ -28,10 +31,7 @@ def read_run(path: Path, first: int | None = None) -> dict:
     f = Path(path) / "results.json"
     if not f.is_file():
         raise ValueError(f"{f}: no results.json (run python -m policy.evaluate ... --out {path} first)")
-    try:
-        result = json.loads(f.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{f}: not JSON: {err}") from None
+    result = read_json(f)
     return result if first is None else first_trials(result, Path(path), first)
 
 
@@ -168,8 +168,7 @@ def plot(results: dict[str, dict], path: Path, title: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = command_parser(__doc__, epilog=1)
     ap.add_argument("--run", action="append", required=True, metavar="LABEL=DIR", help="a policy.evaluate output (several joined by +: one checkpoint's runs of other actions)")
     ap.add_argument("--out", required=True, help="the Markdown table")
     ap.add_argument("--png", help="also a bar chart here")
@@ -187,8 +186,7 @@ def main(argv: list[str] | None = None) -> int:
             runs.append((label, Path(path)))
         results = load(runs, args.first)
     except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     command = command_line(__file__, argv)
     text = markdown(results, args.title, command, args.note)
     atomic_write_text(Path(args.out), text)

@@ -9,9 +9,10 @@ whether a later keypoint corrects an early one's error or repeats it.
 """
 from __future__ import annotations
 
-from common.report import command_line, publish
+from common.cli import command_parser
 
-import argparse
+from common.report import command_line, fail, publish
+
 import sys
 
 import numpy as np
@@ -53,7 +54,7 @@ def markdown(errors: dict, command: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__)
     ap.add_argument("checkpoint")
     ap.add_argument("--data", required=True, help="a frame cache (comma-separated: several)")
     ap.add_argument("--actions", help="comma-separated action names (default: all)")
@@ -63,8 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         errors = step_errors(args.checkpoint, args.data, args.actions.split(",") if args.actions else None)
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     text = markdown(errors, command_line(__file__, argv))
     return publish(text, args.out)
 

@@ -13,10 +13,11 @@ The labels read the simulator (scoring only); the policy sees what it always see
 """
 from __future__ import annotations
 
-from common.report import command_line, publish
+from common.cli import command_parser
+
+from common.report import command_line, fail, publish
 
 from common.seeds import CLOSED_LOOP_TEST
-import argparse
 import sys
 
 import numpy as np
@@ -40,18 +41,18 @@ class Traced:
     def __init__(self, policy):
         self.policy = policy
         self.needs_observation = policy.needs_observation
-        self.needs_kinds = getattr(policy, "needs_kinds", False)
+        self.needs_types = getattr(policy, "needs_types", False)
         self.world = None
         self.labels: list = []
         self.rows: list[dict] = []
 
-    def predict(self, observation, action, references, step, **kinds):
+    def predict(self, observation, action, references, step, **types):
         from sim.expert import GENERATORS, Expert, Context
         from sim.keypoint import quaternion_to_matrix
         if step == 0:
             expert = Expert(self.world, seed=0, record=False)
             self.labels = [s.keypoint for s in GENERATORS[action.name](Context(expert, []), action.args)]
-        pred = self.policy.predict(observation, action, references, step, **kinds)
+        pred = self.policy.predict(observation, action, references, step, **types)
         row = {"step": step, "done": pred.done, "gripper": pred.keypoint.gripper_open}
         if step < len(self.labels):
             label = self.labels[step]
@@ -122,7 +123,7 @@ def markdown(traces: list[dict], command: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__)
     ap.add_argument("checkpoint")
     ap.add_argument("--fine", help="a fine-stage checkpoint (policy.fine)")
     ap.add_argument("--locator", help="a grounder that places the arguments from the whole scene (policy.learned)")
@@ -141,8 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         policy = load_policy(args.checkpoint, fine=args.fine, locator=args.locator)
     except DatasetError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     text = markdown(trace(policy, args.action, range(args.trials), args.seed_base),
                     command_line(__file__, argv))
     return publish(text, args.out)

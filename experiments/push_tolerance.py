@@ -17,10 +17,11 @@ is learned. The default seeds (6,000,000+) are neither the test (3,000,000+) nor
 """
 from __future__ import annotations
 
+from common.cli import command_parser
+
 from common.report import command_line
 
 from common.seeds import TOLERANCE
-import argparse
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -146,7 +147,7 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__)
     ap.add_argument("--across", default="0,1,1.5,2,3", help="offsets across the push line, cm (comma-separated)")
     ap.add_argument("--along", default="0", help="offsets of the two keypoints behind the block towards the pad, cm")
     ap.add_argument("--end", default="0", help="offsets of the push's end (and the lift after it) towards the pad, cm")

@@ -16,10 +16,14 @@ and the lift that locates each referenced object in 3D.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+
+FOURIER = 6 * 2 * 3     # features of fourier(xyz) at its default bands
 
 
 def fourier(x: torch.Tensor, bands: int = 6, scale: float = 1.0) -> torch.Tensor:
@@ -143,10 +147,59 @@ def pair_geometry(enc: dict, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return 10 * torch.cat(geo, -1)
 
 
+CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """What every scene encoder reads (cameras, their size, depth) and answers (objects located,
+    converse pairs), and its width: the fields the grounders share."""
+    size: int = 64                         # pixels per camera (square)
+    cameras: tuple[str, ...] = CAMERAS
+    depth: bool = True
+    locate: bool = True
+    locate_stride: int = 2                 # pixels of the S/locate_stride cells `locate` attends over
+    locate_window: float = 0.0             # m: positions from the attention this near its peak (0: all of it)
+    converse: bool = True
+    dim: int = 64
+
+    def __post_init__(self):
+        if not self.cameras:
+            raise ValueError("at least one camera")
+        if self.locate_stride not in (2, 4):
+            raise ValueError(f"locate_stride must be 2 or 4, got {self.locate_stride}")
+
+
 class AtomModel(nn.Module):
     """A grounder: `encode(scene) -> dict` once per observation, `decode_logits(enc, rows)` for
     every atom row; calibrated logits are logit / temperature + bias of the row's predicate
     (Platt scaling, buffers fitted after training)."""
+
+    def patch_tokens(self, scene: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(stem features, patch tokens (B, C * (S/patch)^2, d) with their image and, with depth, world
+        positions added, early features, the stem's input) of a scene's cameras (`self.stem`,
+        `self.patch_position`, `self.point_position`)."""
+        c = self.config
+        x = scene["rgb"]
+        if c.depth:
+            x = torch.cat([x, scene["depth"], scene["xyz"]], dim=2)
+        B = x.shape[0]
+        features, tokens, early = self.stem(x)
+        tokens = tokens + self.patch_position.flatten(0, 1)[None]
+        if c.depth:
+            points, _ = pool_points(scene["xyz"], c.patch)
+            tokens = tokens + self.point_position(fourier(points.permute(0, 1, 3, 4, 2).reshape(B, -1, 3)))
+        return features, tokens, early, x
+
+    def init_locator(self, d: int) -> None:
+        """The `locate` head's layers at width `d`: attention query and key, the stem's fine features
+        (depth at stride 2), a position without depth (`where`) and the position's embedding (`place`)."""
+        c = self.config
+        self.query = nn.Linear(d, d)
+        self.key = nn.Conv2d(d, d, 1)
+        self.fine = nn.Conv2d(32, d, 1) if c.depth and c.locate_stride == 2 else None
+        self.where = None if c.depth else nn.Linear(d, 3)
+        self.place = nn.Linear(FOURIER + 3, d)
 
     def init_calibration(self, predicates: int) -> None:
         self.register_buffer("temperature", torch.ones(predicates))

@@ -83,11 +83,11 @@ class LearnedGrounder:
         return out, parts
 
     def refined(self, observation, names: Sequence[str], references: Mapping[str, np.ndarray],
-                located: np.ndarray, kinds: Sequence[str] | None = None):
+                located: np.ndarray, types: Sequence[str] | None = None):
         """`grounding.refine.Parts` of the located centres (n, 3), refined from the model's cameras at their
-        own resolution (`kinds`: the objects' kinds, for `RefineConfig.skip_kinds`)."""
+        own resolution (`types`: the objects' types, for `RefineConfig.skip_types`)."""
         refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
-        return refine_observation(observation, self.model.config.cameras, refs, located, self.refine, kinds)
+        return refine_observation(observation, self.model.config.cameras, refs, located, self.refine, types)
 
 
 def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES,

@@ -24,35 +24,22 @@ import torch
 from torch import nn
 
 from grounding.atoms import predicates
-from grounding.encoders import (GEOMETRY, AtomModel, PixelStem, ReferenceEncoder, fourier, gather_slots, locate_objects,
-                                pair_geometry, pool_points)
+from grounding.encoders import (FOURIER, GEOMETRY, AtomModel, SceneConfig, PixelStem, ReferenceEncoder, fourier, gather_slots, locate_objects,
+                                pair_geometry)
 
-CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
-FOURIER = 6 * 2 * 3     # fourier(xyz) features
 
 
 @dataclass(frozen=True)
-class OOTAMPConfig:
-    size: int = 64                         # pixels per camera (square)
-    cameras: tuple[str, ...] = CAMERAS
-    depth: bool = True
-    locate: bool = True
-    locate_stride: int = 2                 # pixels of the S/locate_stride cells `locate` attends over
-    locate_window: float = 0.0             # m: positions from the attention this near its peak (0: all of it)
-    converse: bool = True
-    dim: int = 64
+class OOTAMPConfig(SceneConfig):
     layers: int = 3
     heads: int = 4
     patch: int = 8                         # pixels per patch token side
     dropout: float = 0.0
 
     def __post_init__(self):
+        super().__post_init__()
         if self.size % self.patch:
             raise ValueError(f"size {self.size} must be a multiple of patch {self.patch}")
-        if not self.cameras:
-            raise ValueError("at least one camera")
-        if self.locate_stride not in (2, 4):
-            raise ValueError(f"locate_stride must be 2 or 4, got {self.locate_stride}")
         if self.dim % self.heads:
             raise ValueError(f"dim {self.dim} must be a multiple of heads {self.heads}")
 
@@ -77,11 +64,7 @@ class OOTAMP(AtomModel):
         self.encoder = nn.TransformerEncoder(layer, c.layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(d)
         if c.locate:
-            self.query = nn.Linear(d, d)
-            self.key = nn.Conv2d(d, d, 1)
-            self.fine = nn.Conv2d(32, d, 1) if c.depth and c.locate_stride == 2 else None
-            self.where = None if c.depth else nn.Linear(d, 3)
-            self.place = nn.Linear(FOURIER + 3, d)
+            self.init_locator(d)
         geometry = GEOMETRY if c.locate else 0
         self.predicate = nn.Linear(len(predicates()), d, bias=False)  # a linearly projected one-hot
         self.decoder = nn.Sequential(nn.Linear(4 * d + geometry, 2 * d), nn.GELU(), nn.Linear(2 * d, d), nn.GELU(),
@@ -91,15 +74,8 @@ class OOTAMP(AtomModel):
     def encode(self, scene: dict) -> dict:
         """Everything the decoder reads: robot token (B, d), object tokens (B, N, d), positions."""
         c = self.config
-        x = scene["rgb"]
-        if c.depth:
-            x = torch.cat([x, scene["depth"], scene["xyz"]], dim=2)
-        B, C = x.shape[:2]
-        features, tokens, early = self.stem(x)
-        tokens = tokens + self.patch_position.flatten(0, 1)[None]
-        if c.depth:
-            points, _ = pool_points(scene["xyz"], c.patch)
-            tokens = tokens + self.point_position(fourier(points.permute(0, 1, 3, 4, 2).reshape(B, -1, 3)))
+        features, tokens, early, x = self.patch_tokens(scene)
+        B = x.shape[0]
         N = scene["references"].shape[1]
         refs = self.references(scene["references"]) + self.reference_position
         absent = torch.arange(N, device=x.device)[None] >= scene["count"][:, None]

@@ -83,11 +83,11 @@ class HeadConfig:
 
 
 def features(config: HeadConfig, p: np.ndarray, predicate: np.ndarray, args: np.ndarray, shapes: np.ndarray,
-             located_height: np.ndarray, kinds: np.ndarray) -> np.ndarray:
+             located_height: np.ndarray, type_ids: np.ndarray) -> np.ndarray:
     """(A, config.width) float32 rows: `p` (A,) the grounder's probabilities, `predicate` (A,) indices into
     `config.predicates`, `args` (A, 2) object slots (-1: none); per object slot: `shapes` (n,
     len(SHAPE_FIELDS)) (`grounding.refine.Parts`, NaN where no part), `located_height` (n,) the located
-    centre's height above the table (m), `kinds` (n,) indices into `types()`."""
+    centre's height above the table (m), `type_ids` (n,) indices into `types()`."""
     f = {k: i for i, k in enumerate(SHAPE_FIELDS)}
     p = np.clip(np.asarray(p, np.float64), 1e-4, 1 - 1e-4)
     A, T = len(p), len(types())
@@ -98,7 +98,7 @@ def features(config: HeadConfig, p: np.ndarray, predicate: np.ndarray, args: np.
         found, s[:, f["high"]], s[:, f["low"]], s[:, f["top"]], s[:, f["bottom"]],
         s[:, f["x_hi"]] - s[:, f["x_lo"]], s[:, f["y_hi"]] - s[:, f["y_lo"]], s[:, f["log_points"]],
         s[:, f["above_table"]], np.nan_to_num(located_height), s[:, f["shift"]]], 1)
-    obj[np.arange(len(shapes)), len(_OBJECT) + np.asarray(kinds, int)] = 1.0
+    obj[np.arange(len(shapes)), len(_OBJECT) + np.asarray(type_ids, int)] = 1.0
     obj = np.vstack([obj, np.zeros((1, obj.shape[1]))])         # slot -1: a missing argument, zero-filled
     a, b = np.asarray(args, int)[:, 0], np.asarray(args, int)[:, 1]
     mid = np.stack([(s[:, f["x_lo"]] + s[:, f["x_hi"]]) / 2, (s[:, f["y_lo"]] + s[:, f["y_hi"]]) / 2], 1)
@@ -159,9 +159,9 @@ class PartsHead(nn.Module):
         unknown = sorted({objects[n] for n in names} - set(types()))
         if unknown:
             raise ValueError(f"parts head: object type(s) {', '.join(unknown)} not among the domain's {', '.join(types())}")
-        kinds = np.array([types().index(objects[n]) for n in names])
+        type_ids = np.array([types().index(objects[n]) for n in names])
         x = features(self.config, np.array([probabilities[a] for a in which]), pred, args, parts.shapes,
-                     parts.centres[:, 2] - parts.table, kinds)
+                     parts.centres[:, 2] - parts.table, type_ids)
         return {**probabilities, **dict(zip(which, map(float, self.probabilities(x))))}
 
 

@@ -43,22 +43,13 @@ import torch
 from torch import nn
 
 from grounding.atoms import predicates
-from grounding.encoders import (GEOMETRY, AtomModel, PixelStem, ReferenceEncoder, fourier, gather_slots, locate_objects,
-                                pair_geometry, pool_points)
-from grounding.ootamp import CAMERAS, FOURIER
+from grounding.encoders import (FOURIER, GEOMETRY, AtomModel, SceneConfig, PixelStem, ReferenceEncoder, fourier, gather_slots, locate_objects,
+                                pair_geometry)
 
 
 
 @dataclass(frozen=True)
-class PerTAMPConfig:
-    size: int = 64                         # pixels per camera (square)
-    cameras: tuple[str, ...] = CAMERAS
-    depth: bool = True
-    locate: bool = True
-    locate_stride: int = 2                 # pixels of the S/locate_stride cells `locate` attends over
-    locate_window: float = 0.0             # m: positions from the attention this near its peak (0: all of it)
-    converse: bool = True
-    dim: int = 64
+class PerTAMPConfig(SceneConfig):
     latents: int = 32                      # the first Perceiver's latent array
     layers: int = 2                        # self-attention layers of each Perceiver
     heads: int = 4
@@ -71,16 +62,13 @@ class PerTAMPConfig:
         if isinstance(self.cameras, str):
             raise ValueError(f"cameras must be a sequence of camera names, not the string {self.cameras!r}")
         object.__setattr__(self, "cameras", tuple(self.cameras))
-        if not self.cameras:
-            raise ValueError("at least one camera")
+        super().__post_init__()
         if len(set(self.cameras)) != len(self.cameras):
             raise ValueError(f"cameras repeat: {self.cameras}")
         for name in ("size", "dim", "latents", "layers", "heads", "patch", "mlp", "decoder"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if self.locate_stride not in (2, 4):
-            raise ValueError(f"locate_stride must be 2 or 4, got {self.locate_stride}")
         if self.patch % 4:
             raise ValueError(f"patch {self.patch} must be a multiple of 4 (the pixel stem's stride)")
         if self.size % self.patch:
@@ -151,11 +139,7 @@ class PerTAMP(AtomModel):
         self.predicate = nn.Embedding(P, d)                            # the predicate tokens
         self.object_encoder = Perceiver(d, c.heads, c.layers, c.mlp, c.dropout)
         if c.locate:
-            self.query = nn.Linear(d, d)
-            self.key = nn.Conv2d(d, d, 1)
-            self.fine = nn.Conv2d(32, d, 1) if c.depth and c.locate_stride == 2 else None
-            self.where = None if c.depth else nn.Linear(d, 3)
-            self.place = nn.Linear(FOURIER + 3, d)
+            self.init_locator(d)
         self.atom_query = nn.Linear(4 * d + (GEOMETRY if c.locate else 0), d)
         self.decoder = nn.ModuleList(CrossAttention(d, c.heads, c.mlp, c.dropout) for _ in range(c.decoder))
         self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 1))
@@ -170,14 +154,8 @@ class PerTAMP(AtomModel):
         if x.shape[1] != len(c.cameras) or x.shape[-1] != c.size or x.shape[-2] != c.size:
             raise ValueError(f"scene images {tuple(x.shape[1:])} do not fit the model's {len(c.cameras)} cameras "
                              f"at {c.size} px")
-        if c.depth:
-            x = torch.cat([x, scene["depth"], scene["xyz"]], dim=2)
-        B, C = x.shape[:2]
-        features, patches, early = self.stem(x)
-        patches = patches + self.patch_position.flatten(0, 1)[None]
-        if c.depth:
-            points, _ = pool_points(scene["xyz"], c.patch)
-            patches = patches + self.point_position(fourier(points.permute(0, 1, 3, 4, 2).reshape(B, -1, 3)))
+        features, patches, early, x = self.patch_tokens(scene)
+        B = x.shape[0]
         latents = self.scene_encoder(self.latents.expand(B, -1, -1), patches)
 
         N, P, L = scene["references"].shape[1], len(predicates()), c.latents

@@ -12,28 +12,28 @@ a bottle spans its whole footprint). The vertical stays the grounder's. Where it
 or the part would move the centre more than `max_shift` or spans more than `max_extent` (the colour
 leaks into a neighbour or the robot), it looks once more without the table's own points (those within
 `table_cut` of the table plane, the most populated height of the scene's points: an object coloured like
-the table merges with it) before the located centre stays. Objects of `skip_kinds` keep their located
+the table merges with it) before the located centre stays. Objects of `skip_types` keep their located
 centre: their colour part is not their box (a broom's handle, a drawer's front, a tap's lever), so its
 middle is further from the truth than the grounder's (chosen on validation scenes by the per-kind table
 of `benchmarks/grounding_localisation.py --frames`).
 
     points, colours = scene_points(rgb, depth, K, X_WC)          # every camera, depth in metres
-    centres, moved = refine_centres(points, colours, references, located, kinds=kinds)
-    parts = refine_parts(points, colours, references, located, kinds=kinds)  # + each part's extent and shape
+    centres, moved = refine_centres(points, colours, references, located, types=types)
+    parts = refine_parts(points, colours, references, located, types=types)  # + each part's extent and shape
 
-With `stand` > 0 and kinds given, an object of a kind that stands (`STANDS`: at least 4 cm tall at its default
+With `stand` > 0 and types given, an object of a type that stands (`STANDS`: at least 4 cm tall at its default
 size, `sim.objects.nominal_height`) whose part rises less than `stand` above the table plane (95th-percentile
 height), or that has none, is sought again among the points higher than that: the search starts over from the
 matched point nearest its located centre anywhere in the window (`seed` and `max_shift` then count from that
 point). A blue block beside a navy pad is located on the pad and its colour part is the pad's, a flat part no
 block has (docs/policy/locator_stand_errors.md; `RISE` is the height used).
-Likewise an object of a kind that lies flat (`FLAT`: under 0.5 cm tall, a pad, a marker) whose part was refused,
+Likewise an object of a type that lies flat (`FLAT`: under 0.5 cm tall, a pad, a marker) whose part was refused,
 not found, or rises `stand` or more, is sought again among the points no higher than that (and above the table
 plane by `FLAT_CUT`): an olive pad beside a yellow block is located on the block, a navy pad 20 cm from where it
 was located is not found, and a brown pad merges with the table.
 
 `refine_parts` also says what was seen of each object's part (`Parts.shapes`, `SHAPE_FIELDS`: its box,
-heights above the table plane, size), skipped kinds included: what `grounding.parts_head` reads.
+heights above the table plane, size), skipped types included: what `grounding.parts_head` reads.
 
 It reads only the images, their calibration, the reference images and the grounder's own located
 centres: no masks, no poses (those score it: `benchmarks/grounding_consistency.py --frames`).
@@ -60,7 +60,7 @@ class RefineConfig:
     background: float = 40.0      # reference pixels this far (max over channels) from its border's median are the object's
     levels: int = 16              # reference colours kept on this many levels a channel (distinct ones)
     table_cut: float = 0.004      # m: a refused part is sought again above the table plane + this (0: never)
-    skip_kinds: tuple[str, ...] = ("broom", "drawer", "tap")  # kinds left as located (where kinds are given)
+    skip_types: tuple[str, ...] = ("broom", "drawer", "tap")  # types left as located (where types are given)
     stand: float = 0.0            # m: a standing kind's part must rise this high, else it is sought again (0: never)
 
     def __post_init__(self):
@@ -72,7 +72,7 @@ class RefineConfig:
 
 
 STANDS = 0.04
-"""m: kinds at least this tall at their default size (`sim.objects.nominal_height`) stand (`RefineConfig.stand`)."""
+"""m: types at least this tall at their default size (`sim.objects.nominal_height`) stand (`RefineConfig.stand`)."""
 RISE = 0.01
 """m: how high above the table plane the colour part of an object that stands rises at least (its 95th-percentile
 height): what the policy's locator asks (`RefineConfig.stand`) and the effects monitor checks. A block's own part
@@ -80,7 +80,7 @@ rises 4.4 cm or more after a slide, a pad taken for a block 0.2 cm (docs/policy/
 
 
 FLAT = 0.005
-"""m: kinds less tall than this at their default size lie flat (`RefineConfig.stand`)."""
+"""m: types less tall than this at their default size lie flat (`RefineConfig.stand`)."""
 FLAT_CUT = 0.001
 """m: a flat kind sought again is sought above the table plane by this much: the table's own points lie within
 half a millimetre of it (`table_height`'s 1-mm bins), a pad's top 2 mm above, so a pad coloured like the table
@@ -115,7 +115,7 @@ its box lies from the located centre."""
 class Parts(NamedTuple):
     """What `refine_parts` found: `centres` (n, 3) refined where they could be; `extents` (n, 2, 2), the
     horizontal extent (lowest, highest x, y) of the part each centre was refined to, NaN where it stayed
-    as located (skipped kinds too); `shapes` (n, len(SHAPE_FIELDS)) of each object's part, skipped kinds
+    as located (skipped types too); `shapes` (n, len(SHAPE_FIELDS)) of each object's part, skipped types
     included (`_shape_part`: the accepted part, else one the tests refused but that does not span the
     table), NaN where none was found; `table`: the table plane's height (m). `refine_cached` gives the
     same fields with a leading observation axis."""
@@ -290,19 +290,19 @@ def table_height(points: np.ndarray, bin: float = 0.001) -> float:
 
 
 def refine_parts(points: np.ndarray, colours: np.ndarray, references: np.ndarray, located: np.ndarray,
-                 config: RefineConfig = RefineConfig(), kinds=None) -> Parts:
+                 config: RefineConfig = RefineConfig(), types=None) -> Parts:
     """Every object's centre (n, 3) refined where it can be, the horizontal extent of the part it was
     refined to and every object's part shape (`Parts`): `points` and `colours` of `scene_points`,
-    `references` (n, R, R, 3) uint8, `located` (n, 3) and `kinds` (n object kinds, or None: every object
-    is refined) in one order. Objects of `config.skip_kinds` keep their located centre, but their part's
+    `references` (n, R, R, 3) uint8, `located` (n, 3) and `types` (n object types, or None: every object
+    is refined) in one order. Objects of `config.skip_types` keep their located centre, but their part's
     shape is still measured."""
     located = np.asarray(located, float)
-    if len(references) != len(located) or (kinds is not None and len(kinds) != len(located)):
+    if len(references) != len(located) or (types is not None and len(types) != len(located)):
         raise ValueError(f"refine_parts: {len(references)} reference images and "
-                         f"{'no' if kinds is None else len(kinds)} kinds for {len(located)} located centres")
+                         f"{'no' if types is None else len(types)} types for {len(located)} located centres")
     out, extents = located.copy(), np.full((len(located), 2, 2), np.nan)
     shapes = np.full((len(located), len(SHAPE_FIELDS)), np.nan)
-    moves = [True] * len(located) if kinds is None else [k not in config.skip_kinds for k in kinds]
+    moves = [True] * len(located) if types is None else [k not in config.skip_types for k in types]
     palettes = [reference_colours(ref, config) for ref in references]
     cells = colour_cells(colours)
     table = table_height(points)
@@ -317,15 +317,15 @@ def refine_parts(points: np.ndarray, colours: np.ndarray, references: np.ndarray
             retried[i] = find_part(above, above_cells, palettes[i], located[i], config)
             accepted[i] = _accept(retried[i], located[i], config)
     parts = [_shape_part(first[i], retried[i], accepted[i] is not None, config) for i in range(len(located))]
-    if config.stand > 0 and kinds is not None and len(points):
+    if config.stand > 0 and types is not None and len(points):
         high = points[:, 2] > table + config.stand
         for i in range(len(located)):
             if not moves[i]:
                 continue
             rises = _rises(parts[i], table, config.stand)
-            if stands(kinds[i]) and not rises:
+            if stands(types[i]) and not rises:
                 keep = high
-            elif lies_flat(kinds[i]) and (accepted[i] is None or rises):
+            elif lies_flat(types[i]) and (accepted[i] is None or rises):
                 keep = ~high & (points[:, 2] > table + FLAT_CUT)
             else:
                 continue
@@ -346,20 +346,20 @@ def _rises(part: np.ndarray | None, table: float, height: float) -> bool:
 
 
 def refine_centres(points: np.ndarray, colours: np.ndarray, references: np.ndarray, located: np.ndarray,
-                   config: RefineConfig = RefineConfig(), kinds=None) -> tuple[np.ndarray, np.ndarray]:
+                   config: RefineConfig = RefineConfig(), types=None) -> tuple[np.ndarray, np.ndarray]:
     """`refine_parts`' centres (n, 3) and which were refined (n,) bool."""
-    parts = refine_parts(points, colours, references, located, config, kinds)
+    parts = refine_parts(points, colours, references, located, config, types)
     return parts.centres, ~np.isnan(parts.extents[:, 0, 0])
 
 
 def refine_observation(observation, cameras, references: np.ndarray, located: np.ndarray,
-                       config: RefineConfig = RefineConfig(), kinds=None) -> Parts:
+                       config: RefineConfig = RefineConfig(), types=None) -> Parts:
     """`refine_parts` of `located` (n, 3) from a live `sim.cameras.Observation`'s `cameras` at their own
-    resolution; `references` (n, R, R, 3) and `kinds` (or None) in the same order."""
+    resolution; `references` (n, R, R, 3) and `types` (or None) in the same order."""
     cams = [observation.cameras[c] for c in cameras]
     points, colours = scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams],
                                    [c.X_WC for c in cams])
-    return refine_parts(points, colours, np.asarray(references, np.uint8), located, config, kinds)
+    return refine_parts(points, colours, np.asarray(references, np.uint8), located, config, types)
 
 
 def refine_cached(frames, located: np.ndarray, scored=None, config: RefineConfig = RefineConfig(),

@@ -19,7 +19,8 @@ default dataset).
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
 import json
 import multiprocessing as mp
 import sys
@@ -218,9 +219,7 @@ def plot(results: dict, order: list[str], out: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m integration.benchmark", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog=__doc__.split("\n\n", 1)[1])
+    ap = command_parser(__doc__, prog="python -m integration.benchmark", epilog=1)
     ap.add_argument("--tasks", default="all", help="all | tasks | compositions | comma-separated names")
     ap.add_argument("--episodes", type=int, default=20, help="episodes per task (default 20)")
     ap.add_argument("--grounding", default="oracle")

@@ -14,9 +14,9 @@ with the motion planner's cause, never a crash; a policy that never says done st
 
 The rules below are `ExecutorConfig` fields; what each buys on the validation seeds is in
 docs/policy/executor.md.
-- Looking again (`refine`, `refine_actions`: lift and slide-on): a keypoint at least
-  `refine_distance` away is approached `refine_fraction` of the way, observed from there and
-  predicted again, up to `refine` times (not counted in the budget).
+- Looking again (`look_again`, `look_again_actions`: lift and slide-on): a keypoint at least
+  `look_again_distance` away is approached `look_again_fraction` of the way, observed from there and
+  predicted again, up to `look_again` times (not counted in the budget).
 - Pushing square (`square_push`): a straight, level move of at least `push_distance` by an empty
   fist first turns the fist where it is so that its fingers lie across the move, as the expert pushes.
 - Gripping in place (`grip_in_place`): a predicted gripper change after an action's first keypoint
@@ -32,7 +32,7 @@ docs/policy/executor.md.
   back to its pose at the action's start (neither move counted) and the action starts over.
   Without a monitor no action is tried again.
 
-A policy that `needs_kinds` is also given the problem's objects' PDDL types, as the planner knows
+A policy that `needs_types` is also given the problem's objects' PDDL types, as the planner knows
 them. `PolicyExecutor` implements the loop's skill-executor interface (`integration.interfaces`)
 without importing it.
 """
@@ -79,7 +79,7 @@ class KeypointPolicy(Protocol):
     + progress -> next keypoint."""
 
     needs_observation: bool
-    # optional `needs_kinds` (True): predict also takes `kinds`, the problem's objects' PDDL types (name -> type)
+    # optional `needs_types` (True): predict also takes `types`, the problem's objects' PDDL types (name -> type)
 
     def predict(self, observation: Observation | None, action: Action,
                 references: Mapping[str, np.ndarray], step: int) -> Prediction:
@@ -107,10 +107,10 @@ def partway(X_WE: np.ndarray, target: Keypoint, fraction: float, gripper_open: b
 class ExecutorConfig:
     budget_factor: float = 2.0       # keypoint budget: this times EXPERT_KEYPOINTS[action]
     done_threshold: float = 0.5
-    refine: int = 1                  # re-predictions of a keypoint on the way to it (0: none)
-    refine_actions: tuple[str, ...] | None = ("lift", "slide-on")   # the actions that look again (None: every one)
-    refine_distance: float = 0.05    # m: only of keypoints at least this far from the hand
-    refine_fraction: float = 0.7     # share of the way moved before predicting again
+    look_again: int = 1                  # re-predictions of a keypoint on the way to it (0: none)
+    look_again_actions: tuple[str, ...] | None = ("lift", "slide-on")   # the actions that look again (None: every one)
+    look_again_distance: float = 0.05    # m: only of keypoints at least this far from the hand
+    look_again_fraction: float = 0.7     # share of the way moved before predicting again
     square_push: bool = True         # an empty fist pushing sideways turns its fingers across the push first
     push_distance: float = 0.05      # m: a straight, level move of an empty fist at least this long is a push
     grip_in_place: bool = True       # a predicted gripper change happens where the hand is
@@ -123,15 +123,15 @@ class ExecutorConfig:
     retry_actions: tuple[str, ...] | None = ("slide-on",)   # the actions tried again (None: every one)
 
     def __post_init__(self):
-        if not isinstance(self.refine, int) or self.refine < 0:
-            raise ValueError(f"refine must be a non-negative integer, got {self.refine!r}")
-        if self.refine_actions is not None:
-            if isinstance(self.refine_actions, str) or not all(isinstance(a, str) for a in self.refine_actions):
-                raise ValueError(f"refine_actions must be action names (or None: every action), got {self.refine_actions!r}")
-            object.__setattr__(self, "refine_actions", tuple(self.refine_actions))    # a JSON list reads back
-        if not 0.0 < self.refine_fraction < 1.0 or not self.refine_distance > 0:
-            raise ValueError(f"refine_fraction in (0, 1) and refine_distance > 0, got "
-                             f"{self.refine_fraction}, {self.refine_distance}")
+        if not isinstance(self.look_again, int) or self.look_again < 0:
+            raise ValueError(f"look_again must be a non-negative integer, got {self.look_again!r}")
+        if self.look_again_actions is not None:
+            if isinstance(self.look_again_actions, str) or not all(isinstance(a, str) for a in self.look_again_actions):
+                raise ValueError(f"look_again_actions must be action names (or None: every action), got {self.look_again_actions!r}")
+            object.__setattr__(self, "look_again_actions", tuple(self.look_again_actions))    # a JSON list reads back
+        if not 0.0 < self.look_again_fraction < 1.0 or not self.look_again_distance > 0:
+            raise ValueError(f"look_again_fraction in (0, 1) and look_again_distance > 0, got "
+                             f"{self.look_again_fraction}, {self.look_again_distance}")
         if not isinstance(self.retries, int) or self.retries < 0:
             raise ValueError(f"retries must be a non-negative integer, got {self.retries!r}")
         if self.retry_actions is not None:
@@ -168,8 +168,8 @@ class PolicyExecutor:
 
     def looks_again(self, action_name: str) -> bool:
         """Whether far keypoints of this action are approached part of the way and predicted again."""
-        only = self.config.refine_actions
-        return self.config.refine > 0 and (only is None or action_name in only)
+        only = self.config.look_again_actions
+        return self.config.look_again > 0 and (only is None or action_name in only)
 
     def tries_again(self, action_name: str) -> bool:
         """Whether this action is checked by the monitor when done, and started over where it failed."""
@@ -197,12 +197,12 @@ class PolicyExecutor:
         budget = self.budget(action)
         t0 = world.time
 
-        kinds = {"kinds": self._objects(world)} if getattr(self.policy, "needs_kinds", False) else {}
+        types = {"types": self._objects(world)} if getattr(self.policy, "needs_types", False) else {}
 
         def ask(step: int) -> Prediction | Outcome:
             obs = world.observe() if self.policy.needs_observation else None
             try:
-                return self.policy.predict(obs, action, refs, step, **kinds)
+                return self.policy.predict(obs, action, refs, step, **types)
             except (ValueError, RuntimeError) as err:
                 return Outcome(False, "error", f"{action}: the policy failed at keypoint {step}: {err}", step,
                                world.time - t0)
@@ -234,13 +234,13 @@ class PolicyExecutor:
                 break
             linear = linear_move(action.name, step)
             try:
-                for _ in range(self.config.refine if self.looks_again(action.name) else 0):
+                for _ in range(self.config.look_again if self.looks_again(action.name) else 0):
                     here = world.ee_pose()
-                    if np.linalg.norm(pred.keypoint.position - here.translation()) < self.config.refine_distance:
+                    if np.linalg.norm(pred.keypoint.position - here.translation()) < self.config.look_again_distance:
                         break
                     try:
                         self._motion.move_to_keypoint(partway(here.GetAsMatrix4(), pred.keypoint,
-                                                              self.config.refine_fraction, self._motion.gripper_open()),
+                                                              self.config.look_again_fraction, self._motion.gripper_open()),
                                                       linear=linear)
                     except MotionFailure as err:
                         if err.cause != "ik_infeasible":

@@ -20,7 +20,7 @@ Inputs are only what the robot has (images, calibration, the action, reference i
 keypoint); the keypoint supervises. It is trained on the first keypoints of the demonstrations (and
 of DAgger episodes) with the coarse keypoint drawn around the true one (`FineConfig.noise`,
 `rotation_noise_deg`). Only first keypoints of actions that start with a transit are refined
-(`REFINED`): at an action's start the hand is away from its target, so a window shows the target,
+(`FINE_ACTIONS`): at an action's start the hand is away from its target, so a window shows the target,
 not the hand; at later keypoints the hand in the window would say where the next keypoint is (the
 shortcut the coarse policy learned, which repeats its error).
 
@@ -47,7 +47,7 @@ FORMAT = "tampil-fine"
 CHANNELS = 7                  # rgb (3), world point relative to p / scale (3), depth present (1)
 
 
-REFINED = tuple(sorted(a for a in EXPERT_KEYPOINTS if a not in STRAIGHT_FROM_START and a != "lift"))
+FINE_ACTIONS = tuple(sorted(a for a in EXPERT_KEYPOINTS if a not in STRAIGHT_FROM_START and a != "lift"))
 """Actions whose first keypoint is reached by a transit from wherever the hand is (lift only rises)."""
 
 
@@ -64,7 +64,7 @@ class FineConfig:
     noise_max: float = 0.08       # m: its norm clipped here
     rotation_noise_deg: float = 15.0   # training coarse-rotation noise: normal angle about a random axis
     rotation_noise_max: float = 45.0
-    actions: tuple[str, ...] = REFINED
+    actions: tuple[str, ...] = FINE_ACTIONS
     passes: int = 1               # at inference: refinements in turn, each window centred on the last
                                   # one's point (chosen by `install --passes`, on validation seeds)
     context: str = ""             # a hand camera whose whole frame (pooled to `window` px, points in its own
@@ -276,15 +276,15 @@ class FineStage:
     def actions(self) -> tuple[str, ...]:
         return self.net.config.actions
 
-    def refines(self, action_name: str, step: int) -> bool:
-        """Whether it refines keypoint `step` of `action_name` (the first: `FineConfig.actions`; the
+    def corrects(self, action_name: str, step: int) -> bool:
+        """Whether it corrects keypoint `step` of `action_name` (the first: `FineConfig.actions`; the
         one after the approach: `FineConfig.descents`)."""
         c = self.net.config
         return (step == 0 and action_name in c.actions) or (step == 1 and action_name in c.descents)
 
     @torch.no_grad()
-    def refine(self, observation, action_name: str, references: list[np.ndarray], keypoint, step: int = 0):
-        """The coarse `keypoint` (sim.keypoint.Keypoint) number `step` of `action_name` refined from
+    def correct(self, observation, action_name: str, references: list[np.ndarray], keypoint, step: int = 0):
+        """The coarse `keypoint` (sim.keypoint.Keypoint) number `step` of `action_name` corrected from
         `observation` (its cameras at the fine stage's resolution) and the arguments' reference images (1 or 2)."""
         from sim.keypoint import Keypoint, matrix_to_quaternion, quaternion_to_matrix
         c = self.net.config

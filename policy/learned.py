@@ -18,9 +18,9 @@ resolution, as the learned grounder refines its own (x and y; the height stays),
 `refine_actions` (None: every one). By default only slide-on's are (`REFINED_ACTIONS`): a push through
 the block's centre must be on its line to about a centimetre (docs/policy/push_tolerance.md), while the
 policy's grasps learned the grounder's own biases (docs/policy/executor.md). The refinement asks an
-argument of a kind that stands to be found standing (`grounding.refine.RISE`, `RefineConfig.stand`: a
+argument of a type that stands to be found standing (`grounding.refine.RISE`, `RefineConfig.stand`: a
 blue block beside a navy pad is otherwise located on the pad, docs/policy/locator_stand_errors.md); it
-reads the objects' PDDL types, which the executor gives a policy that `needs_kinds` (the problem's
+reads the objects' PDDL types, which the executor gives a policy that `needs_types` (the problem's
 objects, as the planner knows them).
 """
 from __future__ import annotations
@@ -88,22 +88,22 @@ class LearnedPolicy:
                 and (self.refine_actions is None or action_name in self.refine_actions))
 
     @property
-    def needs_kinds(self) -> bool:
-        """Whether `predict` reads the objects' PDDL types: refinement that asks standing kinds to stand."""
+    def needs_types(self) -> bool:
+        """Whether `predict` reads the objects' PDDL types: refinement that asks standing types to stand."""
         return self.locator is not None and self.refine is not None and self.refine.stand > 0
 
     def _locate(self, observation, args: list[str], references: Mapping[str, np.ndarray], refine: bool = False,
-                kinds: Mapping[str, str] | None = None):
+                types: Mapping[str, str] | None = None):
         """(the policy's scene, where the locator puts its slots (1, slots, 3)): the locator sees
         every object it has a reference of, so the others tell it which one each argument is
-        (docs/policy/locator_errors.md); one set of images when both read the same ones; `kinds`: the
+        (docs/policy/locator_errors.md); one set of images when both read the same ones; `types`: the
         objects' PDDL types, for the refinement (`RefineConfig.stand`)."""
         c = self.locator.config
         everything = list(references)
         seen = from_observation(observation, everything, references, c.size, c.cameras)
         position = self.locator.encode({k: v.to(self.device) for k, v in seen.items()})["position"]
         if refine:
-            position = self._refined(observation, everything, references, position, kinds)
+            position = self._refined(observation, everything, references, position, types)
         if self.net.config.whole_scene:
             same = c.size == self.net.size and tuple(c.cameras) == self.net.cameras
             scene = self._with_arguments(seen, everything, args) if same else self._scene(observation, args, references)
@@ -116,20 +116,20 @@ class LearnedPolicy:
         return scene, position[:, take]
 
     def _refined(self, observation, names: list[str], references: Mapping[str, np.ndarray],
-                 position: torch.Tensor, kinds: Mapping[str, str] | None = None) -> torch.Tensor:
+                 position: torch.Tensor, types: Mapping[str, str] | None = None) -> torch.Tensor:
         """The locator's positions (1, n, 3) refined from its cameras' full-resolution frames (`grounding.refine`;
-        with every object's kind given, standing kinds are asked to stand, `RefineConfig.stand`)."""
+        with every object's kind given, standing types are asked to stand, `RefineConfig.stand`)."""
         from grounding.refine import refine_observation
         refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
-        known = [kinds[n] for n in names] if kinds is not None and all(n in kinds for n in names) else None
+        known = [types[n] for n in names] if types is not None and all(n in types for n in names) else None
         out = refine_observation(observation, self.locator.config.cameras, refs,
                                  position[0].double().cpu().numpy(), self.refine, known).centres
         return torch.as_tensor(out, dtype=position.dtype, device=position.device)[None]
 
     @torch.no_grad()
     def predict(self, observation, action: Action, references: Mapping[str, np.ndarray], step: int,
-                kinds: Mapping[str, str] | None = None) -> Prediction:
-        """The next keypoint (`KeypointPolicy`); `kinds`: the objects' PDDL types where known (`needs_kinds`)."""
+                types: Mapping[str, str] | None = None) -> Prediction:
+        """The next keypoint (`KeypointPolicy`); `types`: the objects' PDDL types where known (`needs_types`)."""
         if observation is None:
             raise ValueError("the learned policy needs an observation (images)")
         names = actions()
@@ -145,7 +145,7 @@ class LearnedPolicy:
         if self.locator is None:
             scene = self._scene(observation, args, references)
         else:
-            scene, located = self._locate(observation, args, references, self.refines(action.name), kinds)
+            scene, located = self._locate(observation, args, references, self.refines(action.name), types)
         out = self.net({k: v.to(self.device) for k, v in scene.items()},
                        torch.tensor([names.index(action.name)], device=self.device),
                        torch.tensor([int(step)], device=self.device), located)
@@ -153,8 +153,8 @@ class LearnedPolicy:
         keypoint = Keypoint(out["position"][0].double().cpu().numpy(), matrix_to_quaternion(R),
                             bool(out["gripper"][0] > 0))
         done = float(torch.sigmoid(out["done"][0]))
-        if self.fine is not None and self.fine.refines(action.name, step):
-            keypoint = self.fine.refine(observation, action.name, [references[a] for a in args], keypoint, step)
+        if self.fine is not None and self.fine.corrects(action.name, step):
+            keypoint = self.fine.correct(observation, action.name, [references[a] for a in args], keypoint, step)
         return Prediction(keypoint, done)
 
 
@@ -165,7 +165,7 @@ def load_policy(path: str | Path, device: str = "cpu", fine: str | Path | None =
     checkpoint `fine` and the arguments located by grounding checkpoint `locator` when given, its
     positions refined by `refine` (a `grounding.refine.RefineConfig`; "default": its defaults with `stand`
     `RISE`; None: never) for `refine_actions` (None: every action) (DatasetError naming a bad file)."""
-    if isinstance(refine, str) and refine == "default":      # grounding.refine's own, standing kinds asked to stand
+    if isinstance(refine, str) and refine == "default":      # grounding.refine's own, standing types asked to stand
         from grounding.refine import RefineConfig
         refine = RefineConfig(stand=RISE)
     refine_actions = checked_actions(refine_actions)

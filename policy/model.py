@@ -42,12 +42,11 @@ from torch import nn
 from torch.nn import functional as F
 
 from common.checkpoints import CheckpointError
-from grounding.encoders import GEOMETRY, fourier, gather_slots, locate_objects, pair_geometry, pool_points
+from grounding.encoders import FOURIER, GEOMETRY, fourier, gather_slots, locate_objects, pair_geometry, pool_points
 
 ENCODERS = ("ootamp", "pertamp")
 TRANSLATIONS = ("anchored", "regress")
 ARGUMENTS = 2            # argument slots a policy sees (the frame cache keeps the first two)
-FOURIER = 6 * 2 * 3      # fourier(ee) features
 ANCHORS = ("argument 1", "argument 2", "ee", "pixel")
 DECODER_ONLY = {"ootamp": ("predicate", "decoder", "temperature", "bias"),
                 "pertamp": ("atom_query", "decoder", "head", "temperature", "bias")}

@@ -7,11 +7,11 @@ block is on the pad, the grounder tells: the executor then starts the action ove
 block lies, within the action's keypoint budget.
 
 The grounder's verdict is trusted only where its refinement saw the arguments it judged: an argument
-of a kind that stands (`grounding.refine.stands`: at least 4 cm tall at its default size)
+of a type that stands (`grounding.refine.stands`: at least 4 cm tall at its default size)
 must have a colour part that rises at least `RISE` above the table where the grounder located it
 (`grounding.refine.Parts.shapes`, its 95th-percentile height). A blue block beside a navy pad is
 otherwise located on the pad, whose part is flat, and judged on it (docs/policy/locator_stand_errors.md).
-Kinds the refinement leaves as located (`RefineConfig.skip_kinds`) are not asked to be seen.
+Kinds the refinement leaves as located (`RefineConfig.skip_types`) are not asked to be seen.
 
 The check sees only what the robot has: the cameras' images, their calibration, the objects'
 reference images and the problem's objects with their types (as the planner does).
@@ -75,7 +75,7 @@ class EffectsMonitor:
         rises: dict[str, float] = {}
         if parts is not None:
             names, high = list(objects), SHAPE_FIELDS.index("high")
-            skip = getattr(getattr(self.grounder, "refine", None), "skip_kinds", ())
+            skip = getattr(getattr(self.grounder, "refine", None), "skip_types", ())
             for arg in dict.fromkeys(action.args):
                 kind = objects.get(arg)
                 if kind is None or kind in skip or not stands(kind):

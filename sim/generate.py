@@ -21,7 +21,10 @@ command with `--colors heldout --extra-distractors 1 --camera-jitter 5` and anot
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail
+
 import hashlib
 import json
 import multiprocessing as mp
@@ -271,8 +274,7 @@ def _run_keyed(job: Job) -> tuple[str, dict]:
 def main(argv: list[str] | None = None) -> int:
     from sim.tasks import task_names
 
-    ap = argparse.ArgumentParser(prog="python -m sim.generate", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = command_parser(__doc__, prog="python -m sim.generate")
     ap.add_argument("--tasks", default="all", help=f"comma-separated task names or 'all' ({', '.join(task_names())})")
     ap.add_argument("--episodes", type=int, default=100, help="training episodes per task (default 100)")
     ap.add_argument("--test-episodes", type=int, default=0, help="held-out episodes per task, own seeds (default 0)")
@@ -310,8 +312,7 @@ def main(argv: list[str] | None = None) -> int:
         counts = generate(args.out, tasks, args.episodes, args.test_episodes, args.seed, args.workers, config,
                           progress=not args.no_progress)
     except DatasetError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     wall = counts.pop("_wall_seconds")
     for split, per_task in counts.items():
         for task, c in per_task.items():

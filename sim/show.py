@@ -5,7 +5,10 @@
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail
+
 import sys
 from pathlib import Path
 
@@ -22,7 +25,7 @@ def _save_png(path: Path, array: np.ndarray) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim.show", description=__doc__.split("\n\n")[0])
+    p = command_parser(__doc__, prog="python -m sim.show")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--seed", type=int, default=0, help="random scene seed (default 0)")
     src.add_argument("--scene", type=Path, help="scene YAML/JSON file instead of a random scene")
@@ -41,8 +44,7 @@ def main(argv=None) -> int:
     try:
         scene = SceneSpec.load(args.scene) if args.scene else random_scene(args.seed, args.kinds.split(","))
     except (SceneError, OSError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     if args.size < 8:
         p.error("--size must be at least 8")
     args.out.mkdir(parents=True, exist_ok=True)

@@ -7,9 +7,11 @@ frame: every camera's RGB, depth and instance mask, and the canonical views).
 """
 from __future__ import annotations
 
-import math
+from common.cli import command_parser
 
-import argparse
+from common.report import fail
+
+
 import json
 import sys
 from collections import Counter, defaultdict
@@ -103,7 +105,7 @@ def example_frames(root: Path, out: Path, per_task: int = 1) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.stats", description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__, prog="python -m sim.stats")
     ap.add_argument("root", help="dataset directory (as written by python -m sim.generate)")
     ap.add_argument("--out", help="output directory (default ROOT/stats)")
     args = ap.parse_args(argv)
@@ -112,8 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         s = dataset_stats(root)
     except DatasetError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     out.mkdir(parents=True, exist_ok=True)
     from common.files import atomic_write_text
     atomic_write_text(out / "stats.json", json.dumps(s, indent=1))
@@ -122,17 +123,6 @@ def main(argv: list[str] | None = None) -> int:
     print(to_markdown(s))
     print(f"wrote {out / 'stats.md'}, {out / 'stats.json'} and {len(pngs)} example PNG(s)")
     return 0
-
-
-def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95% Wilson score interval of k successes in n trials."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    d = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / d
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 if __name__ == "__main__":

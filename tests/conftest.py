@@ -18,6 +18,16 @@ def tiny_demos(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def one_thread():
+    """Small models on shared cores: one intra-op thread (oversubscribed, their steps run 20x slower)."""
+    import torch
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="session")
 def load_script():
     """benchmarks/NAME.py as a module."""

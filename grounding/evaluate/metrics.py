@@ -17,7 +17,10 @@ the located centres refined from the full-resolution frames (`grounding.refine`)
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail
+
 import json
 import sys
 from pathlib import Path
@@ -206,8 +209,7 @@ def report(m: dict, out: Path, s: dict, cache: FrameCache, title: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m grounding.evaluate", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap = command_parser(__doc__, prog="python -m grounding.evaluate", epilog=1)
     ap.add_argument("checkpoint")
     ap.add_argument("--data", required=True, help="frame cache of the split to score")
     ap.add_argument("--out", required=True)
@@ -260,8 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         if rules:
             s["p"] = on_scores(s, cache, rules).astype(s["p"].dtype)
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     m = metrics(s)
     out.mkdir(parents=True, exist_ok=True)
     report(m, out, s, cache, Path(args.checkpoint).stem)

@@ -29,7 +29,12 @@ episodes have no poses, and caching them is an error naming the file.
 """
 from __future__ import annotations
 
-import argparse
+from common.files import read_json
+
+from common.cli import command_parser
+
+from common.report import fail
+
 import json
 import os
 import sys
@@ -204,10 +209,7 @@ class FrameCache:
         index = self.path / INDEX
         if not index.is_file():
             raise DatasetError(f"{self.path}: not a finished frame cache (no {INDEX}; rerun python -m grounding.train.cache)")
-        try:
-            meta = json.loads(index.read_text())
-        except json.JSONDecodeError as err:
-            raise DatasetError(f"{index}: not valid JSON: {err}") from None
+        meta = read_json(index, DatasetError)
         if meta.get("format") != FORMAT:
             raise DatasetError(f"{index}: not a {FORMAT} index")
         if meta.get("version") != VERSION:
@@ -306,7 +308,7 @@ def open_caches(spec: str | Path) -> FrameCache:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m grounding.train.cache", description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__, prog="python -m grounding.train.cache")
     ap.add_argument("data", help="a dataset directory of python -m sim.generate (or one split of it)")
     ap.add_argument("--out", required=True, help="cache directory (an unfinished one resumes)")
     ap.add_argument("--size", type=int, default=CacheConfig.size, help="pixels (square) per camera")
@@ -317,8 +319,7 @@ def main(argv: list[str] | None = None) -> int:
         config = CacheConfig(args.size, tuple(c for c in args.cameras.split(",") if c))
         out = build(args.data, args.out, config, progress=not args.no_progress)
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     cache = FrameCache(out)
     print(f"{out}: {len(cache)} observations of {len(cache.episodes)} episodes, {len(config.cameras)} cameras "
           f"at {config.size} px")

@@ -9,7 +9,10 @@ refinement of the same observations (`grounding.refine.refine_cached`); true ato
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail
+
 import json
 import sys
 import time
@@ -48,10 +51,10 @@ def cached_features(config: HeadConfig, s: Mapping[str, np.ndarray], parts, cach
             parsed = [Atom.parse(a).args for a in ep["atoms"]]
             args = np.array([[slot[x] for x in a] + [-1] * (2 - len(a)) for a in parsed]).reshape(-1, 2)
             templates[e] = (len(ep["objects"]), args, np.array([types().index(t) for t in ep["types"]]))
-        n, args, kinds = templates[e]
+        n, args, type_ids = templates[e]
         table = parts.table[m]
         x = features(config, s["p"][rows], [own[k] for k in s["pred"][rows]], args[s["atom"][rows]],
-                     parts.shapes[m, :n], s["located"][m, :n, 2] - table, kinds)
+                     parts.shapes[m, :n], s["located"][m, :n, 2] - table, type_ids)
         rows_out.append(rows)
         x_out.append(x)
     if not rows_out:
@@ -108,7 +111,7 @@ def save(path: str | Path, head: PartsHead, extra: dict, card: dict | None = Non
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m grounding.train.fit_head", description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__, prog="python -m grounding.train.fit_head")
     ap.add_argument("grounder", help="the grounder checkpoint whose probabilities the head revises")
     ap.add_argument("--data", required=True, help="a frame cache of the fit split (python -m grounding.train.cache)")
     ap.add_argument("--frames", required=True, help="the same episodes at the cameras' own resolution (--size 128)")
@@ -139,8 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         s = score(model, cache, index=np.arange(0, len(cache), args.every))   # the rest stays unscored (NaN)
         parts = refine_cached(frames, s["located"], cache, RefineConfig(), progress=True)
     except (DatasetError, OSError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     measured = time.time()
     rows, x = cached_features(config, s, parts, cache)
     head = fit(x, s["y"][rows] > 0.5, config, progress=True)

@@ -20,7 +20,10 @@ from a generated dataset: frame caches, training, calibration, evaluation, insta
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail
+
 import json
 import shutil
 import sys
@@ -61,8 +64,7 @@ def init_card(init: str | None, minutes: float, steps: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m grounding.train.make_default", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap = command_parser(__doc__, prog="python -m grounding.train.make_default", epilog=1)
     ap.add_argument("--model", default="ootamp", choices=("ootamp", "pertamp"))
     ap.add_argument("--data", default="data/demos", help="a dataset of python -m sim.generate (train/ and test/)")
     ap.add_argument("--minutes", type=float, default=120.0, help="training budget")
@@ -110,8 +112,7 @@ def main(argv: list[str] | None = None) -> int:
             if code:
                 return code
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     if args.install:
         metrics = json.loads((run / "eval" / "metrics.json").read_text())
         CHECKPOINTS.mkdir(exist_ok=True)

@@ -15,18 +15,19 @@ and camera turns; `--no-augment`). CPU by default, CUDA when present.
 """
 from __future__ import annotations
 
-import argparse
-import csv
+from common.cli import command_parser
+
+from common.report import fail, publish
+
+from common.training import Run
+
 import json
 import sys
-import time
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from common.files import atomic_torch_save
 from grounding.atoms import atom_rows, predicates
 from grounding.inputs import scene_arrays
 from grounding.models import build_model, load_checkpoint, model_classes, save_checkpoint
@@ -226,14 +227,9 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     intra-op threads (default all cores; give 1 where other processes share the cores:
     oversubscribed, a small model's step was 50x slower here). `init`: start from the weights and
     model config of this checkpoint (a new schedule and optimiser; ignored when resuming)."""
-    if threads:
-        torch.set_num_threads(threads)
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    device = "cuda" if torch.cuda.is_available() else "cpu"
-    last, opt_path = out_dir / "last.safetensors", out_dir / "last.opt.pt"
-    state = {"step": 0, "best": -1.0, "seconds": 0.0}
-    if resume and last.is_file():
+    run = Run(out, minutes, max_steps, threads, resume, best=-1.0)
+    device, last, state, resuming = run.device, run.last, run.state, run.resuming
+    if resuming:
         model, extra = load_checkpoint(last, device)
         model.train()
         state.update(extra.get("state", {}))
@@ -266,42 +262,30 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     augment_config = AugmentConfig(object_colour=config.object_colour)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     rng = np.random.default_rng([config.seed, 3])
-    if resume and opt_path.is_file():
-        saved = torch.load(opt_path, weights_only=True)
-        opt.load_state_dict(saved["optimizer"])
-        rng.bit_generator.state = json.loads(saved["rng"])
+    if resume:
+        run.restore(opt, rng)
     val_index = None
     if val_batches is not None and len(val_pool):
         n = min(config.val_observations, len(val_pool))
         val_index = np.sort(np.random.default_rng([config.seed, 5]).choice(val_pool, n, replace=False))
-    log = out_dir / "log.csv"
-    new_log = not log.is_file() or not resume
-    logf = open(log, "w" if new_log else "a", newline="")
-    writer = csv.writer(logf)
-    if new_log:
-        writer.writerow(["step", "seconds", "loss", "bce", "locate_m", "mask_ce", "val_macro_f1"])
-    from tqdm import tqdm
-    bar = tqdm(total=max_steps, disable=not progress, desc=f"train {model_name}", initial=state["step"])
-    t0 = time.perf_counter() - state["seconds"]
-    budget = minutes * 60.0
+    logf, writer = run.log(["step", "seconds", "loss", "bce", "locate_m", "mask_ce", "val_macro_f1"], resuming)
+    bar = run.bar(f"train {model_name}", state["step"], progress)
+    run.start(state["seconds"])
     result = {}
     running = []
 
     def checkpoint(val_f1):
-        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "train": asdict(config), "data": str(data),
+        extra = {"state": {**state, "seconds": run.seconds()}, "train": asdict(config), "data": str(data),
                  "init": init}
         save_checkpoint(last, model, model_name, extra)
-        atomic_torch_save({"optimizer": opt.state_dict(), "rng": json.dumps(rng.bit_generator.state)}, opt_path)
+        run.save_state(opt, rng)
         if val_f1 is not None and val_f1 > state["best"]:
             state["best"] = val_f1
-            save_checkpoint(out_dir / "best.safetensors", model, model_name, extra)
+            save_checkpoint(run.best, model, model_name, extra)
 
-    while time.perf_counter() - t0 < budget and (max_steps is None or state["step"] < max_steps):
-        progress = (time.perf_counter() - t0) / budget
-        if max_steps is not None:
-            progress = max(progress, state["step"] / max_steps)
+    while run.running(state["step"]):
         for group in opt.param_groups:
-            group["lr"] = config.lr_at(progress)
+            group["lr"] = config.lr_at(run.progress(state["step"]))
         index = rng.choice(pool, config.batch, replace=len(pool) < config.batch)
         aug = np.random.default_rng([config.seed, 11, state["step"]]) if config.augment else None
         loss, parts = loss_fn(model, batches.get(index, aug, augment_config), weights, config, device)
@@ -319,7 +303,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
                 val_f1, _ = macro_f1(*predict(model, val_batches, val_index, device))
             mean = np.mean(running, axis=0)
             running = []
-            writer.writerow([state["step"], round(time.perf_counter() - t0, 1), *np.round(mean, 5),
+            writer.writerow([state["step"], round(run.seconds(), 1), *np.round(mean, 5),
                              "" if val_f1 is None else round(val_f1, 4)])
             logf.flush()
             checkpoint(val_f1)
@@ -333,8 +317,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m grounding.train", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap = command_parser(__doc__, prog="python -m grounding.train", epilog=1)
     ap.add_argument("--model", default="ootamp", choices=tuple(model_classes()))
     ap.add_argument("--data", required=True, help="frame cache of the training split (python -m grounding.train.cache)")
     ap.add_argument("--val", help="frame cache of a validation split (default: held-out training episodes)")
@@ -363,10 +346,8 @@ def main(argv: list[str] | None = None) -> int:
                                    object_colour=args.object_colour), overrides,
                        args.resume, not args.no_progress, args.max_steps, args.threads, args.init)
     except (DatasetError, ValueError, TypeError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(json.dumps(result))
-    return 0
+        return fail(err)
+    return publish(json.dumps(result))
 
 
 if __name__ == "__main__":

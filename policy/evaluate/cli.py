@@ -13,12 +13,14 @@ action; `--no-record` turns them off).
 """
 from __future__ import annotations
 
-import argparse
+from common.report import fail
+
 import json
 import multiprocessing as mp
 import sys
 from pathlib import Path
 
+from common.cli import add_config_flags, command_parser, config_flags
 from common.seeds import CLOSED_LOOP_TEST as SEED_BASE
 from policy.evaluate.report import CONFIG_FILE, dataset_metrics, executor_options, report
 from policy.evaluate.trials import (
@@ -143,19 +145,23 @@ def write_config(out: Path, config: dict) -> None:
     atomic_write_text(out / CONFIG_FILE, json.dumps(config, indent=1))
 
 
-def executor_actions(ap: argparse.ArgumentParser, field: str, what: str) -> None:
-    """A --FIELD flag (dashes for underscores) naming the actions of an `ExecutorConfig` action list."""
-    from policy.executor import ExecutorConfig
-    default = ",".join(getattr(ExecutorConfig, field))
-    ap.add_argument("--" + field.replace("_", "-"), default=default, metavar="A,B|all|none",
-                    help=f"{what} (ExecutorConfig.{field}, default {default}; all: every action; none: no action)")
+EXECUTOR_FLAGS = {
+    "look_again": "the executor looks again up to N times on the way to each far keypoint of the --look-again-actions",
+    "look_again_actions": "the actions that look again",
+    "grip_in_place": "a predicted gripper change happens where the hand is",
+    "one_change": "at most one gripper change after an action's first keypoint",
+    "regrasp": "a grasp gone wrong (the hand stopped short, or closed on nothing) is undone and started over, up to N times",
+    "retries": "an action of --retry-actions that the --locator grounder finds undone when the policy says done is "
+               "started over, up to N times",
+    "retry_actions": "the actions tried again",
+    "square_push": "an empty fist turns its fingers across a push first",
+}
+"""The `ExecutorConfig` fields a run may set, and what each does (the flags: `common.cli`)."""
 
 
 def main(argv: list[str] | None = None) -> int:
     from policy.executor import ExecutorConfig
-    ap = argparse.ArgumentParser(prog="python -m policy.evaluate", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog=__doc__.split("\n\n", 2)[2])
+    ap = command_parser(__doc__, prog="python -m policy.evaluate", epilog=2)
     ap.add_argument("checkpoint", metavar="CHECKPOINT",
                     help=f"a policy checkpoint (policy.load_policy), or '{EXPERT}' for the expert's keypoints")
     ap.add_argument("--actions", default="all", help=f"'all' or comma-separated names of: {', '.join(ACTIONS)}")
@@ -170,26 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-attempts", type=int, default=MAX_ATTEMPTS,
                     help=f"seeds tried per trial when the expert's prefix fails (default {MAX_ATTEMPTS})")
     ap.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
-    ap.add_argument("--refine", type=int, default=ExecutorConfig.refine, metavar="N",
-                    help="the executor looks again up to N times on the way to each far keypoint of the --refine-actions "
-                         f"(ExecutorConfig.refine, default {ExecutorConfig.refine}; 0: never)")
-    executor_actions(ap, "refine_actions", "the actions that look again")
-    ap.add_argument("--no-grip-in-place", dest="grip_in_place", action="store_false",
-                    help="move to the predicted pose of a gripper change (default: it happens where the hand is, "
-                         "ExecutorConfig.grip_in_place)")
-    ap.add_argument("--no-one-change", dest="one_change", action="store_false",
-                    help="make every predicted gripper change (default: at most one after an action's first keypoint, "
-                         "ExecutorConfig.one_change)")
-    ap.add_argument("--regrasp", type=int, default=ExecutorConfig.regrasp, metavar="N",
-                    help="a grasp gone wrong (the hand stopped short, or closed on nothing) is undone and the action "
-                         f"started over, up to N times (ExecutorConfig.regrasp, default {ExecutorConfig.regrasp})")
-    ap.add_argument("--retries", type=int, default=ExecutorConfig.retries, metavar="N",
-                    help="an action of --retry-actions that the --locator grounder finds undone when the policy says done "
-                         f"is started over, up to N times (ExecutorConfig.retries, default {ExecutorConfig.retries}; 0: never)")
-    executor_actions(ap, "retry_actions", "the actions tried again")
-    ap.add_argument("--no-square-push", dest="square_push", action="store_false",
-                    help="an empty fist pushes with the fingers as predicted (default: it turns them across the push "
-                         "first, ExecutorConfig.square_push)")
+    add_config_flags(ap, ExecutorConfig, EXECUTOR_FLAGS)
     ap.add_argument("--fine", metavar="FINE_CHECKPOINT",
                     help="refine the policy's first keypoints with this fine stage (python -m policy.train.fine)")
     ap.add_argument("--locator", metavar="GROUNDER_CHECKPOINT",
@@ -199,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="the actions whose --locator positions are first refined from the full-resolution frames "
                          "(grounding.refine; alone: all; default: the policy's, policy.learned.REFINED_ACTIONS)")
     ap.add_argument("--locator-stand", type=float, default=None, metavar="M",
-                    help="refined arguments of kinds that stand must have a part rising this high above the table, "
+                    help="refined arguments of types that stand must have a part rising this high above the table, "
                          "else they are sought where one does (grounding.refine.RefineConfig.stand; 0: not asked; "
                          "default: the policy's, grounding.refine.RISE)")
     ap.add_argument("--no-record", dest="record", action="store_false",
@@ -226,21 +213,18 @@ def main(argv: list[str] | None = None) -> int:
         check_seeds(args.seed_base, max(args.trials, 1), args.max_attempts)
         if args.retries < 0:
             raise BadInput("--retries must be >= 0")
-        looking, again = (action_list(flag, value) for flag, value in
-                          (("--refine-actions", args.refine_actions), ("--retry-actions", args.retry_actions)))
-        chosen = {"refine": args.refine, "refine_actions": looking,
-                  "grip_in_place": args.grip_in_place, "one_change": args.one_change, "regrasp": args.regrasp,
-                  "square_push": args.square_push, "retries": args.retries, "retry_actions": again}
-        listed = ("refine_actions", "retry_actions")
-        default = lambda k: list(getattr(ExecutorConfig, k)) if k in listed else getattr(ExecutorConfig, k)  # noqa: E731
-        executor = {k: v for k, v in chosen.items() if v != default(k)}
+        executor = config_flags(args, ExecutorConfig, EXECUTOR_FLAGS)
+        for field in ("look_again_actions", "retry_actions"):
+            if executor.get(field):
+                action_list(f"--{field.replace('_', '-')}", ",".join(executor[field]))   # BadInput for an unknown one
+            if field in executor and executor[field] is not None:
+                executor[field] = list(executor[field])
         config = prepare(out, args.checkpoint, args.seed_base, tasks, args.max_attempts, executor, args.fine,
                          args.locator, args.refine_locator, args.locator_stand)
         dataset = dataset_metrics(args.checkpoint, args.data) if args.data else None
         write_config(out, config)
     except BadInput as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     table = config["action_tasks"]
     if dataset is not None and isinstance(dataset, str):
         print(dataset)
@@ -263,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(jobs)} trials to run ({done} already done), {args.workers} worker(s)", flush=True)
     from tqdm import tqdm
     bar = tqdm(total=len(jobs), disable=args.no_progress, unit="trial", desc="trials")
-    ok = fail = 0
+    ok = failed = 0
     pool = None
     try:
         if args.workers > 1 and len(jobs) > 1:
@@ -274,8 +258,8 @@ def main(argv: list[str] | None = None) -> int:
         for r in results:
             bar.update(1)
             ok += r["success"] is True
-            fail += r["success"] is False
-            bar.set_postfix(success=ok, failed=fail)
+            failed += r["success"] is False
+            bar.set_postfix(success=ok, failed=failed)
             if r["status"] != "ok":
                 tqdm.write(f"  {r['action_name']} trial {r['trial']} ({r['task']}): {r['cause']}: {r['message'][:200]}")
     finally:

@@ -241,10 +241,10 @@ def executor_text(results: dict) -> str:
     ex = executor_options(results)
     full = ExecutorConfig(**ex)
     text = ""
-    if full.refine:
-        which = "every action's" if full.refine_actions is None else "each " + ", ".join(full.refine_actions) + "'s"
-        text += (f"On the way to {which} keypoints at least 5 cm away the executor looked again up to {full.refine} "
-                 "time(s) (`ExecutorConfig.refine`, `refine_actions`). ")
+    if full.look_again:
+        which = "every action's" if full.look_again_actions is None else "each " + ", ".join(full.look_again_actions) + "'s"
+        text += (f"On the way to {which} keypoints at least 5 cm away the executor looked again up to {full.look_again} "
+                 "time(s) (`ExecutorConfig.look_again`, `look_again_actions`). ")
     if full.grip_in_place:
         text += ("A predicted gripper change happened where the hand was, only the fingers moving "
                  "(`ExecutorConfig.grip_in_place`). ")

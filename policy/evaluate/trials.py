@@ -88,7 +88,7 @@ _POLICIES: dict[str, object] = {}   # one loaded checkpoint per process
 def refinement(locator_refine, stand: float = 0.0) -> dict:
     """`load_policy`'s refinement arguments for a run's `locator_refine`: False/absent (none), True
     (every action: a run directory that kept no list) or the names of the actions refined; `stand`: its
-    `RefineConfig.stand` (m; 0: standing kinds need not stand)."""
+    `RefineConfig.stand` (m; 0: standing types need not stand)."""
     if not locator_refine:
         return {"refine": None}
     from grounding.refine import RefineConfig

@@ -25,7 +25,10 @@ OUT/train/<task>/, resumable (an existing file is kept): `grounding.data` caches
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail
+
 import json
 import sys
 import time
@@ -203,8 +206,7 @@ def collect(checkpoint: str, out: str | Path, tasks: list[str], episodes: int, c
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m policy.train.dagger", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap = command_parser(__doc__, prog="python -m policy.train.dagger", epilog=1)
     ap.add_argument("checkpoint", help="the policy that acts (policy.load_policy)")
     ap.add_argument("--out", required=True, help="where the episodes go (OUT/train/<task>/; resumed)")
     ap.add_argument("--episodes", type=int, default=20, help="episodes per task")
@@ -228,8 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = collect(args.checkpoint, args.out, tasks, args.episodes,
                           DaggerConfig(beta=args.beta, seed=args.seed), args.workers, not args.no_progress)
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     print(json.dumps(summary["tasks"], indent=1))
     return 0
 

@@ -11,7 +11,7 @@ camera sees the target about 10 cm away, at 2-3 mm a pixel: a second look there 
 
 An episode (task, seed = `sim.generate.episode_seed(seed, "descents", task, index, attempt)`, a split
 of its own): the task's scene with the dataset's cameras, a plan from its true state, and the expert
-executing it. Before each action of `policy.fine.REFINED` whose second keypoint is a straight move
+executing it. Before each action of `policy.fine.FINE_ACTIONS` whose second keypoint is a straight move
 from its first, the expert's keypoints for it are computed from the live world; then `per_action`
 times the hand transits to the first keypoint moved by `noise` per axis (normal, its norm clipped at
 `noise_max`) and turned by `rotation_noise_deg` (about a random axis, clipped at `rotation_noise_max`),
@@ -27,7 +27,10 @@ shard at the end, `index.json` last.
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail
+
 import json
 import sys
 import time
@@ -63,8 +66,8 @@ class DescentConfig:
 
 
 def descent_actions() -> tuple[str, ...]:
-    from policy.fine import REFINED
-    return REFINED
+    from policy.fine import FINE_ACTIONS
+    return FINE_ACTIONS
 
 
 def perturbed(keypoint, rng: np.random.Generator, config: DescentConfig):
@@ -248,8 +251,7 @@ def collect(out: str | Path, tasks: list[str], episodes: int, config: DescentCon
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m policy.train.descents", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap = command_parser(__doc__, prog="python -m policy.train.descents", epilog=1)
     ap.add_argument("--out", required=True, help="the fine cache to write (OUT/shards: resumed)")
     ap.add_argument("--episodes", type=int, default=20, help="episodes per task")
     ap.add_argument("--tasks", default="all", help="all, or comma-separated task names")
@@ -274,8 +276,7 @@ def main(argv: list[str] | None = None) -> int:
                                rotation_noise_deg=args.rotation_noise_deg, seed=args.seed)
         summary = collect(args.out, tasks, args.episodes, config, args.workers, not args.no_progress)
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     print(json.dumps({k: summary[k] for k in ("samples", "per_action")}, indent=1))
     return 0
 

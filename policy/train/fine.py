@@ -13,22 +13,25 @@ coarse policy can be run on the same observation); `index.json` is written last.
 """
 from __future__ import annotations
 
-import argparse
-import csv
+from common.cli import command_parser
+
+from common.report import fail
+
+from common.training import Run
+
 import dataclasses
 import json
 import math
 import os
 import sys
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from common.files import atomic_npy
-from policy.fine import FORMAT, REFINED, FineConfig, FineNet, context_map, load_checkpoint, save_checkpoint, windows
+from common.files import atomic_npy, read_json
+from policy.fine import FORMAT, FINE_ACTIONS, FineConfig, FineNet, context_map, load_checkpoint, save_checkpoint, windows
 from policy.model import actions, rotation_error_deg
 from sim.dataset import DatasetError
 
@@ -70,10 +73,7 @@ class FineCache:
         index = self.path / INDEX
         if not index.is_file():
             raise DatasetError(f"{self.path}: no fine cache here (python -m policy.train.fine build)")
-        try:
-            self.index = json.loads(index.read_text())
-        except json.JSONDecodeError as err:
-            raise DatasetError(f"{index}: not JSON: {err}") from None
+        self.index = read_json(index, DatasetError)
         if self.index.get("format") != FORMAT:
             raise DatasetError(f"{index}: not a fine cache (format {self.index.get('format')!r})")
         self.arrays = {}
@@ -89,7 +89,7 @@ class FineCache:
         return len(self.arrays["keypoint"])
 
 
-def build_cache(frames: str | Path, out: str | Path, actions_: tuple[str, ...] = REFINED,
+def build_cache(frames: str | Path, out: str | Path, actions_: tuple[str, ...] = FINE_ACTIONS,
                 progress: bool = True) -> Path:
     """The first keypoints (of `actions_`) of every episode of frame cache `frames`, read at the
     dataset's resolution from the episode files it was built from (its index's `source`)."""
@@ -274,15 +274,8 @@ def train(data: str, out: str | Path, minutes: float, config: FineTrainConfig = 
     learning rate over the budget); atomic checkpoints last/best.safetensors (with `command` and
     the budget in their metadata), log.csv. `init`: a stage of the same architecture whose weights
     it starts from (a one-step stage into a two-step one: the step embedding starts at zero)."""
-    from tqdm import tqdm
-    if threads:
-        torch.set_num_threads(threads)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    device = "cuda" if torch.cuda.is_available() else "cpu"
-    last, opt_path = out / "last.safetensors", out / "last.opt.pt"
-    state = {"step": 0, "best": None, "seconds": 0.0}
-    resuming = resume and last.is_file()
+    run = Run(out, minutes, max_steps, threads, resume)
+    device, last, state, resuming = run.device, run.last, run.state, run.resuming
     if resuming:
         net, info = load_checkpoint(last, device)
         state.update(info.get("state", {}))
@@ -312,41 +305,29 @@ def train(data: str, out: str | Path, minutes: float, config: FineTrainConfig = 
     groups = [pool[kinds == k] for k in np.unique(kinds)]
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     rng = np.random.default_rng([config.seed, 3])
-    if resuming and opt_path.is_file():
-        saved = torch.load(opt_path, weights_only=True)
-        opt.load_state_dict(saved["optimizer"])
-        rng.bit_generator.state = json.loads(saved["rng"])
-    log_path = out / "log.csv"
-    new = not log_path.is_file() or not resuming
-    logf = open(log_path, "w" if new else "a", newline="")
-    writer = csv.writer(logf)
-    if new:
-        writer.writerow(["step", "seconds", "lr", "loss", "translation_m", "rotation", "heat", "val_translation_cm",
-                         "val_rotation_deg", "val_coarse_cm", "val_coarse_deg"])
-    budget = minutes * 60.0
-    t0 = time.perf_counter() - state["seconds"]
-    bar = tqdm(total=max_steps, disable=not progress, desc="train fine", initial=state["step"])
+    if resuming:
+        run.restore(opt, rng)
+    logf, writer = run.log(["step", "seconds", "lr", "loss", "translation_m", "rotation", "heat", "val_translation_cm",
+                            "val_rotation_deg", "val_coarse_cm", "val_coarse_deg"], resuming)
+    run.start(state["seconds"])
+    bar = run.bar("train fine", state["step"], progress)
     running = []
 
     def checkpoint(v: dict | None) -> None:
-        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "data": str(data), "minutes": minutes,
+        extra = {"state": {**state, "seconds": run.seconds()}, "data": str(data), "minutes": minutes,
                  "command": command}
         save_checkpoint(last, net, config, extra)
-        from common.files import atomic_torch_save
-        atomic_torch_save({"optimizer": opt.state_dict(), "rng": json.dumps(rng.bit_generator.state)}, opt_path)
+        run.save_state(opt, rng)
         if v is None:                    # no validation episodes: the latest is the best there is
-            save_checkpoint(out / "best.safetensors", net, config, extra)
+            save_checkpoint(run.best, net, config, extra)
         elif state["best"] is None or v["translation_cm"] < state["best"]:
             state["best"] = v["translation_cm"]
             extra["state"]["best"] = v["translation_cm"]
-            save_checkpoint(out / "best.safetensors", net, config, extra)
+            save_checkpoint(run.best, net, config, extra)
 
     try:
-        while time.perf_counter() - t0 < budget and (max_steps is None or state["step"] < max_steps):
-            frac = (time.perf_counter() - t0) / budget
-            if max_steps is not None:
-                frac = max(frac, state["step"] / max_steps)
-            lr = config.lr * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+        while run.running(state["step"]):
+            lr = config.lr * 0.5 * (1 + math.cos(math.pi * min(run.progress(state["step"]), 1.0)))
             for g in opt.param_groups:
                 g["lr"] = lr
             idx = np.array([rng.choice(groups[k]) for k in rng.integers(len(groups), size=config.batch)])
@@ -362,7 +343,7 @@ def train(data: str, out: str | Path, minutes: float, config: FineTrainConfig = 
             bar.update(1)
             if state["step"] % config.eval_every == 0:
                 v = validate(net, batches, val, config.seed) if len(val) else None
-                state["seconds"] = time.perf_counter() - t0
+                state["seconds"] = run.seconds()
                 m = np.mean(running, 0)
                 running = []
                 writer.writerow([state["step"], round(state["seconds"], 1), f"{lr:.3g}", *np.round(m, 5),
@@ -373,7 +354,7 @@ def train(data: str, out: str | Path, minutes: float, config: FineTrainConfig = 
                 if v:
                     bar.set_postfix(val_cm=f"{v['translation_cm']:.2f}", from_cm=f"{v['coarse_cm']:.2f}")
         v = validate(net, batches, val, config.seed) if len(val) else None
-        state["seconds"] = time.perf_counter() - t0
+        state["seconds"] = run.seconds()
         checkpoint(v)
     finally:
         bar.close()
@@ -571,13 +552,13 @@ def _names(text: str) -> tuple[str, ...]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m policy.train.fine", description=__doc__.split("\n\n")[0])
+    ap = command_parser(__doc__, prog="python -m policy.train.fine")
     sub = ap.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="a fine cache: the first keypoints of a frame cache's episodes at full resolution")
     b.add_argument("frames", help="a frame cache of python -m grounding.train.cache (its episode files must be where it was built)")
     b.add_argument("--out", required=True)
-    b.add_argument("--actions", default=",".join(REFINED),
-                   help=f"comma-separated actions whose first keypoints it keeps (default: {','.join(REFINED)})")
+    b.add_argument("--actions", default=",".join(FINE_ACTIONS),
+                   help=f"comma-separated actions whose first keypoints it keeps (default: {','.join(FINE_ACTIONS)})")
     b.add_argument("--no-progress", action="store_true")
     t = sub.add_parser("train", help="train (or resume) a fine stage")
     t.add_argument("data", help="comma-separated fine caches")
@@ -591,8 +572,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--context", default="", help="a hand camera whose whole frame also conditions the stage (wrist)")
     t.add_argument("--steps", type=int, default=1, help="2: also the keypoint after the approach (caches of policy.descents)")
     t.add_argument("--init", help="a fine stage of the same architecture to start from (warm start)")
-    t.add_argument("--actions", default=",".join(REFINED),
-                   help=f"comma-separated actions it refines (FineConfig.actions; default: {','.join(REFINED)})")
+    t.add_argument("--actions", default=",".join(FINE_ACTIONS),
+                   help=f"comma-separated actions it refines (FineConfig.actions; default: {','.join(FINE_ACTIONS)})")
     t.add_argument("--threads", type=int, default=None)
     t.add_argument("--max-steps", type=int, default=None)
     t.add_argument("--no-resume", action="store_true")
@@ -637,8 +618,7 @@ def main(argv: list[str] | None = None) -> int:
             evaluate(args.checkpoint, args.policy, args.data, args.out, args.passes)
             print((Path(args.out) / "results.md").read_text())
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     return 0
 
 

@@ -20,7 +20,10 @@ generated dataset: frame caches, training, dataset losses, closed-loop evaluatio
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail
+
 import json
 import shlex
 import shutil
@@ -47,8 +50,7 @@ def relative(path: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m policy.train.make_default", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap = command_parser(__doc__, prog="python -m policy.train.make_default", epilog=1)
     ap.add_argument("--data", default="data/demos", help="a dataset of python -m sim.generate (train/ and test/)")
     ap.add_argument("--minutes", type=float, default=180.0, help="training budget")
     ap.add_argument("--size", type=int, default=64, help="camera pixels of the caches and the encoder")
@@ -116,8 +118,7 @@ def main(argv: list[str] | None = None) -> int:
                 return code
             success = json.loads((run / "eval" / "results.json").read_text())
     except (DatasetError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(err)
     card = {"command": "python -m policy.train.make_default " + shlex.join(argv if argv is not None else sys.argv[1:]),
             "checkpoint": best.name, "train_cache": data, "test_cache": str(caches["test"]),
             "seed": args.seed, **init_card(args.init, args.minutes, result["step"]),

@@ -22,7 +22,8 @@ command (`python -m policy.train.fine`, docs/policy/descents.md).
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
 import json
 import shlex
 import shutil
@@ -86,8 +87,7 @@ def steps(runs: Path, data: str, recipe: Recipe, size: int, progress: bool) -> I
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m policy.train.recipe", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap = command_parser(__doc__, prog="python -m policy.train.recipe", epilog=1)
     ap.add_argument("--data", default="data/demos", help="a dataset of python -m sim.generate (train/ and test/)")
     ap.add_argument("--runs", default="runs/recipe", help="where the stages go (RUNS/stageK)")
     ap.add_argument("--minutes", default=",".join(f"{m:g}" for m in Recipe.minutes),

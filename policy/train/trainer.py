@@ -37,13 +37,16 @@ config). CPU by default, CUDA when present.
 """
 from __future__ import annotations
 
-import argparse
+from common.cli import command_parser
+
+from common.report import fail, publish
+
+from common.training import Run
+
 import ast
-import csv
 import json
 import math
 import sys
-import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -51,7 +54,6 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from common.files import atomic_torch_save
 from grounding.inputs import scene_arrays
 from grounding.train.augment import augment as augment_scene
 from grounding.train.cache import FrameCache, open_caches
@@ -470,25 +472,6 @@ def dataset_losses(net: KeypointNet, cache_path: str | Path, index: np.ndarray |
     return out
 
 
-def open_log(path: Path, header: list[str], resuming: bool):
-    """The training log, open for appending rows of `header`: a fresh one, or a resumed run's,
-    whose rows are rewritten under `header` (blank where a column is new) if it had other columns."""
-    rows = []
-    if resuming and path.is_file():
-        with open(path, newline="") as f:
-            rows = list(csv.DictReader(f))
-        with open(path, newline="") as f:
-            if next(csv.reader(f), None) == header:
-                return open(path, "a", newline="")
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        w.writerows([[r.get(k, "") for k in header] for r in rows])
-    tmp.replace(path)
-    return open(path, "a", newline="")
-
-
 def initial_net(config: PolicyConfig, init_encoder: str | Path | None = None) -> KeypointNet:
     """A fresh net; with `init_encoder` its encoder (model, config, weights) from a grounding checkpoint."""
     if init_encoder is None:
@@ -518,14 +501,8 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
     """Train (or resume) and return the last step's summary; see the module doc. `threads`: torch's
     intra-op threads (give 1 where other processes share the cores). `init`: start from this policy
     checkpoint's weights and config (fine-tuning: a new schedule and optimiser; ignored when resuming)."""
-    if threads:
-        torch.set_num_threads(threads)
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    device = "cuda" if torch.cuda.is_available() else "cpu"
-    last, opt_path = out_dir / "last.safetensors", out_dir / "last.opt.pt"
-    state = {"step": 0, "best": None, "seconds": 0.0}
-    resuming = resume and last.is_file()
+    run = Run(out, minutes, max_steps, threads, resume)
+    device, last, state, resuming = run.device, run.last, run.state, run.resuming
     if resuming:
         net, info = load_checkpoint(last, device)
         net.train()
@@ -563,21 +540,15 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         val_index = np.sort(np.random.default_rng([config.seed, 5]).choice(val_pool, n, replace=False))
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     rng = np.random.default_rng([config.seed, 3])
-    if resuming and opt_path.is_file():
-        saved = torch.load(opt_path, weights_only=True)
-        opt.load_state_dict(saved["optimizer"])
-        rng.bit_generator.state = json.loads(saved["rng"])
+    if resuming:
+        run.restore(opt, rng)
     per_sample = ["translation", "rotation", "gripper", "heat", "anchor", "choice"]    # keypoint terms, per moving sample
     parts_names = [*per_sample, "done", "locate", "mask"]
     val_names = ["loss", "translation_m", "rotation_deg", "gripper_acc", "done_acc"]
     header = ["step", "seconds", "lr", "loss", *parts_names, *(f"val_{k}" for k in val_names)]
-    log = out_dir / "log.csv"
-    logf = open_log(log, header, resuming)
-    writer = csv.writer(logf)
-    from tqdm import tqdm
-    bar = tqdm(total=max_steps, disable=not progress, desc="train policy", initial=state["step"])
-    t0 = time.perf_counter() - state["seconds"]
-    budget = minutes * 60.0
+    logf, writer = run.log(header, resuming)
+    bar = run.bar("train policy", state["step"], progress)
+    run.start(state["seconds"])
     running: list[list[float]] = []
     n_kp = int(round(config.keypoint_share * config.batch)) if len(at_kp) else 0
     by_action = group_by_action(s, at_kp) if config.balance_actions else [at_kp]
@@ -587,20 +558,17 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         return metrics(net, batches, val_index, device, config) if val_index is not None else None
 
     def checkpoint(val: dict | None) -> None:
-        extra = {"state": {**state, "seconds": time.perf_counter() - t0}, "data": str(data),
+        extra = {"state": {**state, "seconds": run.seconds()}, "data": str(data),
                  "init_encoder": None if init_encoder is None else str(init_encoder), "init": init}
         save_checkpoint(last, net, config, extra)
-        atomic_torch_save({"optimizer": opt.state_dict(), "rng": json.dumps(rng.bit_generator.state)}, opt_path)
+        run.save_state(opt, rng)
         if val is not None and math.isfinite(val["loss"]) and (state["best"] is None or val["loss"] < state["best"]):
             state["best"] = val["loss"]
             extra["state"]["best"] = val["loss"]
-            save_checkpoint(out_dir / "best.safetensors", net, config, extra)
+            save_checkpoint(run.best, net, config, extra)
 
-    while time.perf_counter() - t0 < budget and (max_steps is None or state["step"] < max_steps):
-        frac = (time.perf_counter() - t0) / budget
-        if max_steps is not None:
-            frac = max(frac, state["step"] / max_steps)
-        lr = config.lr_at(frac)
+    while run.running(state["step"]):
+        lr = config.lr_at(run.progress(state["step"]))
         for group in opt.param_groups:
             group["lr"] = lr
         idx = np.concatenate([draw(rng, by_action, n_kp),
@@ -628,7 +596,7 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
             val = validate()
             mean = np.mean(running, axis=0)
             running = []
-            writer.writerow([state["step"], round(time.perf_counter() - t0, 1), f"{lr:.3g}", *np.round(mean, 5),
+            writer.writerow([state["step"], round(run.seconds(), 1), f"{lr:.3g}", *np.round(mean, 5),
                              *(("" if val is None else round(val[k], 5)) for k in val_names)])
             logf.flush()
             checkpoint(val)
@@ -640,9 +608,7 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m policy.train", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog=__doc__.split("\n\n", 1)[1])
+    ap = command_parser(__doc__, prog="python -m policy.train", epilog=1)
     ap.add_argument("--data", required=True,
                     help="frame cache of the training split (python -m grounding.train.cache); several: comma-separated "
                          "(the demonstrations' first: validation episodes come from it), e.g. with policy.dagger's")
@@ -692,10 +658,8 @@ def main(argv: list[str] | None = None) -> int:
         result = train(args.data, args.out, args.minutes, cfg, PolicyConfig(**overrides), args.resume,
                        not args.no_progress, args.max_steps, args.threads, args.init_encoder, args.init)
     except (DatasetError, ValueError, TypeError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(json.dumps(result))
-    return 0
+        return fail(err)
+    return publish(json.dumps(result))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,6 @@
 """The ablation script: rows train and score on a tiny dataset, finished rows are skipped."""
 import json
 
-import pytest
 
 
 def test_rows_train_score_report_and_resume(tiny_demos, load_script, tmp_path, capsys):

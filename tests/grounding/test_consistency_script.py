@@ -15,12 +15,12 @@ def test_rows_for_each_rule_set_and_refinement(tiny_demos, tmp_path, load_script
     save_checkpoint(ck, model, "pertamp")
     out = tmp_path / "rules.md"
     args = [str(ck), "--data", str(cache), "--frames", str(cache), "--rules", "none;default",
-            "--refine", 'no retry:{"table_cut": 0, "skip_kinds": []}', "--out", str(out)]
+            "--refine", 'no retry:{"table_cut": 0, "skip_types": []}', "--out", str(out)]
     assert script.main(args) == 0
     text = out.read_text()
     for row in ("| none |", "| default |", "| default + refined |", "| default + no retry |"):
         assert row in text
-    assert "--refine 'no retry:{\"table_cut\": 0, \"skip_kinds\": []}'" in text      # a command that runs as written
+    assert "--refine 'no retry:{\"table_cut\": 0, \"skip_types\": []}'" in text      # a command that runs as written
     assert script.main(args[:-2] + ["--refine", "x:{\"colour\": 1}"]) == 2
     assert "fields of RefineConfig" in capsys.readouterr().err
 

@@ -1,7 +1,6 @@
 """python -m grounding.train.make_default: caches, training, calibration, evaluation and installation in one command."""
 import json
 
-import pytest
 
 
 def test_one_command_makes_and_installs_a_calibrated_checkpoint(tiny_demos, tmp_path, monkeypatch, capsys):

@@ -14,7 +14,6 @@ from grounding.ootamp import OOTAMP, OOTAMPConfig
 from grounding.train.trainer import Batches, TrainConfig, macro_f1, predict, train
 from grounding.models import load_checkpoint, save_checkpoint
 from planner import Atom
-from sim.dataset import DatasetError
 from sim.predicates import all_ground_atoms
 
 TINY = {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2, "patch": 8}
@@ -184,23 +183,15 @@ def test_learned_grounder_grounds_a_live_observation_like_the_cache(tiny_cache, 
     probabilities for the same observation; the interface takes no masks or poses."""
     import inspect
 
-    from grounding.grounder import LearnedGrounder, load_grounder
+    from grounding.grounder import load_grounder
     from integration.interfaces import Grounder
-    from sim.dataset import EpisodeFile, episode_files
     torch.manual_seed(0)
     model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)})).eval()
     save_checkpoint(tmp_path / "g.safetensors", model, "ootamp")
     grounder = load_grounder(tmp_path / "g.safetensors", rules=())     # the model's own probabilities
     assert isinstance(grounder, Grounder) and list(inspect.signature(grounder.ground).parameters) == [
         "observation", "objects", "references"]
-    cache = FrameCache(tiny_cache)
-    e = cache.episodes[0]
-    path = next(p for p in episode_files(tiny_cache.parent / "demos") if p.name == e["path"].split("/")[-1])
-    with EpisodeFile(path) as ep:
-        probs = grounder.ground(ep.observation(3), ep.objects, ep.references)
-        atoms = list(ep.atoms)
-    p, _, _ = predict(grounder.model, Batches(cache, model.config.cameras, True), np.array([e["start"] + 3]), "cpu")
-    assert np.allclose([probs[a] for a in atoms], p, atol=1e-5)
+    assert_live_path_matches_the_cache(grounder, tiny_cache)
 
 
 def test_metrics_on_a_hand_made_confusion_case():
@@ -325,3 +316,18 @@ def test_learned_grounding_latency_of_a_six_object_state(benchmark):
     torch.set_num_threads(1)
     probabilities = benchmark(grounder.ground, obs, objects, refs)
     assert len(probabilities) == len(all_ground_atoms(objects)) > 6 * 5 * 6
+
+
+def assert_live_path_matches_the_cache(grounder, tiny_cache):
+    """The live path (an Observation) gives the probabilities of the training path (the frame cache):
+    (the episode file, the live probabilities, its atoms)."""
+    from sim.dataset import EpisodeFile, episode_files
+    cache = FrameCache(tiny_cache)
+    e = cache.episodes[0]
+    path = next(p for p in episode_files(tiny_cache.parent / "demos") if p.name == e["path"].split("/")[-1])
+    with EpisodeFile(path) as ep:
+        probs = grounder.ground(ep.observation(3), ep.objects, ep.references)
+        atoms = list(ep.atoms)
+    p, _, _ = predict(grounder.model, Batches(cache, grounder.model.config.cameras, True), np.array([e["start"] + 3]), "cpu")
+    assert np.allclose([probs[a] for a in atoms], p, atol=1e-5)
+    return path, probs, atoms

@@ -8,7 +8,6 @@ from grounding import parts_head as H
 from grounding.train import fit_head as F
 from grounding.refine import SHAPE_FIELDS, Parts
 from planner import Atom
-from sim.dataset import DatasetError
 
 
 def shape(x, y, half, top, bottom=0.0, points=200):
@@ -21,10 +20,10 @@ def shape(x, y, half, top, bottom=0.0, points=200):
 def test_features_zero_fill_a_missing_argument_and_read_the_pair():
     config = H.HeadConfig()
     shapes = np.stack([shape(0.0, 0.0, 0.02, 0.08, 0.04), shape(0.0, 0.0, 0.02, 0.04), np.full(len(SHAPE_FIELDS), np.nan)])
-    kinds = np.array([H.types().index(k) for k in ("block", "block", "cup")])
+    type_ids = np.array([H.types().index(k) for k in ("block", "block", "cup")])
     on, clear, above = (config.predicates.index(p) for p in ("on", "clear", "above"))
     x = H.features(config, np.array([0.9, 0.2, 0.5]), np.array([on, clear, above]),
-                   np.array([[0, 1], [1, -1], [0, 2]]), shapes, np.array([0.06, 0.02, 0.05]), kinds)
+                   np.array([[0, 1], [1, -1], [0, 2]]), shapes, np.array([0.06, 0.02, 0.05]), type_ids)
     assert x.shape == (3, config.width) and np.isfinite(x).all()
     assert x[0, 0] == pytest.approx(np.log(0.9 / 0.1), rel=1e-5)
     width = len(H._OBJECT) + len(H.types())

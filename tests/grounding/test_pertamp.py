@@ -7,24 +7,16 @@ import pytest
 import torch
 
 from grounding.atoms import atom_rows, predicate_index, predicates
-from grounding.train.cache import FrameCache
 from grounding.pertamp import PerTAMP, PerTAMPConfig
-from grounding.train.trainer import Batches, predict
 from grounding.models import load_checkpoint, save_checkpoint
 from sim.predicates import all_ground_atoms
-from test_ootamp import _scene, tiny_cache  # noqa: F401  (tiny_cache: the shared frame-cache fixture)
+from test_ootamp import _scene, assert_live_path_matches_the_cache, tiny_cache  # noqa: F401  (tiny_cache: the shared frame-cache fixture)
 
 TINY = {"size": 16, "cameras": ["front"], "dim": 32, "latents": 8, "layers": 1, "heads": 2, "patch": 8}
 OBJECTS = {"block1": "block", "block2": "block", "bowl1": "bowl"}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Small models on shared cores: more threads only slow them down."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _model(seed=0, **kw):
@@ -157,7 +149,7 @@ def test_checkpoint_round_trip(tmp_path):
 def test_training_cli_runs_and_the_grounder_reads_its_checkpoint(tiny_cache, tmp_path, capsys):  # noqa: F811
     from grounding.grounder import load_grounder
     from grounding.train.trainer import main
-    from sim.dataset import EpisodeFile, episode_files
+    from sim.dataset import EpisodeFile
     out = tmp_path / "run"
     assert main(["--model", "pertamp", "--data", str(tiny_cache), "--val", str(tiny_cache), "--out", str(out),
                  "--max-steps", "2", "--batch", "4", "--config", json.dumps(TINY), "--threads", "1",
@@ -167,14 +159,7 @@ def test_training_cli_runs_and_the_grounder_reads_its_checkpoint(tiny_cache, tmp
     assert isinstance(model, PerTAMP) and extra["state"]["step"] == 2
     # the live path (an Observation) gives the probabilities of the training path (the cache)
     grounder = load_grounder(out / "last.safetensors", rules=())
-    cache = FrameCache(tiny_cache)
-    e = cache.episodes[0]
-    path = next(p for p in episode_files(tiny_cache.parent / "demos") if p.name == e["path"].split("/")[-1])
-    with EpisodeFile(path) as ep:
-        probs = grounder.ground(ep.observation(3), ep.objects, ep.references)
-        atoms = list(ep.atoms)
-    p, _, _ = predict(grounder.model, Batches(cache, model.config.cameras, True), np.array([e["start"] + 3]), "cpu")
-    assert np.allclose([probs[a] for a in atoms], p, atol=1e-5)
+    path, probs, atoms = assert_live_path_matches_the_cache(grounder, tiny_cache)
     # by default the state is made consistent with the domain's definitions (grounding.consistency)
     from grounding.consistency import arrays, atoms_of, consistent
     with EpisodeFile(path) as ep:

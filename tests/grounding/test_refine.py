@@ -103,25 +103,25 @@ def test_skipped_kinds_keep_their_located_centre():
     points, colours = scene_points(rgb, depth, K, X)
     located = np.array([[0.008, 0.005, 0.02]])
     ref = reference((200, 30, 30))[None]
-    assert refine_centres(points, colours, ref, located, kinds=["block"])[1][0]
-    out, moved = refine_centres(points, colours, ref, located, RefineConfig(skip_kinds=("block",)), ["block"])
+    assert refine_centres(points, colours, ref, located, types=["block"])[1][0]
+    out, moved = refine_centres(points, colours, ref, located, RefineConfig(skip_types=("block",)), ["block"])
     assert not moved[0] and (out == located).all()
 
 
 def test_a_standing_kind_located_on_a_flat_look_alike_is_sought_where_it_stands():
     """A block located on a pad of its colour (12 cm from the block) refines to the pad's flat part; with
-    `stand` and the kinds given it is found where it stands, outside the usual seed and shift limits."""
+    `stand` and the types given it is found where it stands, outside the usual seed and shift limits."""
     blue = (40, 70, 200)
     rgb, depth, K, X = overhead([((0.0, 0.0), 0.06, 0.002, blue), ((0.12, 0.05), 0.025, 0.05, blue)])
     points, colours = scene_points(rgb, depth, K, X)
     located = np.array([[0.01, 0.0, 0.025], [0.0, 0.0, 0.001]])
     refs = np.stack([reference(blue), reference(blue)])
-    out, _ = refine_centres(points, colours, refs, located, kinds=["block", "pad"])
+    out, _ = refine_centres(points, colours, refs, located, types=["block", "pad"])
     assert np.abs(out[0, :2]).max() < 0.01                                         # the pad's part
     config = RefineConfig(stand=0.01)
     out, moved = refine_centres(points, colours, refs, located, config, ["block", "pad"])
     assert moved.all() and np.abs(out[0, :2] - (0.12, 0.05)).max() < 0.003 and np.abs(out[1, :2]).max() < 0.003
-    assert np.abs(refine_centres(points, colours, refs, located, config)[0][0, :2]).max() < 0.01   # no kinds
+    assert np.abs(refine_centres(points, colours, refs, located, config)[0][0, :2]).max() < 0.01   # no types
     out, _ = refine_centres(points, colours, refs, located, config, ["marker", "pad"])   # a flat kind stays
     assert np.abs(out[0, :2]).max() < 0.01
 
@@ -151,7 +151,7 @@ def test_a_flat_kind_located_on_a_standing_look_alike_or_far_off_is_sought_where
 
 
 def test_bad_arguments_give_clear_errors():
-    with pytest.raises(ValueError, match="reference images and no kinds for"):
+    with pytest.raises(ValueError, match="reference images and no types for"):
         refine_centres(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((1, 4, 4, 3)), np.zeros((2, 3)))
     with pytest.raises(ValueError, match="RefineConfig"):
         RefineConfig(voxel=0.0)
@@ -177,7 +177,7 @@ def test_parts_measure_each_objects_shape_skipped_kinds_too():
     points, colours = scene_points(rgb, depth, K, X)
     refs = np.stack([reference((200, 30, 30)), reference((30, 30, 200)), reference(TABLE)])
     located = np.array([[0.006, 0.004, 0.02], [0.1, 0.05, 0.015], [-0.075, -0.06, 0.002]])
-    parts = refine_parts(points, colours, refs, located, RefineConfig(skip_kinds=("button",)), ["block", "button", "pad"])
+    parts = refine_parts(points, colours, refs, located, RefineConfig(skip_types=("button",)), ["block", "button", "pad"])
     f = {k: i for i, k in enumerate(SHAPE_FIELDS)}
     assert abs(parts.table) < 0.001
     assert parts.shapes[0, f["top"]] == pytest.approx(0.045, abs=0.001)      # a top-down camera sees the tops

@@ -10,7 +10,7 @@ from integration.episode import EpisodeSpec, parse_goal, resolve
 from integration.interfaces import ExpertExecutor, Grounder, OracleGrounder, Outcome, SkillExecutor
 from integration.loop import Episode, LoopConfig
 from planner import Atom
-from sim.tasks import composition_names, get_task, plan_for, settled_world, task_names
+from sim.tasks import composition_names, get_task, plan_for, settled_world
 
 
 class DoNothing:

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from planner import PDDLError, SearchConfig, Status, solve, validate
+from planner import PDDLError, Status, solve, validate
 from planner.instantiate import instantiate
 from planner.pddl import parse_domain_text, parse_problem_text
 

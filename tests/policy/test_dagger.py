@@ -1,5 +1,4 @@
 """policy.dagger: the policy acts, the expert labels; episodes cache and train beside demonstrations."""
-import json
 
 import numpy as np
 import pytest

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from policy.train.descents import DescentConfig, collect, episode, main, perturbed
+from policy.train.descents import DescentConfig, collect, main, perturbed
 from policy.train.fine import FineBatches, FineCache, FineTrainConfig, build_cache, evaluate, train
 from policy.fine import FineConfig, FineNet, FineStage, load_checkpoint, save_checkpoint
 from sim.dataset import DatasetError
@@ -111,17 +111,17 @@ def test_a_two_step_stage_learns_from_both_and_refines_the_descent_live(descents
     with torch.no_grad():
         warm.step.weight.normal_(0, 1.0)
     stage = FineStage(warm)
-    assert stage.refines("pick", 0) and stage.refines("pick", 1) and not stage.refines("pick", 2)
-    assert not stage.refines("lift", 1)
+    assert stage.corrects("pick", 0) and stage.corrects("pick", 1) and not stage.corrects("pick", 2)
+    assert not stage.corrects("lift", 1)
     from sim.dataset import EpisodeFile, episode_files
     from sim.keypoint import Keypoint
     with EpisodeFile(episode_files(tiny_demos / "train")[0]) as ep:
         obs, refs = ep.observation(0), ep.references
     k = Keypoint(np.array([0.5, 0.0, 0.1]), np.array([0.0, 1.0, 0.0, 0.0]), True)
-    k0, k1 = (stage.refine(obs, "pick", [refs["block1"]], k, s) for s in (0, 1))
+    k0, k1 = (stage.correct(obs, "pick", [refs["block1"]], k, s) for s in (0, 1))
     assert not np.allclose(k0.position, k1.position)
     with pytest.raises(ValueError, match="first 1 keypoint"):
-        FineStage(one).refine(obs, "pick", [refs["block1"]], k, 1)
+        FineStage(one).correct(obs, "pick", [refs["block1"]], k, 1)
     with pytest.raises(ValueError, match="only with steps 2"):
         FineConfig(descents=("pick",))
     with pytest.raises(DatasetError, match="no coarse"):

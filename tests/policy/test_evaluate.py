@@ -37,21 +37,21 @@ def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, 
     # another checkpoint into the same directory is refused, and so are other executor options
     assert main(["expert", "--seed-base", "3500000"] + args[1:]) == 2
     assert "seed_base" in capsys.readouterr().err
-    assert main(args + ["--refine", "2"]) == 2
+    assert main(args + ["--look-again", "2"]) == 2
     assert "executor" in capsys.readouterr().err
-    assert main(args + ["--refine-actions", "all"]) == 2
+    assert main(args + ["--look-again-actions", "all"]) == 2
     assert "executor" in capsys.readouterr().err
     assert main(args + ["--retry-actions", "none"]) == 2
     assert "executor" in capsys.readouterr().err
     # a run made when a default was another (every field is recorded) is refused as well
     config = json.loads((out / "config.json").read_text())
-    (out / "config.json").write_text(json.dumps({**config, "executor_all": {**config["executor_all"], "refine": 0}}))
+    (out / "config.json").write_text(json.dumps({**config, "executor_all": {**config["executor_all"], "look_again": 0}}))
     assert main(args) == 2
     assert "executor_all" in capsys.readouterr().err
     # the same executor asked for by other flags since a default changed resumes (lift alone looked again then)
     (out / "config.json").write_text(json.dumps({**config, "executor": {},
-                                                 "executor_all": {**config["executor_all"], "refine_actions": ["lift"]}}))
-    assert main(args + ["--refine-actions", "lift"]) == 0
+                                                 "executor_all": {**config["executor_all"], "look_again_actions": ["lift"]}}))
+    assert main(args + ["--look-again-actions", "lift"]) == 0
 
 
 class DoneAtOnce:
@@ -108,8 +108,8 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
                  "--refine-locator", "pick,fly", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "--refine-locator" in err and "fly" in err
-    assert main(["expert", "--refine-actions", "lift,fly", "--out", str(tmp_path)]) == 2
-    assert "--refine-actions" in capsys.readouterr().err
+    assert main(["expert", "--look-again-actions", "lift,fly", "--out", str(tmp_path)]) == 2
+    assert "--look-again-actions" in capsys.readouterr().err
     assert main(["expert", "--retry-actions", "slide-on,fly", "--out", str(tmp_path)]) == 2
     assert "--retry-actions" in capsys.readouterr().err
     assert main(["expert", "--retries", "-1", "--out", str(tmp_path)]) == 2

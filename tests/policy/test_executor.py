@@ -60,14 +60,14 @@ def test_a_policy_that_needs_kinds_is_given_the_problems_types():
     world = _world()
 
     class Typed(Scripted):
-        needs_kinds = True
+        needs_types = True
 
-        def predict(self, observation, action, references, step, kinds=None):
-            self.kinds = kinds
+        def predict(self, observation, action, references, step, types=None):
+            self.types = types
             return super().predict(observation, action, references, step)
     policy = Typed(_top_down_pick(world, "block1")[:1])
     PolicyExecutor(policy).execute(world, Action("pick", "block1"))
-    assert policy.kinds == {"block1": "block", "block2": "block"}
+    assert policy.types == {"block1": "block", "block2": "block"}
 
 
 def test_an_unreachable_keypoint_is_a_failure_with_its_cause():
@@ -112,8 +112,8 @@ def test_budget_table_covers_the_experts_keypoints(task):
         assert n <= EXPERT_KEYPOINTS[plan[a].name], (plan[a], n)
     # the executor moves as the expert did: transit or straight line, keypoint by keypoint
     step = [trace.keypoint_actions[:i].count(a) for i, a in enumerate(trace.keypoint_actions)]
-    kinds = [linear_move(plan[a].name, k) for a, k in zip(trace.keypoint_actions, step)]
-    assert kinds == trace.keypoint_linear, [(str(plan[a]), k) for a, k in zip(trace.keypoint_actions, step)]
+    types = [linear_move(plan[a].name, k) for a, k in zip(trace.keypoint_actions, step)]
+    assert types == trace.keypoint_linear, [(str(plan[a]), k) for a, k in zip(trace.keypoint_actions, step)]
 
 
 def test_looking_again_on_the_way_corrects_a_far_prediction():
@@ -140,7 +140,7 @@ def test_looking_again_on_the_way_corrects_a_far_prediction():
 
     policy = Sharper()
     start = world.ee_pose().translation()
-    outcome = PolicyExecutor(policy, ExecutorConfig(refine=1, refine_actions=["pick"])).execute(world, Action("pick", "block1"))
+    outcome = PolicyExecutor(policy, ExecutorConfig(look_again=1, look_again_actions=["pick"])).execute(world, Action("pick", "block1"))
     assert outcome.completed and outcome.keypoints == 4
     assert Atom("holding", "block1") in true_atoms(world.snapshot())
     steps = [s for s, _, _ in policy.asked]
@@ -148,13 +148,13 @@ def test_looking_again_on_the_way_corrects_a_far_prediction():
     step, there, opening = policy.asked[1]
     aimed = truth[0].position + [0, 0.03, 0]
     assert np.linalg.norm(there - (start + 0.7 * (aimed - start))) < 0.01 and opening > 0.03
-    with pytest.raises(ValueError, match="refine"):
-        ExecutorConfig(refine=-1)
-    with pytest.raises(ValueError, match="refine_actions"):
-        ExecutorConfig(refine_actions="lift")
+    with pytest.raises(ValueError, match="look_again"):
+        ExecutorConfig(look_again=-1)
+    with pytest.raises(ValueError, match="look_again_actions"):
+        ExecutorConfig(look_again_actions="lift")
     # by default only lift and slide-on look again; None: every action; refine 0: none
     default, every, never = (PolicyExecutor(policy, ExecutorConfig(**kw)) for kw in
-                             ({}, {"refine_actions": None}, {"refine": 0, "refine_actions": None}))
+                             ({}, {"look_again_actions": None}, {"look_again": 0, "look_again_actions": None}))
     assert default.looks_again("lift") and default.looks_again("slide-on")
     assert not default.looks_again("pick") and not default.looks_again("put-in")
     assert every.looks_again("pick") and not never.looks_again("lift")
@@ -289,7 +289,7 @@ def test_square_push_turns_an_empty_fist_across_its_push_first(monkeypatch):
     world = _world()
     plan = _fist_slide(world, np.pi / 2 + np.radians(40))
     x0 = world.snapshot().objects["block1"].position[0]
-    outcome = PolicyExecutor(Scripted(plan), ExecutorConfig(refine=0)).execute(     # no look on the way
+    outcome = PolicyExecutor(Scripted(plan), ExecutorConfig(look_again=0)).execute(     # no look on the way
         world, Action("slide-on", "block1", "block2"))
     assert outcome.completed and len(moves) == 5               # approach, descend, turn in place, push, lift
     turn, push = moves[2][0], moves[3][0]
@@ -300,7 +300,7 @@ def test_square_push_turns_an_empty_fist_across_its_push_first(monkeypatch):
     assert np.allclose(moves[4][0].quaternion, plan[3].quaternion)  # the lift: vertical, as predicted
     assert world.snapshot().objects["block1"].position[0] > x0 + 0.08   # pushed
     moves.clear()
-    PolicyExecutor(Scripted(plan), ExecutorConfig(square_push=False, refine=0)).execute(
+    PolicyExecutor(Scripted(plan), ExecutorConfig(square_push=False, look_again=0)).execute(
         _world(), Action("slide-on", "block1", "block2"))
     assert len(moves) == 4 and np.allclose(moves[2][0].quaternion, plan[2].quaternion)
     assert ExecutorConfig().square_push                          # on by default

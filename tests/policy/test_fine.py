@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from grounding.train.cache import CacheConfig, build
-from policy.fine import (CHANNELS, REFINED, FineConfig, FineNet, FineStage, context_map, load_checkpoint,
+from policy.fine import (CHANNELS, FINE_ACTIONS, FineConfig, FineNet, FineStage, context_map, load_checkpoint,
                          save_checkpoint, window)
 from policy.train.fine import FineBatches, FineCache, build_cache, main, predict, train
 from sim.dataset import DatasetError
@@ -112,7 +112,7 @@ def test_a_fine_cache_holds_each_first_keypoint_at_full_resolution(tiny):
     frames = FrameCache(tiny / "frames")
     assert len(cache) == 2                                      # pick's first keypoint in each episode (lift is not refined)
     assert cache.arrays["rgb"].shape[1:] == (1, 32, 32, 3) and cache.size == 32
-    assert {actions()[a] for a in cache.arrays["action"]} == {"pick"} and "pick" in REFINED and "lift" not in REFINED
+    assert {actions()[a] for a in cache.arrays["action"]} == {"pick"} and "pick" in FINE_ACTIONS and "lift" not in FINE_ACTIONS
     for m, kp in zip(cache.arrays["frame"], cache.arrays["keypoint"]):
         assert np.allclose(kp, frames.array("keypoint")[m])
         assert frames.array("progress")[m][0] == 0 and frames.array("is_keypoint")[m]
@@ -239,22 +239,22 @@ def test_the_learned_policy_refines_only_the_first_keypoint_of_an_action_it_know
     # the real stage on a live observation: a keypoint with the coarse gripper; another resolution is refused
     torch.manual_seed(3)
     stage = FineStage(FineNet(FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8)))
-    k = stage.refine(obs, "pick", [refs["block1"]], a.keypoint)
+    k = stage.correct(obs, "pick", [refs["block1"]], a.keypoint)
     assert k.gripper_open == a.keypoint.gripper_open and abs(np.linalg.norm(k.quaternion) - 1) < 1e-6
     # passes = 2 is the stage applied to its own output
     import dataclasses
     twice = FineNet(dataclasses.replace(stage.net.config, passes=2))
     twice.load_state_dict(stage.net.state_dict())
-    k2 = FineStage(twice).refine(obs, "pick", [refs["block1"]], a.keypoint)
-    again = stage.refine(obs, "pick", [refs["block1"]], k)
+    k2 = FineStage(twice).correct(obs, "pick", [refs["block1"]], a.keypoint)
+    again = stage.correct(obs, "pick", [refs["block1"]], k)
     assert np.allclose(k2.position, again.position, atol=1e-6) and np.allclose(k2.quaternion, again.quaternion, atol=1e-6)
     assert not np.allclose(k2.position, k.position)
     with pytest.raises(ValueError, match="passes"):
         FineConfig(passes=0)
     hand = FineStage(FineNet(FineConfig(cameras=("front",), size=32, window=8, dim=16, width=8, context="front")))
-    assert np.isfinite(hand.refine(obs, "pick", [refs["block1"]], a.keypoint).position).all()
+    assert np.isfinite(hand.correct(obs, "pick", [refs["block1"]], a.keypoint).position).all()
     with pytest.raises(ValueError, match="64 px"):
-        FineStage(FineNet(FineConfig(cameras=("front",), size=64, window=8, dim=16, width=8))).refine(
+        FineStage(FineNet(FineConfig(cameras=("front",), size=64, window=8, dim=16, width=8))).correct(
             obs, "pick", [refs["block1"]], a.keypoint)
 
 
@@ -264,7 +264,7 @@ def test_cli_help_and_build_errors(tmp_path, capsys):
     assert e.value.code == 0
     assert main(["build", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")]) == 2
     assert "nothing" in capsys.readouterr().err
-    assert json.dumps(REFINED)
+    assert json.dumps(FINE_ACTIONS)
     assert main(["build", str(tmp_path / "nothing"), "--out", str(tmp_path / "o"), "--actions", "lift,fly"]) == 2
     assert "unknown fly" in capsys.readouterr().err
     assert main(["train", str(tmp_path / "nothing"), "--out", str(tmp_path / "r"), "--actions", ""]) == 2
@@ -277,7 +277,7 @@ def test_the_committed_fine_stage_loads_and_matches_its_card():
     card = json.loads(path.with_suffix(".json").read_text())
     net, info = load_checkpoint(path)
     assert path.stat().st_size < 30e6 and list(net.config.actions) == card["refines"]
-    assert set(card["refines"]) <= set(REFINED) and "slide-on" not in card["refines"]
+    assert set(card["refines"]) <= set(FINE_ACTIONS) and "slide-on" not in card["refines"]
     # (cards from before FineConfig.passes, .context and .steps lack them: one pass, no context, one step)
     assert {"passes": 1, "context": "", "steps": 1, "descents": [], **card["config"]} == json.loads(json.dumps(net.config.__dict__)) and info["train"] == card["train"]
     from common.checkpoints import verify

@@ -6,7 +6,6 @@ import torch
 
 from policy.model import KeypointNet, PolicyConfig, actions, gram_schmidt, parameter_count, rotation_error_deg
 from policy.model import load_checkpoint, save_checkpoint
-from sim.dataset import DatasetError
 
 TINY = {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2, "patch": 8}
 TINY_PERTAMP = {"size": 16, "cameras": ["front"], "dim": 32, "latents": 8, "layers": 1, "heads": 2, "patch": 8}

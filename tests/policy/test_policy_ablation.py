@@ -1,7 +1,6 @@
 """benchmarks/policy_ablation.py: rows train, score in closed loop, report, and are not rerun."""
 import json
 
-import pytest
 import torch
 
 

@@ -400,21 +400,21 @@ def test_a_refining_locator_anchors_on_its_positions_refined_from_the_full_frame
                        located.predict(obs, lift, refs, 0).keypoint.position)
     with pytest.raises(ValueError, match="refine_actions"):
         policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=config, refine_actions=("fly",))
-    # asking standing kinds to stand needs the objects' types, which the executor then gives
+    # asking standing types to stand needs the objects' types, which the executor then gives
     from dataclasses import replace
 
     from grounding.refine import RISE
     assert policy.load_policy(trained, locator=tmp_path / "g.safetensors").refine.stand == RISE
     standing = policy.load_policy(trained, locator=tmp_path / "g.safetensors", refine=replace(config, stand=RISE),
                                   refine_actions=None)
-    assert standing.needs_kinds and not refining.needs_kinds and not policy.load_policy(trained).needs_kinds
-    kinds = {n: n.rstrip("0123456789") for n in names}
+    assert standing.needs_types and not refining.needs_types and not policy.load_policy(trained).needs_types
+    types = {n: n.rstrip("0123456789") for n in names}
     refined, _ = refine_centres(points, colours, np.stack([refs[n] for n in names]), where[0].double().numpy(),
-                                standing.refine, [kinds[n] for n in names])
+                                standing.refine, [types[n] for n in names])
     expected = torch.as_tensor(refined, dtype=where.dtype)[None][:, [names.index("block1"), names.index("marker1")]]
     with torch.no_grad():
         want = standing.net(mine, torch.tensor([actions().index("lift")]), torch.tensor([0]), expected)["position"][0].numpy()
-    assert np.allclose(standing.predict(obs, lift, refs, 0, kinds=kinds).keypoint.position, want, atol=1e-4)
+    assert np.allclose(standing.predict(obs, lift, refs, 0, types=types).keypoint.position, want, atol=1e-4)
 
 
 @pytest.fixture(scope="module")
@@ -499,21 +499,6 @@ def test_a_whole_scene_policy_with_a_locator_anchors_on_the_grounders_positions_
     assert np.allclose(got, want, atol=1e-4)
     assert not np.allclose(policy.load_policy(whole).predict(obs, Action("lift", "block1", "marker1"), refs, 0).keypoint.position,
                            got, atol=1e-3)
-
-
-def test_a_resumed_log_of_other_columns_is_rewritten_under_the_new_header(tmp_path):
-    from policy.train.trainer import open_log
-    log = tmp_path / "log.csv"
-    log.write_text("step,loss\n1,0.5\n2,0.4\n")
-    with open_log(log, ["step", "loss", "choice"], resuming=True) as f:
-        f.write("3,0.3,0.1\n")
-    assert log.read_text().splitlines() == ["step,loss,choice", "1,0.5,", "2,0.4,", "3,0.3,0.1"]
-    with open_log(log, ["step", "loss", "choice"], resuming=True) as f:       # the same columns: appended
-        f.write("4,0.2,0.1\n")
-    assert log.read_text().splitlines()[-1] == "4,0.2,0.1" and len(log.read_text().splitlines()) == 5
-    with open_log(log, ["step", "loss", "choice"], resuming=False):             # a new run: a new log
-        pass
-    assert log.read_text().splitlines() == ["step,loss,choice"]
 
 
 def test_fine_tuning_widens_a_one_hypothesis_policy(tiny, tmp_path):
