@@ -11,6 +11,8 @@ repeats, one thread by default; rendering the observation is not counted.
 """
 from __future__ import annotations
 
+from grounding import DEFAULT_CHECKPOINT
+
 from common.cli import command_parser
 
 from common.report import fail
@@ -53,7 +55,7 @@ class PerAtom:
 
 def main(argv: list[str] | None = None) -> int:
     ap = command_parser(__doc__)
-    ap.add_argument("--checkpoint", default="grounding/checkpoints/grounder.safetensors")
+    ap.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))
     ap.add_argument("--kinds", default="block,block,block,cup,bowl,lid", help="the scene's objects (sim.scene.random_scene)")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=30)

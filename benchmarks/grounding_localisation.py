@@ -59,13 +59,14 @@ def localisation(model, cache, index: np.ndarray, frames=None) -> dict:
         refined = refine_cached(frames, s["located"], cache)[0][index]
         out["refined"] = {k: (refined - true)[valid][:, i] for i, k in enumerate("xyz")}
         every = refine_cached(frames, s["located"], cache, RefineConfig(skip_types=()))[0][index]
-        types = np.full(true.shape[:2], "", dtype=object)                 # each object slot's kind
+        slot_types = np.full(true.shape[:2], "", dtype=object)            # each object slot's PDDL type
         for r, m in enumerate(index):
             types = cache.episodes[cache.episode_of(int(m))]["types"]
-            types[r, :len(types)] = types
-        types = types[valid]
+            slot_types[r, :len(types)] = types
+        slot_types = slot_types[valid]
         horizontal = lambda c: np.linalg.norm((c - true)[valid][:, :2], axis=1)  # noqa: E731
-        out["types"] = {k: (horizontal(located)[types == k], horizontal(every)[types == k]) for k in sorted(set(types))}
+        out["types"] = {k: (horizontal(located)[slot_types == k], horizontal(every)[slot_types == k])
+                        for k in sorted(set(slot_types))}
     row_of = {int(m): i for i, m in enumerate(index)}
     excess = [(direction_excess(true[r]), direction_excess(np.nan_to_num(located[r]))) for r in range(len(index))]
     for name in ("left", "front"):

@@ -16,6 +16,9 @@ default seeds are the validation trials' (5,000,000+), not the test's.
 """
 from __future__ import annotations
 
+from grounding import DEFAULT_CHECKPOINT as DEFAULT_GROUNDER
+from policy import DEFAULT_CHECKPOINT, DEFAULT_FINE
+
 from common.cli import command_parser
 
 from common.report import command_line, publish
@@ -28,8 +31,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-POLICY, FINE = "policy/checkpoints/policy.safetensors", "policy/checkpoints/fine.safetensors"
-LOCATOR = "grounding/checkpoints/grounder.safetensors"
+POLICY, FINE, LOCATOR = str(DEFAULT_CHECKPOINT), str(DEFAULT_FINE), str(DEFAULT_GROUNDER)
 
 
 def run_trial(job: tuple) -> dict:

@@ -14,6 +14,9 @@ rendering the observation is not counted.
 """
 from __future__ import annotations
 
+from grounding import DEFAULT_CHECKPOINT as DEFAULT_GROUNDER
+from policy import DEFAULT_CHECKPOINT, DEFAULT_FINE
+
 from common.cli import command_parser
 
 from common.report import fail, publish
@@ -47,9 +50,9 @@ def timings(policy, observation, action, references, step: int, repeats: int) ->
 
 def main(argv: list[str] | None = None) -> int:
     ap = command_parser(__doc__)
-    ap.add_argument("--policy", default="policy/checkpoints/policy.safetensors")
-    ap.add_argument("--fine", default="policy/checkpoints/fine.safetensors")
-    ap.add_argument("--locator", default="grounding/checkpoints/grounder.safetensors",
+    ap.add_argument("--policy", default=str(DEFAULT_CHECKPOINT))
+    ap.add_argument("--fine", default=str(DEFAULT_FINE))
+    ap.add_argument("--locator", default=str(DEFAULT_GROUNDER),
                     help="a grounder that places the arguments (rows with it); none: no such rows")
     ap.add_argument("--task", default="stack_blocks")
     ap.add_argument("--refined-task", default="slide_block_to_target",

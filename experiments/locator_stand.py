@@ -13,6 +13,8 @@ more than `--far` off, then every object more than `--far` off in some column.
 """
 from __future__ import annotations
 
+from grounding import DEFAULT_CHECKPOINT
+
 from common.cli import command_parser
 
 from common.report import command_line, publish
@@ -25,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-LOCATOR = "grounding/checkpoints/grounder.safetensors"
+LOCATOR = str(DEFAULT_CHECKPOINT)
 COLUMNS = ("located", "refined", "refined, standing and flat types asked")
 
 

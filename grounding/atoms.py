@@ -20,7 +20,7 @@ CONVERSE = {"right": "left", "behind": "front"}
 
 @lru_cache(maxsize=1)
 def predicates() -> tuple[str, ...]:
-    from sim.torch_data import vocabulary
+    from planner.vocabulary import vocabulary
     return vocabulary()[0]
 
 

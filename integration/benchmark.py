@@ -219,12 +219,13 @@ def plot(results: dict, order: list[str], out: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from integration.loop import LoopConfig
     ap = command_parser(__doc__, prog="python -m integration.benchmark", epilog=1)
     ap.add_argument("--tasks", default="all", help="all | tasks | compositions | comma-separated names")
     ap.add_argument("--episodes", type=int, default=20, help="episodes per task (default 20)")
     ap.add_argument("--grounding", default="oracle")
     ap.add_argument("--policy", default="expert")
-    ap.add_argument("--replans", type=int, default=3)
+    ap.add_argument("--replans", type=int, default=LoopConfig.replans, help=f"replanning budget (default {LoopConfig.replans})")
     ap.add_argument("--disturb", metavar="after=K")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", required=True)

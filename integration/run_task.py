@@ -30,6 +30,7 @@ def parse_disturb(text: str | None) -> int | None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from integration.loop import LoopConfig
     from sim.tasks import composition_names, task_names
     ap = argparse.ArgumentParser(
         prog="python -m integration.run_task", formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -56,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the grounder that places the learned policy's arguments, shown the whole scene (policy.learned; "
                           "default: the learned grounding's checkpoint, else grounding/checkpoints/grounder.safetensors; "
                           "none: the policy's own encoder)")
-    how.add_argument("--replans", type=int, default=3, help="replanning budget (default 3)")
+    how.add_argument("--replans", type=int, default=LoopConfig.replans, help=f"replanning budget (default {LoopConfig.replans})")
     how.add_argument("--disturb", metavar="after=K", help="after the K-th successful action, move a random "
                      "movable object to a free spot (or drop what is held)")
     out = ap.add_argument_group("output")

@@ -54,8 +54,8 @@ DECODER_ONLY = {"ootamp": ("predicate", "decoder", "temperature", "bias"),
 
 
 def actions() -> tuple[str, ...]:
-    """The action names the policy knows (sorted, `sim.torch_data.action_id` order)."""
-    from sim.torch_data import vocabulary
+    """The action names the policy knows (sorted, `planner.vocabulary.action_id` order)."""
+    from planner.vocabulary import vocabulary
     return vocabulary()[2]
 
 

@@ -115,14 +115,9 @@ class PredicateConfig:
 
 @lru_cache(maxsize=1)
 def domain_vocabulary() -> tuple[dict[str, int], frozenset[str]]:
-    """(predicate -> arity, concrete object kinds) of the tabletop domain."""
-    from planner.pddl import load_domain
-
-    domain = load_domain("tabletop")
-    arity = {name: len(params) for name, params in domain.predicates.items()}
-    parents = set(domain.types.values())
-    kinds = frozenset(t for t in domain.types if t not in parents)
-    return arity, kinds
+    """(predicate -> arity, concrete object types) of the tabletop domain (`planner.vocabulary`)."""
+    from planner.vocabulary import concrete_types, vocabulary
+    return vocabulary()[1], concrete_types()
 
 
 def _check_name_kind(name: object, kind: object) -> None:

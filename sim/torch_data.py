@@ -13,32 +13,14 @@ int64 instance ids, cameras in the file's order. Files are opened lazily in each
 """
 from __future__ import annotations
 
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset, WeightedRandomSampler
 
+from planner.vocabulary import action_id, predicate_id, vocabulary
 from sim.dataset import DatasetError, EpisodeFile, episode_files
-
-
-@lru_cache(maxsize=1)
-def vocabulary() -> tuple[tuple[str, ...], dict[str, int], tuple[str, ...]]:
-    """(predicate names, predicate -> arity, action names) of the tabletop domain, sorted."""
-    from planner.pddl import load_domain
-
-    d = load_domain("tabletop")
-    arity = {p: len(a) for p, a in d.predicates.items()}
-    return tuple(sorted(arity)), arity, tuple(sorted(s.name for s in d.schemas))
-
-
-def predicate_id(name: str) -> int:
-    return vocabulary()[0].index(name)
-
-
-def action_id(name: str) -> int:
-    return vocabulary()[2].index(name)
 
 
 class _Episodes:

@@ -16,7 +16,7 @@ unfinished and resumes). M observations, C cameras, S pixels, E episodes, N_MAX 
     poses.npy      (M, N_MAX, 4, 4) float32, half_extents.npy (M, N_MAX, 3) float32  (supervision only)
     mask.npy       (M, C, S, S)    uint8    object slot + 1 of each pixel (0: table, robot, particles),
                                             nearest-neighbour like depth (supervision only)
-    action.npy     (M, 3)          int16    the current action: its id (`sim.torch_data.action_id`)
+    action.npy     (M, 3)          int16    the current action: its id (`planner.vocabulary.action_id`)
                                             and its arguments' object slots (-1: none)
     keypoint.npy   (M, 8)          float32  the next keypoint: position (3), quaternion w x y z (4),
                                             gripper open (1): the policy's target
@@ -179,7 +179,7 @@ def build(data: str | Path, out: str | Path, config: CacheConfig = CacheConfig()
 def _actions(texts, objects: list[str]) -> np.ndarray:
     """(T,) action texts -> (T, 3) int16: action id, argument slots (-1: none)."""
     from planner import Action
-    from sim.torch_data import action_id
+    from planner.vocabulary import action_id
     out = np.full((len(texts), 3), -1, np.int16)
     cache: dict = {}
     for t, text in enumerate(texts):

@@ -29,7 +29,7 @@ import shutil
 import sys
 from pathlib import Path
 
-CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
+from grounding import CHECKPOINTS
 
 
 def default_caches(data: Path, size: int, hard: str | None = None, progress: bool = True,

@@ -13,6 +13,8 @@ coarse policy can be run on the same observation); `index.json` is written last.
 """
 from __future__ import annotations
 
+from policy import DEFAULT_CHECKPOINT, DEFAULT_FINE
+
 from common.cli import command_parser
 
 from common.report import fail
@@ -405,7 +407,7 @@ def medians(fine_cm, fine_deg, coarse_cm, coarse_deg) -> dict:
             "coarse_cm": float(np.median(coarse_cm)), "coarse_deg": float(np.median(coarse_deg))}
 
 
-def install(run: str | Path, test: str, policy: str | Path, to: str | Path = "policy/checkpoints/fine.safetensors",
+def install(run: str | Path, test: str, policy: str | Path, to: str | Path = DEFAULT_FINE,
             command: str | None = None, only: tuple[str, ...] | None = None, why: str = "", passes: int = 1,
             only_descents: tuple[str, ...] | None = None) -> dict:
     """Write RUN/best.safetensors to `to` with its card (`to` .json): config, training, data, budget
@@ -587,8 +589,8 @@ def main(argv: list[str] | None = None) -> int:
     i = sub.add_parser("install", help="commit a run's best checkpoint as the fine stage, with its card")
     i.add_argument("run", help="a training directory of python -m policy.train.fine train")
     i.add_argument("--test", required=True, help="comma-separated fine caches of the test split")
-    i.add_argument("--policy", default="policy/checkpoints/policy.safetensors", help="the coarse policy it refines")
-    i.add_argument("--to", default="policy/checkpoints/fine.safetensors")
+    i.add_argument("--policy", default=str(DEFAULT_CHECKPOINT), help="the coarse policy it refines")
+    i.add_argument("--to", default=str(DEFAULT_FINE))
     i.add_argument("--command", dest="made_by", help="the command that trained it (default: as the run recorded it)")
     i.add_argument("--only", help="comma-separated actions it is to refine (default: all it learned)")
     i.add_argument("--only-descents", help="comma-separated actions whose keypoint after the approach it is to refine "

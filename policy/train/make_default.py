@@ -30,8 +30,10 @@ import shutil
 import sys
 from pathlib import Path
 
-CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
-GROUNDER = Path(__file__).resolve().parents[1] / "grounding" / "checkpoints" / "ootamp.safetensors"
+from grounding import CHECKPOINTS as GROUNDING_CHECKPOINTS
+from policy import CHECKPOINTS
+
+GROUNDER = GROUNDING_CHECKPOINTS / "ootamp.safetensors"     # the encoder a policy starts from
 
 
 def dagger_cache(root: Path, size: int, progress: bool, caches: Path = Path("data/cache")) -> Path:
@@ -45,8 +47,8 @@ def dagger_cache(root: Path, size: int, progress: bool, caches: Path = Path("dat
 def relative(path: str) -> str:
     """`path` relative to the repository when it lies inside it (a card must not name this machine's paths)."""
     p = Path(path).resolve()
-    top = Path(__file__).resolve().parents[1]
-    return str(p.relative_to(top)) if p.is_relative_to(top) else path
+    from common.report import ROOT
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else path
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -43,7 +43,7 @@ def test_cache_matches_the_episode_files(dataset, tmp_path):
             # the policy's view: current action, its arguments' slots, the next keypoint, progress
             lo, hi = e["start"], e["start"] + e["steps"]
             from planner import Action
-            from sim.torch_data import action_id
+            from planner.vocabulary import action_id
             for t in range(0, e["steps"], 5):
                 a = Action.parse(ep.array("action/text")[t].decode())
                 row = cache.array("action")[lo + t]

@@ -36,7 +36,7 @@ def test_tiny_grounder_errors_per_axis_and_dead_band_bins(tiny_demos, tmp_path, 
     refined = again["refined"]
     assert all(len(refined[k]) == n_obj and np.isfinite(refined[k]).all() for k in "xyz")
     assert np.array_equal(refined["z"], again["axes"]["z"])                         # the height stays
-    assert sum(len(located) for located, _ in again["kinds"].values()) == n_obj      # every object under its kind
+    assert sum(len(located) for located, _ in again["types"].values()) == n_obj      # every object under its kind
     assert "| kind | objects |" in script.markdown(again, "t", "cmd")
     assert script.main([str(tmp_path / "none.safetensors"), "--data", str(tmp_path / "cache")]) == 2
     assert "none.safetensors" in capsys.readouterr().err

@@ -213,10 +213,10 @@ def test_the_learned_policy_refines_only_the_first_keypoint_of_an_action_it_know
         def __init__(self):
             self.calls = []
 
-        def refines(self, action_name, step):
+        def corrects(self, action_name, step):
             return action_name == "pick" and step == 0
 
-        def refine(self, observation, action_name, references, keypoint, step):
+        def correct(self, observation, action_name, references, keypoint, step):
             self.calls.append((action_name, len(references)))
             return Keypoint(keypoint.position + [0.0, 0.0, 0.5], keypoint.quaternion, keypoint.gripper_open)
 

@@ -219,7 +219,8 @@ def test_torch_datasets_and_stats(tmp_path):
     import torch
 
     from sim.stats import main as stats_main
-    from sim.torch_data import GroundingDataset, PolicyDataset, action_id, predicate_id
+    from planner.vocabulary import action_id, predicate_id
+    from sim.torch_data import GroundingDataset, PolicyDataset
 
     recs = [synthetic_record(seed=s, steps=4) for s in (1, 2)]
     for i, r in enumerate(recs):
