@@ -245,7 +245,7 @@ class FrameCache:
         return self.array("state")[off:off + a].astype(bool)
 
 
-class _Stacked:
+class StackedArrays:
     """Read-only rows of several arrays stacked along axis 0 (trailing axes zero-padded to the
     largest): what `ConcatCache.array` returns; indexing gives numpy arrays."""
 
@@ -297,7 +297,7 @@ class ConcatCache(FrameCache):
 
     def array(self, name: str):
         if name not in self._arrays:
-            self._arrays[name] = _Stacked([c.array(name) for c in self.parts])
+            self._arrays[name] = StackedArrays([c.array(name) for c in self.parts])
         return self._arrays[name]
 
 

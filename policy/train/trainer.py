@@ -57,7 +57,7 @@ from torch.nn import functional as F
 from grounding.inputs import scene_arrays
 from grounding.train.augment import augment as augment_scene
 from grounding.train.cache import FrameCache, open_caches
-from grounding.train.trainer import TrainConfig as _GroundingTrainConfig
+from grounding.train.trainer import TrainConfig as GroundingTrainConfig
 from grounding.train.trainer import episode_observations, held_out_episodes, mask_targets
 from policy.model import (
     DECODER_ONLY,
@@ -105,7 +105,7 @@ class TrainConfig:
     seed: int = 0
 
     def __post_init__(self):
-        _GroundingTrainConfig(schedule=self.schedule)       # validates the schedule
+        GroundingTrainConfig(schedule=self.schedule)       # validates the schedule
         if not 0.0 <= self.keypoint_share <= 1.0:
             raise ValueError(f"TrainConfig.keypoint_share: in [0, 1], got {self.keypoint_share}")
         if self.batch < 1 or self.eval_every < 1:
@@ -124,7 +124,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: heat_weight >= 0 and heat_sigma > 0, got {self.heat_weight}, {self.heat_sigma}")
 
     def lr_at(self, progress: float) -> float:
-        return _GroundingTrainConfig(lr=self.lr, schedule=self.schedule).lr_at(progress)
+        return GroundingTrainConfig(lr=self.lr, schedule=self.schedule).lr_at(progress)
 
 
 @dataclass(frozen=True)

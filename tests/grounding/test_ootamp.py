@@ -19,7 +19,7 @@ from sim.predicates import all_ground_atoms
 TINY = {"size": 16, "cameras": ["front"], "dim": 32, "layers": 1, "heads": 2, "patch": 8}
 
 
-def _scene(B=2, N=3, C=1, S=16):
+def tiny_scene(B=2, N=3, C=1, S=16):
     g = torch.Generator().manual_seed(0)
     return {"rgb": torch.rand(B, C, 3, S, S, generator=g), "depth": torch.rand(B, C, 1, S, S, generator=g) + 0.5,
             "xyz": torch.rand(B, C, 3, S, S, generator=g), "robot": torch.rand(B, 8, generator=g),
@@ -45,7 +45,7 @@ def test_rows_cover_arities_0_to_2_and_converse_pairs():
 def test_shapes_masking_and_absent_objects(depth, locate):
     torch.manual_seed(0)
     model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",), "depth": depth, "locate": locate})).eval()
-    scene = _scene()
+    scene = tiny_scene()
     objects = ["block1", "block2", "bowl1"]
     rows = atom_rows(all_ground_atoms({o: "block" if "block" in o else "bowl" for o in objects}), objects, True)
     rows = torch.stack([rows, rows])
@@ -62,7 +62,7 @@ def test_shapes_masking_and_absent_objects(depth, locate):
 
 def test_positions_are_inside_the_lifted_points():
     model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",)})).eval()
-    scene = _scene()
+    scene = tiny_scene()
     _, where = model(scene, torch.full((2, 1, 3), -1))
     assert (where >= 0).all() and (where <= 1).all()      # a convex combination of points in [0, 1]^3
 
@@ -104,7 +104,7 @@ def test_a_tiny_model_overfits_a_tiny_dataset(tiny_cache, tmp_path):
 @pytest.mark.parametrize("stride", [2, 4])
 def test_locate_attends_over_cells_of_its_stride(stride):
     model = OOTAMP(OOTAMPConfig(**{**TINY, "cameras": ("front",), "locate_stride": stride})).eval()
-    _, _, enc = model(_scene(S=16), torch.full((2, 1, 3), -1), extras=True)
+    _, _, enc = model(tiny_scene(S=16), torch.full((2, 1, 3), -1), extras=True)
     assert enc["attention"].shape == (2, 3, 1, 16 // stride, 16 // stride)
     assert (model.fine is not None) == (stride == 2)
     with pytest.raises(ValueError, match="locate_stride"):
@@ -123,7 +123,7 @@ def test_a_checkpoint_from_before_locate_stride_loads_at_stride_4(tmp_path):
     back, _ = load_checkpoint(tmp_path / "old.safetensors")
     assert back.config.locate_stride == 4
     rows = torch.tensor([[[predicate_index("on"), 0, 1]]] * 2)
-    assert torch.equal(model(_scene(), rows)[0], back(_scene(), rows)[0])
+    assert torch.equal(model(tiny_scene(), rows)[0], back(tiny_scene(), rows)[0])
 
 
 def test_checkpoint_round_trip_and_bad_files(tmp_path):
@@ -134,7 +134,7 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
     back, extra = load_checkpoint(tmp_path / "m.safetensors")
     rows = torch.tensor([[[predicate_index("on"), 0, 1], [predicate_index("free"), -1, -1]]] * 2)
     assert extra == {"note": 1}
-    assert torch.equal(model(_scene(), rows)[0], back(_scene(), rows)[0])
+    assert torch.equal(model(tiny_scene(), rows)[0], back(tiny_scene(), rows)[0])
     (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 64)
     with pytest.raises(CheckpointError, match=r"bad\.safetensors"):
         load_checkpoint(tmp_path / "bad.safetensors")

@@ -10,7 +10,7 @@ from grounding.atoms import atom_rows, predicate_index, predicates
 from grounding.pertamp import PerTAMP, PerTAMPConfig
 from grounding.models import load_checkpoint, save_checkpoint
 from sim.predicates import all_ground_atoms
-from test_ootamp import _scene, assert_live_path_matches_the_cache, tiny_cache  # noqa: F401  (tiny_cache: the shared frame-cache fixture)
+from test_ootamp import tiny_scene, assert_live_path_matches_the_cache, tiny_cache  # noqa: F401  (tiny_cache: the shared frame-cache fixture)
 
 TINY = {"size": 16, "cameras": ["front"], "dim": 32, "latents": 8, "layers": 1, "heads": 2, "patch": 8}
 OBJECTS = {"block1": "block", "block2": "block", "bowl1": "bowl"}
@@ -49,13 +49,13 @@ def test_config_is_checked_and_the_defaults_are_the_documented_size():
     assert 200_000 <= sum(p.numel() for p in model.parameters()) <= 420_000
     assert model.temperature.shape == (len(predicates()),)
     with pytest.raises(ValueError, match="cameras"):
-        model(_scene(S=16), _rows())
+        model(tiny_scene(S=16), _rows())
 
 
 @pytest.mark.parametrize("depth, locate", [(True, True), (False, True), (True, False), (False, False)])
 def test_shapes_masking_and_absent_objects(depth, locate):
     model = _model(depth=depth, locate=locate)
-    scene, rows = _scene(), _rows()
+    scene, rows = tiny_scene(), _rows()
     arity = (rows[..., 1:] >= 0).sum(-1)
     assert {0, 1, 2} <= set(arity[rows[..., 0] >= 0].tolist())
     logits, where, enc = model(scene, rows, extras=True)
@@ -83,7 +83,7 @@ def test_shapes_masking_and_absent_objects(depth, locate):
 
 def test_one_forward_decodes_every_row_independently():
     model = _model()
-    scene, rows = _scene(), _rows()
+    scene, rows = tiny_scene(), _rows()
     passes = []
     model.stem.register_forward_hook(lambda *_: passes.append(1))
     model.references.register_forward_hook(lambda *_: passes.append(1))
@@ -96,13 +96,13 @@ def test_one_forward_decodes_every_row_independently():
 
 
 def test_positions_are_inside_the_lifted_points():
-    _, where = _model()(_scene(), torch.full((2, 1, 3), -1))
+    _, where = _model()(tiny_scene(), torch.full((2, 1, 3), -1))
     assert (where >= 0).all() and (where <= 1).all()      # a convex combination of points in [0, 1]^3
 
 
 def test_temperature_divides_the_logits_by_predicate():
     model = _model()
-    scene, rows = _scene(), _rows()
+    scene, rows = tiny_scene(), _rows()
     logits, _ = model(scene, rows)
     model.temperature[predicate_index("on")] = 2.0
     scaled, _ = model(scene, rows)
@@ -113,7 +113,7 @@ def test_temperature_divides_the_logits_by_predicate():
 def test_a_tiny_model_overfits_a_handful_of_random_observations():
     torch.manual_seed(0)
     model = PerTAMP(PerTAMPConfig(**TINY))
-    scene = _scene(B=4)
+    scene = tiny_scene(B=4)
     scene["count"] = torch.tensor([3, 2, 3, 2])
     rows = torch.cat([_rows(), _rows()])
     valid = rows[..., 0] >= 0
@@ -142,7 +142,7 @@ def test_checkpoint_round_trip(tmp_path):
     save_checkpoint(tmp_path / "m.safetensors", model, "pertamp", {"note": 1})
     back, extra = load_checkpoint(tmp_path / "m.safetensors")
     assert isinstance(back, PerTAMP) and back.config == model.config and extra == {"note": 1}
-    (a, pa), (b, pb) = model(_scene(), _rows()), back(_scene(), _rows())
+    (a, pa), (b, pb) = model(tiny_scene(), _rows()), back(tiny_scene(), _rows())
     assert torch.equal(a, b) and torch.equal(pa, pb)
 
 

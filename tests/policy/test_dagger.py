@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from grounding.train.cache import CacheConfig, ConcatCache, FrameCache, _Stacked, build, open_caches
+from grounding.train.cache import CacheConfig, ConcatCache, FrameCache, StackedArrays, build, open_caches
 from policy.train.dagger import DaggerConfig, episode, main
 from policy.executor import Prediction
 from policy.train.trainer import policy_samples
@@ -88,7 +88,7 @@ def test_dagger_episodes_cache_and_concatenate_with_others(episodes):
 
 def test_stacked_arrays_pad_their_trailing_axes():
     a, b = np.ones((2, 3)), np.full((3, 5), 2.0)
-    st = _Stacked([a, b])
+    st = StackedArrays([a, b])
     assert st.shape == (5, 5) and len(st) == 5
     got = st[np.array([4, 0])]
     assert np.array_equal(got[0], [2.0] * 5) and np.array_equal(got[1], [1, 1, 1, 0, 0])

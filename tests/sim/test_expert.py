@@ -135,7 +135,7 @@ def test_pour_rolls_joint_7_down_where_both_rolls_reach():
     """POUR_ROLLS: the demonstrations take one roll (joint 7 turning down, away from the limit the
     side pick leaves it near), so the first keypoint sits on one side of the hand, not on either."""
     from pydrake.math import RotationMatrix
-    from sim.expert import Context, _pour
+    from sim.expert import GENERATORS, Context
     from sim.keypoint import quaternion_to_matrix
     task = get_task("pour_from_cup_to_cup")
     scene = task.scene(1)                       # a scene where either roll is reachable
@@ -147,7 +147,7 @@ def test_pour_rolls_joint_7_down_where_both_rolls_reach():
     assert plan[1].name == "pour"
     ctx = Context(expert, [])
     R0 = ctx.ee[:3, :3]
-    segments = _pour(ctx, plan[1].args)
+    segments = GENERATORS["pour"](ctx, plan[1].args)
     tilt = quaternion_to_matrix(segments[1].keypoint.quaternion)
     rel = R0.T @ tilt                            # a roll about the hand's own z
     assert abs(rel[2, 2] - 1) < 1e-6 and np.arctan2(rel[1, 0], rel[0, 0]) < 0
