@@ -326,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--max-steps", type=int)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=TrainConfig.seed)
     ap.add_argument("--batch", type=int, default=TrainConfig.batch)
     ap.add_argument("--natural", action="store_true", help="natural class frequencies (default: balanced)")
     ap.add_argument("--config", default="{}", help='model config overrides as JSON, e.g. \'{"depth": false}\'')

@@ -566,13 +566,13 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("data", help="comma-separated fine caches")
     t.add_argument("--out", required=True)
     t.add_argument("--minutes", type=float, default=30.0)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=int, default=FineTrainConfig.seed)
     t.add_argument("--lr", type=float, default=FineTrainConfig.lr)
     t.add_argument("--batch", type=int, default=FineTrainConfig.batch)
     t.add_argument("--window", type=int, default=FineConfig.window)
     t.add_argument("--noise", type=float, default=FineConfig.noise, help="m: training coarse-position noise per axis")
     t.add_argument("--context", default="", help="a hand camera whose whole frame also conditions the stage (wrist)")
-    t.add_argument("--steps", type=int, default=1, help="2: also the keypoint after the approach (caches of policy.descents)")
+    t.add_argument("--steps", type=int, default=FineConfig.steps, help="2: also the keypoint after the approach (caches of policy.descents)")
     t.add_argument("--init", help="a fine stage of the same architecture to start from (warm start)")
     t.add_argument("--actions", default=",".join(FINE_ACTIONS),
                    help=f"comma-separated actions it refines (FineConfig.actions; default: {','.join(FINE_ACTIONS)})")
@@ -596,7 +596,7 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("--only-descents", help="comma-separated actions whose keypoint after the approach it is to refine "
                                            "(default: all it learned; '' none)")
     i.add_argument("--why", default="", help="how --only and --passes were chosen (written to the card)")
-    i.add_argument("--passes", type=int, default=1, help="refinements in turn at inference, each centred on the last")
+    i.add_argument("--passes", type=int, default=FineConfig.passes, help="refinements in turn at inference, each centred on the last")
     args = ap.parse_args(argv)
     try:
         if args.command == "build":

@@ -615,7 +615,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="run directory (checkpoints, log.csv)")
     ap.add_argument("--minutes", type=float, default=60.0, help="time budget (the cosine schedule spans it)")
     ap.add_argument("--max-steps", type=int, help="stop after this many steps (the schedule spans them)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=TrainConfig.seed)
     ap.add_argument("--batch", type=int, default=TrainConfig.batch)
     ap.add_argument("--eval-every", type=int, default=TrainConfig.eval_every)
     ap.add_argument("--val-fraction", type=float, default=TrainConfig.val_fraction)
