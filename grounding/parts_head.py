@@ -18,7 +18,6 @@ in the head's metadata).
 """
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from functools import lru_cache
@@ -166,7 +165,8 @@ class PartsHead(nn.Module):
 
 
 def sha256_16(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+    from common.checkpoints import sha256_file
+    return sha256_file(path)[:16]
 
 
 def head_path(checkpoint: str | Path) -> Path:

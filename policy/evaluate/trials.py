@@ -24,7 +24,6 @@ actions of one task are measured on the same scenes.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 import traceback
@@ -138,11 +137,8 @@ def load(checkpoint: str, fine: str | None = None, locator: str | None = None, l
 def checkpoint_id(checkpoint: str) -> str:
     if checkpoint == EXPERT:
         return EXPERT
-    h = hashlib.sha256()
-    with open(checkpoint, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()[:16]
+    from common.checkpoints import sha256_file
+    return sha256_file(checkpoint)[:16]
 
 
 def effects_gap(domain, objects, before, action, after) -> tuple[list[str], list[str]]:
