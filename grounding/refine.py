@@ -45,6 +45,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from sim.cameras import scene_points
+
 
 @dataclass(frozen=True)
 class RefineConfig:
@@ -123,25 +125,6 @@ class Parts(NamedTuple):
     extents: np.ndarray
     shapes: np.ndarray
     table: np.ndarray | float
-
-
-def scene_points(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World points (P, 3) float32 and their colours (P, 3) uint8 of every pixel with depth, over the
-    cameras: rgb (C, H, W, 3) uint8, depth (C, H, W) metres (0: no return), K (C, 3, 3), X_WC (C, 4, 4)."""
-    points, colours = [], []
-    for c in range(len(rgb)):
-        d = np.asarray(depth[c], np.float32)
-        v, u = np.nonzero(d > 0)
-        z = d[v, u]
-        k = np.asarray(K[c], np.float32)
-        xyz = np.stack([(u.astype(np.float32) + 0.5 - k[0, 2]) * z / k[0, 0],
-                        (v.astype(np.float32) + 0.5 - k[1, 2]) * z / k[1, 1], z])
-        X = np.asarray(X_WC[c], np.float32)
-        points.append((X[:3, :3] @ xyz + X[:3, 3:4]).T)
-        colours.append(np.asarray(rgb[c], np.uint8)[v, u])
-    if not points:
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
-    return np.concatenate(points), np.concatenate(colours)
 
 
 def reference_colours(reference: np.ndarray, config: RefineConfig = RefineConfig()) -> np.ndarray:

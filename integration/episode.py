@@ -228,6 +228,7 @@ def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str |
             from sim.viewer import start_recording
             start_recording(world)
     world.step(SETTLE)
+    world.seal()     # truth only where declared: the oracle, the expert, a disturbance, the scorer (sim.world)
     references = {}
     if grounder_needs_images or spec.policy == "learned":
         from sim.references import canonical_views

@@ -59,7 +59,8 @@ class OracleGrounder:
 
     def ground(self, observation, objects, references) -> dict[Atom, float]:
         from sim.predicates import all_ground_atoms, true_atoms
-        true = true_atoms(self.world.snapshot())
+        with self.world.privileged("oracle"):
+            true = true_atoms(self.world.snapshot())
         return {a: float(a in true) for a in all_ground_atoms(objects)}
 
 
@@ -76,10 +77,12 @@ class ExpertExecutor:
         from sim.expert import Expert
         from sim.motion import MotionFailure
         if self._expert is None or self._expert.world is not world:
-            self._expert = Expert(world, seed=self.seed, record=False)
+            with world.privileged("expert"):
+                self._expert = Expert(world, seed=self.seed, record=False)
         t0 = world.time
         try:
-            trace = self._expert.execute([action], then=upcoming)
+            with world.privileged("expert"):
+                trace = self._expert.execute([action], then=upcoming)
         except MotionFailure as err:
             return Outcome(False, err.cause, str(err), sim_seconds=world.time - t0)
         except (ValueError, KeyError, RuntimeError) as err:   # e.g. an action that a wrong grounding

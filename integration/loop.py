@@ -74,6 +74,9 @@ class EpisodeResult:
                                                                "execute": 0.0})
     sim_seconds: float = 0.0         # simulated time of the episode (physics)
     wall_seconds: float = 0.0        # the whole episode, world building included
+    truth_reads: dict[str, int] = field(default_factory=dict)
+    """Reads of the simulator's truth by use (`sim.world.PRIVILEGED_USES`): learned + learned
+    reads only for disturbances and the scorer."""
 
     @property
     def overhead(self) -> float:
@@ -199,6 +202,10 @@ class Episode:
         names when there is one), and set it down upright at a free spot on the table in the
         robot's reach, contents and all. (A plain drop from the carrying height flips lids and
         spills cups: the goal becomes unreachable, which tests physics, not the monitor.)"""
+        with self.world.privileged("disturbance"):
+            self._disturb()
+
+    def _disturb(self) -> None:
         from sim.predicates import true_atoms
         world = self.world
         snap = world.snapshot()
@@ -282,7 +289,8 @@ class Episode:
                 plan = None
         finally:
             from sim.predicates import true_atoms
-            truth = true_atoms(self.world.snapshot())
+            with self.world.privileged("scorer"):
+                truth = true_atoms(self.world.snapshot())
             r.achieved = holds(self.goal, truth)
             r.false_success = r.believed and not r.achieved
             r.success = r.believed and r.achieved
@@ -290,6 +298,7 @@ class Episode:
                 missing = [str(g) for g in self.goal if not g.holds(truth)]
                 r.reason, r.cause = f"false success: the simulator says {' '.join(missing)} does not hold", "false_success"
             r.sim_seconds = self.world.time - sim_start
+            r.truth_reads = dict(sorted(self.world.privileged_uses.items()))
             r.wall_seconds += time.perf_counter() - t_start
             self.emit("end", **{k: v for k, v in r.to_dict().items() if k != "plans"})
         return r

@@ -5,7 +5,8 @@
 
 Each round: observe, ask the policy for the next end-effector keypoint and whether the action is
 done; stop when it says done, else move there with the motion planner
-(`sim.motion.MotionPlanner.move_to_keypoint`: IK, a path, physics) and go on. Moves are the
+(`sim.motion.MotionPlanner.move_to_keypoint`: IK, a path around the obstacles that the cameras'
+depth shows (`sim.obstacles`), physics) and go on. Moves are the
 expert's kinds (`sim.expert`, `linear_move`): a collision-free transit to an action's first
 keypoint, straight lines after it; actions that start with the hand on a fixture's handle
 (`STRAIGHT_FROM_START`) move in straight lines throughout. An unreachable keypoint ends the action
@@ -47,6 +48,7 @@ import numpy as np
 from planner import Action
 from sim.cameras import Observation
 from sim.keypoint import Keypoint
+from sim.obstacles import PerceptionConfig
 from common.outcome import KEYPOINT_BUDGET, Outcome
 
 EXPERT_KEYPOINTS: dict[str, int] = {
@@ -157,13 +159,16 @@ class PolicyExecutor:
     name = "learned"
 
     def __init__(self, policy: KeypointPolicy, config: ExecutorConfig = ExecutorConfig(), seed: int = 0,
-                 monitor=None):
+                 monitor=None, perception: PerceptionConfig | None = PerceptionConfig()):
         """`monitor`: whether an action's effects hold, `holds(observation, action, objects, references)`
-        (`policy.monitor.EffectsMonitor`), for trying `retry_actions` again; None: never again."""
+        (`policy.monitor.EffectsMonitor`), for trying `retry_actions` again; None: never again.
+        `perception`: how the motion planner sees the obstacles from the cameras' depth
+        (`sim.obstacles`); None plans around the simulator's objects (privileged, for comparison only)."""
         self.policy = policy
         self.config = config
         self.seed = seed
         self.monitor = monitor
+        self.perception = perception
         self._motion = None
 
     def looks_again(self, action_name: str) -> bool:
@@ -192,7 +197,7 @@ class PolicyExecutor:
                 references: Mapping[str, np.ndarray] | None = None) -> Outcome:
         from sim.motion import MotionFailure, MotionPlanner
         if self._motion is None or self._motion.world is not world:
-            self._motion = MotionPlanner(world, seed=self.seed)
+            self._motion = MotionPlanner(world, seed=self.seed, perception=self.perception)
         refs = dict(references or {})    # every object's: a policy may look at the whole scene (policy.learned)
         budget = self.budget(action)
         t0 = world.time

@@ -130,6 +130,25 @@ def render_cameras(width: int, height: int, fov_y: float, near: float, far: floa
     return ColorRenderCamera(core, False), DepthRenderCamera(core, DepthRange(*depth_range))
 
 
+def scene_points(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points (P, 3) float32 and their colours (P, 3) uint8 of every pixel with depth, over the
+    cameras: rgb (C, H, W, 3) uint8, depth (C, H, W) metres (0: no return), K (C, 3, 3), X_WC (C, 4, 4)."""
+    points, colours = [], []
+    for c in range(len(rgb)):
+        d = np.asarray(depth[c], np.float32)
+        v, u = np.nonzero(d > 0)
+        z = d[v, u]
+        k = np.asarray(K[c], np.float32)
+        xyz = np.stack([(u.astype(np.float32) + 0.5 - k[0, 2]) * z / k[0, 0],
+                        (v.astype(np.float32) + 0.5 - k[1, 2]) * z / k[1, 1], z])
+        X = np.asarray(X_WC[c], np.float32)
+        points.append((X[:3, :3] @ xyz + X[:3, 3:4]).T)
+        colours.append(np.asarray(rgb[c], np.uint8)[v, u])
+    if not points:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+    return np.concatenate(points), np.concatenate(colours)
+
+
 @dataclass(frozen=True)
 class CameraImage:
     """One camera's images at one instant."""
@@ -137,7 +156,7 @@ class CameraImage:
     name: str
     rgb: np.ndarray        # (H, W, 3) uint8
     depth: np.ndarray      # (H, W) float32 metres; 0 = no return within range
-    mask: np.ndarray       # (H, W) int16 instance ids (0 = background / unnamed)
+    mask: np.ndarray | None   # (H, W) int16 instance ids (0 = background / unnamed); None from a sealed world
     K: np.ndarray          # (3, 3) intrinsics
     X_WC: np.ndarray       # (4, 4) world-from-camera
 
@@ -155,7 +174,11 @@ class Observation:
     time: float
 
     def mask(self, camera: str, name: str) -> np.ndarray:
-        """Boolean mask of instance `name` in `camera`'s image."""
+        """Boolean mask of instance `name` in `camera`'s image (truth: a sealed world gives none)."""
+        if self.cameras[camera].mask is None:
+            from sim.world import TruthSealed
+            raise TruthSealed(f"mask({camera!r}, {name!r}): instance masks are truth; a sealed world's "
+                              "observation carries none")
         try:
             k = self.instances.index(name) + 1
         except ValueError:

@@ -10,8 +10,11 @@ Two kinds of motion reach a keypoint:
 - *transit* (long moves): IK for the keypoint pose (Drake `InverseKinematics` via
   `sim.kinematics.PandaKinematics`, restarts from random seeds until the goal is collision-free),
   then a collision-free joint path: the straight joint segment if free, else RRT-Connect on
-  `pydrake.planning.SceneGraphCollisionChecker` over a model of the Panda and every object at its
-  current pose (a held object rides on the hand as its bounding box), then random shortcutting;
+  `pydrake.planning.SceneGraphCollisionChecker` over a model of the Panda and the obstacles, then
+  random shortcutting. The obstacles are every object at its current pose (a held object rides on
+  the hand as its bounding box): the simulator's, for the privileged expert, or with `perception`
+  what the cameras see (`sim.obstacles.perceive`: depth only, the held object from the points in the
+  hand), for the learned policy;
 - *linear* (approach, contact and retreat moves, short): the grasp frame follows a straight line
   (positions interpolated, rotations slerped) by IK every `linear_step` metres (and every
   `linear_angle_step` radians of hand rotation) seeded by the last
@@ -26,7 +29,7 @@ A gripper change (the keypoint's `gripper_open` differs from the command) happen
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 from pydrake.geometry import Box, CollisionFilterDeclaration, GeometrySet, RenderLabel
@@ -37,6 +40,9 @@ from sim import objects as lib
 from sim.keypoint import Keypoint, quaternion_to_matrix
 from sim.kinematics import PandaKinematics
 from sim.scene import GRIPPER_MAX, HOME_Q
+
+if TYPE_CHECKING:
+    from sim.obstacles import PerceptionConfig
 
 FAILURE_CAUSES = ("ik_infeasible", "no_path", "slipped", "success_false", "no_plan", "unsupported", "error")
 """Why an expert episode fails; `sim.generate` counts failures by these names."""
@@ -85,9 +91,14 @@ Sampler = Callable[[], None]
 class MotionPlanner:
     """IK + collision-free paths for `world`'s Panda, executed in `world` (see the module doc)."""
 
-    def __init__(self, world, config: MotionConfig = MotionConfig(), seed: int = 0):
+    def __init__(self, world, config: MotionConfig = MotionConfig(), seed: int = 0,
+                 perception: "PerceptionConfig | None" = None):
         self.world = world
         self.config = config
+        self.perception = perception
+        """None: plan around the simulator's objects (privileged: the expert); else around what
+        the cameras see (`sim.obstacles`), as the learned policy does."""
+        self.last_obstacles = None
         self.rng = np.random.default_rng(seed)
         self.kin = PandaKinematics(world.urdf, world.scene.table_height)
         self.lower, self.upper = self.kin.lower, self.kin.upper
@@ -102,9 +113,10 @@ class MotionPlanner:
 
     # --- collision model -------------------------------------------------------------------------
     def _checker(self):
-        """A checker over the Panda and every object at its current pose; a held object is a box
-        on the hand. Returns (checker, q template, arm position indices)."""
-        world, snap = self.world, self.world.snapshot()
+        """A checker over the Panda, the table and the obstacles (the simulator's objects, or what
+        the cameras see with `perception`); a held object is a box on the hand. Returns (checker,
+        q template, arm position indices)."""
+        world = self.world
         b = RobotDiagramBuilder(time_step=0.0)
         plant = b.plant()
         panda = b.parser().AddModels(str(world.urdf))[0]
@@ -114,15 +126,10 @@ class MotionPlanner:
         lib.add_object(plant, "table", lib.table_model(), kind="table", color=lib.TABLE_COLOR,
                        X_WB=RigidTransform([0, 0, th]), welded=True, label=RenderLabel(1), contact=contact,
                        hydroelastic=False)
-        joints = {}
-        for spec in world.scene.objects:
-            if spec.name in snap.held:
-                continue
-            added = lib.add_object(plant, spec.name, spec.model(), kind=spec.kind, color=spec.rgba,
-                                   X_WB=world.object_pose(spec.name), welded=True, label=RenderLabel(2),
-                                   contact=contact, hydroelastic=False)
-            if added.joint is not None:
-                joints[spec.name] = added.joint
+        if self.perception is None:
+            joints, held = self._true_objects(plant, contact)
+        else:
+            joints, held = {}, self._seen_objects(plant)
         plant.Finalize()
         ids = []
         for index in plant.GetBodyIndices(panda):
@@ -137,19 +144,48 @@ class MotionPlanner:
         ctx = plant.CreateDefaultContext()
         w = world.gripper_opening() / 2
         plant.SetPositions(ctx, panda, np.concatenate([world.q(), [w, w]]))
-        for name, joint in joints.items():
-            a = world.scene.object(name).model().articulation
-            value = a.denormalise(snap.objects[name].joint)
-            (joint.set_translation if a.type == "prismatic" else joint.set_angle)(ctx, value)
+        for joint, prismatic, value in joints.values():
+            (joint.set_translation if prismatic else joint.set_angle)(ctx, value)
         template = plant.GetPositions(ctx).copy()
         arm = np.array([plant.GetJointByName(f"panda_joint{i}", panda).position_start() for i in range(1, 8)])
+        for X_HO, size in held:
+            checker.AddCollisionShapeToBody("held", plant.GetBodyByName("panda_hand", panda), Box(*size),
+                                            RigidTransform(X_HO))
+        return checker, template, arm
+
+    def _true_objects(self, plant, contact):
+        """The simulator's objects at their poses, welded (privileged: the expert's model); returns
+        ({name: (joint, prismatic, value)}, [(X_HO, box size)] of what is held)."""
+        world, snap = self.world, self.world.snapshot()
+        joints = {}
+        for spec in world.scene.objects:
+            if spec.name in snap.held:
+                continue
+            added = lib.add_object(plant, spec.name, spec.model(), kind=spec.kind, color=spec.rgba,
+                                   X_WB=world.object_pose(spec.name), welded=True, label=RenderLabel(2),
+                                   contact=contact, hydroelastic=False)
+            if added.joint is not None:
+                a = spec.model().articulation
+                joints[spec.name] = (added.joint, a.type == "prismatic", a.denormalise(snap.objects[spec.name].joint))
+        held = []
+        X_WH = world.plant.GetBodyByName("panda_hand", world.panda).EvalPoseInWorld(world.plant_context)
         for name in snap.held:
             o = snap.objects[name]
-            X_WH = world.plant.GetBodyByName("panda_hand", world.panda).EvalPoseInWorld(world.plant_context)
-            X_HO = X_WH.inverse() @ RigidTransform(o.pose)
-            checker.AddCollisionShapeToBody("held", plant.GetBodyByName("panda_hand", panda),
-                                            Box(*(2 * o.half_extents * 0.9)), X_HO)
-        return checker, template, arm
+            held.append(((X_WH.inverse() @ RigidTransform(o.pose)).GetAsMatrix4(), 2 * o.half_extents * 0.9))
+        return joints, held
+
+    def _seen_objects(self, plant):
+        """What the cameras see now (`sim.obstacles.perceive`), as welded boxes; returns the held box."""
+        from pydrake.geometry import ProximityProperties
+        from sim.obstacles import perceive, robot_surface
+        world = self.world
+        seen = perceive(world.observe(), robot_surface(str(world.urdf), world.scene.table_height),
+                        world.scene.table_height, not self.gripper_open(), self.perception)
+        self.last_obstacles = seen
+        for i, (centre, size) in enumerate(zip(seen.centres, seen.sizes)):
+            plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(centre), Box(*size), f"seen{i}",
+                                            ProximityProperties())
+        return [] if seen.held is None else [seen.held]
 
     # --- planning ------------------------------------------------------------------------------
     def solve_ik(self, keypoint: Keypoint, q_seed, q_nominal=HOME_Q, free: Callable | None = None) -> np.ndarray:

@@ -8,13 +8,21 @@ driven by Drake's PD-controlled joint actuators (gains from notes/panda.md) trac
 joint trajectory, plus gravity compensation (`InverseDynamics` on a Panda-only plant) as
 feed-forward. `panda_finger_joint2` mimics joint 1 through SAP's coupler constraint.
 
+Truth (`snapshot`, `object_pose`, `link_pose`, `particle_bodies`, the cameras' instance masks) is
+what a real robot does not have. `seal()` makes those accessors raise `TruthSealed` except inside
+`privileged(use)`, one of `PRIVILEGED_USES`: the parts outside the system (building, the expert,
+the oracle, disturbances, the scorer) declare each read, and `privileged_uses` counts them.
+A sealed world's observations carry no masks.
+
 Names used in `WorldSnapshot.contacts`: object names, "table" and "gripper" (hand and fingers).
 Fixtures are welded to the table and reported in contact with it. Other robot links and particles
 are not reported.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections import Counter
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +63,16 @@ KD = (50.0, 50.0, 50.0, 50.0, 20.0, 20.0, 10.0, 20.0, 20.0)
 EFFORT = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0, 20.0, 20.0)
 GRIPPER_BODIES = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 EE_FRAME = "panda_grasptarget"
+
+PRIVILEGED_USES = ("build", "prefix", "disturbance", "scorer", "oracle", "expert", "record")
+"""What may read a sealed world's truth: building and settling a scene, `policy.evaluate`'s expert
+prefix, a disturbance from outside, the final scorer, the oracle grounder, the motion-planning
+expert, and recordings made for people (a storyboard, a video)."""
+
+
+class TruthSealed(Exception):
+    """Simulator truth read from a sealed world outside `World.privileged` (a learned part cheated).
+    Not a RuntimeError, so that no handler of failed actions takes it for one."""
 
 
 @dataclass(frozen=True)
@@ -158,7 +176,31 @@ class World:
         self._urdf = panda_urdf(cache, config.panda_visual)
         self._mesh_dir = cache / "meshes" if cache else None
         self.scene: SceneSpec | None = None
+        self.sealed = False
+        self.privileged_uses: Counter[str] = Counter()
+        self._privileged: list[str] = []
         self.reset(scene)
+
+    # --- truth -------------------------------------------------------------------------------
+    def seal(self) -> None:
+        """From now on, truth is read only inside `privileged(use)` (see the module doc)."""
+        self.sealed = True
+
+    @contextmanager
+    def privileged(self, use: str):
+        """Allow truth reads for `use` (one of PRIVILEGED_USES) within the block, and count it."""
+        if use not in PRIVILEGED_USES:
+            raise ValueError(f"unknown privileged use {use!r}; uses: {', '.join(PRIVILEGED_USES)}")
+        self.privileged_uses[use] += 1
+        self._privileged.append(use)
+        try:
+            yield self
+        finally:
+            self._privileged.pop()
+
+    def _truth(self, what: str) -> None:
+        if self.sealed and not self._privileged:
+            raise TruthSealed(f"{what}: simulator truth read from a sealed world outside World.privileged()")
 
     # --- building ----------------------------------------------------------------------------
     def reset(self, scene: SceneSpec | None = None) -> None:
@@ -328,7 +370,8 @@ class World:
 
     @property
     def particle_bodies(self) -> list:
-        """The RigidBody of every particle (scene order of their starting containers)."""
+        """The RigidBody of every particle (scene order of their starting containers); truth."""
+        self._truth("particle_bodies")
         return list(self._h.particles)
 
     @property
@@ -356,12 +399,14 @@ class World:
         return self.plant.GetFrameByName(EE_FRAME, self.panda).CalcPoseInWorld(self.plant_context)
 
     def object_pose(self, name: str) -> RigidTransform:
-        """World pose of the object's base frame (bottom centre)."""
+        """World pose of the object's base frame (bottom centre); truth."""
+        self._truth(f"object_pose({name!r})")
         added = self._h.objects[name]
         return self.plant.EvalBodyPoseInWorld(self.plant_context, added.bodies[added.model.links[0].name])
 
     def link_pose(self, name: str, link: str) -> RigidTransform:
-        """World pose of link `link` of object `name` (e.g. a tap's "lever", a drawer's "drawer")."""
+        """World pose of link `link` of object `name` (e.g. a tap's "lever", a drawer's "drawer"); truth."""
+        self._truth(f"link_pose({name!r}, {link!r})")
         added = self._h.objects[name]
         if link not in added.bodies:
             raise KeyError(f"object {name!r} has no link {link!r}; links: {', '.join(added.bodies)}")
@@ -417,6 +462,7 @@ class World:
         """Put a movable object's base (bottom centre) upright at (x, y) on the table with yaw
         `yaw`, at rest, carrying the particles inside it along: a disturbance from outside the
         robot (tests, the benchmark). Time does not advance."""
+        self._truth(f"place_object({name!r})")
         if not self.scene.object(name).kind_info.movable:
             raise ValueError(f"place_object: {name} is a fixture (welded to the table)")
         from pydrake.multibody.math import SpatialVelocity
@@ -441,7 +487,8 @@ class World:
 
     # --- state -------------------------------------------------------------------------------
     def snapshot(self) -> WorldSnapshot:
-        """The symbolic-state view of the plant: poses, boxes, joints, particles, contacts."""
+        """The symbolic-state view of the plant: poses, boxes, joints, particles, contacts; truth."""
+        self._truth("snapshot()")
         h, plant, ctx = self._h, self._h.plant, self.plant_context
         particle_p = np.array([plant.EvalBodyPoseInWorld(ctx, b).translation() for b in h.particles]).reshape(-1, 3)
         states = {}
@@ -501,12 +548,15 @@ class World:
         return frozenset(contacts), frozenset((left & right) & {spec.name for spec in self.scene.objects})
 
     def observe(self) -> Observation:
-        """Render every camera and read the robot's proprioception."""
+        """Render every camera and read the robot's proprioception (a sealed world's: without masks)."""
         if self._h.cameras is None:
             raise RuntimeError("observe(): this world was built with cameras=None")
         plant, ctx = self.plant, self.plant_context
         v = plant.GetVelocities(ctx, self.panda)
-        return Observation(self._h.cameras.render(self.context, plant), self._h.instances, self.q(), v[:7].copy(),
+        images = self._h.cameras.render(self.context, plant)
+        if self.sealed and not self._privileged:
+            images = {name: replace(image, mask=None) for name, image in images.items()}
+        return Observation(images, self._h.instances, self.q(), v[:7].copy(),
                            self.gripper_opening(), self.ee_pose().GetAsMatrix4(), self.time)
 
     def instance_names(self) -> tuple[str, ...]:

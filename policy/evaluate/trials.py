@@ -189,6 +189,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
     from sim.motion import MotionFailure
     from sim.predicates import true_atoms
     from sim.tasks import SETTLE, TaskError, get_task, plan_for
+    from sim.obstacles import PerceptionConfig
     from sim.world import World, WorldConfig
 
     t0 = time.perf_counter()
@@ -211,35 +212,39 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
         meshcat.SetCameraPose([1.4, 0.9, 0.9], [0.45, 0.0, 0.05])
         start_recording(world)
     world.step(SETTLE)
+    if policy is not None:
+        world.seal()          # the learned policy runs on what a real robot has (sim.world.World.seal)
     objects = task.objects(scene)
-    try:
-        plan = plan_for(task, scene, world.snapshot())
-    except TaskError as err:
-        raise PrefixFailure("no_plan", str(err)) from None
-    index = next((i for i, a in enumerate(plan) if a.name == action_name), None)
-    if index is None:
-        raise PrefixFailure("not_in_plan", f"{task_name}(seed={seed}): the plan {' '.join(map(str, plan))} "
-                                           f"has no {action_name}")
-    action, upcoming = plan[index], tuple(plan[index + 1:])
-    expert = Expert(world, seed=seed, record=False)
-    for i, a in enumerate(plan[:index]):
-        before = true_atoms(world.snapshot())
+    with world.privileged("prefix"):
         try:
-            expert.execute([a], then=plan[i + 1:])
-        except MotionFailure as err:
-            raise PrefixFailure("expert_" + err.cause, f"expert prefix {a}: {err}") from None
-        missing, unexpected = effects_gap(domain, objects, before, a, true_atoms(world.snapshot()))
-        if missing or unexpected:
-            raise PrefixFailure("expert_effects", f"expert prefix {a}: missing {missing}, unexpected {unexpected}")
-    before = true_atoms(world.snapshot())
+            plan = plan_for(task, scene, world.snapshot())
+        except TaskError as err:
+            raise PrefixFailure("no_plan", str(err)) from None
+        index = next((i for i, a in enumerate(plan) if a.name == action_name), None)
+        if index is None:
+            raise PrefixFailure("not_in_plan", f"{task_name}(seed={seed}): the plan {' '.join(map(str, plan))} "
+                                               f"has no {action_name}")
+        action, upcoming = plan[index], tuple(plan[index + 1:])
+        expert = Expert(world, seed=seed, record=False)
+        for i, a in enumerate(plan[:index]):
+            before = true_atoms(world.snapshot())
+            try:
+                expert.execute([a], then=plan[i + 1:])
+            except MotionFailure as err:
+                raise PrefixFailure("expert_" + err.cause, f"expert prefix {a}: {err}") from None
+            missing, unexpected = effects_gap(domain, objects, before, a, true_atoms(world.snapshot()))
+            if missing or unexpected:
+                raise PrefixFailure("expert_effects", f"expert prefix {a}: missing {missing}, unexpected {unexpected}")
+        before = true_atoms(world.snapshot())
     try:
         apply_action(domain, objects, frozenset((x.name, *x.args) for x in before), action)
     except NotApplicable as err:
         raise PrefixFailure("not_applicable", f"{action} after the expert prefix: {err}") from None
+    perception = PerceptionConfig()
     if policy is None:
         from policy.scripted import ExpertPolicy
         policy = ExpertPolicy(world, upcoming, seed=seed)
-        references = {}
+        references, perception = {}, None    # the privileged reference: the expert's own obstacles
     else:
         from sim.references import canonical_views
         references = dict(canonical_views(scene, seed=seed))
@@ -247,7 +252,8 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
     if locator is not None and policy.needs_observation:      # the grounder judges retry_actions' effects
         from policy.monitor import load_monitor
         monitor = load_monitor(locator)
-    runner = PolicyExecutor(policy, ExecutorConfig(**(executor or {})), seed=seed, monitor=monitor)
+    runner = PolicyExecutor(policy, ExecutorConfig(**(executor or {})), seed=seed, monitor=monitor,
+                            perception=perception)
     t1 = time.perf_counter()
     try:
         outcome = runner.execute(world, action, upcoming, references)
@@ -256,7 +262,8 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
         completed, cause, message, keypoints = False, "error", f"{type(err).__name__}: {err}", None
         message += "\n" + traceback.format_exc()[-1500:]
     policy_seconds = time.perf_counter() - t1
-    missing, unexpected = effects_gap(domain, objects, before, action, true_atoms(world.snapshot()))
+    with world.privileged("scorer"):
+        missing, unexpected = effects_gap(domain, objects, before, action, true_atoms(world.snapshot()))
     success = not missing and not unexpected
     if success:
         why = None

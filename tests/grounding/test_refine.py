@@ -3,7 +3,8 @@ grounder on rendered scenes is in test_committed_grounders.py)."""
 import numpy as np
 import pytest
 
-from grounding.refine import (RefineConfig, reference_colours, refine_cached, refine_centres, scene_points,
+from sim.cameras import scene_points
+from grounding.refine import (RefineConfig, reference_colours, refine_cached, refine_centres,
                               table_height)
 
 TABLE = (220, 190, 150)

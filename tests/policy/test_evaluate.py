@@ -68,7 +68,8 @@ def test_a_policy_that_says_done_at_once_fails_the_action():
     assert result["success"] is False and result["completed"] and result["cause"] == "effects"
     assert result["keypoints"] == 0 and "(holding block2)" in result["missing"]
     from sim.predicates import true_atoms
-    assert Atom("holding", "block2") not in true_atoms(world.snapshot())
+    with world.privileged("scorer"):
+        assert Atom("holding", "block2") not in true_atoms(world.snapshot())
 
 
 def test_the_action_table_covers_every_action_the_tasks_plan():
