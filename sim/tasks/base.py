@@ -88,8 +88,14 @@ class Task:
 
 def plan_for(task: Task, scene: SceneSpec, snapshot: WorldSnapshot, time_limit: float = 20.0) -> list[Action]:
     """The planner's plan from the grounded state of `snapshot` to the task's goal (TaskError if none)."""
+    return plan_from(task, scene, true_atoms(snapshot), time_limit)
+
+
+def plan_from(task: Task, scene: SceneSpec, atoms, time_limit: float = 20.0) -> list[Action]:
+    """The planner's plan from the true `atoms` (an iterable of `planner.Atom`) to the task's goal
+    (TaskError if none)."""
     domain = load_domain("tabletop")
-    problem = make_problem(domain, task.objects(scene), true_atoms(snapshot), task.goal(scene), name=task.name)
+    problem = make_problem(domain, task.objects(scene), atoms, task.goal(scene), name=task.name)
     result = solve(domain, problem, time_limit=time_limit)
     if not result.solved:
         raise TaskError(f"{task.name}: no plan ({result.status.name.lower()}: {result.message})")

@@ -18,7 +18,7 @@ import numpy as np
 from planner import Literal
 from sim.scene import ObjectSpec, Pose, SceneSpec
 from sim.tasks.base import SceneVariation, Task, TaskError, replace_object
-from sim.tasks.library import L, MeatOffGrill, segment_clear
+from sim.tasks.library import L, MeatOffGrill, fill_cups, segment_clear
 
 
 class Composition(Task):
@@ -90,62 +90,26 @@ class ComposeKitchen(Composition):
         raise TaskError(f"{self.name}(seed={seed}): no layout in {self.tries} tries ({err})")
 
     def arrange(self, scene, seed, attempt=0):
-        from sim.scene import overlap, rectangle
         rng = np.random.default_rng([seed, 29, attempt])
         side = float(rng.choice([-1.0, 1.0]))
-        placed, push = {}, None
-        clear = {o.name: self.clearance[_height(_unposed(o)) <= self.low] for o in scene.objects}
-        prints = {o.name: _footprint(_unposed(o)) for o in scene.objects}
-
-        def put(name, x, y, yaw, margin=0.0):
-            nonlocal scene
-            spec = scene.object(name)
-            lo, hi = prints[name]
-            rect = rectangle(lo - margin, hi + margin, x, y, yaw)
-            if any(overlap(rect, r) for r in placed.values()):
-                return False
-            if push is not None and _rect_distance(push, rect) <= clear[name]:
-                return False
-            scene = replace_object(scene, name, pose=Pose(round(float(x), 4), round(float(y), 4), spec.pose.z, round(float(yaw), 4)))
-            placed[name] = rect
-            return True
-
+        layout = Layout(scene, self.clearance, self.low)
         for name, (xs, ys) in self.fixtures.items():
             s = side if name in ("drawer1", "grill1") else 1.0
-            if not any(put(name, rng.uniform(*xs), s * rng.uniform(*ys), rng.uniform(-0.1, 0.1)) for _ in range(100)):
+            if not any(layout.put(name, rng.uniform(*xs), s * rng.uniform(*ys), rng.uniform(-0.1, 0.1)) for _ in range(100)):
                 raise TaskError(f"{self.name}(seed={seed}): no place for {name}")
         for name in self.movables:   # block1 first, where the pad finds a place
             far, margin = (0.64, 0.0) if name == "button1" else (0.60, 0.01)   # the button is pressed from above
             for _ in range(500):
                 x, y = rng.uniform(0.30, far), rng.uniform(-0.3, 0.3)
-                if 0.38 <= np.hypot(x, y) <= far and put(name, x, y, rng.uniform(-np.pi, np.pi), margin=margin):
-                    if name != "block1":
+                if 0.38 <= np.hypot(x, y) <= far and layout.put(name, x, y, rng.uniform(-np.pi, np.pi), margin=margin):
+                    if name != "block1" or layout.pad_for_push("block1", "pad1", rng, self.distance):
                         break
-                    push = self._pad(scene, rng, placed, put, clear)
-                    if push is not None:
-                        break
-                    del placed[name]
+                    layout.remove(name)
             else:
                 raise TaskError(f"{self.name}(seed={seed}): no place for {name}" + " and the pad" * (name == "block1"))
+        scene = layout.scene
         steak = next(o for o in MeatOffGrill().arrange(scene, seed).objects if o.kind == "steak")
         return SceneSpec(scene.objects + (steak,), scene.robot_q, scene.gripper, scene.table_height)
-
-    def _pad(self, scene, rng, placed, put, clear):
-        """The pad at `distance` from block1 where the push's way (from behind the block to the
-        pad) keeps `clearance` from what is placed; returns points along the way (None: no place)."""
-        b = scene.object("block1").pose
-        for _ in range(40):
-            a, d = rng.uniform(-np.pi, np.pi), rng.uniform(*self.distance)
-            u = np.array([np.cos(a), np.sin(a)])
-            x, y = b.x + d * u[0], b.y + d * u[1]
-            behind = np.array([b.x, b.y]) - 0.07 * u
-            if not (0.38 <= np.hypot(x, y) <= 0.62 and abs(y) <= 0.3 and np.hypot(*behind) <= 0.66):
-                continue
-            line = np.linspace(behind, (x, y), 12)
-            if all(_rect_distance(line, placed[n]) > clear[n] for n in placed if n != "block1") \
-                    and put("pad1", x, y, scene.object("pad1").pose.yaw, margin=0.01):
-                return line
-        return None
 
     def goal(self, scene):
         return [L("ground", "steak1"), L("open", "jar1", negated=True), L("on", "lid1", "jar1"),
@@ -160,8 +124,7 @@ class ComposePourThenPlace(Composition):
     reach = (0.45, 0.66)
 
     def arrange(self, scene, seed):
-        n = int(np.random.default_rng([seed, 13]).integers(3, 7))
-        return replace_object(replace_object(scene, "cup1", particles=n), "cup2", particles=0)
+        return fill_cups(scene, seed)
 
     def goal(self, scene):
         return [L("empty", "cup2", negated=True), L("on", "cup1", "pad1")]
@@ -271,6 +234,72 @@ class GoalTask(Composition):
 
     def goal(self, scene):
         return list(self._goal)
+
+
+class Layout:
+    """Footprints put on the table one by one (`put`), each clear of those put before and of the ways
+    kept free (`keep_free`: the line a pushing hand or a broom passes over), by a clearance that
+    depends on the object's height (a tall one meets the hand's body, a low one the fingers)."""
+
+    def __init__(self, scene: SceneSpec, clearance: tuple[float, float] = (0.09, 0.04), low: float = 0.06):
+        self.scene = scene
+        self.placed: dict[str, np.ndarray] = {}
+        self.ways: list[tuple[np.ndarray, float | None]] = []
+        self.clear = {o.name: clearance[_height(_unposed(o)) <= low] for o in scene.objects}
+        self.prints = {o.name: _footprint(_unposed(o)) for o in scene.objects}
+
+    def rectangle(self, name: str, x: float, y: float, yaw: float, margin: float = 0.0) -> np.ndarray:
+        from sim.scene import rectangle
+        lo, hi = self.prints[name]
+        return rectangle(lo - margin, hi + margin, x, y, yaw)
+
+    def fits(self, name: str, rect: np.ndarray) -> bool:
+        """Whether `rect` (of `name`) overlaps nothing put and keeps clear of every way."""
+        from sim.scene import overlap
+        if any(overlap(rect, r) for r in self.placed.values()):
+            return False
+        return all(_rect_distance(way, rect) > (self.clear[name] if c is None else c) for way, c in self.ways)
+
+    def put(self, name: str, x: float, y: float, yaw: float, margin: float = 0.0) -> bool:
+        """Place `name` at (x, y, yaw) (its footprint grown by `margin`) if it fits; whether it did."""
+        rect = self.rectangle(name, x, y, yaw, margin)
+        if not self.fits(name, rect):
+            return False
+        z = self.scene.object(name).pose.z
+        self.scene = replace_object(self.scene, name, pose=Pose(round(float(x), 4), round(float(y), 4), z, round(float(yaw), 4)))
+        self.placed[name] = rect
+        return True
+
+    def remove(self, name: str) -> None:
+        del self.placed[name]
+
+    def way_clear(self, points: np.ndarray, clearance: float | None = None, exclude: tuple[str, ...] = ()) -> bool:
+        """Whether every footprint put (but those in `exclude`) keeps its clearance (or `clearance`) from `points`."""
+        return all(_rect_distance(points, r) > (self.clear[n] if clearance is None else clearance)
+                   for n, r in self.placed.items() if n not in exclude)
+
+    def keep_free(self, points: np.ndarray, clearance: float | None = None) -> None:
+        """Footprints put from now on keep their clearance (or `clearance`) from `points` (N, 2)."""
+        self.ways.append((np.asarray(points, float), clearance))
+
+    def pad_for_push(self, block: str, pad: str, rng: np.random.Generator, distance: tuple[float, float],
+                     reach: tuple[float, float] = (0.38, 0.62), max_y: float = 0.3, behind_reach: float = 0.66,
+                     tries: int = 40) -> bool:
+        """Put `pad` at `distance` from the placed `block` where the push's way (from behind the block
+        to the pad) keeps every footprint's clearance, and keep that way free; whether it found a place."""
+        b = self.scene.object(block).pose
+        for _ in range(tries):
+            a, d = rng.uniform(-np.pi, np.pi), rng.uniform(*distance)
+            u = np.array([np.cos(a), np.sin(a)])
+            x, y = b.x + d * u[0], b.y + d * u[1]
+            behind = np.array([b.x, b.y]) - 0.07 * u
+            if not (reach[0] <= np.hypot(x, y) <= reach[1] and abs(y) <= max_y and np.hypot(*behind) <= behind_reach):
+                continue
+            line = np.linspace(behind, (x, y), 12)
+            if self.way_clear(line, exclude=(block,)) and self.put(pad, x, y, self.scene.object(pad).pose.yaw, margin=0.01):
+                self.keep_free(line)
+                return True
+        return False
 
 
 def _unposed(spec: ObjectSpec) -> ObjectSpec:

@@ -15,6 +15,48 @@ def segment_clear(start: Pose, end, other: Pose, clearance: float = 0.09) -> boo
     return bool(np.linalg.norm(p + t * (q - p) - o) > clearance)
 
 
+def sweep_layout(scene: SceneSpec, rng: np.random.Generator, reach: tuple[float, float], where: str,
+                 broom: str = "broom1", debris: str = "debris1", dustpan: str = "dustpan1"
+                 ) -> tuple[dict[str, Pose], np.ndarray]:
+    """A sweep's poses and way. The dustpan to one side, its opening towards the table's middle (the
+    sweep runs along y, so the hand behind the broom stays in reach), the debris in front of the
+    opening, the broom elsewhere with its head roughly along the sweep (TaskError naming `where` when
+    there is no place). The way: (2, 2) points from where the broom's tail starts the sweep to the
+    dustpan's centre, the line the broom passes over."""
+    side = float(rng.choice([-1.0, 1.0]))
+    pan = Pose(round(float(rng.uniform(0.45, 0.58)), 4), round(side * float(rng.uniform(0.22, 0.29)), 4), 0.0,
+               round(side * np.pi / 2 + float(rng.uniform(-0.25, 0.25)), 4))
+    u = np.array([np.cos(pan.yaw), np.sin(pan.yaw)])          # the sweep: into the opening
+    n = np.array([-u[1], u[0]])
+    depth = scene.object(dustpan).resolved_size[0]
+    d = np.array([pan.x, pan.y]) - u * (depth / 2 + rng.uniform(0.06, 0.09)) + n * rng.uniform(-0.02, 0.02)
+    rubbish = Pose(round(float(d[0]), 4), round(float(d[1]), 4), 0.0, round(float(rng.uniform(-np.pi, np.pi)), 4))
+    start = d - u * 0.25                                      # where the hand starts the sweep
+    for _ in range(1000):
+        x, y = rng.uniform(0.3, 0.66), rng.uniform(-0.32, 0.32)
+        p = np.array([x, y])
+        if (reach[0] <= np.hypot(x, y) <= reach[1] and np.linalg.norm(p - d) > 0.25
+                and np.linalg.norm(p - [pan.x, pan.y]) > 0.3
+                and segment_clear(Pose(*start), [pan.x, pan.y], Pose(x, y), clearance=0.2)):
+            yaw = float(np.arctan2(u[1], u[0]) + rng.uniform(-0.4, 0.4))
+            stick = Pose(round(float(x), 4), round(float(y), 4), 0.0, round(yaw, 4))
+            break
+    else:
+        raise TaskError(f"{where}: no place for the broom")
+    tail = d - u * (SWEEP_TAIL + scene.object(broom).resolved_size[0])
+    return {dustpan: pan, debris: rubbish, broom: stick}, np.array([tail, [pan.x, pan.y]])
+
+
+SWEEP_TAIL = 0.05
+"""m behind the debris where the broom's head comes down (the expert's: its half extent + 5 cm)."""
+
+
+def fill_cups(scene: SceneSpec, seed: int, source: str = "cup1", target: str = "cup2") -> SceneSpec:
+    """A pour's cups: `source` holds 3-6 particles (from the seed), `target` none."""
+    n = int(np.random.default_rng([seed, 13]).integers(3, 7))
+    return replace_object(replace_object(scene, source, particles=n), target, particles=0)
+
+
 def A(name: str, *args: str) -> Action:
     return Action(name, *args)
 
@@ -103,31 +145,8 @@ class SweepToDustpan(Task):
     max_distractors = 0
 
     def arrange(self, scene, seed):
-        """The dustpan to one side, its opening towards the table's middle (the sweep runs along
-        y, so the hand behind the broom stays in reach), the debris in front of the opening,
-        the broom elsewhere with its head roughly along the sweep."""
-        rng = np.random.default_rng([seed, 19])
-        side = float(rng.choice([-1.0, 1.0]))
-        pan = Pose(round(float(rng.uniform(0.45, 0.58)), 4), round(side * float(rng.uniform(0.22, 0.29)), 4), 0.0,
-                   round(side * np.pi / 2 + float(rng.uniform(-0.25, 0.25)), 4))
-        u = np.array([np.cos(pan.yaw), np.sin(pan.yaw)])          # the sweep: into the opening
-        n = np.array([-u[1], u[0]])
-        depth = scene.object("dustpan1").resolved_size[0]
-        d = np.array([pan.x, pan.y]) - u * (depth / 2 + rng.uniform(0.06, 0.09)) + n * rng.uniform(-0.02, 0.02)
-        debris = Pose(round(float(d[0]), 4), round(float(d[1]), 4), 0.0, round(float(rng.uniform(-np.pi, np.pi)), 4))
-        start = d - u * 0.25                                      # where the hand starts the sweep
-        for _ in range(1000):
-            x, y = rng.uniform(0.3, 0.66), rng.uniform(-0.32, 0.32)
-            p = np.array([x, y])
-            if (self.reach[0] <= np.hypot(x, y) <= self.reach[1] and np.linalg.norm(p - d) > 0.25
-                    and np.linalg.norm(p - [pan.x, pan.y]) > 0.3
-                    and segment_clear(Pose(*start), [pan.x, pan.y], Pose(x, y), clearance=0.2)):
-                yaw = float(np.arctan2(u[1], u[0]) + rng.uniform(-0.4, 0.4))
-                broom = Pose(round(float(x), 4), round(float(y), 4), 0.0, round(yaw, 4))
-                break
-        else:
-            raise TaskError(f"{self.name}(seed={seed}): no place for the broom")
-        for name, pose in (("dustpan1", pan), ("debris1", debris), ("broom1", broom)):
+        poses, _ = sweep_layout(scene, np.random.default_rng([seed, 19]), self.reach, f"{self.name}(seed={seed})")
+        for name, pose in poses.items():
             scene = replace_object(scene, name, pose=pose)
         return scene
 
@@ -209,8 +228,7 @@ class PourFromCupToCup(Task):
     reach = (0.45, 0.66)   # the side grasp and the wrist roll need room in front of the base
 
     def arrange(self, scene, seed):
-        n = int(np.random.default_rng([seed, 13]).integers(3, 7))
-        return replace_object(replace_object(scene, "cup1", particles=n), "cup2", particles=0)
+        return fill_cups(scene, seed)
 
     def goal(self, scene):
         return [L("empty", "cup2", negated=True), L("empty", "cup1")]
@@ -248,9 +266,12 @@ def composition_names() -> list[str]:
 
 
 def get_task(name: str) -> Task:
-    """One of the eleven tasks or a composition, by name."""
+    """One of the eleven tasks, a composition or a random composition (`random-v<version>-<seed>`), by name."""
     from sim.tasks.compositions import COMPOSITIONS
     found = TASKS.get(name) or COMPOSITIONS.get(name)
+    if found is None and name.startswith("random-"):
+        from sim.tasks.random_compositions import by_name
+        return by_name(name)
     if found is None:
         raise KeyError(f"unknown task {name!r}; tasks: {', '.join(TASKS)}; compositions: {', '.join(COMPOSITIONS)}")
     return found
