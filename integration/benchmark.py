@@ -3,6 +3,7 @@
     python -m integration.benchmark --tasks all --episodes 20 --grounding oracle --policy expert --out out/bench
     python -m integration.benchmark --tasks all --episodes 20 --replans 0 --out out/bench        # no replanning
     python -m integration.benchmark --tasks all --episodes 20 --disturb after=1 --out out/bench  # disturbed
+    python -m integration.benchmark --tasks random:200 --episodes 1 --range test --out out/bench-random
 
 Every run of one mode (grounding + policy + replanning budget + disturbance) writes one JSON file
 an episode under OUT/episodes/<mode>/<task>/<seed>.json (atomically), so a rerun skips finished
@@ -13,9 +14,17 @@ share of episodes that completed at least k plan steps, as CALVIN reports chains
 false successes, wall seconds an episode and the loop's overhead (grounding + planning +
 monitoring over execution time).
 
-Seeds: episode i of every task and mode has seed SEED_BASE + i (paired across modes), disjoint
-from the dataset's (`sim.generate` derives 63-bit seeds by SHA-256; checked at start for the
-default dataset).
+Seeds: `--range fit|validation|test` (default validation; `common.seeds.CHAIN_RANGES`: 8,000,000,
+9,000,000 and 2,000,000 + episode) picks the range; episode i of every task and mode has seed
+base + i (paired across modes), disjoint from the dataset's (`sim.generate` derives 63-bit seeds
+by SHA-256; checked at start for the default dataset). Fit is for anything fitted to episodes,
+validation for every choice, test for the figures reported, once per shipped change. `--tasks
+random:N` adds the random compositions of seeds base + 0 .. base + N - 1
+(`sim.tasks.random_composition`, named random-v<version>-<seed>; usually with `--episodes 1`). An
+OUT holds one range: a run is refused (exit 2) when its episode or composition seeds leave the
+range asked or OUT already holds episodes of another. Each episode file and each summary of
+results.json name the range (and a random composition's generator version); results pool a
+version's random compositions as the row random-v<version>.
 """
 from __future__ import annotations
 
@@ -30,7 +39,8 @@ from pathlib import Path
 
 from common.stats import wilson
 
-from common.seeds import BENCHMARK as SEED_BASE
+from common.seeds import CHAIN_RANGES, DEFAULT_SPLIT, RANGE_SIZE, SPLITS, SeedRangeError, one_range
+
 REPORT_FILES = ("results.md", "results.json", "success.png", "success_after_k.png")
 
 
@@ -38,17 +48,66 @@ def mode_name(grounding: str, policy: str, replans: int, disturb: int | None) ->
     return f"{grounding}+{policy}_replans{replans}" + (f"_disturb{disturb}" if disturb else "")
 
 
-def select_tasks(text: str) -> list[str]:
-    """Task names from a comma-separated list of names and the groups all, tasks, compositions."""
+def select_tasks(text: str, base: int = CHAIN_RANGES[DEFAULT_SPLIT]) -> list[str]:
+    """Task names from a comma-separated list of names and the groups all, tasks, compositions and
+    random:N (the random compositions of seeds base + 0 .. base + N - 1)."""
     from sim.tasks import composition_names, get_task, task_names
+    from sim.tasks.random_compositions import task_name
     groups = {"all": task_names() + composition_names(), "tasks": task_names(), "compositions": composition_names()}
     names = []
     for t in (t.strip() for t in text.split(",")):
+        if t.startswith("random:"):
+            try:
+                n = int(t.split(":", 1)[1])
+            except ValueError:
+                raise ValueError(f"--tasks {t}: random:N takes a number of compositions") from None
+            if not 0 < n <= RANGE_SIZE:
+                raise ValueError(f"--tasks {t}: N must be 1..{RANGE_SIZE:,}")
+            names += [m for m in (task_name(base + i) for i in range(n)) if m not in names]
+            continue
         for n in groups.get(t, [t] if t else []):
             get_task(n)   # KeyError names the unknown one
             if n not in names:
                 names.append(n)
     return names
+
+
+def composition_seed(task: str) -> int | None:
+    """A random composition's seed (None: `task` is not one)."""
+    from sim.tasks.random_compositions import parse_name
+    parsed = parse_name(task)
+    return None if parsed is None else parsed[1]
+
+
+def generator_version(task: str) -> int | None:
+    """A random composition's generator version (None: `task` is not one)."""
+    from sim.tasks.random_compositions import parse_name
+    parsed = parse_name(task)
+    return None if parsed is None else parsed[0]
+
+
+def episode_range(episode: dict) -> str | None:
+    """The range an episode file ran in: as recorded, else its seeds' (None: outside every range)."""
+    if episode.get("range"):
+        return episode["range"]
+    seeds = [episode["seed"]] + [s for s in [composition_seed(episode.get("task", ""))] if s is not None]
+    try:
+        return one_range(seeds, CHAIN_RANGES)
+    except SeedRangeError:
+        return None
+
+
+def check_range(split: str, tasks: list[str], seeds: list[int], out: Path) -> None:
+    """SeedRangeError unless every episode seed and composition seed lies in `split`'s range and
+    OUT holds no episode of another range."""
+    one_range(seeds + [s for s in map(composition_seed, tasks) if s is not None], CHAIN_RANGES,
+              "the episode and composition seeds")   # the episode seeds are the split's, so any other mixes
+    found = {episode_range(e) or "unnamed" for tasks_ in load_episodes(out).values() for eps in tasks_.values()
+             for e in eps}
+    other = sorted(found - {split})
+    if other:
+        raise SeedRangeError(f"--out {out} holds episodes of the {' and '.join(other)} range{'s' * (len(other) > 1)}; "
+                             f"a {split} run needs another --out")
 
 
 def _run_job(job: dict) -> dict:
@@ -67,6 +126,9 @@ def _run_job(job: dict) -> dict:
                   "replans": 0, "wall_seconds": time.perf_counter() - t, "overhead": None,
                   "traceback": traceback.format_exc()[-2000:]}
     result["mode"] = job["mode"]
+    result["range"] = job["range"]
+    if generator_version(job["task"]) is not None:
+        result["generator_version"] = generator_version(job["task"])
     from common.files import atomic_write_text
     atomic_write_text(Path(job["path"]), json.dumps(result, default=float))
     return result
@@ -106,7 +168,24 @@ def summarise(episodes: list[dict]) -> dict:
             "false_successes": sum(bool(e.get("false_success")) for e in episodes),
             "wall_seconds_mean": sum(e.get("wall_seconds", 0.0) for e in episodes) / max(n, 1),
             "overhead": loop / execute if execute else None, "failures": causes,
-            "seeds_failed": sorted(e["seed"] for e in episodes if not e["success"])}
+            "seeds_failed": sorted(e["seed"] for e in episodes if not e["success"]),
+            "range": "/".join(sorted({episode_range(e) or "none" for e in episodes}))}
+
+
+def pooled(tasks: dict[str, list[dict]]) -> dict[str, dict]:
+    """The summary of each generator version's random compositions together, as row random-v<version>
+    (with how many compositions and the ones that failed)."""
+    rows: dict[int, list[str]] = {}
+    for task in tasks:
+        if generator_version(task) is not None:
+            rows.setdefault(generator_version(task), []).append(task)
+    out = {}
+    for version, names in sorted(rows.items()):
+        s = summarise([e for n in names for e in tasks[n]])
+        s.update(generator_version=version, compositions=len(names),
+                 tasks_failed=sorted(n for n in names if not all(e["success"] for e in tasks[n])))
+        out[f"random-v{version}"] = s
+    return out
 
 
 def report(out: Path) -> dict:
@@ -115,14 +194,24 @@ def report(out: Path) -> dict:
     from sim.tasks import composition_names, task_names
     data = load_episodes(out)
     order = [t for t in task_names() + composition_names()]
-    results = {mode: {task: summarise(eps) for task, eps in sorted(tasks.items(), key=lambda kv: _rank(kv[0], order))}
-               for mode, tasks in sorted(data.items())}
+    results = {}
+    for mode, tasks in sorted(data.items()):
+        results[mode] = {task: summarise(eps) for task, eps in sorted(tasks.items(), key=lambda kv: _rank(kv[0], order))}
+        for task, s in results[mode].items():
+            if generator_version(task) is not None:
+                s["generator_version"] = generator_version(task)
+        results[mode].update(pooled(tasks))
     atomic_write_text(out / "results.json", json.dumps(results, indent=1))
     commands = {p.parent.name: p.read_text().strip() for p in (out / "episodes").glob("*/command.txt")}
     atomic_write_text(out / "results.md", markdown(results, order, commands))
     if results:
         plot(results, order, out)
     return results
+
+
+def shown_tasks(results: dict, order: list[str]) -> list[str]:
+    """The rows of the report's tables and plots: every task but single random compositions (pooled)."""
+    return sorted({t for m in results for t in results[m] if generator_version(t) is None}, key=lambda t: _rank(t, order))
 
 
 def _rank(task: str, order: list[str]) -> tuple:
@@ -139,7 +228,12 @@ def markdown(results: dict, order: list[str], commands: dict[str, str] | None = 
              "first try is the success of `--replans 0` on the same seeds (tests/integration checks the "
              "equivalence; run `--replans 0` to measure it directly).", ""]
     modes = list(results)
-    tasks = sorted({t for m in modes for t in results[m]}, key=lambda t: _rank(t, order))
+    tasks = shown_tasks(results, order)
+    ranges = sorted({s["range"] for m in modes for s in results[m].values() if s.get("range")})
+    if ranges:
+        lines += [f"Seeds: the {' and '.join(ranges)} range (`common.seeds.CHAIN_RANGES`)"
+                  + "; each random composition is pooled in its random-v<version> row (one per composition in "
+                    "results.json)." * any(t.startswith("random-v") for t in tasks), ""]
     if commands:
         lines += ["Made by (each mode's runs, in order; a rerun skips finished episodes):", "", "```"]
         lines += [commands[m] for m in modes if m in commands] + ["```", ""]
@@ -167,6 +261,10 @@ def markdown(results: dict, order: list[str], commands: dict[str, str] | None = 
             lines.append(f"| {t} | {s['successes']}/{s['episodes']} | {s['wilson95'][0]:.2f}-{s['wilson95'][1]:.2f} | "
                          f"{s['first_try']}/{s['episodes']} | {after} | {s['replans_mean']:.2f} / {s['replans_max']} | {s['false_successes']} | "
                          f"{s['wall_seconds_mean']:.1f} | {ov} | {fails} |")
+        for t in tasks:
+            failed = results[m].get(t, {}).get("tasks_failed")
+            if failed:
+                lines += ["", f"{t} ({results[m][t]['compositions']} compositions) failed: {', '.join(failed)}"]
     return "\n".join(lines) + "\n"
 
 
@@ -177,7 +275,7 @@ def plot(results: dict, order: list[str], out: Path) -> None:
     import numpy as np
     from common.figures import save_figure
     modes = list(results)
-    tasks = sorted({t for m in modes for t in results[m]}, key=lambda t: _rank(t, order))
+    tasks = shown_tasks(results, order)
     fig, ax = plt.subplots(figsize=(max(8, 0.55 * len(tasks) * max(1, len(modes)) ** 0.5 + 3), 4.5))
     width = 0.8 / len(modes)
     for i, m in enumerate(modes):
@@ -221,8 +319,10 @@ def plot(results: dict, order: list[str], out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     from integration.loop import LoopConfig
     ap = command_parser(__doc__, prog="python -m integration.benchmark", epilog=1)
-    ap.add_argument("--tasks", default="all", help="all | tasks | compositions | comma-separated names")
+    ap.add_argument("--tasks", default="all", help="all | tasks | compositions | random:N | comma-separated names")
     ap.add_argument("--episodes", type=int, default=20, help="episodes per task (default 20)")
+    ap.add_argument("--range", choices=SPLITS, default=DEFAULT_SPLIT,
+                    help=f"the seed range (default {DEFAULT_SPLIT}; test: the reported figures, once per shipped change)")
     ap.add_argument("--grounding", default="oracle")
     ap.add_argument("--policy", default="expert")
     ap.add_argument("--replans", type=int, default=LoopConfig.replans, help=f"replanning budget (default {LoopConfig.replans})")
@@ -243,14 +343,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {out / 'results.md'}")
         publish(out, args.publish)
         return 0
+    base = CHAIN_RANGES[args.range]
+    seeds = [base + i for i in range(args.episodes)]
     try:
-        tasks = select_tasks(args.tasks)
+        if not 0 < args.episodes <= RANGE_SIZE:
+            raise ValueError(f"--episodes must be 1..{RANGE_SIZE:,}, got {args.episodes}")
+        tasks = select_tasks(args.tasks, base)
         disturb = parse_disturb(args.disturb)
         check_modes(EpisodeSpec(grounding=args.grounding, policy=args.policy))
+        check_range(args.range, tasks, seeds, out)
     except (KeyError, ValueError, BadInput) as err:
         print(f"error: {err.args[0] if err.args else err}", file=sys.stderr)
         return 2
-    seeds = [SEED_BASE + i for i in range(args.episodes)]
     from sim.generate import dataset_seeds
     clash = set(seeds) & dataset_seeds()
     if clash:
@@ -270,7 +374,7 @@ def main(argv: list[str] | None = None) -> int:
             if path.is_file():
                 continue
             jobs.append({"task": task, "seed": seed, "grounding": args.grounding, "policy": args.policy,
-                         "replans": args.replans, "disturb": disturb, "mode": mode, "path": str(path),
+                         "replans": args.replans, "disturb": disturb, "mode": mode, "path": str(path), "range": args.range,
                          "logs": str(out / "logs" / mode / task / str(seed)) if args.logs else None})
     done = len(tasks) * len(seeds) - len(jobs)
     print(f"{mode}: {len(jobs)} episodes to run ({done} already done), {args.workers} workers", flush=True)
@@ -288,6 +392,8 @@ def main(argv: list[str] | None = None) -> int:
                     tqdm.write(f"  {r['task']} seed {r['seed']}: {r.get('cause')}: {r.get('reason', '')[:160]}")
     results = report(out)
     for task, s in results.get(mode, {}).items():
+        if generator_version(task) is not None:   # pooled in its random-v<version> row
+            continue
         print(f"{task:28s} {s['successes']:3d}/{s['episodes']:<3d} {s['rate']:6.1%}  "
               f"[{s['wilson95'][0]:.2f}, {s['wilson95'][1]:.2f}]  replans {s['replans_mean']:.2f}  "
               f"false successes {s['false_successes']}")
