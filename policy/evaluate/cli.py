@@ -3,12 +3,16 @@
     python -m policy.evaluate policy/checkpoints/policy.safetensors --actions all --trials 20 --out out/policy-eval
     python -m policy.evaluate expert --actions pick,push --trials 5 --out out/expert-eval   # the sanity row
 
-A trial is `policy.evaluate.trials.attempt` (its seeds: `common.seeds`).
+A trial is `policy.evaluate.trials.attempt` (its seeds: `common.seeds`). `--range fit|validation|test`
+(default validation; `common.seeds.TRIAL_RANGES`: 4,000,000, 5,000,000, 3,000,000 + trial) picks the
+seed base: fit for anything fitted to trials, validation for every choice, test for the figures
+reported. `--seed-base` may start elsewhere inside one of the three ranges; every seed of the run
+(trials times retries) must stay in it (exit 2 otherwise).
 
 Output in OUT: `trials/<action>/<i>.json` (one per trial, written atomically when it ends; a
-rerun skips the trials present, and refuses an OUT made with another checkpoint, seed base or
-task set), `results.json` (also `--json FILE`), `results.md` (beside the thesis's table 5.7),
-`success.png`, and `recordings/<action>/{success,failure}.html` (Meshcat, the first of each per
+rerun skips the trials present, and refuses an OUT made with another checkpoint, seed base,
+range or task set), `results.json` (also `--json FILE`), `results.md` (beside the thesis's table
+5.7), `success.png`, and `recordings/<action>/{success,failure}.html` (Meshcat, the first of each per
 action; `--no-record` turns them off).
 """
 from __future__ import annotations
@@ -21,7 +25,7 @@ import sys
 from pathlib import Path
 
 from common.cli import add_config_flags, command_parser, config_flags
-from common.seeds import CLOSED_LOOP_TEST as SEED_BASE
+from common.seeds import DEFAULT_SPLIT, SPLITS, TRIAL_RANGES, SeedRangeError, one_range, split_of, trial_seed
 from policy.evaluate.report import CONFIG_FILE, dataset_metrics, executor_options, report
 from policy.evaluate.trials import (
     ACTIONS,
@@ -95,6 +99,24 @@ def locator_refinement(text: str | None, locator: str | None) -> bool | list:
     return names
 
 
+def seed_range(split: str | None, seed_base: int | None, trials: int, attempts: int) -> tuple[int, str]:
+    """(seed base, range) of a run from `--range` and `--seed-base` (either, both or neither: the
+    default range's base); BadInput when the base lies in none of the three ranges, in another than
+    `split`, or the run's seeds (`trials` times `attempts`) leave its range."""
+    if seed_base is None:
+        split = split or DEFAULT_SPLIT
+        seed_base = TRIAL_RANGES[split]
+    last = trial_seed(seed_base, max(trials, 1) - 1, attempts - 1)
+    try:
+        found = one_range([seed_base, last], TRIAL_RANGES, f"--seed-base {seed_base} (seeds {seed_base}..{last})")
+    except SeedRangeError as err:
+        raise BadInput(str(err)) from None
+    if split is not None and found != split:
+        raise BadInput(f"--seed-base {seed_base} lies in the {found} range, not --range {split} "
+                       f"({TRIAL_RANGES[split]:,}+)")
+    return seed_base, found
+
+
 def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_attempts: int,
             executor: dict | None = None, fine: str | None = None, locator: str | None = None,
             locator_refine: bool | list = False, locator_stand: float = 0.0) -> dict:
@@ -112,7 +134,8 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
     except (TypeError, ValueError) as err:
         raise BadInput(f"executor options: {err}") from None
     config = {"checkpoint": checkpoint, "checkpoint_id": checkpoint_id(checkpoint), "seed_base": seed_base,
-              "tasks": tasks, "max_attempts": max_attempts, "executor": executor, "executor_all": full, "fine": fine,
+              "range": split_of(seed_base, TRIAL_RANGES), "tasks": tasks, "max_attempts": max_attempts,
+              "executor": executor, "executor_all": full, "fine": fine,
               "fine_id": checkpoint_id(fine) if fine else None, "action_tasks": action_tasks(tasks)}
     if locator:
         config.update(locator=locator, locator_id=checkpoint_id(locator))
@@ -127,6 +150,10 @@ def prepare(out: Path, checkpoint: str, seed_base: int, tasks: list[str], max_at
         except json.JSONDecodeError:
             old = None
         if old is not None:
+            kept = old.get("range") or split_of(old.get("seed_base", -1), TRIAL_RANGES)
+            if kept != config["range"]:
+                raise BadInput(f"--out {out}: holds trials of the {kept} range (seed base {old.get('seed_base')}), "
+                               f"this run is {config['range']} (seed base {seed_base}): use another --out")
             old = {**old, "executor": executor_options(old), "fine_id": old.get("fine_id")}
             keys = ("checkpoint_id", "seed_base", "tasks", "max_attempts", "fine_id", "locator_id", "locator_refine",
                     "locator_stand")
@@ -172,7 +199,11 @@ def main(argv: list[str] | None = None) -> int:
                     "(policy.train.dataset_losses), thesis table 5.7's dataset columns")
     ap.add_argument("--tasks", default="tasks", help="the tasks trials come from: tasks (the eleven, default), "
                     "compositions, all, or comma-separated names")
-    ap.add_argument("--seed-base", type=int, default=SEED_BASE, help=f"first trial seed (default {SEED_BASE:,})")
+    ap.add_argument("--range", choices=SPLITS, default=None,
+                    help=f"the seed range (default {DEFAULT_SPLIT}; test: the reported figures, once per shipped change)")
+    ap.add_argument("--seed-base", type=int, default=None,
+                    help="first trial seed, inside one of the ranges (default: the range's first, "
+                         + ", ".join(f"{k} {v:,}" for k, v in TRIAL_RANGES.items()) + ")")
     ap.add_argument("--max-attempts", type=int, default=MAX_ATTEMPTS,
                     help=f"seeds tried per trial when the expert's prefix fails (default {MAX_ATTEMPTS})")
     ap.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
@@ -210,6 +241,7 @@ def main(argv: list[str] | None = None) -> int:
             raise BadInput("--fine and --locator serve a learned policy, not the expert")
         tasks = select_tasks(args.tasks)
         actions = select_actions(args.actions)
+        args.seed_base, _ = seed_range(args.range, args.seed_base, args.trials, args.max_attempts)
         check_seeds(args.seed_base, max(args.trials, 1), args.max_attempts)
         if args.retries < 0:
             raise BadInput("--retries must be >= 0")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from common.seeds import TRIAL_RANGES, split_of
 from common.stats import wilson
 from policy.evaluate.trials import ACTIONS, EXPERT, BadInput, load
 
@@ -90,7 +91,9 @@ def report(out: Path, config: dict, command: str, json_path: Path | None = None,
                   for a in ACTIONS}
     results = {"success": success, "mean_success": sum(rates) / len(rates) if rates else None,
                "checkpoint": config["checkpoint"], "checkpoint_sha256_16": config["checkpoint_id"],
-               "command": command, "seed_base": config["seed_base"], "executor": executor_options(config),
+               "command": command, "seed_base": config["seed_base"],
+               "range": config.get("range") or split_of(config["seed_base"], TRIAL_RANGES),
+               "executor": executor_options(config),
                "fine": config.get("fine"), "locator": config.get("locator"),
                "locator_refine": config.get("locator_refine", False),
                "locator_stand": config.get("locator_stand", 0.0), "target": TARGET,
@@ -122,7 +125,8 @@ def markdown(results: dict) -> str:
              "expert executes the task's plan up to the action's first occurrence, then the policy executes "
              "the action through `PolicyExecutor`; success = the action's PDDL add and delete effects hold in "
              "the simulator's symbolic state afterwards. Tasks are taken round-robin; seeds "
-             f"{results['seed_base']} + trial (+ 100,000 per retry of a failed expert prefix, counted apart). "
+             f"{results['seed_base']} + trial (the {results.get('range')} range; + 100,000 per retry of a failed expert "
+             "prefix, counted apart). "
              + executor_text(results)
              + f"Target: {TARGET:.0%}. Interval: 95% Wilson.", "",
              "| action | tasks | successes / trials | rate | 95% interval | main failure causes | expert-prefix "

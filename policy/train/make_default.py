@@ -12,8 +12,8 @@ generated dataset: frame caches, training, dataset losses, closed-loop evaluatio
    and any `--dagger` episodes (`policy.dagger`), validated on 5% of each task's
    training episodes; resumed when RUNS/policy holds an unfinished run of the same data;
 3. the best checkpoint (lowest validation loss at keypoints) scored on the test cache (the
-   thesis's table 5.7 losses) and in closed loop (`policy.evaluate`, `--trials` per action,
-   fresh seeds) -> RUNS/policy/eval;
+   thesis's table 5.7 losses) and in closed loop (`policy.evaluate --range test`, `--trials` per
+   action) -> RUNS/policy/eval;
 4. its card (config, data, budget, success per action, this command) beside it (RUNS/policy/best.json,
    what a later `--init RUNS/policy/best.safetensors` sums its budget from); with `--install`, both
    to policy/checkpoints/policy.{safetensors,json} (what `--policy learned` loads).
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         success = None
         if args.trials:
             code = evaluate_policy([str(best), "--actions", "all", "--trials", str(args.trials), "--out",
-                                  str(run / "eval"), "--workers", str(args.workers)]
+                                  str(run / "eval"), "--workers", str(args.workers), "--range", "test"]
                                  + (["--no-progress"] if args.no_progress else []))
             if code:
                 return code

@@ -5,7 +5,7 @@ import pytest
 
 from planner import Atom, load_domain
 from policy.evaluate import cli, trials
-from common.seeds import CLOSED_LOOP_TEST as SEED_BASE
+from common.seeds import CLOSED_LOOP_TEST as SEED_BASE, VALIDATION
 from policy.evaluate.trials import ACTIONS, action_tasks, attempt
 from policy.evaluate.cli import main
 from policy.executor import Prediction
@@ -20,7 +20,8 @@ def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, 
     assert results["success"] == {"pick": 1.0} and results["mean_success"] == 1.0
     assert results["checkpoint"] == "expert" and results["command"].startswith("python -m policy.evaluate expert")
     (trial,) = results["trials"]
-    assert trial["task"] == "stack_blocks" and trial["seed"] == SEED_BASE and trial["action"] == "(pick block2)"
+    assert trial["task"] == "stack_blocks" and trial["seed"] == VALIDATION and trial["action"] == "(pick block2)"
+    assert results["range"] == "validation"   # the default range
     assert trial["success"] and trial["keypoints"] == 4 and trial["wall_seconds"] > 0
     assert json.loads((tmp_path / "copy.json").read_text())["success"] == {"pick": 1.0}
     md = (out / "results.md").read_text()
@@ -35,8 +36,10 @@ def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, 
     assert main(args) == 0
     assert "0 trials to run (1 already done)" in capsys.readouterr().out
     # another checkpoint into the same directory is refused, and so are other executor options
-    assert main(["expert", "--seed-base", "3500000"] + args[1:]) == 2
+    assert main(["expert", "--seed-base", "5500000"] + args[1:]) == 2
     assert "seed_base" in capsys.readouterr().err
+    assert main(args + ["--range", "test"]) == 2     # another range into the same directory
+    assert "holds trials of the validation range" in capsys.readouterr().err
     assert main(args + ["--look-again", "2"]) == 2
     assert "executor" in capsys.readouterr().err
     assert main(args + ["--look-again-actions", "all"]) == 2
@@ -123,6 +126,29 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
     assert main(["policy/checkpoints/policy.safetensors", "--locator", str(bad), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "--locator" in err and "bad.safetensors" in err
+
+
+def test_seed_ranges_are_checked_and_an_out_keeps_one_range(tmp_path, capsys):
+    from common.seeds import TRIAL_FIT
+    assert cli.seed_range(None, None, 20, 5) == (VALIDATION, "validation")       # the default
+    assert cli.seed_range("test", None, 20, 5) == (SEED_BASE, "test")
+    assert cli.seed_range("fit", None, 20, 5) == (TRIAL_FIT, "fit")
+    assert cli.seed_range(None, SEED_BASE + 500, 20, 5) == (SEED_BASE + 500, "test")
+    for split, base, attempts, says in ((None, 6_000_000, 5, "none of the ranges"),     # the tolerance range
+                                        (None, SEED_BASE + 900_000, 5, "mix ranges"),   # retries run into fit
+                                        ("validation", SEED_BASE, 5, "lies in the test range")):
+        with pytest.raises(trials.BadInput, match=says):
+            cli.seed_range(split, base, 20, attempts)
+    assert main(["expert", "--seed-base", "6000000", "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "none of the ranges" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "a" / "config.json").exists()
+    # an OUT configured before ranges were recorded: its range is its seed base's
+    out = tmp_path / "old"
+    out.mkdir()
+    (out / "config.json").write_text(json.dumps({"seed_base": SEED_BASE, "checkpoint_id": "expert"}))
+    with pytest.raises(trials.BadInput, match="holds trials of the test range"):
+        cli.prepare(out, "expert", VALIDATION, ["stack_blocks"], 2)
 
 
 def test_a_failed_expert_prefix_is_retried_with_the_next_seed_and_counted_apart(tmp_path, monkeypatch):
