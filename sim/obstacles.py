@@ -9,9 +9,9 @@ depth, their calibration, the arm's joint angles and the gripper's opening) into
 3. the robot's own points go: those within `robot_margin` of its collision surfaces posed by
    forward kinematics at the observed joint state (`RobotSurface`, a self-filter);
 4. what is left is voxelised (`voxel` m) and split into connected parts; with the gripper
-   closed on something (its opening above `empty_width`), a part within `grasp_reach` of the
-   grasp point that does not reach down to the table is the held object: a box in the hand's
-   frame around its points;
+   closed on something (its opening above `empty_width`), the parts within `grasp_reach` of the
+   grasp point that do not reach down to the table are the held object: a box in the hand's
+   frame around their points;
 5. every other occupied voxel column becomes a box from the table up to the highest point seen
    in it (the unseen underside of what the cameras see is taken as solid).
 
@@ -43,7 +43,7 @@ class PerceptionConfig:
     robot_margin: float = 0.012       # m from the robot's surface that is still the robot
     robot_spacing: float = 0.006      # m between the samples of the robot's surface
     empty_width: float = 0.004        # m: a closed gripper opened wider than this holds something
-    grasp_reach: float = 0.04         # m from the grasp point to a held part's nearest voxel
+    grasp_reach: float = 0.05         # m from the grasp point to a held part's nearest point
     lifted: float = 0.02              # m: a held part's lowest point is this far above the table
     min_points: int = 2               # points that make a voxel occupied
     workspace: tuple[tuple[float, float], tuple[float, float], tuple[float, float]] = (
@@ -200,8 +200,8 @@ def perceive(observation: Observation, robot: RobotSurface, table_height: float,
         X_WH = robot.pose(observation.q, observation.gripper, "panda_hand").GetAsMatrix4()
         held_box = _held(points, cells, labels, grasp_point(observation), X_WH, table_height, c)
         if held_box is not None:
-            label, held_box = held_box
-            occupied &= labels != label
+            held_labels, held_box = held_box
+            occupied &= ~np.isin(labels, held_labels)
     ix, iy, iz = np.nonzero(occupied)
     if len(ix) == 0:
         return Obstacles(np.zeros((0, 3)), np.zeros((0, 3)), held_box)
@@ -220,21 +220,19 @@ def perceive(observation: Observation, robot: RobotSurface, table_height: float,
 
 
 def _held(points, cells, labels, g, X_WH, table_height, c: PerceptionConfig):
-    """(label, (X_HB, size)) of the part held in the hand (grasp point `g`, hand pose `X_WH`), or None."""
+    """(labels, (X_HB, size)) of the parts held in the hand (grasp point `g`, hand pose `X_WH`), or
+    None: every part with a point within `grasp_reach` of the grasp point whose lowest point is
+    `lifted` above the table (the fingers' own margin can split one object into several parts)."""
     labelled = labels[tuple(cells.T)]
-    best, best_d = None, c.grasp_reach
-    for label in np.unique(labelled[labelled > 0]):
-        part = points[labelled == label]
-        d = float(np.min(np.linalg.norm(part - g, axis=1)))
-        if d < best_d and part[:, 2].min() - table_height > c.lifted:
-            best, best_d = label, d
-    if best is None:
+    near = (labelled > 0) & (np.linalg.norm(points - g, axis=1) < c.grasp_reach)
+    held = [label for label in np.unique(labelled[near])
+            if points[labelled == label][:, 2].min() - table_height > c.lifted]
+    if not held:
         return None
-    part = points[labelled == best]
+    part = points[np.isin(labelled, held)]
     X_HW = np.linalg.inv(X_WH)
     local = part @ X_HW[:3, :3].T + X_HW[:3, 3]
     lo, hi = local.min(axis=0), local.max(axis=0)
     X_HB = np.eye(4)
     X_HB[:3, 3] = (lo + hi) / 2
-    return best, (X_HB, np.maximum(hi - lo, c.voxel / 2))
-
+    return held, (X_HB, np.maximum(hi - lo, c.voxel / 2))

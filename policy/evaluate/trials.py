@@ -175,9 +175,11 @@ def camera_config(policy):
 
 def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", record: bool = False,
             executor: dict | None = None, fine: str | None = None, locator: str | None = None,
-            locator_refine: bool | list = False, locator_stand: float | None = None) -> tuple[dict, object]:
+            locator_refine: bool | list = False, locator_stand: float | None = None,
+            perceive: bool = True) -> tuple[dict, object]:
     """One attempt at a trial: (result, world). `checkpoint`: a file, `expert`, or a KeypointPolicy
-    object; `executor`: `ExecutorConfig` fields (the defaults where absent); `fine`: a fine-stage
+    object (run on a sealed world, its motion planned around what the cameras see; `perceive`
+    False: around the simulator's objects, on an open world, a privileged comparison); `executor`: `ExecutorConfig` fields (the defaults where absent); `fine`: a fine-stage
     checkpoint the policy refines its first keypoints with (`policy.fine`); `locator`: a grounding
     checkpoint that locates the action's arguments for the policy (`policy.learned`), its positions
     refined with `locator_refine` (`grounding.refine`: True every action's, or a list of those refined; `locator_stand`:
@@ -212,7 +214,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
         meshcat.SetCameraPose([1.4, 0.9, 0.9], [0.45, 0.0, 0.05])
         start_recording(world)
     world.step(SETTLE)
-    if policy is not None:
+    if policy is not None and perceive:
         world.seal()          # the learned policy runs on what a real robot has (sim.world.World.seal)
     objects = task.objects(scene)
     with world.privileged("prefix"):
@@ -240,7 +242,7 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
         apply_action(domain, objects, frozenset((x.name, *x.args) for x in before), action)
     except NotApplicable as err:
         raise PrefixFailure("not_applicable", f"{action} after the expert prefix: {err}") from None
-    perception = PerceptionConfig()
+    perception = PerceptionConfig() if perceive else None
     if policy is None:
         from policy.scripted import ExpertPolicy
         policy = ExpertPolicy(world, upcoming, seed=seed)
@@ -294,7 +296,7 @@ def run_trial(job: dict) -> dict:
             result, world = attempt(job["task"], job["action"], seed, job["checkpoint"], record=want,
                                     executor=job.get("executor"), fine=job.get("fine"), locator=job.get("locator"),
                                     locator_refine=job.get("locator_refine", False),
-                                    locator_stand=job.get("locator_stand"))
+                                    locator_stand=job.get("locator_stand"), perceive=job.get("perceive", True))
         except PrefixFailure as err:
             failures.append({"attempt": k, "seed": seed, "cause": err.cause, "message": str(err)[:400]})
             continue
