@@ -13,6 +13,14 @@ leftover temporary files are removed. ``OUT/manifest.json`` (rewritten atomicall
 episode) records versions, the configuration, seeds, per-episode outcomes and counts by task
 and cause.
 
+Random compositions (`sim.tasks.random_composition`, the generator's current version) come from
+`--compositions N` (train) and `--test-compositions M`: composition i of a split is drawn from the
+seed of (S, split, "random-vV", i, attempt), the same seed that lays out its scene, so a failed
+attempt draws another composition. They go to ``OUT/<split>/random-vV/random-vV_<i:04d>.h5`` in the
+same schema, each file's task the composition's name (`random-vV-<seed>`, which rebuilds it):
+
+    python -m sim.generate --episodes 0 --compositions 400 --test-compositions 40 --out data/compositions
+
 Harder evaluation splits (unseen colours, more objects, jittered cameras) come from the same
 command with `--colors heldout --extra-distractors 1 --camera-jitter 5` and another `--seed`:
 
@@ -155,6 +163,14 @@ class Job:
     base_seed: int
     path: str
     config: GenerationConfig
+    version: int | None = None     # random compositions of this generator version (task: their family)
+
+
+def attempt_task(job: Job, seed: int) -> str:
+    """The task an attempt runs: the job's, or for random compositions the one drawn from the
+    attempt's seed (`random-vV-<seed>`)."""
+    from sim.tasks.random_compositions import task_name
+    return job.task if job.version is None else task_name(seed, job.version)
 
 
 def run_job(job: Job) -> dict:
@@ -172,7 +188,7 @@ def run_job(job: Job) -> dict:
     for attempt in range(job.config.max_attempts):
         seed = episode_seed(job.base_seed, job.split, job.task, job.index, attempt)
         try:
-            record = make_episode(job.task, seed, job.config)
+            record = make_episode(attempt_task(job, seed), seed, job.config)
         except MotionFailure as err:
             failures.append({"attempt": attempt, "seed": seed, "cause": err.cause, "message": str(err)[:300]})
             continue
@@ -224,8 +240,12 @@ def read_manifest(out: Path) -> dict:
 
 
 def generate(out: str | Path, tasks: list[str], episodes: int, test_episodes: int = 0, seed: int = 0,
-             workers: int = 1, config: GenerationConfig = GenerationConfig(), progress: bool = True) -> dict:
-    """Generate (or resume) a dataset; returns the manifest's counts."""
+             workers: int = 1, config: GenerationConfig = GenerationConfig(), progress: bool = True,
+             compositions: int = 0, test_compositions: int = 0) -> dict:
+    """Generate (or resume) a dataset (`compositions`, `test_compositions`: random compositions of
+    the generator's current version per split); returns the manifest's counts."""
+    from sim.tasks import CURRENT_VERSION
+    from sim.tasks.random_compositions import PREFIX
     from tqdm import tqdm
 
     out = Path(out)
@@ -240,8 +260,14 @@ def generate(out: str | Path, tasks: list[str], episodes: int, test_episodes: in
     jobs = [Job(split, t, i, seed, str(out / split / t / f"{t}_{i:04d}.h5"), config)
             for i in range(max(episodes, test_episodes))
             for split, n in (("train", episodes), ("test", test_episodes)) if i < n for t in tasks]
+    family = f"{PREFIX}-v{CURRENT_VERSION}"
+    jobs += [Job(split, family, i, seed, str(out / split / family / f"{family}_{i:04d}.h5"), config, CURRENT_VERSION)
+             for i in range(max(compositions, test_compositions))
+             for split, n in (("train", compositions), ("test", test_compositions)) if i < n]
     entries = {k: v for k, v in old.get("episodes", {}).items() if v.get("status") == "dropped"}
     args = {"tasks": tasks, "episodes": episodes, "test_episodes": test_episodes, "seed": seed}
+    if compositions or test_compositions:
+        args.update(compositions=compositions, test_compositions=test_compositions, generator_version=CURRENT_VERSION)
     todo = [j for j in jobs if _key(j) not in entries]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), disable=not progress, unit="ep", desc="episodes")
     t0 = time.perf_counter()
@@ -278,6 +304,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tasks", default="all", help=f"comma-separated task names or 'all' ({', '.join(task_names())})")
     ap.add_argument("--episodes", type=int, default=100, help="training episodes per task (default 100)")
     ap.add_argument("--test-episodes", type=int, default=0, help="held-out episodes per task, own seeds (default 0)")
+    ap.add_argument("--compositions", type=int, default=0, metavar="N",
+                    help="training episodes of random compositions (default 0; sim.tasks.random_composition)")
+    ap.add_argument("--test-compositions", type=int, default=0, metavar="M",
+                    help="held-out episodes of random compositions (default 0)")
     ap.add_argument("--out", required=True, help="dataset directory (resumed when it exists)")
     ap.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     ap.add_argument("--seed", type=int, default=0, help="base seed S (default 0)")
@@ -300,8 +330,8 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [t for t in tasks if t not in task_names()]
     if unknown:
         ap.error(f"--tasks: unknown task(s) {', '.join(unknown)}; known: {', '.join(task_names())}")
-    if args.episodes < 0 or args.test_episodes < 0 or args.workers < 1:
-        ap.error("--episodes/--test-episodes must be >= 0 and --workers >= 1")
+    if min(args.episodes, args.test_episodes, args.compositions, args.test_compositions) < 0 or args.workers < 1:
+        ap.error("--episodes, --test-episodes, --compositions and --test-compositions must be >= 0, --workers >= 1")
     try:
         config = GenerationConfig(size=args.size, cameras=tuple(c for c in args.cameras.split(",") if c),
                                   samples=args.samples, max_attempts=args.max_attempts, colors=args.colors,
@@ -310,7 +340,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(err))
     try:
         counts = generate(args.out, tasks, args.episodes, args.test_episodes, args.seed, args.workers, config,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, compositions=args.compositions,
+                          test_compositions=args.test_compositions)
     except DatasetError as err:
         return fail(err)
     wall = counts.pop("_wall_seconds")

@@ -132,11 +132,14 @@ def held_out_episodes(cache: FrameCache, fraction: float, seed: int) -> list[int
 
 def hold_out(episodes, fraction: float, seed: int) -> list[int]:
     """Of (episode id, task) pairs in id order, the ids held out: `fraction` of each task's (at
-    least one when a task has two or more), chosen by `seed`."""
+    least one when a task has two or more), chosen by `seed`; random compositions (each its own
+    task, `random-vV-<seed>`) count as one task per generator version."""
+    from sim.tasks.random_compositions import parse_name
     rng = np.random.default_rng([seed, 7])
     by_task: dict[str, list[int]] = {}
     for i, task in episodes:
-        by_task.setdefault(task, []).append(i)
+        drawn = parse_name(task)
+        by_task.setdefault(task if drawn is None else f"random-v{drawn[0]}", []).append(i)
     out = []
     for task, eps in sorted(by_task.items()):
         k = int(round(fraction * len(eps)))
