@@ -21,8 +21,8 @@ def sweep_layout(scene: SceneSpec, rng: np.random.Generator, reach: tuple[float,
     """A sweep's poses and way. The dustpan to one side, its opening towards the table's middle (the
     sweep runs along y, so the hand behind the broom stays in reach), the debris in front of the
     opening, the broom elsewhere with its head roughly along the sweep (TaskError naming `where` when
-    there is no place). The way: (2, 2) points from where the broom's tail starts the sweep to the
-    dustpan's centre, the line the broom passes over."""
+    there is no place). The way: (N, 2) points 2 cm or less apart from where the broom's tail starts the
+    sweep to the dustpan's centre, the line the broom passes over."""
     side = float(rng.choice([-1.0, 1.0]))
     pan = Pose(round(float(rng.uniform(0.45, 0.58)), 4), round(side * float(rng.uniform(0.22, 0.29)), 4), 0.0,
                round(side * np.pi / 2 + float(rng.uniform(-0.25, 0.25)), 4))
@@ -44,7 +44,8 @@ def sweep_layout(scene: SceneSpec, rng: np.random.Generator, reach: tuple[float,
     else:
         raise TaskError(f"{where}: no place for the broom")
     tail = d - u * (SWEEP_TAIL + scene.object(broom).resolved_size[0])
-    return {dustpan: pan, debris: rubbish, broom: stick}, np.array([tail, [pan.x, pan.y]])
+    way = np.linspace(tail, [pan.x, pan.y], int(np.ceil(np.linalg.norm(tail - [pan.x, pan.y]) / 0.02)) + 1)
+    return {dustpan: pan, debris: rubbish, broom: stick}, way
 
 
 SWEEP_TAIL = 0.05

@@ -8,9 +8,10 @@
 
 A composition is one to four *skills* (`SKILLS`), each with objects of its own and one to three
 goal atoms: blocks into a bowl, a block into a drawer that is opened first, a tower of three or
-four blocks, a lid screwed on a jar, a pour (then, maybe, the poured cup onto a pad), a sweep,
-buttons pressed, a tap turned on, a block slid onto a pad, the steak off the grill, the bottle into
-the rack, a block lifted over a marker, two stacked blocks stacked the other way. Every choice comes
+four blocks, a lid screwed on a jar, a pour (then, maybe, the poured cup onto a pad), a sweep (the
+broom held at the end), buttons pressed, a tap turned on, a block slid onto a pad, the steak off
+the grill, the bottle into the rack, a block lifted over a marker, two stacked blocks stacked the
+other way. Every choice comes
 from the composition's seed and the generator's version (`CURRENT_VERSION`; a change that alters
 any composition of a version is a new version). A draw is kept when its scene places (the
 composition's own seed, `Composition`'s placement retries) and the planner reaches its goal from
@@ -20,7 +21,8 @@ Layouts reuse the hand-written ones: the sweep's (`sim.tasks.library.sweep_layou
 kept free; the wide drawer of `ComposeDrawerThenPut` where `OpenDrawer` reaches it, the room it
 opens into kept free; a slide's pad where the push's way is clear (`Layout.pad_for_push`, as
 `ComposeKitchen`); the pour's cups filled as `PourFromCupToCup`; the steak on the grill as
-`MeatOffGrill`; every other object where the random scene put it unless that is taken.
+`MeatOffGrill`; a tower's base and a pour's target with more room; every other object where the
+random scene put it unless that is taken.
 """
 from __future__ import annotations
 
@@ -55,6 +57,8 @@ class GeneratorConfig:
     sweep_clearance: float = 0.10               # m from the broom's way to another footprint: half its head + 3 cm
     drawer_reach: tuple[float, float] = OpenDrawer.reach
     movable_margin: float = 0.01                # m more around a movable's footprint (the hand's fingers)
+    roomy_margin: float = 0.05                  # m more around a tower's base and a pour's target: the hand's
+                                                # body (20 cm across) passes beside a tall tower, the poured cup
     place_tries: int = 400                      # random poses tried for one object
 
 
@@ -89,6 +93,7 @@ class Part:
     sweep: tuple[str, str, str] | None = None    # (broom, debris, dustpan)
     drawer: str | None = None                    # a wide drawer, placed where it opens
     grill: str | None = None                     # the steak and chicken start on it
+    roomy: tuple[str, ...] = ()                  # placed with `roomy_margin` (a tower's base, a pour's target)
 
 
 @dataclass(frozen=True)
@@ -118,7 +123,8 @@ def _drawer(rng, names, left):
 def _tower(rng, names, left):
     n = int(rng.integers(3, min(4, left + 1) + 1))
     blocks = [names.add("block") for _ in range(n)]
-    return Part(f"tower{n}", ("block",) * n, tuple(L("on", blocks[i + 1], blocks[i]) for i in range(n - 1)))
+    return Part(f"tower{n}", ("block",) * n, tuple(L("on", blocks[i + 1], blocks[i]) for i in range(n - 1)),
+                roomy=(blocks[0],))
 
 
 def _jar(rng, names, left):
@@ -133,16 +139,19 @@ def _pour(rng, names, left):
     variant = int(rng.integers(0, 3)) if left >= 2 else 2
     poured = L("empty", target, negated=True)
     if variant == 0:
-        return Part("pour", ("cup", "cup"), (poured, L("empty", source)), pour=(source, target))
+        return Part("pour", ("cup", "cup"), (poured, L("empty", source)), pour=(source, target), roomy=(target,))
     if variant == 1:
         pad = names.add("pad")
-        return Part("pour_then_place", ("cup", "cup", "pad"), (poured, L("on", source, pad)), pour=(source, target))
-    return Part("pour", ("cup", "cup"), (poured,), pour=(source, target))
+        return Part("pour_then_place", ("cup", "cup", "pad"), (poured, L("on", source, pad)), pour=(source, target),
+                    roomy=(target,))
+    return Part("pour", ("cup", "cup"), (poured,), pour=(source, target), roomy=(target,))
 
 
 def _sweep(rng, names, left):
+    """The broom held at the end: the debris could be picked and put in instead, one action more."""
     broom, debris, pan = names.add("broom"), names.add("debris"), names.add("dustpan")
-    return Part("sweep", ("broom", "debris", "dustpan"), (L("in", debris, pan),), sweep=(broom, debris, pan))
+    return Part("sweep", ("broom", "debris", "dustpan"), (L("in", debris, pan), L("holding", broom)),
+                sweep=(broom, debris, pan))
 
 
 def _buttons(rng, names, left):
@@ -182,7 +191,7 @@ def _restack(rng, names, left):
 
 SKILLS = (
     Skill("bowl", 1, _bowl), Skill("drawer", 2, _drawer, room=3), Skill("tower", 2, _tower, weight=2.0),
-    Skill("jar", 2, _jar), Skill("pour", 1, _pour, weight=1.5, room=2), Skill("sweep", 1, _sweep, room=3, holds=True),
+    Skill("jar", 2, _jar), Skill("pour", 1, _pour, weight=1.5, room=2), Skill("sweep", 2, _sweep, weight=2.5, room=4, holds=True),
     Skill("button", 1, _buttons), Skill("tap", 1, _tap), Skill("slide", 1, _slide), Skill("grill", 1, _grill, room=2),
     Skill("rack", 1, _rack), Skill("lift", 2, _lift, holds=True), Skill("restack", 1, _restack),
 )
@@ -286,7 +295,8 @@ class RandomComposition(Composition):
         c = self.config
         spec = layout.scene.object(name)
         movable = spec.kind_info.movable
-        margin = c.movable_margin if movable else 0.0
+        roomy = any(name in p.roomy for p in self.recipe.parts)
+        margin = c.roomy_margin if roomy else c.movable_margin if movable else 0.0
         for k in range(c.place_tries + 1):
             if k == 0:
                 if not first:
