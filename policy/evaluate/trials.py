@@ -7,7 +7,10 @@ A trial of action A: take the next task whose plan uses A (round-robin over the 
 it), build its scene for the trial's seed, let it settle, plan from the simulator's true symbolic
 state, let the motion-planning expert execute the plan up to A's first occurrence (one action at
 a time with the rest of the plan as context, as the loop's expert executor does), then let the
-policy execute A alone with `policy.executor.PolicyExecutor`. Success: A's PDDL add and delete
+policy execute A alone with `policy.executor.PolicyExecutor` on the sealed world
+(`sim.world.World.seal`: the prefix and the scorer read truth, the policy and its motion planner
+only the cameras and the robot's own state; `perceive=False` plans around the simulator's objects
+instead, a privileged comparison). Success: A's PDDL add and delete
 effects hold in the simulator's symbolic state (`sim.predicates.true_atoms`) right afterwards,
 the check the loop's monitor makes (whether the policy said done does not matter). A failure
 before the policy acts (no scene, no plan, the plan lacks A, the expert's prefix failed or left
@@ -15,9 +18,9 @@ A inapplicable) is retried with the trial's next seed and counted apart, never a
 failure. CHECKPOINT `expert` is `policy.scripted.ExpertPolicy`: the expert's own keypoints
 through the same executor (a sanity row near 100%).
 
-Seeds: trial i's attempt k uses seed SEED_BASE + i + RETRY_STRIDE * k (`--seed-base`, default
-3,000,000; RETRY_STRIDE 100,000, so at most 100,000 trials), a range disjoint from the
-benchmark's (`integration.benchmark`: 2,000,000 + episode) and from the dataset's
+Seeds: trial i's attempt k uses seed base + i + RETRY_STRIDE * k, the base one of
+`common.seeds.TRIAL_RANGES` (fit, validation, test; RETRY_STRIDE 100,000, so at most 100,000
+trials), ranges disjoint from the benchmark's (`common.seeds.CHAIN_RANGES`) and from the dataset's
 (`sim.generate.episode_seed`: SHA-256-derived 60-bit seeds; checked at start against the
 default dataset command's). Trials with the same index share the seed across actions, so two
 actions of one task are measured on the same scenes.
