@@ -101,8 +101,11 @@ def _wrap(a: float, period: float) -> float:
 class Context:
     """What generators read: the snapshot, the kinematics, the current ee pose, an rng."""
 
-    def __init__(self, expert: "Expert", rest: list[Action] = ()):
+    def __init__(self, expert: "Expert", rest: list[Action] = (), attempt: int = 0):
         self.rest = list(rest)             # the plan's actions after this one
+        self.failures = getattr(expert, "failures", {})
+        self.attempt = attempt             # how often this action already failed in this world (a retry
+                                           # takes another grasp: the same one would fail alike)
         self.next_action = self.rest[0] if self.rest else None
         self.snap: WorldSnapshot = expert.world.snapshot()
         self.kin = expert.motion.kin
@@ -113,6 +116,10 @@ class Context:
         self.scene = expert.world.scene
         self.world = expert.world
         self.motion = expert.motion
+
+    def attempt_of(self, action: Action) -> int:
+        """How often `action` already failed in this world."""
+        return self.failures.get(str(action), 0)
 
     def kp(self, p, R, gripper_open: bool) -> Keypoint:
         R = R.matrix() if isinstance(R, RotationMatrix) else np.asarray(R)
@@ -152,6 +159,8 @@ class Context:
 
 
 LID_KNOB_GRASP_DEPTH = 0.010   # m below the lid knob's top (knob 22 mm high on the disc)
+LID_RETRY_GRASP_DEPTH = 0.013  # m: a retry's deeper knob grasp (fingertips 1 mm above the disc)
+RETRY_GRASP_DEPTH = 0.040      # m: a retry's top-down grasp, deeper (at most to 6 mm above the bottom)
 CUP_GRASP_HEIGHT = 0.065       # m above a cup's bottom for the side grasp (lower: the hand hits the table)
 SWEEP_HEAD_GAP = 0.001         # m between the broom head and the table (the dustpan's floor is 3 mm)
 POUR_ANGLE = np.radians(120)   # wrist roll that pours a cup
@@ -187,10 +196,19 @@ def _reachable(ctx: Context, p, R) -> bool:
     return ctx.kin.solve(np.asarray(p, float), RotationMatrix(R), q_seed=ctx.world.q()) is not None
 
 
+def _ik_solvable(ctx: Context, p, R) -> bool:
+    """Whether the grasp frame can reach (p, R), IK restarted from the current, home and random seeds."""
+    try:
+        ctx.motion.solve_ik(ctx.kp(p, R, True), ctx.world.q(), q_nominal=ctx.world.q())
+        return True
+    except MotionFailure:
+        return False
+
+
 def _side_pick(ctx: Context, name: str) -> list[Segment]:
     """Cups are taken from the side (hand horizontal, fingers on two opposite walls) so that the
     mouth stays free for pouring: approach along the wall normal nearest the radial direction
-    (the others when its way in collides or is out of reach)."""
+    (the others when its way in collides or is out of reach); a retry takes the next feasible normal."""
     o = ctx.snap.objects[name]
     c = ctx.config
     x, y = o.position[:2]
@@ -207,18 +225,29 @@ def _side_pick(ctx: Context, name: str) -> list[Segment]:
         return True
 
     yaws = sorted((_yaw(o) + k * np.pi / 2 for k in range(4)), key=lambda w: abs(_wrap(w - radial, 2 * np.pi)))
-    options = []
-    for yaw in yaws:          # the wall normals nearest the radial direction first
+    options = []              # (wall normal, way clear, rotation): the normals nearest the radial direction first
+    for i, yaw in enumerate(yaws):
         a = np.array([np.cos(yaw), np.sin(yaw), 0.0])
         f = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
-        options += [(clear(a), _side_rotation(a, sgn * f)) for sgn in (1, -1)]
-    options.sort(key=lambda opt: not opt[0])
-    options = [R for _, R in options if _reachable(ctx, grasp, R)] or [options[0][1]]
-    free = ctx.motion.reachable([ctx.kp(grasp - c.approach * R[:, 2], R, True) for R in options])
-    R = next((R for R, ok in zip(options, free) if ok), options[0])
-    a = R[:, 2]
+        options += [(i, clear(a), _side_rotation(a, sgn * f)) for sgn in (1, -1)]
+
+    def pre(R):
+        return grasp - c.approach * R[:, 2]
+
+    # feasible: the pre-grasp has a collision-free IK solution (restarts from several seeds: near the
+    # edge of reach one seed misses it)
+    free = ctx.motion.reachable([ctx.kp(pre(R), R, True) for _, _, R in options])
+    # and the hand around the cup clear of every other object (low beside the cup, its body
+    # reaches 10 cm to either side of the fingers)
+    around = ctx.motion.reachable([ctx.kp(grasp, R, True) for _, _, R in options], exclude=(name,))
+    feasible = [ok and ok2 for ok, ok2 in zip(free, around)]
+    order = sorted(range(len(options)), key=lambda j: (not feasible[j], not options[j][1], j))
+    # a retry approaches along the next feasible wall normal (the same way in slipped alike)
+    ways = list(dict.fromkeys(options[j][0] for j in order if feasible[j])) or [options[order[0]][0]]
+    way = ways[ctx.attempt % len(ways)]
+    R = options[next(j for j in order if options[j][0] == way)][2]
     return [
-        Segment(ctx.kp(grasp - c.approach * a, R, True), linear=False),
+        Segment(ctx.kp(pre(R), R, True), linear=False),
         Segment(ctx.kp(grasp, R, True), linear=True),
         Segment(ctx.kp(grasp, R, False), linear=True, must_hold=name),
         Segment(ctx.kp(grasp + [0, 0, c.lift], R, False), linear=True, must_hold=name),
@@ -305,12 +334,35 @@ def _pick(ctx: Context, args) -> list[Segment]:
         return _side_pick(ctx, name)
     o = ctx.snap.objects[name]
     c = ctx.config
+    kind = ctx.scene.object(name).kind
     R = ctx.grasp_rotation(o)
     top = _top(o)
-    depth = min(c.grasp_depth, 0.5 * (top - _bottom(o)))
-    if ctx.scene.object(name).kind == "lid":      # on the knob, fingertips clear of the disc
+    height = top - _bottom(o)
+    depth = min(c.grasp_depth, 0.5 * height)
+    if kind == "lid":      # on the knob, fingertips clear of the disc
         depth = LID_KNOB_GRASP_DEPTH
     x, y = o.position[:2]
+    square = kind != "lid" and abs(o.half_extents[0] - o.half_extents[1]) < 0.005
+    if square:
+        # either pair of faces: the one whose open hand at the grasp is clear of the neighbours (a
+        # finger landing on the block beside, or the hand's body on a tower, knocks it)
+        alt = RotationMatrix(_rz(np.pi / 2) @ R.matrix())
+        at = np.array([x, y, top - depth])
+        clear = ctx.motion.reachable([ctx.kp(at, Rc, True) for Rc in (R, alt)], exclude=(name,))
+        if clear[1] and not clear[0]:
+            R, alt = alt, R
+    if ctx.attempt % 2 == 1:
+        # a retry (the grasp before slipped): deeper, fingertips just clear of the support (a lid's
+        # knob: of its disc), and a square object's other pair of faces
+        if kind == "lid":
+            depth = LID_RETRY_GRASP_DEPTH
+        elif kind not in ("bottle", "broom"):   # (a bottle is held by its neck, a broom by its handle)
+            depth = max(depth, min(RETRY_GRASP_DEPTH, height - c.fingertip - 0.006))
+        if square:
+            R = alt
+    if kind == "lid":      # the knob's centre (a tilted lid's knob is off its base's centre)
+        knob = o.position + o.pose[:3, 2] * ctx.scene.object(name).resolved_size[1] / 2   # box centre -> knob's
+        x, y = knob[:2]
     if ctx.scene.object(name).kind == "broom":   # at the centre of mass: the held broom stays level
         x, y = ctx.world.link_pose(name, "body").multiply(_centre_of_mass(ctx.scene.object(name)))[:2]
     grasp = np.array([x, y, top - depth])
@@ -613,6 +665,13 @@ def _grasp(ctx: Context, args) -> list[Segment]:
         raise MotionFailure("unsupported", f"grasp: {name} ({spec.kind}) has no handle")
     turn = _turn_angle(ctx, name) if spec.kind == "tap" else 0.0
     p, R = _handle_grasp(ctx, name, turn)
+    if spec.kind == "tap" and turn > 0:
+        # the hand turned half a turn about the vertical takes the lever too; the one whose whole turn
+        # (from the IK branch the descent reaches) is followable, first the one nearest home (a retry
+        # after a failed turn: the other first)
+        flipped = RotationMatrix(_rz(np.pi) @ R.matrix())
+        options = [R, flipped] if ctx.attempt_of(Action("turn-on", (name,))) % 2 == 0 else [flipped, R]
+        R = next((Rg for Rg in options if _turn_followable(ctx, name, p, Rg, turn)), options[0])
     return [
         Segment(ctx.kp(p + [0, 0, c.approach], R, True), linear=False),
         Segment(ctx.kp(p, R, True), linear=True),
@@ -625,6 +684,27 @@ def _release_up(ctx: Context, p, R) -> list[Segment]:
             Segment(ctx.kp(p + [0, 0, ctx.config.approach], R, True), linear=True)]
 
 
+def _turn_poses(axis, p0, R0, turn: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The grasp frame's poses carrying the lever around the tap's vertical axis, at most 20 degrees apart."""
+    n = max(1, int(np.ceil(turn / np.radians(20))))
+    return [(axis + _rz(turn * k / n) @ (p0 - axis), _rz(turn * k / n) @ R0) for k in range(1, n + 1)]
+
+
+def _turn_followable(ctx: Context, name: str, p, R: RotationMatrix, turn: float) -> bool:
+    """Whether the arm reaches the grasp (from above, as the descent does) and follows the whole turn
+    every 5 degrees without a jump to another IK branch."""
+    c = ctx.config
+    q = ctx.kin.solve(p + [0, 0, c.approach], R, q_seed=ctx.world.q(), q_nominal=ctx.world.q())
+    if q is None:
+        return False
+    axis = ctx.world.link_pose(name, "lever").translation()
+    n = max(1, int(np.ceil(turn / np.radians(5))))
+    ladder = [(p + [0, 0, c.approach * (1 - s)], R) for s in (0.5, 1.0)]
+    ladder += [(axis + _rz(turn * k / n) @ (p - axis), RotationMatrix(_rz(turn * k / n) @ R.matrix())) for k in range(1, n + 1)]
+    path = ctx.kin.path(q, ladder)
+    return path is not None and np.abs(np.diff([q] + path, axis=0)).max() < c.motion.max_joint_jump / 2
+
+
 def _turn_on(ctx: Context, args) -> list[Segment]:
     """Carry the grasp point around the tap's vertical axis in steps of at most 20 degrees."""
     (name,) = args
@@ -632,12 +712,9 @@ def _turn_on(ctx: Context, args) -> list[Segment]:
     axis = ctx.world.link_pose(name, "lever").translation()
     p0 = ctx.ee[:3, 3]
     R0 = ctx.ee[:3, :3]
-    n = max(1, int(np.ceil(turn / np.radians(20))))
-    out = []
-    for k in range(1, n + 1):
-        Rz = _rz(turn * k / n)
-        out.append(Segment(ctx.kp(axis + Rz @ (p0 - axis), Rz @ R0, False), linear=True, must_hold=name))
-    return out + _release_up(ctx, axis + Rz @ (p0 - axis), Rz @ R0)
+    poses = _turn_poses(axis, p0, R0, turn)
+    out = [Segment(ctx.kp(p, R, False), linear=True, must_hold=name) for p, R in poses]
+    return out + _release_up(ctx, *poses[-1])
 
 
 def _open_drawer(ctx: Context, args) -> list[Segment]:
@@ -678,6 +755,8 @@ class Expert:
         self.motion = MotionPlanner(world, config.motion, seed=seed)
         self.atoms = atoms
         self.record = record and world.cameras is not None
+        self.failures: dict[str, int] = {}
+        """How often each action (its PDDL text) failed in this world: a retry varies its keypoints."""
 
     def _observe(self, trace: Trace, action: int, keypoint: int | None, is_keypoint: bool) -> None:
         if not self.record:
@@ -701,6 +780,35 @@ class Expert:
         self.world.follow(times, qs)
         self.world.step(float(times[-1]) + self.config.motion.settle)
 
+    def _execute_action(self, trace: Trace, a: int, action: Action, rest: list[Action]) -> None:
+        ctx = Context(self, rest, attempt=self.failures.get(str(action), 0))
+        segments = GENERATORS[action.name](ctx, action.args)
+        reached = []   # the arm's configuration after each keypoint of this action
+        for seg in segments:
+            k = len(trace.keypoints)
+            trace.keypoints.append(seg.keypoint)
+            trace.keypoint_actions.append(a)
+            trace.keypoint_linear.append(seg.linear)
+            try:
+                self.motion.move_to_keypoint(seg.keypoint, seg.linear, samples=self.config.samples if self.record else 0,
+                                             on_sample=lambda a=a, k=k: self._observe(trace, a, k, False))
+            except MotionFailure:
+                if seg.optional:
+                    trace.keypoints.pop()
+                    trace.keypoint_actions.pop()
+                    trace.keypoint_linear.pop()
+                    continue
+                if seg.undo is not None and seg.undo < len(reached):
+                    self._retrace(reached[seg.undo:])
+                raise
+            reached.append(self.world.q())
+            held = self.world.snapshot().held
+            if seg.must_hold is not None and seg.must_hold not in held:
+                raise MotionFailure("slipped", f"{action}: {seg.must_hold} is not held at keypoint {k}")
+            if seg.must_release and held:
+                raise MotionFailure("slipped", f"{action}: {', '.join(sorted(held))} still held after release")
+            self._observe(trace, a, None, True)
+
     def execute(self, plan: list[Action], then: Sequence[Action] = ()) -> Trace:
         """Run every action of `plan`; MotionFailure (with its cause) when one goes wrong. `then`
         are the actions that will follow it (a plan executed one action at a time: put-in leaves
@@ -711,33 +819,11 @@ class Expert:
         trace = Trace()
         self._observe(trace, 0, None, True)
         for a, action in enumerate(plan):
-            ctx = Context(self, list(plan[a + 1:]) + list(then))
-            segments = GENERATORS[action.name](ctx, action.args)
-            reached = []   # the arm's configuration after each keypoint of this action
-            for seg in segments:
-                k = len(trace.keypoints)
-                trace.keypoints.append(seg.keypoint)
-                trace.keypoint_actions.append(a)
-                trace.keypoint_linear.append(seg.linear)
-                try:
-                    self.motion.move_to_keypoint(seg.keypoint, seg.linear, samples=self.config.samples if self.record else 0,
-                                                 on_sample=lambda a=a, k=k: self._observe(trace, a, k, False))
-                except MotionFailure:
-                    if seg.optional:
-                        trace.keypoints.pop()
-                        trace.keypoint_actions.pop()
-                        trace.keypoint_linear.pop()
-                        continue
-                    if seg.undo is not None and seg.undo < len(reached):
-                        self._retrace(reached[seg.undo:])
-                    raise
-                reached.append(self.world.q())
-                held = self.world.snapshot().held
-                if seg.must_hold is not None and seg.must_hold not in held:
-                    raise MotionFailure("slipped", f"{action}: {seg.must_hold} is not held at keypoint {k}")
-                if seg.must_release and held:
-                    raise MotionFailure("slipped", f"{action}: {', '.join(sorted(held))} still held after release")
-                self._observe(trace, a, None, True)
+            try:
+                self._execute_action(trace, a, action, list(plan[a + 1:]) + list(then))
+            except MotionFailure:
+                self.failures[str(action)] = self.failures.get(str(action), 0) + 1
+                raise
         # resolve: a keypoint observation points at the keypoint after it
         arrivals = 0
         last = len(trace.keypoints) - 1

@@ -112,10 +112,10 @@ class MotionPlanner:
         return Keypoint.from_matrix(self.world.ee_pose().GetAsMatrix4(), self.gripper_open())
 
     # --- collision model -------------------------------------------------------------------------
-    def _checker(self):
-        """A checker over the Panda, the table and the obstacles (the simulator's objects, or what
-        the cameras see with `perception`); a held object is a box on the hand. Returns (checker,
-        q template, arm position indices)."""
+    def _checker(self, exclude: tuple[str, ...] = ()):
+        """A checker over the Panda, the table and the obstacles (the simulator's objects but those in
+        `exclude`, or what the cameras see with `perception`); a held object is a box on the hand.
+        Returns (checker, q template, arm position indices)."""
         world = self.world
         b = RobotDiagramBuilder(time_step=0.0)
         plant = b.plant()
@@ -127,7 +127,7 @@ class MotionPlanner:
                        X_WB=RigidTransform([0, 0, th]), welded=True, label=RenderLabel(1), contact=contact,
                        hydroelastic=False)
         if self.perception is None:
-            joints, held = self._true_objects(plant, contact)
+            joints, held = self._true_objects(plant, contact, exclude)
         else:
             joints, held = {}, self._seen_objects(plant)
         plant.Finalize()
@@ -153,13 +153,13 @@ class MotionPlanner:
                                             RigidTransform(X_HO))
         return checker, template, arm
 
-    def _true_objects(self, plant, contact):
+    def _true_objects(self, plant, contact, exclude: tuple[str, ...] = ()):
         """The simulator's objects at their poses, welded (privileged: the expert's model); returns
         ({name: (joint, prismatic, value)}, [(X_HO, box size)] of what is held)."""
         world, snap = self.world, self.world.snapshot()
         joints = {}
         for spec in world.scene.objects:
-            if spec.name in snap.held:
+            if spec.name in snap.held or spec.name in exclude:
                 continue
             added = lib.add_object(plant, spec.name, spec.model(), kind=spec.kind, color=spec.rgba,
                                    X_WB=world.object_pose(spec.name), welded=True, label=RenderLabel(2),
@@ -205,9 +205,10 @@ class MotionPlanner:
             raise MotionFailure("ik_infeasible", f"every IK solution for {np.round(keypoint.position, 3)} is in collision")
         raise MotionFailure("ik_infeasible", f"no IK solution for {np.round(keypoint.position, 3)}")
 
-    def reachable(self, keypoints: list[Keypoint]) -> list[bool]:
-        """Whether each keypoint has a collision-free IK solution in the world as it is now."""
-        checker, template, arm = self._checker()
+    def reachable(self, keypoints: list[Keypoint], exclude: tuple[str, ...] = ()) -> list[bool]:
+        """Whether each keypoint has a collision-free IK solution in the world as it is now (the
+        objects named in `exclude` left out: a grasp's own object, privileged model only)."""
+        checker, template, arm = self._checker(exclude)
 
         def free(q):
             x = template.copy()
