@@ -10,6 +10,8 @@ to the pad, retreat; grasp = above a fixture's handle (tap lever, drawer bar), d
 turn-on = carry the lever around the tap's axis, open, up; open-drawer = pull along the drawer's
 axis, open, up; pour = hold the side-grasped cup over the target, roll the wrist, roll back;
 sweep = turn the held broom's head along the dustpan's opening, lower it behind the debris, push.
+An Expert counts each action's failures in its world (`Expert.failures`): a retry after a
+replan takes another grasp (`Context.attempt`), as the same one would fail alike.
 `Expert.execute(plan)` runs a plan action by action (keypoints of an action
 are computed when it starts), checks grasps (a lost object is `slipped`), and records annotated
 observations: the start, `samples` intermediate ones on the way to every keypoint and one on
