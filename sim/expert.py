@@ -344,10 +344,11 @@ def _pick(ctx: Context, args) -> list[Segment]:
     if kind == "lid":      # on the knob, fingertips clear of the disc
         depth = LID_KNOB_GRASP_DEPTH
     x, y = o.position[:2]
-    square = kind != "lid" and abs(o.half_extents[0] - o.half_extents[1]) < 0.005
+    square = kind == "lid" or abs(o.half_extents[0] - o.half_extents[1]) < 0.005
     if square:
-        # either pair of faces: the one whose open hand at the grasp is clear of the neighbours (a
-        # finger landing on the block beside, or the hand's body on a tower, knocks it)
+        # either pair of faces (a lid's knob, 2 x 6 cm: across its short side, else its long one):
+        # the one whose open hand at the grasp is clear of the neighbours (a finger landing on the
+        # block beside, or the hand's body on a tower or an open drawer, knocks it or stops short)
         alt = RotationMatrix(_rz(np.pi / 2) @ R.matrix())
         at = np.array([x, y, top - depth])
         clear = ctx.motion.reachable([ctx.kp(at, Rc, True) for Rc in (R, alt)], exclude=(name,))
@@ -355,7 +356,7 @@ def _pick(ctx: Context, args) -> list[Segment]:
             R, alt = alt, R
     if ctx.attempt % 2 == 1:
         # a retry (the grasp before slipped): deeper, fingertips just clear of the support (a lid's
-        # knob: of its disc), and a square object's other pair of faces
+        # knob: of its disc), and the other pair of faces
         if kind == "lid":
             depth = LID_RETRY_GRASP_DEPTH
         elif kind not in ("bottle", "broom"):   # (a bottle is held by its neck, a broom by its handle)

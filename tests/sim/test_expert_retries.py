@@ -94,3 +94,14 @@ def test_the_tap_is_grasped_with_the_hand_yaw_whose_turn_is_followable():
         from sim.expert import _turn_angle
         R = RotationMatrix(quaternion_to_matrix(segments[1].keypoint.quaternion))
         assert _turn_followable(ctx, grasp.args[0], segments[1].keypoint.position, R, _turn_angle(ctx, grasp.args[0]))
+
+
+def test_a_lid_beside_a_tall_neighbour_is_taken_across_its_knobs_long_side():
+    # the knob's short side (the lid's x) points at a bottle 9 cm away: the hand's body along the fingers
+    # would land on it, so the fingers close across the knob's 6 cm length instead
+    lid = ObjectSpec("lid", "lid1", Pose(0.5, 0.0), "orange")
+    alone = _segments(Expert(_world(SceneSpec(objects=(lid,))), seed=0, record=False), Action("pick", ("lid1",)))
+    assert abs(_finger_axis(alone[1])[0]) > 0.99
+    crowded = SceneSpec(objects=(lid, ObjectSpec("bottle", "bottle1", Pose(0.59, 0.0), "green")))
+    beside = _segments(Expert(_world(crowded), seed=0, record=False), Action("pick", ("lid1",)))
+    assert abs(_finger_axis(beside[1])[1]) > 0.99
