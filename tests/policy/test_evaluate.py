@@ -156,11 +156,10 @@ def test_a_failed_expert_prefix_is_retried_with_the_next_seed_and_counted_apart(
     from policy.evaluate.report import summarise
     real = attempt
 
-    def flaky(task, action, seed, checkpoint, record=False, executor=None, fine=None, locator=None, locator_refine=False,
-              locator_stand=None):
+    def flaky(task, action, seed, checkpoint, **kwargs):
         if seed == SEED_BASE:
             raise PrefixFailure("expert_slipped", "expert prefix (pick block2): slipped")
-        return real(task, action, seed, checkpoint, record, executor, fine, locator, locator_refine, locator_stand)
+        return real(task, action, seed, checkpoint, **kwargs)
 
     monkeypatch.setattr(trials, "attempt", flaky)
     job = {"action": "pick", "trial": 0, "task": "stack_blocks", "seed_base": SEED_BASE, "max_attempts": 2,
