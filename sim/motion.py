@@ -179,7 +179,8 @@ class MotionPlanner:
         from pydrake.geometry import ProximityProperties
         from sim.obstacles import perceive, robot_surface
         world = self.world
-        seen = perceive(world.observe(), robot_surface(str(world.urdf), world.scene.table_height),
+        seen = perceive(world.observe(), robot_surface(str(world.urdf), world.scene.table_height,
+                                                       self.perception.robot_spacing),
                         world.scene.table_height, not self.gripper_open(), self.perception)
         self.last_obstacles = seen
         for i, (centre, size) in enumerate(zip(seen.centres, seen.sizes)):

@@ -25,7 +25,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import Role
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
@@ -162,9 +161,9 @@ def _triangles(path: Path) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=4)
-def robot_surface(urdf: str, base_height: float) -> RobotSurface:
+def robot_surface(urdf: str, base_height: float, spacing: float = PerceptionConfig.robot_spacing) -> RobotSurface:
     """The `RobotSurface` of `urdf` (cached: building it parses the meshes)."""
-    return RobotSurface(urdf, base_height)
+    return RobotSurface(urdf, base_height, spacing)
 
 
 def grasp_point(observation: Observation) -> np.ndarray:
