@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from grounding.atoms import predicate_index, predicates
-from grounding.train.cache import FrameCache
+from grounding.train.cache import FrameCache, open_caches
 from grounding.train.trainer import Batches, TrainConfig, episode_observations, held_out_episodes
 from grounding.models import load_checkpoint, model_name, save_checkpoint
 from planner import Atom
@@ -211,7 +211,7 @@ def report(m: dict, out: Path, s: dict, cache: FrameCache, title: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = command_parser(__doc__, prog="python -m grounding.evaluate", epilog=1)
     ap.add_argument("checkpoint")
-    ap.add_argument("--data", required=True, help="frame cache of the split to score")
+    ap.add_argument("--data", required=True, help="frame cache of the split to score (several: comma-separated)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--json", help="also write the metrics here")
     ap.add_argument("--calibrate", metavar="VAL", help="fit per-predicate temperatures and biases on this cache first")
@@ -237,9 +237,9 @@ def main(argv: list[str] | None = None) -> int:
             model.bias[:] = 0.0
             if args.calibrate:
                 fitted_on = args.calibrate
-                s = score(model, FrameCache(args.calibrate))
+                s = score(model, open_caches(args.calibrate))
             else:
-                s, held = held_out_scores(model, extra, FrameCache(args.calibrate_held_out))
+                s, held = held_out_scores(model, extra, open_caches(args.calibrate_held_out))
                 if not held:
                     raise ValueError(f"{args.checkpoint}: its training held out no episodes")
                 fitted_on = f"{args.calibrate_held_out} (held-out episodes {held})"
@@ -247,13 +247,13 @@ def main(argv: list[str] | None = None) -> int:
             save_checkpoint(out / "calibrated.safetensors", model, model_name(model), {**extra, "calibrated_on": fitted_on})
         from grounding.consistency import on_scores, parse_rules
         rules = parse_rules(args.consistency)
-        cache = FrameCache(args.data)
+        cache = open_caches(args.data)
         s = score(model, cache)
         if args.head and not args.frames:
             raise ValueError("--head reads the refined parts: give --frames too")
         if args.frames:
             from grounding.refine import refine_cached
-            parts = refine_cached(FrameCache(args.frames), s["located"], cache)
+            parts = refine_cached(open_caches(args.frames), s["located"], cache)
             if args.head:
                 from grounding import parts_head
                 from grounding.train import fit_head

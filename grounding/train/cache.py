@@ -268,8 +268,9 @@ class StackedArrays:
             sel = which == k
             part = np.asarray(self.parts[k][idx[sel] - self.offsets[k]])
             out[(sel, *(slice(0, n) for n in part.shape[1:]))] = part
-        out = out[0] if scalar else out
-        return out[rest] if rest else out
+        if not rest:
+            return out[0] if scalar else out
+        return out[0][rest] if scalar else out[(slice(None), *rest)]     # the rest index the trailing axes
 
 
 class ConcatCache(FrameCache):

@@ -113,8 +113,8 @@ def save(path: str | Path, head: PartsHead, extra: dict, card: dict | None = Non
 def main(argv: list[str] | None = None) -> int:
     ap = command_parser(__doc__, prog="python -m grounding.train.fit_head")
     ap.add_argument("grounder", help="the grounder checkpoint whose probabilities the head revises")
-    ap.add_argument("--data", required=True, help="a frame cache of the fit split (python -m grounding.train.cache)")
-    ap.add_argument("--frames", required=True, help="the same episodes at the cameras' own resolution (--size 128)")
+    ap.add_argument("--data", required=True, help="a frame cache of the fit split (python -m grounding.train.cache; several: comma-separated)")
+    ap.add_argument("--frames", required=True, help="the same episodes at the cameras' own resolution (--size 128), in the same order")
     ap.add_argument("--out", help="the head (default: beside the grounder, NAME.head.safetensors)")
     ap.add_argument("--predicates", default=",".join(PREDICATES), help="comma-separated predicates it revises")
     ap.add_argument("--every", type=int, default=1, help="fit on every N-th observation of the split (default 1: all)")
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     from grounding.evaluate.metrics import score
     from grounding.models import load_checkpoint
     from grounding.refine import RefineConfig, refine_cached
-    from grounding.train.cache import FrameCache
+    from grounding.train.cache import open_caches
     from sim.dataset import DatasetError
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.every < 1:
             raise ValueError("--every: at least 1")
         model, _ = load_checkpoint(args.grounder)
-        cache, frames = FrameCache(args.data), FrameCache(args.frames)
+        cache, frames = open_caches(args.data), open_caches(args.frames)
         s = score(model, cache, index=np.arange(0, len(cache), args.every))   # the rest stays unscored (NaN)
         parts = refine_cached(frames, s["located"], cache, RefineConfig(), progress=True)
     except (DatasetError, OSError, ValueError) as err:

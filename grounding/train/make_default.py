@@ -5,7 +5,9 @@ from a generated dataset: frame caches, training, calibration, evaluation, insta
         [--hard data/demos-hard]
 
 1. frame caches of DATA/train and DATA/test (`grounding.data`, under data/cache/, named by the
-   dataset, split, size and episode count: a grown dataset gets new caches);
+   dataset, split, size and episode count: a grown dataset gets new caches); DATA may name several
+   datasets, comma-separated (the eleven tasks' and random compositions', say): their training
+   caches are read as one, and each test split is scored;
 2. `grounding.train` on the training cache for `--minutes`, or fine-tuning `--init` (the card then
    adds its card's minutes and steps to the totals) (validated on 5% of each task's
    training episodes; resumed when RUNS/MODEL holds an unfinished run of the same data);
@@ -32,20 +34,31 @@ from pathlib import Path
 from grounding import CHECKPOINTS
 
 
-def default_caches(data: Path, size: int, hard: str | None = None, progress: bool = True,
-                   root: Path = Path("data/cache")) -> dict[str, Path]:
-    """Frame caches ("train", "test" and with `hard` "hard") of a dataset, built where missing, under
-    `root` named by dataset, split, size and episode count (a grown dataset gets new ones)."""
+def default_caches(data: Path | str, size: int, hard: str | None = None, progress: bool = True,
+                   root: Path = Path("data/cache")) -> dict:
+    """Frame caches of a dataset, or of several comma-separated ones, built where missing, under
+    `root` named by dataset, split, size and episode count (a grown dataset gets new ones):
+    "train" (one cache, or the comma-separated caches read as one), "test" (the first dataset's),
+    "tests" (every dataset's test cache by dataset) and with `hard` "hard"."""
     from grounding.train.cache import CacheConfig, build
     from sim.dataset import DatasetError, episode_files
-    caches = {}
-    splits = [("train", data / "train"), ("test", data / "test")] + ([("hard", Path(hard) / "test")] if hard else [])
-    for split, where in splits:
+
+    def cache(where: Path) -> Path:
         n = len(episode_files(where))
         if not n:
             raise DatasetError(f"{where}: no episode files (python -m sim.generate ... --out {where.parent})")
-        caches[split] = build(where, Path(root) / f"{where.parent.name}-{where.name}-{size}-{n}",
-                              CacheConfig(size=size), progress=progress)
+        return build(where, Path(root) / f"{where.parent.name}-{where.name}-{size}-{n}", CacheConfig(size=size),
+                     progress=progress)
+
+    datasets = [Path(d) for d in str(data).split(",") if d]
+    if not datasets:
+        raise DatasetError("--data: no dataset named")
+    train = [cache(d / "train") for d in datasets]
+    tests = {str(d): cache(d / "test") for d in datasets}
+    caches = {"train": train[0] if len(train) == 1 else ",".join(map(str, train)),
+              "test": tests[str(datasets[0])], "tests": tests}
+    if hard:
+        caches["hard"] = cache(Path(hard) / "test")
     return caches
 
 
@@ -66,7 +79,9 @@ def init_card(init: str | None, minutes: float, steps: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = command_parser(__doc__, prog="python -m grounding.train.make_default", epilog=1)
     ap.add_argument("--model", default="ootamp", choices=("ootamp", "pertamp"))
-    ap.add_argument("--data", default="data/demos", help="a dataset of python -m sim.generate (train/ and test/)")
+    ap.add_argument("--data", default="data/demos",
+                    help="a dataset of python -m sim.generate (train/ and test/), or several comma-separated: trained on "
+                         "together, each test split scored (the card's test: the first's; tests: the others')")
     ap.add_argument("--minutes", type=float, default=120.0, help="training budget")
     ap.add_argument("--size", type=int, default=64, help="camera pixels of the caches and the model")
     ap.add_argument("--runs", default="runs", help="where the run goes (RUNS/MODEL)")
@@ -85,9 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     from grounding.evaluate import metrics as evaluate
     from grounding.train.trainer import TrainConfig, train
     from sim.dataset import DatasetError
-    data = Path(args.data)
     try:
-        caches = default_caches(data, args.size, args.hard, progress=not args.no_progress)
+        caches = default_caches(args.data, args.size, args.hard, progress=not args.no_progress)
         run = Path(args.runs) / args.model
         resume = (run / "last.safetensors").is_file()
         if resume:
@@ -111,6 +125,11 @@ def main(argv: list[str] | None = None) -> int:
                                   "--out", str(run / "eval-hard")])
             if code:
                 return code
+        for dataset, test in list(caches["tests"].items())[1:]:
+            code = evaluate.main([str(run / "eval" / "calibrated.safetensors"), "--data", str(test),
+                                  "--out", str(run / f"eval-{Path(dataset).name}")])
+            if code:
+                return code
     except (DatasetError, ValueError) as err:
         return fail(err)
     if args.install:
@@ -131,6 +150,10 @@ def main(argv: list[str] | None = None) -> int:
                 "seed": args.seed, **init_card(args.init, args.minutes, result["step"]),
                 "test": {k: metrics[k] for k in ("macro_f1", "precision", "exact_state", "ece")},
                 "test_per_predicate_f1": {p: round(v["f1"], 4) for p, v in metrics["per_predicate"].items()}}
+        for dataset, test in list(caches["tests"].items())[1:]:
+            more = json.loads((run / f"eval-{Path(dataset).name}" / "metrics.json").read_text())
+            card.setdefault("tests", {})[dataset] = {"cache": str(test),
+                                                     **{k: more[k] for k in ("macro_f1", "precision", "exact_state", "ece")}}
         if args.hard:
             hard = json.loads((run / "eval-hard" / "metrics.json").read_text())
             card["hard_cache"] = str(caches["hard"])

@@ -33,7 +33,7 @@ from grounding.inputs import scene_arrays
 from grounding.models import build_model, load_checkpoint, model_classes, save_checkpoint
 from grounding.train.augment import AugmentConfig
 from grounding.train.augment import augment as augment_scene
-from grounding.train.cache import FrameCache
+from grounding.train.cache import FrameCache, open_caches
 from planner import Atom
 from sim.dataset import DatasetError
 
@@ -249,11 +249,11 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     else:
         torch.manual_seed(config.seed)
         model = build_model(model_name, model_config).to(device)
-    cache = FrameCache(data)
+    cache = open_caches(data)
     batches = Batches(cache, model.config.cameras, model.config.converse)
     pool = np.arange(len(cache))                    # the observations training draws from
     if val:
-        val_batches = Batches(FrameCache(val), model.config.cameras, model.config.converse)
+        val_batches = Batches(open_caches(val), model.config.cameras, model.config.converse)
         val_pool = np.arange(len(val_batches.cache))
     elif config.val_fraction > 0:
         held = held_out_episodes(cache, config.val_fraction, config.seed)
@@ -322,7 +322,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
 def main(argv: list[str] | None = None) -> int:
     ap = command_parser(__doc__, prog="python -m grounding.train", epilog=1)
     ap.add_argument("--model", default="ootamp", choices=tuple(model_classes()))
-    ap.add_argument("--data", required=True, help="frame cache of the training split (python -m grounding.train.cache)")
+    ap.add_argument("--data", required=True, help="frame cache of the training split (python -m grounding.train.cache; several: comma-separated, read as one)")
     ap.add_argument("--val", help="frame cache of a validation split (default: held-out training episodes)")
     ap.add_argument("--val-fraction", type=float, default=TrainConfig.val_fraction,
                     help="share of each task's training episodes held out for validation without --val")

@@ -5,7 +5,8 @@ generated dataset: frame caches, training, dataset losses, closed-loop evaluatio
         [--init policy/checkpoints/policy.safetensors --dagger data/dagger]
 
 1. frame caches of DATA/train and DATA/test (shared with `grounding.make_default`: the same
-   data/cache/ names, built only where missing);
+   data/cache/ names, built only where missing); DATA may name several datasets, comma-separated
+   (the eleven tasks' and random compositions', say), trained on together;
 2. `policy.train` on the training cache for `--minutes`, the encoder started from
    `--init-encoder` (default: the committed OOTAMP grounder), or the whole policy fine-tuned from
    `--init` (the card then adds its card's minutes and steps to the totals), on the demonstrations
@@ -53,7 +54,9 @@ def relative(path: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = command_parser(__doc__, prog="python -m policy.train.make_default", epilog=1)
-    ap.add_argument("--data", default="data/demos", help="a dataset of python -m sim.generate (train/ and test/)")
+    ap.add_argument("--data", default="data/demos",
+                    help="a dataset of python -m sim.generate (train/ and test/), or several comma-separated: trained on "
+                         "together, each test split's losses reported (the card's dataset_losses: the first's)")
     ap.add_argument("--minutes", type=float, default=180.0, help="training budget")
     ap.add_argument("--size", type=int, default=64, help="camera pixels of the caches and the encoder")
     ap.add_argument("--init-encoder", default=str(GROUNDER), metavar="GROUNDING_CHECKPOINT",
@@ -86,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     from common.files import atomic_write_text
     run = Path(args.runs) / "policy"
     try:
-        caches = default_caches(Path(args.data), args.size, progress=not args.no_progress)
+        caches = default_caches(args.data, args.size, progress=not args.no_progress)
         data = ",".join([str(caches["train"])] + [str(dagger_cache(Path(d), args.size, not args.no_progress))
                                                   for d in args.dagger])
         resume = (run / "last.safetensors").is_file()
@@ -109,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         best = run / ("best.safetensors" if (run / "best.safetensors").is_file() else "last.safetensors")
         net, _ = load_checkpoint(best)
         losses = dataset_losses(net, caches["test"])
+        more = {dataset: {"cache": str(test), **dataset_losses(net, test)}
+                for dataset, test in list(caches["tests"].items())[1:]}
         (run / "eval").mkdir(parents=True, exist_ok=True)
         atomic_write_text(run / "eval" / "dataset_losses.json", json.dumps(losses, indent=1, default=float))
         success = None
@@ -125,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
             "checkpoint": best.name, "train_cache": data, "test_cache": str(caches["test"]),
             "seed": args.seed, **init_card(args.init, args.minutes, result["step"]),
             "init_encoder": None if args.init else relative(args.init_encoder), "dataset_losses": losses,
+            **({"dataset_losses_more": more} if more else {}),
             "closed_loop": None if success is None else {"trials_per_action": args.trials,
                                                           "success": success["success"],
                                                           "mean_success": success["mean_success"]}}

@@ -1,13 +1,15 @@
 """python -m grounding.train.make_default: caches, training, calibration, evaluation and installation in one command."""
 import json
-
+import shutil
 
 
 def test_one_command_makes_and_installs_a_calibrated_checkpoint(tiny_demos, tmp_path, monkeypatch, capsys):
     import grounding.train.make_default as make
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(make, "CHECKPOINTS", tmp_path / "checkpoints")
-    args = ["--data", str(tiny_demos), "--minutes", "0.03", "--size", "16", "--threads", "1", "--install", "--as-default",
+    more = tmp_path / "more"                      # a second dataset (random compositions', say): trained on, scored apart
+    shutil.copytree(tiny_demos, more)
+    args = ["--data", f"{tiny_demos},{more}", "--minutes", "0.03", "--size", "16", "--threads", "1", "--install", "--as-default",
             "--hard", str(tiny_demos), "--no-progress"]
     stale = tmp_path / "checkpoints" / "grounder.head.safetensors"
     stale.parent.mkdir()
@@ -23,6 +25,9 @@ def test_one_command_makes_and_installs_a_calibrated_checkpoint(tiny_demos, tmp_
     assert (tmp_path / "runs" / "ootamp" / "eval" / "metrics.md").is_file()
     assert (tmp_path / "runs" / "ootamp" / "eval-hard" / "metrics.md").is_file()
     assert 0.0 <= card["hard"]["macro_f1"] <= 1.0 and card["hard_cache"].endswith("-test-16-1")
+    assert card["train_cache"].count(",") == 1 and "more-train-16-" in card["train_cache"]
+    assert 0.0 <= card["tests"][str(more)]["macro_f1"] <= 1.0 and card["tests"][str(more)]["cache"].endswith("more-test-16-1")
+    assert (tmp_path / "runs" / "ootamp" / "eval-more" / "metrics.md").is_file()
     capsys.readouterr()
     assert make.main(["--data", str(tmp_path / "nowhere")]) == 2
     assert "no such dataset directory" in capsys.readouterr().err

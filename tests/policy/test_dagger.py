@@ -93,6 +93,7 @@ def test_stacked_arrays_pad_their_trailing_axes():
     got = st[np.array([4, 0])]
     assert np.array_equal(got[0], [2.0] * 5) and np.array_equal(got[1], [1, 1, 1, 0, 0])
     assert np.array_equal(st[1:3][:, :3], [[1, 1, 1], [2, 2, 2]]) and st[2, 4] == 2.0
+    assert np.array_equal(st[np.array([4, 0]), :2], [[2, 2], [1, 1]])      # rows, then the trailing axes
 
 
 def test_cli_refuses_bad_input(tmp_path, capsys):
