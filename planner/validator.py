@@ -30,14 +30,8 @@ class NotApplicable(ValueError):
     """An action cannot be applied in a state; the message says why."""
 
 
-def apply_action(domain: Domain, objects: dict[str, str], state: frozenset | set,
-                 action: Action) -> frozenset:
-    """The state after ``action`` (ground atoms as tuples), by the lifted PDDL semantics.
-
-    ``objects`` maps every object and constant to its type. Raises `NotApplicable` when the
-    action is unknown, mistyped or its precondition is false. The integration layer uses this
-    to predict an action's effects and to compare them with what is observed.
-    """
+def _bind(domain: Domain, objects: dict[str, str], action: Action):
+    """The action's schema and its parameters' binding; NotApplicable when unknown or mistyped."""
     s = next((x for x in domain.schemas if x.name == action.name), None)
     if s is None:
         raise NotApplicable(f"no action '{action.name}' in domain '{domain.name}'")
@@ -50,6 +44,28 @@ def apply_action(domain: Domain, objects: dict[str, str], state: frozenset | set
         if not domain.is_subtype(objects[obj], typ):
             raise NotApplicable(f"'{obj}' is a {objects[obj]}, parameter {var} needs a {typ}")
         binding[var] = obj
+    return s, binding
+
+
+def action_effects(domain: Domain, objects: dict[str, str], action: Action) -> tuple[frozenset, frozenset]:
+    """(added, deleted) ground atoms (tuples) of ``action``, whatever the state: what a belief
+    predicts through. NotApplicable when the action is unknown or mistyped."""
+    s, binding = _bind(domain, objects, action)
+
+    def g(atom):
+        return (atom[0],) + tuple(binding.get(t, t) for t in atom[1:])
+    return frozenset(g(a) for a in s.add), frozenset(g(a) for a in s.delete)
+
+
+def apply_action(domain: Domain, objects: dict[str, str], state: frozenset | set,
+                 action: Action) -> frozenset:
+    """The state after ``action`` (ground atoms as tuples), by the lifted PDDL semantics.
+
+    ``objects`` maps every object and constant to its type. Raises `NotApplicable` when the
+    action is unknown, mistyped or its precondition is false. The integration layer uses this
+    to predict an action's effects and to compare them with what is observed.
+    """
+    s, binding = _bind(domain, objects, action)
 
     def g(atom):
         return (atom[0],) + tuple(binding.get(t, t) for t in atom[1:])
@@ -66,7 +82,8 @@ def apply_action(domain: Domain, objects: dict[str, str], state: frozenset | set
     for x, y in pre.unequal:
         if binding.get(x, x) == binding.get(y, y):
             raise NotApplicable(f"precondition (not (= {x} {y})) is false")
-    return frozenset((set(state) - {g(a) for a in s.delete}) | {g(a) for a in s.add})
+    added, deleted = action_effects(domain, objects, action)
+    return frozenset((set(state) - deleted) | added)
 
 
 def validate(domain: Domain, problem: Problem, plan: list[Action]) -> Validation:
