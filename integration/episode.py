@@ -51,6 +51,8 @@ class EpisodeSpec:
     locator_checkpoint: str | None = None     # the grounder that places its arguments (policy.learned; default:
                                               # the learned grounding's, else the committed grounder when there is
                                               # one; "none": the policy encoder's own positions)
+    belief: str | None = None                 # a fitted belief model (integration.belief; None: each reading
+                                              # stands alone)
 
 
 def parse_goal(text: str, objects: dict[str, str]) -> list[Literal]:
@@ -178,6 +180,19 @@ def locator_checkpoint(spec: EpisodeSpec) -> Path | None:
                                "a grounder, made by python -m grounding.train", "lets the policy place the arguments itself")
 
 
+def belief_model(spec: EpisodeSpec):
+    """The episode's `integration.belief.BeliefModel` (None without one); BadInput naming the file."""
+    if spec.belief is None:
+        return None
+    from integration.belief import BeliefModel
+    if not Path(spec.belief).is_file():
+        raise BadInput(f"--belief {spec.belief}: no such file (made by python -m integration.fit_belief)")
+    try:
+        return BeliefModel.load(spec.belief)
+    except ValueError as err:
+        raise BadInput(f"--belief {err}") from None
+
+
 def check_modes(spec: EpisodeSpec) -> None:
     """BadInput now, before any world is built, for an unknown mode or a missing checkpoint."""
     if spec.grounding not in GROUNDINGS:
@@ -189,6 +204,7 @@ def check_modes(spec: EpisodeSpec) -> None:
         paths.append(checkpoint("grounding", spec.grounding_checkpoint))
     if spec.policy == "learned":
         paths += [checkpoint("policy", spec.policy_checkpoint), fine_checkpoint(spec), locator_checkpoint(spec)]
+    belief_model(spec)
     from common.checkpoints import CheckpointError, verify
     for path in paths:
         if path is not None:
@@ -241,7 +257,7 @@ def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str |
         sinks += [log, story]
     episode = Episode(world, task.name, task.goal(scene), task.objects(scene), make_grounder(spec, world),
                       make_executor(spec), config, references, spec.seed,
-                      on_event=lambda e: [s(e) for s in sinks])
+                      on_event=lambda e: [s(e) for s in sinks], belief=belief_model(spec))
     episode.result.wall_seconds = time.perf_counter() - t0   # building and settling
     try:
         result = episode.run()

@@ -9,7 +9,11 @@
                                                                  (at most `replans` times)
 
 The grounder and the skill executor are the Protocols of `integration.interfaces`; the loop
-knows nothing else about them. At the end the simulator's own symbolic state (`true_atoms`)
+knows nothing else about them. Without a belief model each reading stands alone (an atom holds
+when its probability is at least `threshold`). With one (`integration.belief`), readings are
+fused into a belief carried across the episode: each executed action is predicted through its
+PDDL effects, the state planned from and monitored against is the belief's most likely
+consistent one, and where that state has no plan the next likeliest (up to `k_best`) are tried. At the end the simulator's own symbolic state (`true_atoms`)
 scores the episode: a goal the grounding believes reached but the simulator does not is a
 *false success*. Everything the loop does is an event (a dict) handed to `on_event`: the
 terminal printer, the JSON-lines log and the storyboard are listeners.
@@ -39,7 +43,8 @@ Listener = Callable[[Event], None]
 @dataclass(frozen=True)
 class LoopConfig:
     replans: int = 3                    # replanning budget of an episode
-    threshold: float = 0.5              # an atom holds when its probability is at least this
+    threshold: float = 0.5              # without a belief: an atom holds when its probability is at least this
+    k_best: int = 5                     # with a belief: the likeliest consistent states tried for a plan
     optimal_time_limit: float = 2.0     # s for A* LM-cut; past it, lama-first plans
     fallback_time_limit: float = 30.0   # s for lama-first
     disturb_after: int | None = None    # disturb the world right after the K-th successful action
@@ -51,6 +56,8 @@ class LoopConfig:
             raise ValueError(f"replans must be >= 0, got {self.replans}")
         if not 0.0 < self.threshold < 1.0:
             raise ValueError(f"threshold must be in (0, 1), got {self.threshold}")
+        if self.k_best < 1:
+            raise ValueError(f"k_best must be >= 1, got {self.k_best}")
         if self.disturb_after is not None and self.disturb_after < 1:
             raise ValueError(f"disturb after=K needs K >= 1, got {self.disturb_after}")
 
@@ -98,12 +105,13 @@ def holds(goal: Sequence[Literal], atoms: frozenset[Atom]) -> bool:
 
 class Episode:
     """One episode: `run()` returns an `EpisodeResult`. `world` is a settled `sim.world.World`
-    of `scene`; `references` are the objects' reference images (for learned grounders)."""
+    of `scene`; `references` are the objects' reference images (for learned grounders); `belief`:
+    a fitted `integration.belief.BeliefModel` (None: each reading stands alone)."""
 
     def __init__(self, world, task_name: str, goal: Sequence[Literal], objects: Mapping[str, str],
                  grounder: Grounder, executor: SkillExecutor, config: LoopConfig = LoopConfig(),
                  references: Mapping[str, np.ndarray] | None = None, seed: int = 0,
-                 on_event: Listener | None = None):
+                 on_event: Listener | None = None, belief=None):
         self.world = world
         self.goal = list(goal)
         self.objects = dict(objects)
@@ -115,7 +123,12 @@ class Episode:
         self.result = EpisodeResult(task_name, seed)
         self._listeners = [on_event] if on_event else []
         self._state: frozenset[Atom] | None = None
+        self._alternatives: list[frozenset[Atom]] = []     # the belief's next likeliest states
         self._observations = 0
+        self.belief = None
+        if belief is not None:
+            from integration.belief import Belief
+            self.belief = Belief(self.objects, belief)
 
     # --- events --------------------------------------------------------------------------------
     def emit(self, event: str, **data) -> None:
@@ -128,7 +141,16 @@ class Episode:
         t = time.perf_counter()
         obs = self.world.observe() if self.grounder.needs_observation else None
         probs = self.grounder.ground(obs, self.objects, self.references)
-        state = frozenset(a for a, p in probs.items() if p >= self.config.threshold)
+        extra = {}
+        if self.belief is None:
+            state = frozenset(a for a, p in probs.items() if p >= self.config.threshold)
+        else:
+            fused = self.belief.update(probs)
+            offered = self.belief.states(self.config.k_best)
+            state, self._alternatives = offered[0].atoms, [o.atoms for o in offered[1:]]
+            extra = {"belief": self.belief.to_log(), "moved": fused["moved"],
+                     "doubtful": {str(a): round(p, 4) for a, p in sorted(self.belief.doubtful().items())},
+                     "log_probs": [round(o.log_prob, 3) for o in offered]}
         seconds = time.perf_counter() - t
         self.result.seconds["ground"] += seconds
         before = self._state
@@ -136,7 +158,7 @@ class Episode:
                   probabilities={str(a): round(float(p), 4) for a, p in sorted(probs.items())},
                   true=sorted(map(str, state)),
                   added=None if before is None else sorted(map(str, state - before)),
-                  removed=None if before is None else sorted(map(str, before - state)))
+                  removed=None if before is None else sorted(map(str, before - state)), **extra)
         self._observations += 1
         self._state = state
         return state
@@ -157,6 +179,20 @@ class Episode:
         if plan is not None:
             self.result.plans.append([str(a) for a in plan])
         return plan
+
+    def plan_or_repair(self, state: frozenset[Atom]) -> tuple[list[Action] | None, frozenset[Atom]]:
+        """A plan from `state`, else from the belief's next likeliest consistent states in turn
+        (k-best repair); returns the plan (None: none from any) and the state it starts from."""
+        plan = self.plan(state)
+        if plan is not None or self.belief is None:
+            return plan, state
+        for rank, other in enumerate(self._alternatives, start=2):
+            plan = self.plan(other)
+            self.emit("repair", rank=rank, solved=plan is not None,
+                      flipped=sorted(f"-{a}" for a in state - other) + sorted(f"+{a}" for a in other - state))
+            if plan is not None:
+                return plan, other
+        return None, state
 
     def _predict(self, state: frozenset[Atom], plan: Sequence[Action]) -> frozenset[tuple] | None:
         """The state after `plan` from `state` (tuples), or None when some step is not applicable."""
@@ -247,7 +283,7 @@ class Episode:
                     r.believed = True
                     break
                 if plan is None:
-                    plan = self.plan(state)
+                    plan, state = self.plan_or_repair(state)
                     if plan is None:
                         unmet = " ".join(str(g) for g in self.goal if not g.holds(state))
                         r.reason = (f"no plan from the grounded state{f' after {r.actions} actions' if r.actions else ''}"
@@ -264,6 +300,10 @@ class Episode:
                 self.emit("outcome", step=r.actions, action=str(action), completed=outcome.completed,
                           cause=outcome.cause, message=outcome.message, keypoints=outcome.keypoints,
                           seconds=round(seconds, 3), sim_seconds=round(outcome.sim_seconds, 3))
+                if self.belief is not None:
+                    t = time.perf_counter()
+                    self.emit("prediction", **self.belief.predict(action, outcome.completed))
+                    r.seconds["monitor"] += time.perf_counter() - t
                 after = self.ground()
                 effects, go_on = self.monitor(state, action, after, rest)
                 r.steps_done += effects

@@ -1,0 +1,70 @@
+"""The loop with a belief: a misread after a good action is outweighed, k-best repair finds a plan."""
+from integration.belief import BeliefModel
+from integration.interfaces import ExpertExecutor, OracleGrounder
+from integration.loop import Episode, LoopConfig
+from planner import Atom
+from sim.predicates import true_atoms
+from sim.tasks import get_task, settled_world
+
+
+class Unsure(OracleGrounder):
+    """The simulator's state read with confidence `p` (a calibrated learned grounder's 0.9, not
+    the oracle's certainty), except `misread`: {observation index: {atom: probability}}."""
+
+    name = "unsure"
+
+    def __init__(self, world, p=0.9, misread=None):
+        super().__init__(world)
+        self.p, self.misread, self.count = p, misread or {}, 0
+
+    def ground(self, observation, objects, references):
+        probs = {a: self.p if v else 1 - self.p for a, v in super().ground(observation, objects, references).items()}
+        probs.update(self.misread.get(self.count, {}))
+        self.count += 1
+        return probs
+
+
+def episode(task_name, seed, grounder, belief):
+    task = get_task(task_name)
+    scene = task.scene(seed)
+    world = settled_world(scene)
+    events = []
+    ep = Episode(world, task.name, task.goal(scene), task.objects(scene), grounder(world), ExpertExecutor(seed),
+                 LoopConfig(replans=1), seed=seed, on_event=events.append, belief=belief)
+    return ep, events
+
+
+def test_a_misread_hand_after_a_good_pick_does_not_end_the_episode_in_no_plan():
+    task = get_task("pick_and_lift")
+    held = next(a.args[0] for a in (g.atom for g in task.goal(task.scene(0))) if a.name == "above")
+    misread = {1: {Atom("holding", held): 0.1, Atom("free"): 0.9}}       # after the pick: the hand read as empty
+    alone, _ = episode("pick_and_lift", 0, lambda w: Unsure(w, misread=misread), None)
+    r = alone.run()
+    assert not r.success and r.cause == "no_plan", r.reason               # the object is nowhere: no plan
+    fused, events = episode("pick_and_lift", 0, lambda w: Unsure(w, misread=misread), BeliefModel())
+    r = fused.run()
+    assert r.success and r.replans == 0, r.reason
+    grounding = [e for e in events if e["event"] == "grounding"]
+    assert f"(holding {held})" in grounding[1]["true"] and f"(holding {held})" in grounding[1]["belief"]
+    assert any(e["event"] == "prediction" and f"(holding {held})" in e["changed"] for e in events)
+
+
+def test_k_best_repair_plans_from_the_next_likeliest_state_when_the_likeliest_has_none():
+    task = get_task("pour_from_cup_to_cup")
+    scene = task.scene(0)
+    cups = [o.name for o in scene.objects if o.kind == "cup"]
+    ep, events = episode("pour_from_cup_to_cup", 0, lambda w: Unsure(w), BeliefModel())
+    with ep.world.privileged("oracle"):
+        truth = true_atoms(ep.world.snapshot())
+    full = [c for c in cups if Atom("empty", c) not in truth]
+    assert len(full) == 1
+    doubt = {0: {Atom("empty", full[0]): 0.6}}       # the full cup read as probably empty: nothing to pour
+    ep.grounder.misread = doubt
+    state = ep.ground()
+    assert Atom("empty", full[0]) in state and ep.plan(state) is None
+    plan, start = ep.plan_or_repair(state)
+    assert plan is not None and start ^ state == {Atom("empty", full[0])}
+    repair = [e for e in events if e["event"] == "repair"]
+    assert repair[-1]["solved"] and repair[-1]["flipped"] == [f"-(empty {full[0]})"]
+    ep.belief = None                                 # without a belief there is nothing to repair from
+    assert ep.plan_or_repair(state) == (None, state)
