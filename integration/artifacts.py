@@ -74,6 +74,12 @@ class Printer:
                                   + [f"-{a}" for a in e["removed"] if not a.startswith(spatial)])
                 change = (change + (f" and {moved} spatial relations" if moved else "")).strip() or "no change"
                 self.p(f"  ground: {change} ({e['seconds'] * 1000:.1f} ms)")
+        if kind == "grounding" and e.get("doubtful"):
+            shown = sorted(e["doubtful"].items(), key=lambda t: abs(t[1] - 0.5))[:4]
+            self.p(f"  belief: {len(e['doubtful'])} doubtful: "
+                   + ", ".join(f"{a} {p:.2f}" for a, p in shown) + (" ..." if len(e["doubtful"]) > 4 else ""))
+        elif kind == "repair":
+            self.p(f"  repair: state {e['rank']} ({' '.join(e['flipped'])}) {'has a plan' if e['solved'] else 'has none'}")
         elif kind == "plan":
             if e["plan"] is None:
                 self.p(f"  plan: none ({e['status']}) [{e['planner']}, {e['seconds'] * 1000:.1f} ms]")
@@ -108,7 +114,8 @@ class Printer:
 
 class Storyboard:
     """Collects the front camera before and after each action and writes one PNG: one panel per
-    action (before | after), the action as its caption, failures and disturbances marked in red."""
+    action (before | after), the action as its caption, failures and disturbances marked in red,
+    and with a belief the atoms it doubts after the action (probability in [0.2, 0.8])."""
 
     def __init__(self, world, camera: str = "front"):
         self.world = world
@@ -125,6 +132,9 @@ class Storyboard:
             self._before = self._frame()
             self.panels.append({"caption": f"{e['step']}. {e['action']}", "before": self._before, "after": None,
                                 "ok": True, "note": ""})
+        elif kind == "grounding" and self.panels and e.get("doubtful") is not None:
+            shown = sorted(e["doubtful"].items(), key=lambda t: abs(t[1] - 0.5))[:3]
+            self.panels[-1]["doubt"] = ", ".join(f"{a} {p:.2f}" for a, p in shown)
         elif kind == "outcome" and self.panels:
             if not e["completed"]:
                 self.panels[-1]["note"] = e["cause"] or "failed"
@@ -156,6 +166,8 @@ class Storyboard:
             ax.imshow(np.concatenate([panel["before"][..., :3], gap, after[..., :3]], axis=1))
             bad = not panel["ok"] or panel["note"]
             caption = panel["caption"] + (f"\n{panel['note']}" if panel["note"] else "")
+            if panel.get("doubt"):
+                caption += f"\ndoubt: {panel['doubt']}"
             ax.set_title(caption, fontsize=8, color="red" if bad else "black")
             if not panel["ok"]:
                 for spine in ax.spines.values():

@@ -1,8 +1,12 @@
 """The loop with a belief: a misread after a good action is outweighed, k-best repair finds a plan."""
+import io
+
+from integration.artifacts import Printer, Storyboard
 from integration.belief import BeliefModel
 from integration.interfaces import ExpertExecutor, OracleGrounder
 from integration.loop import Episode, LoopConfig
 from planner import Atom
+from sim.cameras import DEFAULT_CAMERAS, CameraConfig
 from sim.predicates import true_atoms
 from sim.tasks import get_task, settled_world
 
@@ -24,10 +28,10 @@ class Unsure(OracleGrounder):
         return probs
 
 
-def episode(task_name, seed, grounder, belief):
+def episode(task_name, seed, grounder, belief, cameras=None):
     task = get_task(task_name)
     scene = task.scene(seed)
-    world = settled_world(scene)
+    world = settled_world(scene, cameras=cameras)
     events = []
     ep = Episode(world, task.name, task.goal(scene), task.objects(scene), grounder(world), ExpertExecutor(seed),
                  LoopConfig(replans=1), seed=seed, on_event=events.append, belief=belief)
@@ -41,12 +45,18 @@ def test_a_misread_hand_after_a_good_pick_does_not_end_the_episode_in_no_plan():
     alone, _ = episode("pick_and_lift", 0, lambda w: Unsure(w, misread=misread), None)
     r = alone.run()
     assert not r.success and r.cause == "no_plan", r.reason               # the object is nowhere: no plan
-    fused, events = episode("pick_and_lift", 0, lambda w: Unsure(w, misread=misread), BeliefModel())
+    front = CameraConfig(width=64, height=64, cameras=tuple(c for c in DEFAULT_CAMERAS if c.name == "front"))
+    fused, events = episode("pick_and_lift", 0, lambda w: Unsure(w, misread=misread), BeliefModel(), front)
+    text, story = io.StringIO(), Storyboard(fused.world)
+    fused._listeners += [Printer(text), story]
     r = fused.run()
     assert r.success and r.replans == 0, r.reason
     grounding = [e for e in events if e["event"] == "grounding"]
     assert f"(holding {held})" in grounding[1]["true"] and f"(holding {held})" in grounding[1]["belief"]
     assert any(e["event"] == "prediction" and f"(holding {held})" in e["changed"] for e in events)
+    # the doubt the misread leaves is shown: in the printout and on the storyboard's panel
+    assert f"(holding {held})" in grounding[1]["doubtful"] and f"belief: " in text.getvalue()
+    assert f"(holding {held})" in story.panels[0]["doubt"]
 
 
 def test_k_best_repair_plans_from_the_next_likeliest_state_when_the_likeliest_has_none():
