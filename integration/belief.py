@@ -8,7 +8,10 @@
 
 *Predict.* An executed action moves its add effects towards true and its delete effects towards
 false by how often that action's effects really hold when the executor reports it done (or
-failed): p' = r + (1 - r) p for an added atom, (1 - r) p for a deleted one, every other atom kept.
+failed): p' = r + (1 - r) p for an added atom, (1 - r) p for a deleted one. The domain leaves
+what is not local to the arguments to re-grounding (the spatial relations of a moved object, say),
+so every other atom that names one of the action's arguments keeps a fitted share c of its
+evidence, per predicate: logit p' = logit pi + c (logit p - logit pi); the rest are kept.
 
 *Update.* A reading q (the grounder's calibrated probability, calibrated on data of base rate pi)
 is evidence with likelihood ratio (q / (1 - q)) / (pi / (1 - pi)), tempered by the reliability
@@ -66,14 +69,16 @@ class BeliefModel:
     effects_failed: Mapping[str, float] = field(default_factory=dict)
     weights: Mapping[str, float] = field(default_factory=dict)
     base_rates: Mapping[str, float] = field(default_factory=dict)
+    carry: Mapping[str, float] = field(default_factory=dict)
     default_done: float = 0.95
     default_failed: float = 0.1
     default_weight: float = 1.0
     default_base_rate: float = 0.5
+    default_carry: float = 1.0
     fitted_on: str = ""
 
     def __post_init__(self):
-        for name in ("effects_done", "effects_failed", "weights", "base_rates"):
+        for name in ("effects_done", "effects_failed", "weights", "base_rates", "carry"):
             for k, v in getattr(self, name).items():
                 if not 0.0 <= float(v) <= 1.0:
                     raise ValueError(f"BeliefModel.{name}[{k!r}]: {v} is not in [0, 1]")
@@ -91,6 +96,10 @@ class BeliefModel:
 
     def base_rate(self, predicate: str) -> float:
         return float(self.base_rates.get(predicate, self.default_base_rate))
+
+    def kept(self, predicate: str) -> float:
+        """The share of its evidence an atom naming an executed action's argument keeps."""
+        return float(self.carry.get(predicate, self.default_carry))
 
     def save(self, path: str | Path) -> None:
         from common.files import atomic_write_text
@@ -196,6 +205,13 @@ class Belief:
             before = self.p[i]
             self.p[i] = r + (1.0 - r) * before if to else (1.0 - r) * before
             changed[str(a)] = [round(float(before), 4), round(float(self.p[i]), 4)]
+        effects = {Atom(t[0], *t[1:]) for t in added | deleted}
+        for i, a in enumerate(self.atoms):
+            if a not in effects and any(x in action.args for x in a.args):
+                c = self.model.kept(a.name)
+                if c < 1.0:
+                    pi = self.model.base_rate(a.name)
+                    self.p[i] = sigmoid(logit(pi) + c * (logit(self.p[i]) - logit(pi)))
         self.p = np.clip(self.p, FLOOR, 1.0 - FLOOR)
         return {"action": str(action), "completed": completed, "reliability": r, "changed": changed}
 

@@ -44,8 +44,8 @@ from common.seeds import CHAIN_RANGES, DEFAULT_SPLIT, RANGE_SIZE, SPLITS, SeedRa
 REPORT_FILES = ("results.md", "results.json", "success.png", "success_after_k.png")
 
 
-def mode_name(grounding: str, policy: str, replans: int, disturb: int | None) -> str:
-    return f"{grounding}+{policy}_replans{replans}" + (f"_disturb{disturb}" if disturb else "")
+def mode_name(grounding: str, policy: str, replans: int, disturb: int | None, belief: bool = False) -> str:
+    return f"{grounding}+{policy}" + ("+belief" * belief) + f"_replans{replans}" + (f"_disturb{disturb}" if disturb else "")
 
 
 def select_tasks(text: str, base: int = CHAIN_RANGES[DEFAULT_SPLIT]) -> list[str]:
@@ -116,8 +116,10 @@ def _run_job(job: dict) -> dict:
     from integration.loop import LoopConfig
     quiet_drake()
     t = time.perf_counter()
-    spec = EpisodeSpec(task=job["task"], seed=job["seed"], grounding=job["grounding"], policy=job["policy"])
-    config = LoopConfig(replans=job["replans"], disturb_after=job["disturb"], seed=job["seed"])
+    spec = EpisodeSpec(task=job["task"], seed=job["seed"], grounding=job["grounding"], policy=job["policy"],
+                       belief=job.get("belief"))
+    config = LoopConfig(replans=job["replans"], disturb_after=job["disturb"], seed=job["seed"],
+                        record_truth=job.get("record_truth", False))
     try:
         result = run_episode(spec, config, out=job.get("logs")).to_dict()
     except Exception as err:  # counted as a failure with its traceback, the run goes on
@@ -329,7 +331,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--disturb", metavar="after=K")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", required=True)
+    ap.add_argument("--belief", metavar="FILE", help="fuse readings into a belief with this fitted model "
+                    "(integration.belief; the mode's name gets +belief)")
     ap.add_argument("--logs", action="store_true", help="also keep each episode's log.jsonl and storyboard.png")
+    ap.add_argument("--record-truth", action="store_true",
+                    help="fit range only: each grounding's true atoms in the logs (implies --logs), what "
+                         "python -m integration.fit_belief fits from")
     ap.add_argument("--report-only", action="store_true", help="rebuild the report from the episode files")
     ap.add_argument("--publish", metavar="DIR", help="also copy the report (results.md/.json, PNGs) into DIR, "
                     "e.g. docs/integration_benchmark")
@@ -350,7 +357,9 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--episodes must be 1..{RANGE_SIZE:,}, got {args.episodes}")
         tasks = select_tasks(args.tasks, base)
         disturb = parse_disturb(args.disturb)
-        check_modes(EpisodeSpec(grounding=args.grounding, policy=args.policy))
+        check_modes(EpisodeSpec(grounding=args.grounding, policy=args.policy, belief=args.belief))
+        if args.record_truth and args.range != "fit":
+            raise ValueError(f"--record-truth: only with --range fit (truth feeds fitting, never a {args.range} run)")
         check_range(args.range, tasks, seeds, out)
     except (KeyError, ValueError, BadInput) as err:
         print(f"error: {err.args[0] if err.args else err}", file=sys.stderr)
@@ -360,7 +369,8 @@ def main(argv: list[str] | None = None) -> int:
     if clash:
         print(f"error: benchmark seeds {sorted(clash)[:5]} are dataset seeds", file=sys.stderr)
         return 2
-    mode = mode_name(args.grounding, args.policy, args.replans, disturb)
+    mode = mode_name(args.grounding, args.policy, args.replans, disturb, args.belief is not None)
+    logs = args.logs or args.record_truth
     from common.files import atomic_write_text
     command = "python -m integration.benchmark " + " ".join(
         a for a in (argv if argv is not None else sys.argv[1:]) if a != "--report-only")
@@ -375,7 +385,8 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             jobs.append({"task": task, "seed": seed, "grounding": args.grounding, "policy": args.policy,
                          "replans": args.replans, "disturb": disturb, "mode": mode, "path": str(path), "range": args.range,
-                         "logs": str(out / "logs" / mode / task / str(seed)) if args.logs else None})
+                         "logs": str(out / "logs" / mode / task / str(seed)) if logs else None,
+                         "belief": args.belief, "record_truth": args.record_truth})
     done = len(tasks) * len(seeds) - len(jobs)
     print(f"{mode}: {len(jobs)} episodes to run ({done} already done), {args.workers} workers", flush=True)
     from tqdm import tqdm

@@ -50,6 +50,8 @@ class LoopConfig:
     disturb_after: int | None = None    # disturb the world right after the K-th successful action
     disturb_settle: float = 0.6         # s of physics after a disturbance
     seed: int = 0                       # the disturbance's random choices
+    record_truth: bool = False          # each grounding's true atoms in the log (fit-range runs: what
+                                        # integration.fit_belief fits from; a "record" read of the truth)
 
     def __post_init__(self):
         if self.replans < 0:
@@ -153,6 +155,10 @@ class Episode:
                      "log_probs": [round(o.log_prob, 3) for o in offered]}
         seconds = time.perf_counter() - t
         self.result.seconds["ground"] += seconds
+        if self.config.record_truth:
+            from sim.predicates import true_atoms
+            with self.world.privileged("record"):
+                extra["truth"] = sorted(map(str, true_atoms(self.world.snapshot())))
         before = self._state
         self.emit("grounding", index=self._observations, seconds=round(seconds, 5),
                   probabilities={str(a): round(float(p), 4) for a, p in sorted(probs.items())},
