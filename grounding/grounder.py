@@ -38,6 +38,7 @@ class LearnedGrounder:
         self.rules = tuple(rules)
         self.refine = refine
         self.head = head                        # a grounding.parts_head.PartsHead (needs `refine`) or None
+        self.positions: dict[str, np.ndarray] = {}   # the last grounding's object centres (world m)
         if head is not None and refine is None:
             raise ValueError("a parts head reads the refined parts: give a RefineConfig")
         consistent({}, self.rules)              # an unknown rule fails here, not at the first grounding
@@ -78,6 +79,7 @@ class LearnedGrounder:
             positions, extents = parts.centres, parts.extents
             if self.head is not None:
                 out = self.head.revise_state(out, {n: objects[n] for n in names}, parts)
+        self.positions = {} if positions is None else {n: np.asarray(c, float) for n, c in zip(names, positions)}
         if self.rules:
             out = atoms_of(consistent(arrays(out, names), self.rules, positions, extents=extents), atoms, names)
         return out, parts

@@ -27,6 +27,9 @@ class Grounder(Protocol):
     name: str
     needs_observation: bool
     """Whether `ground` reads the observation (the loop renders the cameras only then)."""
+    positions: Mapping[str, np.ndarray]
+    """The objects' centres (world metres) as the last `ground` saw them (empty: unknown): where
+    the loop's inspection looks."""
 
     def ground(self, observation: Observation | None, objects: Mapping[str, str],
                references: Mapping[str, np.ndarray]) -> dict[Atom, float]:
@@ -56,11 +59,14 @@ class OracleGrounder:
 
     def __init__(self, world):
         self.world = world
+        self.positions: dict[str, np.ndarray] = {}
 
     def ground(self, observation, objects, references) -> dict[Atom, float]:
         from sim.predicates import all_ground_atoms, true_atoms
         with self.world.privileged("oracle"):
-            true = true_atoms(self.world.snapshot())
+            snap = self.world.snapshot()
+        true = true_atoms(snap)
+        self.positions = {n: np.asarray(snap.objects[n].pose)[:3, 3].copy() for n in objects if n in snap.objects}
         return {a: float(a in true) for a in all_ground_atoms(objects)}
 
 

@@ -13,7 +13,10 @@ knows nothing else about them. Without a belief model each reading stands alone 
 when its probability is at least `threshold`). With one (`integration.belief`), readings are
 fused into a belief carried across the episode: each executed action is predicted through its
 PDDL effects, the state planned from and monitored against is the belief's most likely
-consistent one, and where that state has no plan the next likeliest (up to `k_best`) are tried. At the end the simulator's own symbolic state (`true_atoms`)
+consistent one, and where that state has no plan the next likeliest (up to `k_best`) are tried.
+With an inspection config as well (`integration.inspection`), an atom that the next action or the
+goal depends on and that the belief doubts sends the wrist camera over the objects it names
+before acting and before a replan, and the grounder grounds again from there. At the end the simulator's own symbolic state (`true_atoms`)
 scores the episode: a goal the grounding believes reached but the simulator does not is a
 *false success*. Everything the loop does is an event (a dict) handed to `on_event`: the
 terminal printer, the JSON-lines log and the storyboard are listeners.
@@ -77,10 +80,11 @@ class EpisodeResult:
     steps_done: int = 0              # plan steps whose effects were observed to hold
     actions: int = 0                 # actions executed (attempts)
     replans: int = 0
+    inspections: int = 0             # wrist-camera inspections made (integration.inspection)
     plans: list[list[str]] = field(default_factory=list)
     disturbed: bool = False
     seconds: dict[str, float] = field(default_factory=lambda: {"ground": 0.0, "plan": 0.0, "monitor": 0.0,
-                                                               "execute": 0.0})
+                                                               "execute": 0.0, "inspect": 0.0})
     sim_seconds: float = 0.0         # simulated time of the episode (physics)
     wall_seconds: float = 0.0        # the whole episode, world building included
     truth_reads: dict[str, int] = field(default_factory=dict)
@@ -89,7 +93,7 @@ class EpisodeResult:
 
     @property
     def overhead(self) -> float:
-        """(grounding + planning + monitoring) / execution wall time."""
+        """(grounding + planning + monitoring) / execution wall time (inspections apart)."""
         s = self.seconds
         return (s["ground"] + s["plan"] + s["monitor"]) / max(s["execute"], 1e-9)
 
@@ -113,7 +117,7 @@ class Episode:
     def __init__(self, world, task_name: str, goal: Sequence[Literal], objects: Mapping[str, str],
                  grounder: Grounder, executor: SkillExecutor, config: LoopConfig = LoopConfig(),
                  references: Mapping[str, np.ndarray] | None = None, seed: int = 0,
-                 on_event: Listener | None = None, belief=None):
+                 on_event: Listener | None = None, belief=None, inspection=None):
         self.world = world
         self.goal = list(goal)
         self.objects = dict(objects)
@@ -131,6 +135,13 @@ class Episode:
         if belief is not None:
             from integration.belief import Belief
             self.belief = Belief(self.objects, belief)
+        self.inspector = None
+        if inspection is not None:
+            if belief is None:
+                raise ValueError("inspection needs a belief (what it doubts is what it inspects)")
+            from integration.inspection import Inspector
+            self.inspector = Inspector(world, inspection, seed)
+        self._inspected = 0                  # inspections since the last decision
 
     # --- events --------------------------------------------------------------------------------
     def emit(self, event: str, **data) -> None:
@@ -139,7 +150,8 @@ class Episode:
             listener(e)
 
     # --- the parts -----------------------------------------------------------------------------
-    def ground(self) -> frozenset[Atom]:
+    def ground(self, view: str = "scene") -> frozenset[Atom]:
+        """Read the world (`view`: "scene", or "inspect" after an inspection's move) into the state."""
         t = time.perf_counter()
         obs = self.world.observe() if self.grounder.needs_observation else None
         probs = self.grounder.ground(obs, self.objects, self.references)
@@ -147,7 +159,7 @@ class Episode:
         if self.belief is None:
             state = frozenset(a for a, p in probs.items() if p >= self.config.threshold)
         else:
-            fused = self.belief.update(probs)
+            fused = self.belief.update(probs, view)
             offered = self.belief.states(self.config.k_best)
             state, self._alternatives = offered[0].atoms, [o.atoms for o in offered[1:]]
             extra = {"belief": self.belief.to_log(), "moved": fused["moved"],
@@ -160,7 +172,7 @@ class Episode:
             with self.world.privileged("record"):
                 extra["truth"] = sorted(map(str, true_atoms(self.world.snapshot())))
         before = self._state
-        self.emit("grounding", index=self._observations, seconds=round(seconds, 5),
+        self.emit("grounding", index=self._observations, view=view, seconds=round(seconds, 5),
                   probabilities={str(a): round(float(p), 4) for a, p in sorted(probs.items())},
                   true=sorted(map(str, state)),
                   added=None if before is None else sorted(map(str, state - before)),
@@ -185,6 +197,32 @@ class Episode:
         if plan is not None:
             self.result.plans.append([str(a) for a in plan])
         return plan
+
+    def inspect(self, action: Action | None) -> bool:
+        """Inspect what the belief doubts among the atoms `action`'s precondition (None: none) and the
+        goal name, when the per-decision budget allows; True when the belief was read again."""
+        from integration.inspection import doubtful, mattering
+        if self.inspector is None or self._inspected >= self.inspector.config.per_decision:
+            return False
+        atoms = doubtful(self.belief.probabilities(), mattering(self.domain, self.objects, action, self.goal),
+                         self.inspector.config)
+        if not atoms:
+            return False
+        self._inspected += 1
+        names = sorted({x for a in atoms for x in a.args})
+        seen = [self.grounder.positions[n] for n in names if n in self.grounder.positions]
+        before = {str(a): round(self.belief.probability(a), 4) for a in atoms}
+        if not seen:
+            self.emit("inspection", atoms=before, objects=names, moved=False, what="the grounder places none of them")
+            return False
+        moved, what, seconds = self.inspector.look(np.mean(seen, axis=0))
+        self.result.seconds["inspect"] += seconds
+        if moved:
+            self.result.inspections += 1
+            self._state = self.ground("inspect")
+        self.emit("inspection", atoms=before, objects=names, moved=moved, what=what, seconds=round(seconds, 3),
+                  after={a: round(self.belief.probability(Atom.parse(a)), 4) for a in before})
+        return moved
 
     def plan_or_repair(self, state: frozenset[Atom]) -> tuple[list[Action] | None, frozenset[Atom]]:
         """A plan from `state`, else from the belief's next likeliest consistent states in turn
@@ -297,12 +335,21 @@ class Episode:
                         r.cause = "no_plan"
                         break
                 action, rest = plan[0], plan[1:]
+                if self.inspect(action):                       # doubt that matters, seen again
+                    state = self._state
+                    if holds(self.goal, state):
+                        r.believed = True
+                        break
+                    if not self._reaches_goal(state, plan):
+                        plan = None
+                        continue
                 self.emit("action", step=r.actions + 1, action=str(action), remaining=[str(a) for a in rest])
                 t = time.perf_counter()
                 outcome: Outcome = self.executor.execute(self.world, action, tuple(rest), self.references)
                 seconds = time.perf_counter() - t
                 r.seconds["execute"] += seconds
                 r.actions += 1
+                self._inspected = 0
                 self.emit("outcome", step=r.actions, action=str(action), completed=outcome.completed,
                           cause=outcome.cause, message=outcome.message, keypoints=outcome.keypoints,
                           seconds=round(seconds, 3), sim_seconds=round(outcome.sim_seconds, 3))
@@ -332,6 +379,8 @@ class Episode:
                     break
                 r.replans += 1
                 self.emit("replan", count=r.replans, budget=c.replans, reason=why)
+                if self.inspect(action):
+                    state = self._state
                 plan = None
         finally:
             from sim.predicates import true_atoms

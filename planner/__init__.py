@@ -15,7 +15,8 @@ from .symbols import Action, Atom, Literal
 
 def __getattr__(name: str):
     # the validator is imported on first use, so that `python -m planner.validate` runs cleanly
-    if name in ("validate", "validate_files", "Validation", "apply_action", "action_effects", "NotApplicable"):
+    if name in ("validate", "validate_files", "Validation", "apply_action", "action_effects",
+                "action_preconditions", "NotApplicable"):
         import importlib
         return getattr(importlib.import_module(".validator", __name__), name)
     raise AttributeError(f"module 'planner' has no attribute {name!r}")
@@ -24,5 +25,5 @@ __all__ = [
     "Atom", "Action", "Literal", "Domain", "Problem", "PDDLError", "load_domain", "make_problem",
     "parse_domain", "parse_problem", "solve", "solve_files", "SearchConfig", "resolve_config",
     "ALIASES", "PlanResult", "Status", "validate", "validate_files", "Validation", "apply_action",
-    "action_effects", "NotApplicable",
+    "action_effects", "action_preconditions", "NotApplicable",
 ]

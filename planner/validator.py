@@ -57,6 +57,16 @@ def action_effects(domain: Domain, objects: dict[str, str], action: Action) -> t
     return frozenset(g(a) for a in s.add), frozenset(g(a) for a in s.delete)
 
 
+def action_preconditions(domain: Domain, objects: dict[str, str], action: Action) -> tuple[frozenset, frozenset]:
+    """(positive, negative) ground precondition atoms (tuples) of ``action``: what it depends on.
+    NotApplicable when the action is unknown or mistyped."""
+    s, binding = _bind(domain, objects, action)
+
+    def g(atom):
+        return (atom[0],) + tuple(binding.get(t, t) for t in atom[1:])
+    return frozenset(g(a) for a in s.precondition.positive), frozenset(g(a) for a in s.precondition.negative)
+
+
 def apply_action(domain: Domain, objects: dict[str, str], state: frozenset | set,
                  action: Action) -> frozenset:
     """The state after ``action`` (ground atoms as tuples), by the lifted PDDL semantics.

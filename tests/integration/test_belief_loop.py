@@ -2,6 +2,8 @@
 import io
 
 from integration.artifacts import Printer, Storyboard
+import pytest
+
 from integration.belief import BeliefModel
 from integration.interfaces import ExpertExecutor, OracleGrounder
 from integration.loop import Episode, LoopConfig
@@ -26,6 +28,11 @@ class Unsure(OracleGrounder):
         probs.update(self.misread.get(self.count, {}))
         self.count += 1
         return probs
+
+
+def grounder_truth(world) -> set[Atom]:
+    with world.privileged("scorer"):
+        return true_atoms(world.snapshot())
 
 
 def episode(task_name, seed, grounder, belief, cameras=None):
@@ -78,3 +85,38 @@ def test_k_best_repair_plans_from_the_next_likeliest_state_when_the_likeliest_ha
     assert repair[-1]["solved"] and repair[-1]["flipped"] == [f"-(empty {full[0]})"]
     ep.belief = None                                 # without a belief there is nothing to repair from
     assert ep.plan_or_repair(state) == (None, state)
+
+
+def test_an_inspection_moves_the_wrist_camera_over_the_doubt_and_changes_the_belief_only_by_the_new_reading():
+    import numpy as np
+    from integration.belief import logit, sigmoid
+    from integration.inspection import InspectionConfig
+    task = get_task("pour_from_cup_to_cup")
+    scene = task.scene(0)
+    cameras = CameraConfig(width=64, height=64)
+    for weight in (1.0, 0.0):
+        world = settled_world(scene, cameras=cameras)
+        events = []
+        model = BeliefModel(weights={"inspect/empty": weight})
+        cups = [o.name for o in scene.objects if o.kind == "cup"]
+        grounder = Unsure(world, misread={0: {Atom("empty", cups[1]): 0.5}})     # the second cup's contents in doubt
+        ep = Episode(world, task.name, task.goal(scene), task.objects(scene), grounder, ExpertExecutor(0),
+                     LoopConfig(), seed=0, on_event=events.append, belief=model, inspection=InspectionConfig())
+        state = ep.ground()
+        plan, state = ep.plan_or_repair(state)
+        before = ep.belief.probability(Atom("empty", cups[1]))
+        hand = world.ee_pose().translation()
+        assert ep.inspect(plan[0]) and ep.result.inspections == 1 and ep.result.seconds["inspect"] > 0
+        assert np.linalg.norm(world.ee_pose().translation() - hand) > 0.05          # the arm moved
+        obs = world.observe().cameras["wrist"]
+        target = grounder.positions[cups[1]]
+        p_C = np.linalg.inv(obs.X_WC) @ np.append(target, 1.0)
+        u, v, w = obs.K @ p_C[:3]
+        assert p_C[2] > 0 and 0 <= u / w < 64 and 0 <= v / w < 64                  # the cup is in the wrist's view,
+        assert abs(obs.depth[int(v / w), int(u / w)] - p_C[2]) < 0.06                # unoccluded: seen into
+        q = 0.9 if Atom("empty", cups[1]) in grounder_truth(world) else 0.1
+        expected = sigmoid(logit(before) + weight * (logit(q) - logit(0.5)))
+        assert ep.belief.probability(Atom("empty", cups[1])) == pytest.approx(expected, abs=1e-9)
+        inspection = next(e for e in events if e["event"] == "inspection")
+        assert inspection["moved"] and cups[1] in inspection["objects"]
+        assert not ep.inspect(plan[0])                                                 # one per decision
