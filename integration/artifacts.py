@@ -78,6 +78,9 @@ class Printer:
             shown = sorted(e["doubtful"].items(), key=lambda t: abs(t[1] - 0.5))[:4]
             self.p(f"  belief: {len(e['doubtful'])} doubtful: "
                    + ", ".join(f"{a} {p:.2f}" for a, p in shown) + (" ..." if len(e["doubtful"]) > 4 else ""))
+        elif kind == "inspection":
+            seen = ", ".join(f"{a} {p:.2f} -> {e['after'][a]:.2f}" for a, p in e["atoms"].items()) if e.get("after") else ""
+            self.p(f"  inspect {' '.join(e['objects'])}: {e['what']}" + (f" ({e['seconds']:.1f} s): {seen}" if seen else ""))
         elif kind == "repair":
             self.p(f"  repair: state {e['rank']} ({' '.join(e['flipped'])}) {'has a plan' if e['solved'] else 'has none'}")
         elif kind == "plan":

@@ -44,8 +44,10 @@ from common.seeds import CHAIN_RANGES, DEFAULT_SPLIT, RANGE_SIZE, SPLITS, SeedRa
 REPORT_FILES = ("results.md", "results.json", "success.png", "success_after_k.png")
 
 
-def mode_name(grounding: str, policy: str, replans: int, disturb: int | None, belief: bool = False) -> str:
-    return f"{grounding}+{policy}" + ("+belief" * belief) + f"_replans{replans}" + (f"_disturb{disturb}" if disturb else "")
+def mode_name(grounding: str, policy: str, replans: int, disturb: int | None, belief: bool = False,
+              inspect: bool = False) -> str:
+    return (f"{grounding}+{policy}" + ("+belief" * belief) + ("+inspect" * inspect) + f"_replans{replans}"
+            + (f"_disturb{disturb}" if disturb else ""))
 
 
 def select_tasks(text: str, base: int = CHAIN_RANGES[DEFAULT_SPLIT]) -> list[str]:
@@ -117,7 +119,7 @@ def _run_job(job: dict) -> dict:
     quiet_drake()
     t = time.perf_counter()
     spec = EpisodeSpec(task=job["task"], seed=job["seed"], grounding=job["grounding"], policy=job["policy"],
-                       belief=job.get("belief"))
+                       belief=job.get("belief"), inspect=job.get("inspect", False))
     config = LoopConfig(replans=job["replans"], disturb_after=job["disturb"], seed=job["seed"],
                         record_truth=job.get("record_truth", False))
     try:
@@ -333,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--belief", metavar="FILE", help="fuse readings into a belief with this fitted model "
                     "(integration.belief; the mode's name gets +belief)")
+    ap.add_argument("--inspect", action="store_true", help="with --belief: inspect doubts that matter "
+                    "(integration.inspection; the mode's name gets +inspect)")
     ap.add_argument("--logs", action="store_true", help="also keep each episode's log.jsonl and storyboard.png")
     ap.add_argument("--record-truth", action="store_true",
                     help="fit range only: each grounding's true atoms in the logs (implies --logs), what "
@@ -357,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--episodes must be 1..{RANGE_SIZE:,}, got {args.episodes}")
         tasks = select_tasks(args.tasks, base)
         disturb = parse_disturb(args.disturb)
-        check_modes(EpisodeSpec(grounding=args.grounding, policy=args.policy, belief=args.belief))
+        check_modes(EpisodeSpec(grounding=args.grounding, policy=args.policy, belief=args.belief, inspect=args.inspect))
         if args.record_truth and args.range != "fit":
             raise ValueError(f"--record-truth: only with --range fit (truth feeds fitting, never a {args.range} run)")
         check_range(args.range, tasks, seeds, out)
@@ -369,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
     if clash:
         print(f"error: benchmark seeds {sorted(clash)[:5]} are dataset seeds", file=sys.stderr)
         return 2
-    mode = mode_name(args.grounding, args.policy, args.replans, disturb, args.belief is not None)
+    mode = mode_name(args.grounding, args.policy, args.replans, disturb, args.belief is not None, args.inspect)
     logs = args.logs or args.record_truth
     from common.files import atomic_write_text
     command = "python -m integration.benchmark " + " ".join(
@@ -386,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
             jobs.append({"task": task, "seed": seed, "grounding": args.grounding, "policy": args.policy,
                          "replans": args.replans, "disturb": disturb, "mode": mode, "path": str(path), "range": args.range,
                          "logs": str(out / "logs" / mode / task / str(seed)) if logs else None,
-                         "belief": args.belief, "record_truth": args.record_truth})
+                         "belief": args.belief, "inspect": args.inspect, "record_truth": args.record_truth})
     done = len(tasks) * len(seeds) - len(jobs)
     print(f"{mode}: {len(jobs)} episodes to run ({done} already done), {args.workers} workers", flush=True)
     from tqdm import tqdm

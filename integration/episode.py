@@ -53,6 +53,7 @@ class EpisodeSpec:
                                               # one; "none": the policy encoder's own positions)
     belief: str | None = None                 # a fitted belief model (integration.belief; None: each reading
                                               # stands alone)
+    inspect: bool = False                     # with a belief: inspect doubts that matter (integration.inspection)
 
 
 def parse_goal(text: str, objects: dict[str, str]) -> list[Literal]:
@@ -205,6 +206,8 @@ def check_modes(spec: EpisodeSpec) -> None:
     if spec.policy == "learned":
         paths += [checkpoint("policy", spec.policy_checkpoint), fine_checkpoint(spec), locator_checkpoint(spec)]
     belief_model(spec)
+    if spec.inspect and spec.belief is None:
+        raise BadInput("--inspect needs --belief (an inspection looks at what the belief doubts)")
     from common.checkpoints import CheckpointError, verify
     for path in paths:
         if path is not None:
@@ -223,6 +226,7 @@ def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str |
     from sim.tasks import SETTLE
     from sim.world import World, WorldConfig
     from integration.artifacts import EventLog, Storyboard
+    from integration.inspection import InspectionConfig
 
     t0 = time.perf_counter()
     check_modes(spec)
@@ -257,7 +261,8 @@ def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str |
         sinks += [log, story]
     episode = Episode(world, task.name, task.goal(scene), task.objects(scene), make_grounder(spec, world),
                       make_executor(spec), config, references, spec.seed,
-                      on_event=lambda e: [s(e) for s in sinks], belief=belief_model(spec))
+                      on_event=lambda e: [s(e) for s in sinks], belief=belief_model(spec),
+                      inspection=InspectionConfig() if spec.inspect else None)
     episode.result.wall_seconds = time.perf_counter() - t0   # building and settling
     try:
         result = episode.run()

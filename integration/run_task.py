@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     how.add_argument("--belief", metavar="FILE",
                      help="fuse readings into a belief carried across the episode, with this fitted model "
                           "(integration.belief; default: each reading stands alone)")
+    how.add_argument("--inspect", action="store_true",
+                     help="with --belief: move the wrist camera over doubted atoms that the next action or the goal "
+                          "needs, and ground again (integration.inspection)")
     how.add_argument("--replans", type=int, default=LoopConfig.replans, help=f"replanning budget (default {LoopConfig.replans})")
     how.add_argument("--disturb", metavar="after=K", help="after the K-th successful action, move a random "
                      "movable object to a free spot (or drop what is held)")
@@ -99,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     spec = EpisodeSpec(task=task, kinds=kinds, goal=args.goal, scene_file=args.scene, seed=args.seed,
                        grounding=args.grounding, policy=args.policy, grounding_checkpoint=args.grounding_checkpoint,
                        policy_checkpoint=args.policy_checkpoint, fine_checkpoint=args.fine_checkpoint,
-                       locator_checkpoint=args.locator_checkpoint, belief=args.belief)
+                       locator_checkpoint=args.locator_checkpoint, belief=args.belief,
+                       inspect=args.inspect)
     meshcat = None
     try:
         if args.viewer:

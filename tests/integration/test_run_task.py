@@ -79,6 +79,7 @@ def test_unreachable_goal_is_a_clear_no_plan_failure(capsys):
     (["--policy", "learned", "--fine-checkpoint", "no/such.safetensors"], "--fine-checkpoint no/such.safetensors"),
     (["--policy", "learned", "--locator-checkpoint", "no/such.safetensors"], "--locator-checkpoint no/such.safetensors"),
     (["--belief", "no/such.json"], "--belief no/such.json: no such file"),
+    (["--inspect"], "--inspect needs --belief"),
 ])
 def test_bad_input_exits_2_with_a_message(args, message):
     out = run(*args, timeout=120)
