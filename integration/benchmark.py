@@ -31,12 +31,12 @@ from __future__ import annotations
 from common.cli import command_parser
 
 import json
-import multiprocessing as mp
 import sys
 import time
 import traceback
 from pathlib import Path
 
+from common.pool import PoolError, add_pool_flags, pool_config, run_jobs
 from common.stats import wilson
 
 from common.seeds import CHAIN_RANGES, DEFAULT_SPLIT, RANGE_SIZE, SPLITS, SeedRangeError, one_range
@@ -331,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policy", default="expert")
     ap.add_argument("--replans", type=int, default=LoopConfig.replans, help=f"replanning budget (default {LoopConfig.replans})")
     ap.add_argument("--disturb", metavar="after=K")
-    ap.add_argument("--workers", type=int, default=2)
+    add_pool_flags(ap, workers=2)
     ap.add_argument("--out", required=True)
     ap.add_argument("--belief", metavar="FILE", help="fuse readings into a belief with this fitted model "
                     "(integration.belief; the mode's name gets +belief)")
@@ -365,6 +365,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.record_truth and args.range != "fit":
             raise ValueError(f"--record-truth: only with --range fit (truth feeds fitting, never a {args.range} run)")
         check_range(args.range, tasks, seeds, out)
+        pool = pool_config(args, max_tasks_per_child=10)   # a fresh process every 10 episodes (Drake's memory)
     except (KeyError, ValueError, BadInput) as err:
         print(f"error: {err.args[0] if err.args else err}", file=sys.stderr)
         return 2
@@ -392,19 +393,16 @@ def main(argv: list[str] | None = None) -> int:
                          "logs": str(out / "logs" / mode / task / str(seed)) if logs else None,
                          "belief": args.belief, "inspect": args.inspect, "record_truth": args.record_truth})
     done = len(tasks) * len(seeds) - len(jobs)
-    print(f"{mode}: {len(jobs)} episodes to run ({done} already done), {args.workers} workers", flush=True)
+    where = f"Ray at {args.ray}" if args.ray else f"{args.workers} workers"
+    print(f"{mode}: {len(jobs)} episodes to run ({done} already done), {where}", flush=True)
     from tqdm import tqdm
-    if jobs:
-        if args.workers > 1:
-            with mp.get_context("spawn").Pool(args.workers, maxtasksperchild=10) as pool:
-                for r in tqdm(pool.imap_unordered(_run_job, jobs), total=len(jobs), desc=mode):
-                    if not r["success"]:
-                        tqdm.write(f"  {r['task']} seed {r['seed']}: {r.get('cause')}: {r.get('reason', '')[:160]}")
-        else:
-            for job in tqdm(jobs, desc=mode):
-                r = _run_job(job)
-                if not r["success"]:
-                    tqdm.write(f"  {r['task']} seed {r['seed']}: {r.get('cause')}: {r.get('reason', '')[:160]}")
+    try:
+        for r in run_jobs(_run_job, jobs, pool, mode, done=done):
+            if not r["success"]:
+                tqdm.write(f"  {r['task']} seed {r['seed']}: {r.get('cause')}: {r.get('reason', '')[:160]}")
+    except PoolError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     results = report(out)
     for task, s in results.get(mode, {}).items():
         if generator_version(task) is not None:   # pooled in its random-v<version> row

@@ -31,11 +31,11 @@ from __future__ import annotations
 
 from common.cli import command_parser
 
+from common.pool import PoolConfig, PoolError, add_pool_flags, pool_config, run_jobs
 from common.report import fail
 
 import hashlib
 import json
-import multiprocessing as mp
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -241,12 +241,13 @@ def read_manifest(out: Path) -> dict:
 
 def generate(out: str | Path, tasks: list[str], episodes: int, test_episodes: int = 0, seed: int = 0,
              workers: int = 1, config: GenerationConfig = GenerationConfig(), progress: bool = True,
-             compositions: int = 0, test_compositions: int = 0) -> dict:
+             compositions: int = 0, test_compositions: int = 0, pool: PoolConfig | None = None) -> dict:
     """Generate (or resume) a dataset (`compositions`, `test_compositions`: random compositions of
-    the generator's current version per split); returns the manifest's counts."""
+    the generator's current version per split; `pool`: where the episodes run, default a local
+    pool of `workers`); returns the manifest's counts."""
     from sim.tasks import CURRENT_VERSION
     from sim.tasks.random_compositions import PREFIX
-    from tqdm import tqdm
+    pool = pool or PoolConfig(workers=workers)
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -269,24 +270,14 @@ def generate(out: str | Path, tasks: list[str], episodes: int, test_episodes: in
     if compositions or test_compositions:
         args.update(compositions=compositions, test_compositions=test_compositions, generator_version=CURRENT_VERSION)
     todo = [j for j in jobs if _key(j) not in entries]
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), disable=not progress, unit="ep", desc="episodes")
     t0 = time.perf_counter()
-    if workers > 1 and len(todo) > 1:
-        pool = mp.get_context("spawn").Pool(workers)
-        results = pool.imap_unordered(_run_keyed, todo)
-    else:
-        pool, results = None, map(_run_keyed, todo)
-    try:
-        for key, entry in results:
-            entries[key] = entry
-            write_manifest(out, args, config, entries)
-            bar.update(1)
-            bar.set_postfix(saved=sum(e["status"] == "ok" for e in entries.values()),
-                            failed=sum(len(e["failures"]) for e in entries.values()))
-    finally:
-        bar.close()
-        if pool is not None:
-            pool.terminate()
+
+    def status(_):
+        return {"saved": sum(e["status"] == "ok" for e in entries.values()),
+                "failed": sum(len(e["failures"]) for e in entries.values())}
+    for key, entry in run_jobs(_run_keyed, todo, pool, "episodes", progress, done=len(jobs) - len(todo), status=status):
+        entries[key] = entry
+        write_manifest(out, args, config, entries)
     write_manifest(out, args, config, entries)
     counts = summarise(entries)
     counts["_wall_seconds"] = round(time.perf_counter() - t0, 1)
@@ -309,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test-compositions", type=int, default=0, metavar="M",
                     help="held-out episodes of random compositions (default 0)")
     ap.add_argument("--out", required=True, help="dataset directory (resumed when it exists)")
-    ap.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    add_pool_flags(ap, workers=1)
     ap.add_argument("--seed", type=int, default=0, help="base seed S (default 0)")
     ap.add_argument("--max-attempts", type=int, default=GenerationConfig.max_attempts,
                     help="attempts (fresh seeds) per episode before it is dropped")
@@ -341,8 +332,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         counts = generate(args.out, tasks, args.episodes, args.test_episodes, args.seed, args.workers, config,
                           progress=not args.no_progress, compositions=args.compositions,
-                          test_compositions=args.test_compositions)
-    except DatasetError as err:
+                          test_compositions=args.test_compositions, pool=pool_config(args))
+    except (DatasetError, PoolError) as err:
         return fail(err)
     wall = counts.pop("_wall_seconds")
     for split, per_task in counts.items():

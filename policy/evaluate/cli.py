@@ -20,11 +20,11 @@ from __future__ import annotations
 from common.report import fail
 
 import json
-import multiprocessing as mp
 import sys
 from pathlib import Path
 
 from common.cli import add_config_flags, command_parser, config_flags
+from common.pool import PoolError, add_pool_flags, pool_config, run_jobs
 from common.seeds import DEFAULT_SPLIT, SPLITS, TRIAL_RANGES, SeedRangeError, one_range, split_of, trial_seed
 from policy.evaluate.report import CONFIG_FILE, dataset_metrics, executor_options, report
 from policy.evaluate.trials import (
@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
                          + ", ".join(f"{k} {v:,}" for k, v in TRIAL_RANGES.items()) + ")")
     ap.add_argument("--max-attempts", type=int, default=MAX_ATTEMPTS,
                     help=f"seeds tried per trial when the expert's prefix fails (default {MAX_ATTEMPTS})")
-    ap.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    add_pool_flags(ap, workers=1)
     add_config_flags(ap, ExecutorConfig, EXECUTOR_FLAGS)
     ap.add_argument("--fine", metavar="FINE_CHECKPOINT",
                     help="refine the policy's first keypoints with this fine stage (python -m policy.train.fine)")
@@ -276,28 +276,23 @@ def main(argv: list[str] | None = None) -> int:
                          "executor": executor, "fine": args.fine, "locator": args.locator,
                          "locator_refine": args.refine_locator, "locator_stand": args.locator_stand,
                          "recordings": str(out / "recordings" / a) if args.record else None})
-    print(f"{len(jobs)} trials to run ({done} already done), {args.workers} worker(s)", flush=True)
+    where = f"Ray at {args.ray}" if args.ray else f"{args.workers} worker(s)"
+    print(f"{len(jobs)} trials to run ({done} already done), {where}", flush=True)
     from tqdm import tqdm
-    bar = tqdm(total=len(jobs), disable=args.no_progress, unit="trial", desc="trials")
     ok = failed = 0
-    pool = None
+
+    def status(r):
+        nonlocal ok, failed
+        ok += r["success"] is True
+        failed += r["success"] is False
+        return {"success": ok, "failed": failed}
     try:
-        if args.workers > 1 and len(jobs) > 1:
-            pool = mp.get_context("spawn").Pool(args.workers, maxtasksperchild=20)
-            results = pool.imap_unordered(run_trial, jobs)
-        else:
-            pool, results = None, map(run_trial, jobs)
-        for r in results:
-            bar.update(1)
-            ok += r["success"] is True
-            failed += r["success"] is False
-            bar.set_postfix(success=ok, failed=failed)
+        for r in run_jobs(run_trial, jobs, pool_config(args, max_tasks_per_child=20), "trials", not args.no_progress,
+                          status=status):
             if r["status"] != "ok":
                 tqdm.write(f"  {r['action_name']} trial {r['trial']} ({r['task']}): {r['cause']}: {r['message'][:200]}")
-    finally:
-        bar.close()
-        if pool is not None:
-            pool.terminate()
+    except PoolError as err:
+        return fail(err)
     results = report(out, config, command, Path(args.json) if args.json else None, dataset)
     for a in actions:
         s = results["per_action"].get(a)

@@ -26,6 +26,7 @@ OUT/train/<task>/, resumable (an existing file is kept): `grounding.data` caches
 from __future__ import annotations
 
 from common.cli import command_parser
+from common.pool import add_pool_flags
 
 from common.report import fail
 
@@ -178,15 +179,16 @@ def _run(job: dict) -> dict:
 
 
 def collect(checkpoint: str, out: str | Path, tasks: list[str], episodes: int, config: DaggerConfig = DaggerConfig(),
-            workers: int = 1, progress: bool = True) -> dict:
+            workers: int = 1, progress: bool = True, pool=None) -> dict:
     """Collect `episodes` DAgger episodes of each task into OUT/train/<task>/ (resumable); writes
-    OUT/summary.json (per task: episodes, their end causes, recorded observations, policy steps)."""
+    OUT/summary.json (per task: episodes, their end causes, recorded observations, policy steps).
+    `pool`: a `common.pool.PoolConfig` (default: a local pool of `workers`)."""
     from common.pool import map_jobs
     from common.files import atomic_write_text
     out = Path(out)
     jobs = [{"task": t, "index": i, "checkpoint": str(checkpoint), "config": asdict(config),
              "path": str(out / "train" / t / f"{SPLIT}_{i:04d}.h5")} for t in tasks for i in range(episodes)]
-    results = map_jobs(_run, jobs, workers, "dagger", progress)
+    results = map_jobs(_run, jobs, workers, "dagger", progress, config=pool)
     per_task: dict[str, dict] = {}
     for r in results:
         t = Path(r["file"]).parent.name
@@ -213,9 +215,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tasks", default="all", help="all, or comma-separated task names")
     ap.add_argument("--beta", type=float, default=DaggerConfig.beta, help="probability of a step by the expert")
     ap.add_argument("--seed", type=int, default=0, help="base seed of the episodes")
-    ap.add_argument("--workers", type=int, default=1)
+    add_pool_flags(ap, workers=1)
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
+    from common.pool import PoolError, pool_config
     from sim.dataset import DatasetError
     from sim.tasks import task_names
     tasks = task_names() if args.tasks == "all" else [t.strip() for t in args.tasks.split(",") if t.strip()]
@@ -228,8 +231,9 @@ def main(argv: list[str] | None = None) -> int:
         from policy import load_policy
         load_policy(args.checkpoint)                   # a bad checkpoint fails here, naming the file
         summary = collect(args.checkpoint, args.out, tasks, args.episodes,
-                          DaggerConfig(beta=args.beta, seed=args.seed), args.workers, not args.no_progress)
-    except (DatasetError, ValueError) as err:
+                          DaggerConfig(beta=args.beta, seed=args.seed), args.workers, not args.no_progress,
+                          pool_config(args))
+    except (DatasetError, ValueError, PoolError) as err:
         return fail(err)
     print(json.dumps(summary["tasks"], indent=1))
     return 0
