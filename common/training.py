@@ -1,10 +1,17 @@
-"""What every trainer shares: the run directory and its budget.
+"""What every trainer shares: the run directory, its budget, and data parallelism.
 
 A run directory holds `last.safetensors` (written every evaluation, resumed from), `best.safetensors`
 (the best by the trainer's validation measure), `last.opt.pt` (the optimiser and the sampling RNG, so
 that a resumed run draws on as it would have) and `log.csv`. The budget is wall-clock minutes, or a
 number of steps, or both (whichever ends first); the learning-rate schedule reads `progress`, the
 share of the budget spent.
+
+Data-parallel (`torchrun --nproc-per-node N -m <trainer> ... --steps S`): every process draws the
+same global batch from the same RNG and trains on its `shard` (global batch / N observations), the
+model wrapped by `wrap` in DistributedDataParallel, which averages the gradients: the same update as
+one process on the whole batch. The budget is steps alone (a clock would stop the processes at
+different steps), so the schedule, the batch and the checkpoints do not depend on N, and a run
+resumes at any N. Only rank 0 (`main`) evaluates and writes. gloo on CPU, NCCL on CUDA.
 """
 from __future__ import annotations
 
@@ -24,12 +31,26 @@ class Run:
 
     def __init__(self, out: str | Path, minutes: float, max_steps: int | None = None, threads: int | None = None,
                  resume: bool = False, best: float | None = None):
+        import os
         import torch
         if threads:
             torch.set_num_threads(threads)
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        local = int(os.environ.get("LOCAL_RANK", "0"))
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
-        self.device = "cuda" if torch.cuda.is_available() else "cpu"
+        self.device = f"cuda:{local}" if torch.cuda.is_available() and self.world > 1 else (
+            "cuda" if torch.cuda.is_available() else "cpu")
+        if self.world > 1:
+            if max_steps is None:
+                raise ValueError(f"data-parallel training ({self.world} processes) needs a step budget (--steps)")
+            import torch.distributed as dist
+            if not dist.is_initialized():
+                if self.device.startswith("cuda"):
+                    torch.cuda.set_device(local)
+                dist.init_process_group("nccl" if self.device.startswith("cuda") else "gloo")
+            minutes = float("inf")
         self.last, self.best, self.opt_path = self.out / "last.safetensors", self.out / "best.safetensors", \
             self.out / "last.opt.pt"
         self.budget = minutes * 60.0
@@ -37,6 +58,59 @@ class Run:
         self.resuming = resume and self.last.is_file()
         self.state = {"step": 0, "best": best, "seconds": 0.0}
         self.t0 = time.perf_counter()
+
+    @property
+    def main(self) -> bool:
+        """Whether this process writes (rank 0; the only one without data parallelism)."""
+        return self.rank == 0
+
+    def shard(self, index, batch: int | None = None):
+        """This process's share of a global batch of observation indices (all of it alone)."""
+        if self.world == 1:
+            return index
+        if len(index) % self.world:
+            raise ValueError(f"the global batch ({len(index)}) must divide among {self.world} processes")
+        return index[self.rank::self.world]
+
+    def seed(self, *parts: int) -> list[int]:
+        """An RNG seed of `parts`, this process's own when data-parallel (augmentations differ per
+        shard; one process keeps the seed it always had)."""
+        return [*parts, self.rank] if self.world > 1 else list(parts)
+
+    def wrap(self, model):
+        """`model` in DistributedDataParallel when data-parallel, else itself."""
+        if self.world == 1:
+            return model
+        from torch.nn.parallel import DistributedDataParallel
+        return DistributedDataParallel(model, device_ids=[self.device] if self.device.startswith("cuda") else None)
+
+    def mean(self, value):
+        """The mean over the processes of a tensor (detached; itself alone). A loss divided by the
+        mean of its per-process normaliser makes DDP's averaged gradient the whole batch's."""
+        value = value.detach()
+        if self.world == 1:
+            return value
+        import torch.distributed as dist
+        out = value.clone()
+        dist.all_reduce(out)
+        return out / self.world
+
+    @staticmethod
+    def unwrap(model):
+        return getattr(model, "module", model)
+
+    def barrier(self) -> None:
+        if self.world > 1:
+            import torch.distributed as dist
+            dist.barrier()
+
+    def close(self) -> None:
+        """Leave the process group (data-parallel runs)."""
+        if self.world > 1:
+            import torch.distributed as dist
+            if dist.is_initialized():
+                dist.barrier()
+                dist.destroy_process_group()
 
     def start(self, seconds: float = 0.0) -> None:
         """Start the clock, `seconds` of the budget already spent (a resumed run's)."""
@@ -91,4 +165,4 @@ class Run:
 
     def bar(self, desc: str, step: int, progress: bool):
         from tqdm import tqdm
-        return tqdm(total=self.max_steps, disable=not progress, desc=desc, initial=step)
+        return tqdm(total=self.max_steps, disable=not progress or not self.main, desc=desc, initial=step)

@@ -164,7 +164,11 @@ def mask_targets(masks: torch.Tensor, objects: int, cell: int) -> torch.Tensor:
     return share / share.flatten(2).sum(-1).clamp_min(1e-9)[..., None, None, None]
 
 
-def loss_fn(model, batch, weights: torch.Tensor | None, cfg: TrainConfig, device) -> tuple[torch.Tensor, dict]:
+def loss_fn(model, batch, weights: torch.Tensor | None, cfg: TrainConfig, device,
+            mean=lambda t: t.detach()) -> tuple[torch.Tensor, dict]:
+    """The training loss of a batch and its parts (floats). `mean`: the mean over data-parallel
+    processes of a normaliser (`common.training.Run.mean`), so that every process's loss is its
+    share of the whole global batch's."""
     scene, rows, labels, positions, masks = batch
     scene = {k: v.to(device) for k, v in scene.items()}
     rows, labels, positions = rows.to(device), labels.to(device), positions.to(device)
@@ -173,12 +177,12 @@ def loss_fn(model, batch, weights: torch.Tensor | None, cfg: TrainConfig, device
     w = valid.float()
     if weights is not None:
         w = w * weights[rows[..., 0].clamp_min(0), labels.long()]
-    bce = torch.nn.functional.binary_cross_entropy_with_logits(logits, labels, weight=w, reduction="sum") / w.sum()
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(logits, labels, weight=w, reduction="sum") / mean(w.sum())
     out = {"bce": float(bce.detach())}
     loss = bce
     if where is not None:
         present = ~(torch.arange(where.shape[1], device=device)[None] >= scene["count"][:, None])
-        l1 = ((where - positions).abs().sum(-1) * present).sum() / present.sum()
+        l1 = ((where - positions).abs().sum(-1) * present).sum() / mean(present.sum().float())
         loss = loss + cfg.locate_weight * l1
         out["locate_m"] = float(l1.detach()) / 3
     att = enc.get("attention")
@@ -186,7 +190,7 @@ def loss_fn(model, batch, weights: torch.Tensor | None, cfg: TrainConfig, device
         target = mask_targets(masks.to(device), att.shape[1], masks.shape[-1] // att.shape[-1])
         seen = target.flatten(2).sum(-1) > 0                                             # (B, N)
         ce = -(target * att.clamp_min(1e-8).log()).flatten(2).sum(-1)
-        mask_ce = (ce * seen).sum() / seen.sum().clamp_min(1)
+        mask_ce = (ce * seen).sum() / mean(seen.sum().float()).clamp_min(1)
         loss = loss + cfg.mask_weight * mask_ce
         out["mask_ce"] = float(mask_ce.detach())
     return loss, out
@@ -271,13 +275,17 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     if val_batches is not None and len(val_pool):
         n = min(config.val_observations, len(val_pool))
         val_index = np.sort(np.random.default_rng([config.seed, 5]).choice(val_pool, n, replace=False))
-    logf, writer = run.log(["step", "seconds", "loss", "bce", "locate_m", "mask_ce", "val_macro_f1"], resuming)
+    logf, writer = (run.log(["step", "seconds", "loss", "bce", "locate_m", "mask_ce", "val_macro_f1"], resuming)
+                    if run.main else (None, None))
+    net = run.wrap(model)                          # what trains (DistributedDataParallel when data-parallel)
     bar = run.bar(f"train {model_name}", state["step"], progress)
     run.start(state["seconds"])
     result = {}
     running = []
 
     def checkpoint(val_f1):
+        if not run.main:
+            return
         extra = {"state": {**state, "seconds": run.seconds()}, "train": asdict(config), "data": str(data),
                  "init": init}
         save_checkpoint(last, model, model_name, extra)
@@ -289,32 +297,35 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     while run.running(state["step"]):
         for group in opt.param_groups:
             group["lr"] = config.lr_at(run.progress(state["step"]))
-        index = rng.choice(pool, config.batch, replace=len(pool) < config.batch)
-        aug = np.random.default_rng([config.seed, 11, state["step"]]) if config.augment else None
-        loss, parts = loss_fn(model, batches.get(index, aug, augment_config), weights, config, device)
+        index = run.shard(rng.choice(pool, config.batch, replace=len(pool) < config.batch))
+        aug = np.random.default_rng(run.seed(config.seed, 11, state["step"])) if config.augment else None
+        loss, parts = loss_fn(net, batches.get(index, aug, augment_config), weights, config, device, run.mean)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         state["step"] += 1
-        running.append([float(loss.detach()), parts["bce"], parts.get("locate_m", 0.0), parts.get("mask_ce", 0.0)])
+        running.append([float(run.mean(loss)), parts["bce"], parts.get("locate_m", 0.0), parts.get("mask_ce", 0.0)])
         bar.update(1)
         bar.set_postfix(loss=f"{running[-1][0]:.3f}")
         if state["step"] % config.eval_every == 0:
             val_f1 = None
-            if val_index is not None:
+            if val_index is not None and run.main:
                 val_f1, _ = macro_f1(*predict(model, val_batches, val_index, device))
             mean = np.mean(running, axis=0)
             running = []
-            writer.writerow([state["step"], round(run.seconds(), 1), *np.round(mean, 5),
-                             "" if val_f1 is None else round(val_f1, 4)])
-            logf.flush()
+            if run.main:
+                writer.writerow([state["step"], round(run.seconds(), 1), *np.round(mean, 5),
+                                 "" if val_f1 is None else round(val_f1, 4)])
+                logf.flush()
             checkpoint(val_f1)
             result = {"step": state["step"], "val_macro_f1": val_f1, "loss": float(mean[0])}
     bar.close()
-    val_f1 = macro_f1(*predict(model, val_batches, val_index, device))[0] if val_index is not None else None
+    val_f1 = macro_f1(*predict(model, val_batches, val_index, device))[0] if val_index is not None and run.main else None
     checkpoint(val_f1)
-    logf.close()
+    if run.main:
+        logf.close()
+    run.close()
     result.update(step=state["step"], val_macro_f1=val_f1, best=state["best"])
     return result
 
@@ -328,7 +339,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="share of each task's training episodes held out for validation without --val")
     ap.add_argument("--out", required=True)
     ap.add_argument("--minutes", type=float, default=60.0)
-    ap.add_argument("--max-steps", type=int)
+    ap.add_argument("--steps", "--max-steps", dest="max_steps", type=int,
+                    help="a step budget (the schedule spans it; with --minutes, whichever ends first); needed "
+                         "data-parallel (torchrun --nproc-per-node N -m grounding.train ...), the global batch kept")
     ap.add_argument("--seed", type=int, default=TrainConfig.seed)
     ap.add_argument("--batch", type=int, default=TrainConfig.batch)
     ap.add_argument("--natural", action="store_true", help="natural class frequencies (default: balanced)")

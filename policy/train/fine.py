@@ -189,7 +189,6 @@ class FineBatches:
         """(inputs of `FineNet.forward`, targets: delta (B, 3) keypoint - p, rotation (B, 3, 3), p)."""
         from sim.keypoint import quaternion_to_matrix
         c = self.config
-        B = len(idx)
         out = {k: [] for k in ("inputs", "rel", "references", "count", "rotation", "p", "context")}
         kps = []
         for j, i in enumerate(idx):
@@ -310,12 +309,15 @@ def train(data: str, out: str | Path, minutes: float, config: FineTrainConfig = 
     if resuming:
         run.restore(opt, rng)
     logf, writer = run.log(["step", "seconds", "lr", "loss", "translation_m", "rotation", "heat", "val_translation_cm",
-                            "val_rotation_deg", "val_coarse_cm", "val_coarse_deg"], resuming)
+                            "val_rotation_deg", "val_coarse_cm", "val_coarse_deg"], resuming) if run.main else (None, None)
+    ddp = run.wrap(net)                            # what trains (DistributedDataParallel when data-parallel)
     run.start(state["seconds"])
     bar = run.bar("train fine", state["step"], progress)
     running = []
 
     def checkpoint(v: dict | None) -> None:
+        if not run.main:
+            return
         extra = {"state": {**state, "seconds": run.seconds()}, "data": str(data), "minutes": minutes,
                  "command": command}
         save_checkpoint(last, net, config, extra)
@@ -332,35 +334,41 @@ def train(data: str, out: str | Path, minutes: float, config: FineTrainConfig = 
             lr = config.lr * 0.5 * (1 + math.cos(math.pi * min(run.progress(state["step"]), 1.0)))
             for g in opt.param_groups:
                 g["lr"] = lr
-            idx = np.array([rng.choice(groups[k]) for k in rng.integers(len(groups), size=config.batch)])
-            inputs, t = batches.get(idx, rng, augment=True)
-            o = net(**{k: v.to(device) for k, v in inputs.items()})
+            idx = run.shard(np.array([rng.choice(groups[k]) for k in rng.integers(len(groups), size=config.batch)]))
+            # one process augments from the sampling RNG; data-parallel ones from their own, so that
+            # every process draws the same next global batch
+            aug = rng if run.world == 1 else np.random.default_rng(run.seed(config.seed, 13, state["step"]))
+            inputs, t = batches.get(idx, aug, augment=True)
+            o = ddp(**{k: v.to(device) for k, v in inputs.items()})
             terms = losses(o, {k: v.to(device) for k, v in t.items()}, config)
             opt.zero_grad()
             terms["loss"].mean().backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
             opt.step()
             state["step"] += 1
-            running.append([float(terms[k].detach().mean()) for k in ("loss", "translation", "rotation", "heat")])
+            running.append([float(run.mean(terms[k].mean())) for k in ("loss", "translation", "rotation", "heat")])
             bar.update(1)
             if state["step"] % config.eval_every == 0:
-                v = validate(net, batches, val, config.seed) if len(val) else None
+                v = validate(net, batches, val, config.seed) if len(val) and run.main else None
                 state["seconds"] = run.seconds()
                 m = np.mean(running, 0)
                 running = []
-                writer.writerow([state["step"], round(state["seconds"], 1), f"{lr:.3g}", *np.round(m, 5),
+                if run.main:
+                    writer.writerow([state["step"], round(state["seconds"], 1), f"{lr:.3g}", *np.round(m, 5),
                                  *([round(v[k], 3) for k in ("translation_cm", "rotation_deg", "coarse_cm", "coarse_deg")]
                                    if v else ["", "", "", ""])])
                 logf.flush()
                 checkpoint(v)
                 if v:
                     bar.set_postfix(val_cm=f"{v['translation_cm']:.2f}", from_cm=f"{v['coarse_cm']:.2f}")
-        v = validate(net, batches, val, config.seed) if len(val) else None
+        v = validate(net, batches, val, config.seed) if len(val) and run.main else None
         state["seconds"] = run.seconds()
         checkpoint(v)
     finally:
         bar.close()
-        logf.close()
+        if run.main:
+            logf.close()
+        run.close()
     return {"steps": state["step"], "seconds": state["seconds"], "best": state["best"], **(v or {})}
 
 
@@ -577,7 +585,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--actions", default=",".join(FINE_ACTIONS),
                    help=f"comma-separated actions it refines (FineConfig.actions; default: {','.join(FINE_ACTIONS)})")
     t.add_argument("--threads", type=int, default=None)
-    t.add_argument("--max-steps", type=int, default=None)
+    t.add_argument("--max-steps", type=int, default=None,
+                   help="a step budget (needed data-parallel: torchrun --nproc-per-node N -m policy.train.fine train ...)")
     t.add_argument("--no-resume", action="store_true")
     t.add_argument("--no-progress", action="store_true")
     e = sub.add_parser("evaluate", help="first-keypoint errors: the coarse policy's, then refined")

@@ -546,7 +546,8 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
     parts_names = [*per_sample, "done", "locate", "mask"]
     val_names = ["loss", "translation_m", "rotation_deg", "gripper_acc", "done_acc"]
     header = ["step", "seconds", "lr", "loss", *parts_names, *(f"val_{k}" for k in val_names)]
-    logf, writer = run.log(header, resuming)
+    logf, writer = run.log(header, resuming) if run.main else (None, None)
+    ddp = run.wrap(net)                            # what trains (DistributedDataParallel when data-parallel)
     bar = run.bar("train policy", state["step"], progress)
     run.start(state["seconds"])
     running: list[list[float]] = []
@@ -555,9 +556,11 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
     lr = config.lr
 
     def validate() -> dict | None:
-        return metrics(net, batches, val_index, device, config) if val_index is not None else None
+        return metrics(net, batches, val_index, device, config) if val_index is not None and run.main else None
 
     def checkpoint(val: dict | None) -> None:
+        if not run.main:
+            return
         extra = {"state": {**state, "seconds": run.seconds()}, "data": str(data),
                  "init_encoder": None if init_encoder is None else str(init_encoder), "init": init}
         save_checkpoint(last, net, config, extra)
@@ -571,12 +574,12 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         lr = config.lr_at(run.progress(state["step"]))
         for group in opt.param_groups:
             group["lr"] = lr
-        idx = np.concatenate([draw(rng, by_action, n_kp),
-                              rng.choice(pool, config.batch - n_kp, replace=len(pool) < config.batch - n_kp)])
-        aug = np.random.default_rng([config.seed, 11, state["step"]]) if config.augment else None
+        idx = run.shard(np.concatenate([draw(rng, by_action, n_kp),
+                                        rng.choice(pool, config.batch - n_kp, replace=len(pool) < config.batch - n_kp)]))
+        aug = np.random.default_rng(run.seed(config.seed, 11, state["step"])) if config.augment else None
         _, scene, action, step, targets = batches.get(idx, aug)
         scene, targets = _to(scene, device), _to(targets, device)
-        outputs = net(scene, action.to(device), step.to(device),
+        outputs = ddp(scene, action.to(device), step.to(device),
                       precise_anchors(action, targets, config, state["step"]))
         terms = sample_losses(outputs, targets, config)
         aux = auxiliary_losses(outputs["encoding"], scene, targets, config)
@@ -588,7 +591,7 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         opt.step()
         state["step"] += 1
         move = (1 - targets["done"]).sum().clamp_min(1)
-        running.append([float(loss.detach())] + [float(terms[k].detach().sum() / move) for k in per_sample]
+        running.append([float(run.mean(loss))] + [float(terms[k].detach().sum() / move) for k in per_sample]
                        + [float(terms["done"].detach().mean())] + [float(aux[k].detach()) if k in aux else 0.0 for k in ("locate", "mask")])
         bar.update(1)
         bar.set_postfix(loss=f"{running[-1][0]:.3f}")
@@ -596,14 +599,17 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
             val = validate()
             mean = np.mean(running, axis=0)
             running = []
-            writer.writerow([state["step"], round(run.seconds(), 1), f"{lr:.3g}", *np.round(mean, 5),
-                             *(("" if val is None else round(val[k], 5)) for k in val_names)])
-            logf.flush()
+            if run.main:
+                writer.writerow([state["step"], round(run.seconds(), 1), f"{lr:.3g}", *np.round(mean, 5),
+                                 *(("" if val is None else round(val[k], 5)) for k in val_names)])
+                logf.flush()
             checkpoint(val)
     bar.close()
     val = validate()
     checkpoint(val)
-    logf.close()
+    if run.main:
+        logf.close()
+    run.close()
     return {"step": state["step"], "val": val, "best_val_loss": state["best"]}
 
 
@@ -614,7 +620,9 @@ def main(argv: list[str] | None = None) -> int:
                          "(the demonstrations' first: validation episodes come from it), e.g. with policy.dagger's")
     ap.add_argument("--out", required=True, help="run directory (checkpoints, log.csv)")
     ap.add_argument("--minutes", type=float, default=60.0, help="time budget (the cosine schedule spans it)")
-    ap.add_argument("--max-steps", type=int, help="stop after this many steps (the schedule spans them)")
+    ap.add_argument("--steps", "--max-steps", dest="max_steps", type=int,
+                    help="a step budget (the schedule spans it; with --minutes, whichever ends first); needed "
+                         "data-parallel (torchrun --nproc-per-node N -m policy.train ...), the global batch kept")
     ap.add_argument("--seed", type=int, default=TrainConfig.seed)
     ap.add_argument("--batch", type=int, default=TrainConfig.batch)
     ap.add_argument("--eval-every", type=int, default=TrainConfig.eval_every)
