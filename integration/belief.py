@@ -137,8 +137,10 @@ class Belief:
         self.domain = load_domain("tabletop")
         self.atoms: list[Atom] = all_ground_atoms(self.objects)
         self.index = {a: i for i, a in enumerate(self.atoms)}
-        self.p = np.array([model.base_rate(a.name) for a in self.atoms], float)
+        self.pi = np.array([model.base_rate(a.name) for a in self.atoms], float)
+        self.p = self.pi.copy()
         self.readings = 0
+        self._weights: dict[str, np.ndarray] = {}          # per view: every atom's reading weight
         self._layout()
 
     # --- structure ---------------------------------------------------------------------------
@@ -238,8 +240,10 @@ class Belief:
         q = np.array([probabilities.get(a, np.nan) for a in self.atoms], float)
         seen = np.isfinite(q)
         q = np.clip(np.where(seen, q, 0.5), EPS, 1.0 - EPS)
-        pi = np.array([self.model.base_rate(a.name) for a in self.atoms])
-        w = np.array([self.model.weight(view, a.name, self._last_type(a)) for a in self.atoms])
+        pi = self.pi
+        if view not in self._weights:
+            self._weights[view] = np.array([self.model.weight(view, a.name, self._last_type(a)) for a in self.atoms])
+        w = self._weights[view].copy()
         if self.readings:
             for a in self.hidden():
                 w[self.index[a]] = 0.0
