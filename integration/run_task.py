@@ -44,8 +44,12 @@ def build_parser() -> argparse.ArgumentParser:
     what.add_argument("--scene", help="a scene file (YAML or JSON, sim.scene.SceneSpec) with --goal or --task")
     what.add_argument("--seed", type=int, default=0, help="scene and execution seed (default 0)")
     how = ap.add_argument_group("how")
-    how.add_argument("--grounding", default="oracle", help="oracle (the simulator's state) or learned")
-    how.add_argument("--policy", default="expert", help="expert (motion-planning expert) or learned")
+    how.add_argument("--grounding", default="learned",
+                     help="learned (the shipped grounder; the default) or oracle (the simulator's true atoms: the "
+                          "privileged reference)")
+    how.add_argument("--policy", default="learned",
+                     help="learned (the shipped keypoint policy; the default) or expert (the motion-planning expert "
+                          "on the simulator's poses: the privileged reference)")
     how.add_argument("--grounding-checkpoint", metavar="FILE",
                      help="learned grounding's checkpoint (default: grounding/checkpoints/grounder.safetensors)")
     how.add_argument("--policy-checkpoint", metavar="FILE",

@@ -12,6 +12,9 @@ from integration.run_task import DEFAULT_TASK, main
 REPO = Path(__file__).resolve().parents[2]
 
 
+ORACLE = ("--grounding", "oracle", "--policy", "expert")      # the privileged reference modes
+
+
 def run(*args, timeout=300):
     return subprocess.run([sys.executable, "-m", "integration.run_task", *args], capture_output=True, text=True,
                           cwd=REPO, timeout=timeout)
@@ -22,6 +25,7 @@ def test_default_run_as_a_fresh_user_would():
     assert out.returncode == 0, out.stdout + out.stderr
     lines = out.stdout.splitlines()
     assert lines[0].startswith(f"task: {DEFAULT_TASK}")
+    assert "grounding: learned" in lines[0] and "policy: learned" in lines[0]     # the system itself, by default
     steps = [l for l in lines if l.split(".")[0].isdigit()]
     assert len(steps) >= 4                                  # a default task of at least four actions
     assert any(l.strip().startswith("plan (") for l in lines)
@@ -30,7 +34,7 @@ def test_default_run_as_a_fresh_user_would():
 
 
 def test_episode_leaves_log_and_storyboard(tmp_path, capsys):
-    assert main(["--task", "turn_tap", "--seed", "1", "--out", str(tmp_path)]) == 0
+    assert main(["--task", "turn_tap", "--seed", "1", "--out", str(tmp_path), *ORACLE]) == 0
     events = read_log(tmp_path / "log.jsonl")
     kinds = [e["event"] for e in events]
     assert kinds[0] == "start" and kinds[-1] == "end"
@@ -48,7 +52,7 @@ def test_episode_leaves_log_and_storyboard(tmp_path, capsys):
 
 
 def test_disturbance_is_noticed_and_the_replanned_episode_succeeds(tmp_path, capsys):
-    code = main(["--task", "pick_and_lift", "--seed", "3", "--disturb", "after=1", "--out", str(tmp_path), "--json"])
+    code = main(["--task", "pick_and_lift", "--seed", "3", "--disturb", "after=1", "--out", str(tmp_path), "--json", *ORACLE])
     result = json.loads(capsys.readouterr().out)
     assert code == 0 and result["success"], result
     events = read_log(tmp_path / "log.jsonl")
@@ -60,7 +64,7 @@ def test_disturbance_is_noticed_and_the_replanned_episode_succeeds(tmp_path, cap
 
 
 def test_unreachable_goal_is_a_clear_no_plan_failure(capsys):
-    code = main(["--kinds", "block,block", "--goal", "(and (on block1 block2) (on block2 block1))"])
+    code = main(["--kinds", "block,block", "--goal", "(and (on block1 block2) (on block2 block1))", *ORACLE])
     out = capsys.readouterr().out
     assert code == 1
     assert out.splitlines()[-1].startswith("failure: no plan")
@@ -95,7 +99,8 @@ def test_scene_file_settles_before_the_first_observation(tmp_path, capsys):
     scene = SceneSpec((ObjectSpec("block", "block1", Pose(0.5, 0.0)),
                        ObjectSpec("block", "block2", Pose(0.5, 0.0, 0.052, 0.3))))
     scene.save(tmp_path / "scene.yaml")
-    code = main(["--scene", str(tmp_path / "scene.yaml"), "--goal", "(and (on block2 block1) (ground block1))", "--json"])
+    code = main(["--scene", str(tmp_path / "scene.yaml"), "--goal", "(and (on block2 block1) (ground block1))", "--json",
+                 *ORACLE])
     result = json.loads(capsys.readouterr().out)
     assert code == 0 and result["success"] and result["actions"] == 0
 
@@ -109,7 +114,7 @@ def test_bad_scene_file_names_the_field(tmp_path):
 def test_record_writes_a_meshcat_page_framed_on_the_table(tmp_path, capsys):
     import base64
     import re
-    assert main(["--task", "turn_tap", "--record", str(tmp_path / "ep.html")]) == 0
+    assert main(["--task", "turn_tap", "--record", str(tmp_path / "ep.html"), *ORACLE]) == 0
     html = (tmp_path / "ep.html").read_text()
     assert html.startswith("<!DOCTYPE html>") or "<html" in html[:500]
     commands = [base64.b64decode(m) for m in re.findall(r'base64,([A-Za-z0-9+/=]{20,})"', html)]
@@ -127,7 +132,7 @@ def test_learned_grounding_plugs_into_the_loop_from_a_checkpoint(tmp_path, capsy
     model = OOTAMP(OOTAMPConfig(size=16, cameras=("front",), dim=32, layers=1, heads=2, patch=8))
     save_checkpoint(tmp_path / "g.safetensors", model, "ootamp")
     code = main(["--task", "pick_and_lift", "--grounding", "learned", "--grounding-checkpoint", str(tmp_path / "g.safetensors"),
-                 "--replans", "0", "--out", str(tmp_path / "ep"), "--json"])
+                 "--policy", "expert", "--replans", "0", "--out", str(tmp_path / "ep"), "--json"])
     result = json.loads(capsys.readouterr().out)
     assert result["task"] == "pick_and_lift" and code == (0 if result["success"] else 1)
     assert not (result["success"] and result["false_success"])
@@ -168,7 +173,8 @@ def test_the_committed_learned_policy_runs_a_task_through_the_loop(capsys):
     about 85% an action fails some seeds, so two of three seeds must succeed, none falsely."""
     wins, reasons = 0, []
     for seed in (1, 2, 3):
-        code = main(["--task", "pick_and_lift", "--policy", "learned", "--seed", str(seed), "--replans", "1", "--json"])
+        code = main(["--task", "pick_and_lift", "--grounding", "oracle", "--policy", "learned", "--seed", str(seed),
+                     "--replans", "1", "--json"])
         result = json.loads(capsys.readouterr().out)
         assert result["task"] == "pick_and_lift" and not result["false_success"]
         assert code == (0 if result["success"] else 1)
