@@ -102,13 +102,13 @@ def test_a_killed_ray_worker_costs_only_its_job_which_runs_again(cluster, tmp_pa
     assert sorted(r["i"] for r in results) == [0, 1, 2, 3]              # nothing lost, nothing doubled
 
 
-def test_a_resumed_ray_benchmark_skips_its_finished_episodes(cluster, tmp_path, capsys):
-    from integration.benchmark import main as benchmark
-    args = ["--tasks", "pick_and_lift", "--episodes", "1", "--ray", cluster, "--out", str(tmp_path / "b")]
-    assert benchmark(args) == 0
-    first = capsys.readouterr().out
-    assert "1 episodes to run (0 already done), Ray at" in first
-    episode = next((tmp_path / "b" / "episodes").glob("*/*/*.json"))
-    assert benchmark(args) == 0
-    assert "0 episodes to run (1 already done)" in capsys.readouterr().out
-    assert next((tmp_path / "b" / "episodes").glob("*/*/*.json")) == episode
+def test_a_resumed_ray_run_skips_its_finished_episodes(cluster, tmp_path, capsys):
+    from sim.generate import main as generate
+    args = ["--tasks", "pick_and_lift", "--episodes", "1", "--samples", "0", "--size", "32", "--no-progress",
+            "--ray", cluster, "--out", str(tmp_path / "d")]
+    assert generate(args) == 0
+    episode = next((tmp_path / "d").rglob("*.h5"))
+    first = (episode.stat().st_mtime_ns, episode.read_bytes())
+    assert generate(args) == 0                                          # resumed: nothing left to run
+    assert (episode.stat().st_mtime_ns, episode.read_bytes()) == first
+    assert "train/pick_and_lift: 1 saved" in capsys.readouterr().out
