@@ -31,7 +31,8 @@ class NotApplicable(ValueError):
 
 
 def _bind(domain: Domain, objects: dict[str, str], action: Action):
-    """The action's schema and its parameters' binding; NotApplicable when unknown or mistyped."""
+    """The action's schema and the function grounding its lifted atoms (tuples) under the
+    parameters' binding; NotApplicable when the action is unknown or mistyped."""
     s = next((x for x in domain.schemas if x.name == action.name), None)
     if s is None:
         raise NotApplicable(f"no action '{action.name}' in domain '{domain.name}'")
@@ -44,27 +45,25 @@ def _bind(domain: Domain, objects: dict[str, str], action: Action):
         if not domain.is_subtype(objects[obj], typ):
             raise NotApplicable(f"'{obj}' is a {objects[obj]}, parameter {var} needs a {typ}")
         binding[var] = obj
-    return s, binding
+
+    def ground(atom):
+        return (atom[0],) + tuple(binding.get(t, t) for t in atom[1:])
+    ground.binding = binding
+    return s, ground
 
 
 def action_effects(domain: Domain, objects: dict[str, str], action: Action) -> tuple[frozenset, frozenset]:
     """(added, deleted) ground atoms (tuples) of ``action``, whatever the state: what a belief
     predicts through. NotApplicable when the action is unknown or mistyped."""
-    s, binding = _bind(domain, objects, action)
-
-    def g(atom):
-        return (atom[0],) + tuple(binding.get(t, t) for t in atom[1:])
-    return frozenset(g(a) for a in s.add), frozenset(g(a) for a in s.delete)
+    s, g = _bind(domain, objects, action)
+    return frozenset(map(g, s.add)), frozenset(map(g, s.delete))
 
 
 def action_preconditions(domain: Domain, objects: dict[str, str], action: Action) -> tuple[frozenset, frozenset]:
     """(positive, negative) ground precondition atoms (tuples) of ``action``: what it depends on.
     NotApplicable when the action is unknown or mistyped."""
-    s, binding = _bind(domain, objects, action)
-
-    def g(atom):
-        return (atom[0],) + tuple(binding.get(t, t) for t in atom[1:])
-    return frozenset(g(a) for a in s.precondition.positive), frozenset(g(a) for a in s.precondition.negative)
+    s, g = _bind(domain, objects, action)
+    return frozenset(map(g, s.precondition.positive)), frozenset(map(g, s.precondition.negative))
 
 
 def apply_action(domain: Domain, objects: dict[str, str], state: frozenset | set,
@@ -75,10 +74,8 @@ def apply_action(domain: Domain, objects: dict[str, str], state: frozenset | set
     action is unknown, mistyped or its precondition is false. The integration layer uses this
     to predict an action's effects and to compare them with what is observed.
     """
-    s, binding = _bind(domain, objects, action)
-
-    def g(atom):
-        return (atom[0],) + tuple(binding.get(t, t) for t in atom[1:])
+    s, g = _bind(domain, objects, action)
+    binding = g.binding
     pre = s.precondition
     for a in pre.positive:
         if g(a) not in state:
@@ -92,8 +89,7 @@ def apply_action(domain: Domain, objects: dict[str, str], state: frozenset | set
     for x, y in pre.unequal:
         if binding.get(x, x) == binding.get(y, y):
             raise NotApplicable(f"precondition (not (= {x} {y})) is false")
-    added, deleted = action_effects(domain, objects, action)
-    return frozenset((set(state) - deleted) | added)
+    return frozenset((set(state) - {g(a) for a in s.delete}) | {g(a) for a in s.add})
 
 
 def validate(domain: Domain, problem: Problem, plan: list[Action]) -> Validation:
