@@ -123,6 +123,8 @@ def test_wilson_interval():
     assert wilson(20, 20)[0] == pytest.approx(0.839, abs=1e-3)
     lo, hi = wilson(10, 20)
     assert lo == pytest.approx(0.299, abs=1e-3) and hi == pytest.approx(0.701, abs=1e-3)
+    # the interval holds the rate itself, also at 0/n and n/n (a plot's error bars are never negative)
+    assert all(wilson(k, n)[0] <= k / n <= wilson(k, n)[1] for n in range(1, 300) for k in (0, n // 3, n))
     s = summarise([{"success": True, "steps_done": 2, "seed": 1}, {"success": False, "steps_done": 1, "seed": 2,
                                                                     "cause": "no_plan"}])
     assert s["success_after_k"] == [1.0, 0.5] and s["failures"] == {"no_plan": 1} and s["seeds_failed"] == [2]
