@@ -60,6 +60,8 @@ class TrainConfig:
     def __post_init__(self):
         if not 0.0 <= self.object_colour <= 1.0:
             raise ValueError(f"TrainConfig.object_colour: a probability in [0, 1], got {self.object_colour}")
+        if self.eval_every < 1:
+            raise ValueError(f"TrainConfig.eval_every: at least 1 step, got {self.eval_every}")
         if self.schedule not in ("cosine", "constant"):
             raise ValueError(f"TrainConfig.schedule: 'cosine' or 'constant', got {self.schedule!r}")
 
@@ -345,6 +347,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=TrainConfig.seed)
     ap.add_argument("--batch", type=int, default=TrainConfig.batch)
     ap.add_argument("--natural", action="store_true", help="natural class frequencies (default: balanced)")
+    ap.add_argument("--eval-every", type=int, default=TrainConfig.eval_every, metavar="STEPS",
+                    help=f"steps between validations, log lines and checkpoints (default {TrainConfig.eval_every})")
     ap.add_argument("--config", default="{}", help='model config overrides as JSON, e.g. \'{"depth": false}\'')
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--init", metavar="CHECKPOINT", help="start from this grounder's weights and config (fine-tuning)")
@@ -359,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
         result = train(args.model, args.data, args.out, args.val, args.minutes,
                        TrainConfig(batch=args.batch, balance=not args.natural, seed=args.seed,
                                    val_fraction=args.val_fraction, augment=not args.no_augment,
-                                   object_colour=args.object_colour), overrides,
+                                   object_colour=args.object_colour, eval_every=args.eval_every), overrides,
                        args.resume, not args.no_progress, args.max_steps, args.threads, args.init)
     except (DatasetError, ValueError, TypeError) as err:
         return fail(err)
