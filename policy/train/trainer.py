@@ -591,8 +591,11 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         opt.step()
         state["step"] += 1
         move = (1 - targets["done"]).sum().clamp_min(1)
-        running.append([float(run.mean(loss))] + [float(terms[k].detach().sum() / move) for k in per_sample]
-                       + [float(terms["done"].detach().mean())] + [float(aux[k].detach()) if k in aux else 0.0 for k in ("locate", "mask")])
+        # the logged terms are the global batch's: each process's share, averaged over the processes
+        running.append(run.mean(torch.tensor(
+            [float(loss)] + [float(terms[k].detach().sum() / move) for k in per_sample]
+            + [float(terms["done"].detach().mean())] + [float(aux[k].detach()) if k in aux else 0.0
+                                                       for k in ("locate", "mask")], device=device)).tolist())
         bar.update(1)
         bar.set_postfix(loss=f"{running[-1][0]:.3f}")
         if state["step"] % config.eval_every == 0:
