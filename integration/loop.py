@@ -226,14 +226,19 @@ class Episode:
 
     def plan_or_repair(self, state: frozenset[Atom]) -> tuple[list[Action] | None, frozenset[Atom]]:
         """A plan from `state`, else from the belief's next likeliest consistent states in turn
-        (k-best repair); returns the plan (None: none from any) and the state it starts from."""
+        (k-best repair); returns the plan (None: none from any) and the state it starts from. A next
+        state in which the goal already holds is passed over: it would end the episode "done" on a less
+        likely reading than the one that has no plan."""
         plan = self.plan(state)
         if plan is not None or self.belief is None:
             return plan, state
         for rank, other in enumerate(self._alternatives, start=2):
+            flipped = sorted(f"-{a}" for a in state - other) + sorted(f"+{a}" for a in other - state)
+            if holds(self.goal, other):
+                self.emit("repair", rank=rank, solved=False, goal_holds=True, flipped=flipped)
+                continue
             plan = self.plan(other)
-            self.emit("repair", rank=rank, solved=plan is not None,
-                      flipped=sorted(f"-{a}" for a in state - other) + sorted(f"+{a}" for a in other - state))
+            self.emit("repair", rank=rank, solved=plan is not None, flipped=flipped)
             if plan is not None:
                 return plan, other
         return None, state

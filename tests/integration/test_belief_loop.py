@@ -6,7 +6,7 @@ import pytest
 
 from integration.belief import BeliefModel
 from integration.interfaces import ExpertExecutor, OracleGrounder
-from integration.loop import Episode, LoopConfig
+from integration.loop import Episode, LoopConfig, holds
 from planner import Atom
 from sim.cameras import DEFAULT_CAMERAS, CameraConfig
 from sim.predicates import true_atoms
@@ -85,6 +85,25 @@ def test_k_best_repair_plans_from_the_next_likeliest_state_when_the_likeliest_ha
     assert repair[-1]["solved"] and repair[-1]["flipped"] == [f"-(empty {full[0]})"]
     ep.belief = None                                 # without a belief there is nothing to repair from
     assert ep.plan_or_repair(state) == (None, state)
+
+
+def test_k_best_repair_passes_over_a_next_state_in_which_the_goal_already_holds():
+    task = get_task("pour_from_cup_to_cup")
+    ep, events = episode("pour_from_cup_to_cup", 0, lambda w: Unsure(w), BeliefModel())
+    with ep.world.privileged("oracle"):
+        truth = true_atoms(ep.world.snapshot())
+    cups = [o.name for o in task.scene(0).objects if o.kind == "cup"]
+    full = next(c for c in cups if Atom("empty", c) not in truth)
+    target = next(c for c in cups if c != full)
+    # both cups read as probably empty; the target's reading is the least certain, so the next likeliest
+    # state has it full: the goal holds there, a plan of no actions, which is no repair
+    ep.grounder.misread = {0: {Atom("empty", full): 0.62, Atom("empty", target): 0.55}}
+    state = ep.ground()
+    assert ep.plan(state) is None and not holds(ep.goal, state)
+    plan, start = ep.plan_or_repair(state)
+    repair = [e for e in events if e["event"] == "repair"]
+    assert repair[0]["goal_holds"] and repair[0]["flipped"] == [f"-(empty {target})"]
+    assert plan and start ^ state == {Atom("empty", full)}
 
 
 def test_an_inspection_moves_the_wrist_camera_over_the_doubt_and_changes_the_belief_only_by_the_new_reading():
