@@ -308,7 +308,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
         opt.step()
         state["step"] += 1
         # the logged terms are the global batch's: each process's share, averaged over the processes
-        running.append(run.mean(torch.tensor([float(loss), parts["bce"], parts.get("locate_m", 0.0),
+        running.append(run.mean(torch.tensor([float(loss.detach()), parts["bce"], parts.get("locate_m", 0.0),
                                               parts.get("mask_ce", 0.0)], device=device)).tolist())
         bar.update(1)
         bar.set_postfix(loss=f"{running[-1][0]:.3f}")

@@ -593,7 +593,7 @@ def train(data: str, out: str, minutes: float = 60.0, config: TrainConfig = Trai
         move = (1 - targets["done"]).sum().clamp_min(1)
         # the logged terms are the global batch's: each process's share, averaged over the processes
         running.append(run.mean(torch.tensor(
-            [float(loss)] + [float(terms[k].detach().sum() / move) for k in per_sample]
+            [float(loss.detach())] + [float(terms[k].detach().sum() / move) for k in per_sample]
             + [float(terms["done"].detach().mean())] + [float(aux[k].detach()) if k in aux else 0.0
                                                        for k in ("locate", "mask")], device=device)).tolist())
         bar.update(1)
