@@ -112,17 +112,29 @@ def check_range(split: str, tasks: list[str], seeds: list[int], out: Path) -> No
                              f"a {split} run needs another --out")
 
 
-def _run_job(job: dict) -> dict:
-    """One episode in a worker process; never raises (an error is a failed episode)."""
-    from integration.episode import EpisodeSpec, quiet_drake, run_episode
+SPEC_KEYS = ("grounding", "policy", "replans", "disturb", "belief", "inspect")
+"""What a mode runs with, beside (task, seed): each episode file keeps them as its "spec", so that
+the episode can run again (`integration.report` reruns failures with a recording)."""
+
+
+def episode_config(job: dict):
+    """(EpisodeSpec, LoopConfig) of a job: its task and seed and the SPEC_KEYS."""
+    from integration.episode import EpisodeSpec
     from integration.loop import LoopConfig
-    quiet_drake()
-    t = time.perf_counter()
     spec = EpisodeSpec(task=job["task"], seed=job["seed"], grounding=job["grounding"], policy=job["policy"],
                        belief=job.get("belief"), inspect=job.get("inspect", False))
     config = LoopConfig(replans=job["replans"], disturb_after=job["disturb"], seed=job["seed"],
                         record_truth=job.get("record_truth", False))
+    return spec, config
+
+
+def _run_job(job: dict) -> dict:
+    """One episode in a worker process; never raises (an error is a failed episode)."""
+    from integration.episode import quiet_drake, run_episode
+    quiet_drake()
+    t = time.perf_counter()
     try:
+        spec, config = episode_config(job)
         result = run_episode(spec, config, out=job.get("logs")).to_dict()
     except Exception as err:  # counted as a failure with its traceback, the run goes on
         result = {"task": job["task"], "seed": job["seed"], "success": False, "false_success": False,
@@ -131,6 +143,7 @@ def _run_job(job: dict) -> dict:
                   "traceback": traceback.format_exc()[-2000:]}
     result["mode"] = job["mode"]
     result["range"] = job["range"]
+    result["spec"] = {k: job.get(k) for k in SPEC_KEYS}
     if generator_version(job["task"]) is not None:
         result["generator_version"] = generator_version(job["task"])
     from common.files import atomic_write_text

@@ -194,17 +194,28 @@ def belief_model(spec: EpisodeSpec):
         raise BadInput(f"--belief {err}") from None
 
 
+def learned_checkpoints(spec: EpisodeSpec) -> list[Path]:
+    """The checkpoints an episode of `spec`'s modes loads (BadInput for a missing one)."""
+    paths = []
+    if spec.grounding == "learned":
+        paths.append(checkpoint("grounding", spec.grounding_checkpoint))
+    if spec.policy == "learned":
+        paths += [checkpoint("policy", spec.policy_checkpoint), fine_checkpoint(spec), locator_checkpoint(spec)]
+    return [p for p in paths if p is not None]
+
+
+def used_files(spec: EpisodeSpec) -> list[Path]:
+    """Every file an episode of `spec` runs with: its checkpoints and its belief model."""
+    return learned_checkpoints(spec) + ([Path(spec.belief)] if spec.belief else [])
+
+
 def check_modes(spec: EpisodeSpec) -> None:
     """BadInput now, before any world is built, for an unknown mode or a missing checkpoint."""
     if spec.grounding not in GROUNDINGS:
         raise BadInput(f"--grounding {spec.grounding!r}: choose from {', '.join(GROUNDINGS)}")
     if spec.policy not in POLICIES:
         raise BadInput(f"--policy {spec.policy!r}: choose from {', '.join(POLICIES)}")
-    paths = []
-    if spec.grounding == "learned":
-        paths.append(checkpoint("grounding", spec.grounding_checkpoint))
-    if spec.policy == "learned":
-        paths += [checkpoint("policy", spec.policy_checkpoint), fine_checkpoint(spec), locator_checkpoint(spec)]
+    paths = learned_checkpoints(spec)
     belief_model(spec)
     if spec.inspect and spec.belief is None:
         raise BadInput("--inspect needs --belief (an inspection looks at what the belief doubts)")
