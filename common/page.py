@@ -55,6 +55,7 @@ class Table:
     headers: list[str]
     rows: list[list[str]]
     note: str = ""
+    folded: bool = False          # shown folded (a <details> element), opened by a click
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,7 @@ class Page:
     links: list[tuple[str, str]] = field(default_factory=list)      # (label, relative href): the run's other files
     note: str = ""
     outcomes: tuple[str, ...] = OUTCOMES                            # the rows' "outcome" values (the filter's choices)
+    rows_title: str = "Episodes"
 
 
 # --- provenance ------------------------------------------------------------------------------------
@@ -252,7 +254,7 @@ def render(page: Page, rows: list[dict]) -> str:
 <header><h1>{e(page.title)}</h1>{note}<table class="run small">{run}</table>{ckpt}
 <p class="small">{links}</p></header>
 <section id="summary">{tables}<div class="charts">{charts}</div></section>
-<section id="episodes"><h2>Episodes</h2>
+<section id="episodes"><h2>{e(page.rows_title)}</h2>
 <div class="controls"><input id="filter" type="search" placeholder="filter: any text (task, cause, seed...)">
 <select id="outcome"><option value="">every outcome</option>{''.join(f'<option>{e(o)}</option>' for o in page.outcomes)}</select>
 <span id="shown"></span></div>
@@ -268,6 +270,9 @@ def _table(t: Table) -> str:
     head = "".join(f"<th>{e(h)}</th>" for h in t.headers)
     body = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in row) + "</tr>" for row in t.rows)
     note = f"<p class='note'>{e(t.note)}</p>" if t.note else ""
+    if t.folded:
+        return (f"<details><summary>{e(t.title)}</summary><table class='summary small'><tr>{head}</tr>{body}</table>"
+                f"{note}</details>")
     return f"<h2>{e(t.title)}</h2><table class='summary'><tr>{head}</tr>{body}</table>{note}"
 
 
@@ -287,7 +292,7 @@ def _chart(c: Chart) -> str:
 def _bars(c: Chart) -> str:
     names = list(c.series)
     n = max(1, len(c.labels))
-    w, h, left, bottom, top = max(360, 34 * n * max(1, len(names)) ** 0.6 + 80), 260, 44, 90, 12
+    w, h, left, bottom, top = max(240, 30 * n * max(1, len(names)) ** 0.6 + 80), 220, 44, 80, 12
     legend_w = 12 + 7 * max((len(s) for s in names), default=0)
     plot_w = w - left - 10
     group = plot_w / n
@@ -319,7 +324,7 @@ def _bars(c: Chart) -> str:
 
 def _lines(c: Chart) -> str:
     names = list(c.series)
-    w, h, left, bottom, top = 380, 240, 44, 36, 12
+    w, h, left, bottom, top = 300, 200, 44, 36, 12
     legend_w = 12 + 7 * max((len(s) for s in names), default=0)
     n = max(len(c.labels), 2)
     x = lambda i: left + (w - left - 10) * i / (n - 1)     # noqa: E731
@@ -370,7 +375,7 @@ h1{font-size:1.35em;margin:.6em 0 .3em}h2{font-size:1.1em;margin:1.1em 0 .4em}h3
 table{border-collapse:collapse}td,th{padding:2px 8px;border-bottom:1px solid #e4e4e4;text-align:left;vertical-align:top}
 table.small,.small{font-size:12px}.run th{white-space:nowrap;color:#555;font-weight:normal}
 code,pre{font:12px/1.35 ui-monospace,monospace}pre{background:#f6f6f6;padding:6px;overflow:auto;max-height:28em}
-.note{color:#555;font-size:12px;max-width:70em}
+details{margin:.5em 0}summary{cursor:pointer;font-weight:600}.note{color:#555;font-size:12px;max-width:70em}
 .charts{display:flex;flex-wrap:wrap;gap:1.5em}.chart{margin:0}figcaption{font-size:12px;color:#444;text-align:center}
 svg.plot text{font-size:10px;fill:#333}svg .grid{stroke:#ddd}svg .err{stroke:#111;stroke-width:1.2}
 .controls{margin:.3em 0 .5em;display:flex;gap:.6em;align-items:center}#filter{width:28em;padding:3px}

@@ -12,7 +12,11 @@ run, OUT/results.json, OUT/results.md and OUT/*.png are rebuilt from every episo
 per task and mode the success rate with its 95% Wilson interval, success after k actions (the
 share of episodes that completed at least k plan steps, as CALVIN reports chains), replans used,
 false successes, wall seconds an episode and the loop's overhead (grounding + planning +
-monitoring over execution time).
+monitoring over execution time). OUT/index.html is the run's page (`integration.report`, `--no-page`
+to skip): the tables, charts and a detail per episode; for it, each failed episode and the first
+success of each task reruns with a Meshcat recording (`--no-record-failures` to skip), writing its
+log and storyboard too where `--logs` kept none. OUT/episodes/<mode>/runs.jsonl keeps each run's
+command, code version, machine and checkpoints (with sha256).
 
 Seeds: `--range fit|validation|test` (default validation; `common.seeds.CHAIN_RANGES`: 8,000,000,
 9,000,000 and 2,000,000 + episode) picks the range; episode i of every task and mode has seed
@@ -355,6 +359,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="fit range only: each grounding's true atoms in the logs (implies --logs), what "
                          "python -m integration.fit_belief fits from")
     ap.add_argument("--report-only", action="store_true", help="rebuild the report from the episode files")
+    ap.add_argument("--no-page", dest="page", action="store_false",
+                    help="no OUT/index.html (integration.report: the run's page; default: written after each run)")
+    ap.add_argument("--no-record-failures", dest="record_failures", action="store_false",
+                    help="for the page, no reruns of the failed episodes and each task's first success with a Meshcat "
+                         "recording (default: recorded, OUT/recordings; integration.report)")
     ap.add_argument("--publish", metavar="DIR", help="also copy the report (results.md/.json, PNGs) into DIR, "
                     "e.g. docs/integration_benchmark")
     args = ap.parse_args(argv)
@@ -363,8 +372,11 @@ def main(argv: list[str] | None = None) -> int:
     quiet_drake()
     out = Path(args.out)
     if args.report_only:
-        report(out)
+        results = report(out)
         print(f"wrote {out / 'results.md'}")
+        if args.page:
+            from integration.report import page
+            print(f"wrote {page(out, results)}")
         publish(out, args.publish)
         return 0
     base = CHAIN_RANGES[args.range]
@@ -374,7 +386,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--episodes must be 1..{RANGE_SIZE:,}, got {args.episodes}")
         tasks = select_tasks(args.tasks, base)
         disturb = parse_disturb(args.disturb)
-        check_modes(EpisodeSpec(grounding=args.grounding, policy=args.policy, belief=args.belief, inspect=args.inspect))
+        spec = EpisodeSpec(grounding=args.grounding, policy=args.policy, belief=args.belief, inspect=args.inspect)
+        check_modes(spec)
         if args.record_truth and args.range != "fit":
             raise ValueError(f"--record-truth: only with --range fit (truth feeds fitting, never a {args.range} run)")
         check_range(args.range, tasks, seeds, out)
@@ -395,6 +408,10 @@ def main(argv: list[str] | None = None) -> int:
     path = out / "episodes" / mode / "command.txt"    # every distinct command that added to this mode
     seen = path.read_text().splitlines() if path.is_file() else []
     atomic_write_text(path, "\n".join(seen + [command] * (command not in seen)) + "\n")
+    from common.page import add_run, run_record
+    from integration.episode import used_files
+    from integration.report import RUNS_FILE
+    add_run(path.parent / RUNS_FILE, run_record(command, used_files(spec)))
     jobs = []
     for task in tasks:
         for seed in seeds:
@@ -424,6 +441,11 @@ def main(argv: list[str] | None = None) -> int:
               f"[{s['wilson95'][0]:.2f}, {s['wilson95'][1]:.2f}]  replans {s['replans_mean']:.2f}  "
               f"false successes {s['false_successes']}")
     print(f"wrote {out / 'results.md'}, {out / 'results.json'}, {out / 'success.png'}")
+    if args.page:
+        from integration.report import page, record_failures
+        if args.record_failures:
+            record_failures(out, pool)
+        print(f"wrote {page(out, results)}")
     publish(out, args.publish)
     return 0
 

@@ -291,7 +291,11 @@ def page(out: str | Path, results: dict | None = None) -> Path:
     if not runs:      # a folder of an earlier version: its commands only
         run_rows = [("command", (out / "episodes" / m / "command.txt").read_text().strip())
                     for m in modes if (out / "episodes" / m / "command.txt").is_file()]
-    tables = []
+    cell = lambda s: "-" if s is None else (f"{s['successes']}/{s['episodes']} ({s['rate']:.0%}, "     # noqa: E731
+                                            f"{s['wilson95'][0]:.2f}-{s['wilson95'][1]:.2f})")
+    tables = [Table("Success per task and mode", ["task"] + modes,
+                    [[t] + [cell(results[m].get(t)) for m in modes] for t in tasks],
+                    "successes/episodes (rate, 95% Wilson interval)")]
     for m in modes:
         rows = []
         for t in tasks:
@@ -304,9 +308,9 @@ def page(out: str | Path, results: dict | None = None) -> Path:
                          f"{s['replans_mean']:.2f} / {s['replans_max']}", s["false_successes"],
                          f"{s['wall_seconds_mean']:.1f}",
                          ", ".join(f"{k}: {v}" for k, v in sorted(s["failures"].items())) or "-"])
-        tables.append(Table(f"Success: {m}", ["task", "success", "rate", "95% interval", "first try",
+        tables.append(Table(f"{m}: per task", ["task", "success", "rate", "95% interval", "first try",
                                               "after k = 1, 2, ...", "replans mean / max", "false successes",
-                                              "wall s / episode", "failures"], rows))
+                                              "wall s / episode", "failures"], rows, folded=True))
     charts = [Chart("success rate per task and mode (95% Wilson interval)", "bars", tasks,
                     {m: [None if results[m].get(t) is None else
                          [results[m][t]["rate"], *results[m][t]["wilson95"]] for t in tasks] for m in modes},

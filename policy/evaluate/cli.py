@@ -13,7 +13,9 @@ Output in OUT: `trials/<action>/<i>.json` (one per trial, written atomically whe
 rerun skips the trials present, and refuses an OUT made with another checkpoint, seed base,
 range or task set), `results.json` (also `--json FILE`), `results.md` (beside the thesis's table
 5.7), `success.png`, and `recordings/<action>/{success,failure}.html` (Meshcat, the first of each per
-action; `--no-record` turns them off).
+action; `--no-record` turns them off), and `index.html`, the run's page (`common.page`: the run's
+command, code, machine and checkpoints, kept in runs.jsonl; the table and charts; a row per trial
+with its detail and recording).
 """
 from __future__ import annotations
 
@@ -257,6 +259,10 @@ def main(argv: list[str] | None = None) -> int:
         write_config(out, config)
     except BadInput as err:
         return fail(err)
+    from common.page import add_run, run_record
+    from policy.evaluate.report import RUNS_FILE
+    add_run(out / RUNS_FILE, run_record(command, [p for p in (args.checkpoint, args.fine, args.locator)
+                                                  if p and p != EXPERT]))
     table = config["action_tasks"]
     if dataset is not None and isinstance(dataset, str):
         print(dataset)

@@ -114,7 +114,94 @@ def report(out: Path, config: dict, command: str, json_path: Path | None = None,
         atomic_write_text(Path(json_path), text)
     atomic_write_text(out / "results.md", markdown(results))
     plot(results, out / "success.png")
+    page(out, results)
     return results
+
+
+RUNS_FILE = "runs.jsonl"      # what made OUT's trials: command, code, machine, checkpoints (common.page.add_run)
+
+
+def trial_outcome(t: dict) -> str:
+    if t.get("status") == "prefix_failed":
+        return "prefix_failed"
+    if t.get("status") == "error" or t.get("cause") in ("error", "bad_input"):
+        return "error"
+    return "success" if t.get("success") else "failure"
+
+
+def trial_detail(t: dict) -> list[dict]:
+    """The sections of one trial's detail (links relative to OUT)."""
+    from common.page import href
+    fields = [["action", t.get("action", t.get("action_name"))], ["task", t.get("task")], ["seed", t.get("seed")],
+              ["attempt", t.get("attempt", "-")],
+              ["outcome", {"text": trial_outcome(t), "cls": "good" if t.get("success") else "bad"}],
+              ["cause", t.get("cause") or "-"], ["the policy said done", "yes" if t.get("completed") else "no"],
+              ["keypoints", t.get("keypoints")], ["missing effects", " ".join(t.get("missing") or []) or "-"],
+              ["unexpected effects", " ".join(t.get("unexpected") or []) or "-"],
+              ["policy s / trial s / simulated s", f"{t.get('policy_seconds', 0)} / {t.get('trial_wall_seconds', 0)} / "
+                                                   f"{t.get('sim_seconds', 0)}"]]
+    sections = [{"title": "", "kind": "fields", "items": fields}]
+    if t.get("prefix"):
+        sections.append({"title": "The expert's prefix", "kind": "list", "items": t["prefix"]})
+    if t.get("message"):
+        sections.append({"title": "Crash" if trial_outcome(t) == "error" else "Message", "kind": "pre",
+                         "text": t["message"], "cls": "bad" if not t.get("success") else ""})
+    if t.get("prefix_failures"):
+        sections.append({"title": "Attempts whose expert prefix failed (retried with the next seed)", "kind": "table",
+                         "headers": ["attempt", "seed", "cause", "message"],
+                         "rows": [[f["attempt"], f["seed"], f["cause"], f["message"]] for f in t["prefix_failures"]]})
+    if t.get("recording"):
+        src = href(Path("recordings", t.get("action_name", ""), Path(t["recording"]).name))
+        sections.append({"title": "Recording (Meshcat)", "kind": "recording", "src": src})
+    elif t.get("recording_error"):
+        sections.append({"title": "Recording", "kind": "pre", "text": t["recording_error"]})
+    return sections
+
+
+def page(out: Path, results: dict) -> Path:
+    """Write OUT/index.html (common.page): the run, per-action success, failure causes and a row per trial."""
+    from common.page import Chart, Column, Page, Table, provenance, read_runs, write_page
+    per = results["per_action"]
+    run_rows, checkpoints = provenance(read_runs(out / RUNS_FILE))
+    if not run_rows:
+        run_rows = [("command", results["command"])]
+    actions = [a for a in ACTIONS if a in per]
+    mean = "-" if results["mean_success"] is None else f"{results['mean_success']:.1%}"
+    rows = []
+    for a in actions:
+        s = per[a]
+        lo, hi = s["wilson95"]
+        rows.append([a, ", ".join(results["action_tasks"].get(a, [])) or "not used", f"{s['successes']} / {s['trials']}",
+                     "-" if s["rate"] is None else f"{s['rate']:.0%}", f"{lo:.2f}-{hi:.2f}" if s["trials"] else "-",
+                     ", ".join(f"{c}: {n}" for c, n in s["failures"].items()) or "-", _prefix(s), thesis_cell(a)])
+    table = Table("Success per action", ["action", "tasks", "successes / trials", "rate", "95% interval",
+                                         "failure causes", "expert-prefix retries", "thesis (table 5.7)"], rows,
+                  f"mean over actions: {mean}; target {TARGET:.0%}. " + executor_text(results))
+    bars = Chart("closed-loop success per action (95% Wilson interval)", "bars", actions,
+                 {"success": [[per[a]["rate"], *per[a]["wilson95"]] if per[a]["trials"] else None for a in actions]},
+                 ylabel="success rate")
+    causes = sorted({c for a in actions for c in per[a]["failures"]})
+    counts = Chart("failure causes (trials)", "counts", causes,
+                   {a: [per[a]["failures"].get(c, 0) for c in causes] for a in actions if per[a]["failures"]})
+    columns = [Column("action", "action"), Column("trial", "trial", True), Column("seed", "seed", True),
+               Column("task", "task"), Column("outcome", "outcome"), Column("cause", "cause"),
+               Column("keypoints", "keypoints", True), Column("seconds", "trial s", True),
+               Column("recorded", "recording")]
+    trial_rows, details = [], {}
+    for t in results["trials"]:
+        key = f"{t.get('action_name')}/{t.get('trial')}"
+        trial_rows.append({"key": key, "action": t.get("action_name"), "trial": t.get("trial"), "seed": t.get("seed"),
+                           "task": t.get("task"), "outcome": trial_outcome(t), "cause": t.get("cause") or "",
+                           "keypoints": t.get("keypoints"), "seconds": t.get("trial_wall_seconds"),
+                           "recorded": "yes" if t.get("recording") else ""})
+        details[key] = trial_detail(t)
+    links = [(n, n) for n in ("results.md", "results.json", "success.png") if (out / n).is_file()]
+    note = (f"{len(trial_rows)} trials of checkpoint {results['checkpoint']} (seeds {results['seed_base']} + trial, "
+            f"the {results.get('range')} range). A trial: the expert executes the plan up to the action, the policy "
+            "the action; success: its PDDL effects hold in the simulator.")
+    return write_page(out, Page("Closed-loop policy evaluation: " + out.resolve().name, run_rows, checkpoints, [table],
+                                [bars, counts], columns, trial_rows, links, note,
+                                outcomes=("success", "failure", "error", "prefix_failed"), rows_title="Trials"), details)
 
 
 def markdown(results: dict) -> str:
