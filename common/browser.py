@@ -69,7 +69,10 @@ def screenshot(browser, element=None):
     return image.crop(tuple(int(round(v * ratio)) for v in box))
 
 
-def distinct_colours(browser, element) -> int:
-    """How many distinct RGB values `element`'s box shows on a screenshot (a blank canvas: 1)."""
+def distinct_colours(browser, element, saturation: int = 30) -> int:
+    """How many distinct colours `element`'s box shows on a screenshot, greys left out (a pixel counts
+    when its channels differ by more than `saturation`): a blank canvas, or Meshcat's grey backdrop
+    without the scene, shows none."""
     data = screenshot(browser, element).tobytes()
-    return len({data[i:i + 3] for i in range(0, len(data), 3)})
+    pixels = {data[i:i + 3] for i in range(0, len(data), 3)}
+    return sum(max(p) - min(p) > saturation for p in pixels)

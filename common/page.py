@@ -462,6 +462,7 @@ document.getElementById('close').onclick = () => { history.replaceState(null, ''
 document.addEventListener('keydown', ev => { if (ev.key === 'Escape') document.getElementById('close').onclick(); });
 window.addEventListener('hashchange', route);
 draw(); route();
+performance.mark('tampil-ready');
 document.body.dataset.ready = '1';
 })();
 """

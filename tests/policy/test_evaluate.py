@@ -29,6 +29,16 @@ def test_the_expert_picks_in_stack_blocks_and_the_reports_are_written(tmp_path, 
     assert "| put-on | stack_blocks | not run |" in md and "| pour | not used |" in md   # --tasks stack_blocks
     assert (out / "success.png").stat().st_size > 1000
     assert (out / "recordings" / "pick" / "success.html").stat().st_size > 1000
+    # the run's page: a row per trial, its detail (loaded on demand) linking the recording relatively
+    import re
+    from urllib.parse import unquote
+    html = (out / "index.html").read_text()
+    rows = json.loads(re.search(r'<script id="data" type="application/json">(.*?)</script>', html, re.S).group(1))["rows"]
+    assert [(r["action"], r["outcome"], r["keypoints"], r["recorded"]) for r in rows] == [("pick", "success", 4, "yes")]
+    detail = (out / unquote(rows[0]["detail"])).read_text()
+    assert '"src": "recordings/pick/success.html"' in detail and "(pick block2)" in detail
+    (run,) = [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines()]
+    assert run["command"] == results["command"] and run["checkpoints"] == []     # the expert loads none
 
     # a rerun finds the trial done and runs nothing
     monkeypatch.setattr(cli, "run_trial", lambda job: pytest.fail(f"ran {job}"))
