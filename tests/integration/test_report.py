@@ -224,3 +224,43 @@ def test_a_copy_of_the_run_folder_opens_from_its_own_path(run, browser, tmp_path
                         "return i && i.complete && i.naturalWidth > 0 && i.src")
     assert src.startswith(copy.resolve().as_uri())
     assert len(visible_rows(browser)) == 4
+
+
+def test_a_detail_shows_the_beliefs_doubts_and_what_an_inspection_changed():
+    """The events of a loop with a belief and an inspection (a grounder unsure of one cup's contents,
+    as in tests/integration/test_belief_loop.py) give the detail its belief and inspection tables."""
+    from integration.belief import BeliefModel
+    from integration.inspection import InspectionConfig
+    from integration.interfaces import ExpertExecutor, OracleGrounder
+    from integration.loop import Episode, LoopConfig
+    from planner import Atom
+    from sim.cameras import CameraConfig
+    from sim.tasks import get_task, settled_world
+
+    class Unsure(OracleGrounder):
+        def __init__(self, world, atom):
+            super().__init__(world)
+            self.atom, self.count = atom, 0
+
+        def ground(self, observation, objects, references):
+            probs = {a: 0.9 if v else 0.1 for a, v in super().ground(observation, objects, references).items()}
+            if self.count == 0:
+                probs[self.atom] = 0.5
+            self.count += 1
+            return probs
+
+    task = get_task("pour_from_cup_to_cup")
+    scene = task.scene(0)
+    world = settled_world(scene, cameras=CameraConfig(width=64, height=64))
+    cup = [o.name for o in scene.objects if o.kind == "cup"][1]
+    events = []
+    ep = Episode(world, task.name, task.goal(scene), task.objects(scene), Unsure(world, Atom("empty", cup)),
+                 ExpertExecutor(0), LoopConfig(), seed=0, on_event=events.append, belief=BeliefModel(),
+                 inspection=InspectionConfig())
+    plan, _ = ep.plan_or_repair(ep.ground())
+    assert ep.inspect(plan[0])
+    by_title = {s["title"]: s for s in report.log_sections(events)}
+    doubts = by_title["Belief: doubtful atoms after each reading"]["rows"]
+    assert f"(empty {cup}) 0.50" in doubts[0][3]
+    (look,) = by_title["Inspections"]["rows"]
+    assert cup in look[1] and look[3] == "yes" and look[4].startswith(f"(empty {cup}) 0.50 -> ")
