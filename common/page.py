@@ -1,7 +1,7 @@
 """One static page of a run: OUT/index.html, self-contained (inline CSS, JS and SVG; no server, no
 network), with a detail file per row loaded on demand.
 
-    page = Page(title="...", run=[("command", "..."), ...], checkpoints=[...], tables=[Table(...)],
+    page = Page(title="...", runs=[{"command": ..., "code": ...}], checkpoints=[...], tables=[Table(...)],
                 charts=[Chart(...)], columns=[Column("task", "task"), ...], rows=[{"key": ..., ...}])
     write_page(out, page, details={key: [section, ...]})
 
@@ -77,7 +77,7 @@ class Chart:
 @dataclass
 class Page:
     title: str
-    run: list[tuple[str, str]] = field(default_factory=list)        # (label, value): command, code, machine
+    runs: list[dict] = field(default_factory=list)                  # what made it: "command", "code", "machine", "time"
     checkpoints: list[dict] = field(default_factory=list)           # {"path", "sha256", "note"}
     tables: list[Table] = field(default_factory=list)
     charts: list[Chart] = field(default_factory=list)
@@ -162,22 +162,15 @@ def read_runs(path: str | Path) -> list[dict]:
     return runs
 
 
-def provenance(runs: list[dict]) -> tuple[list[tuple[str, str]], list[dict]]:
-    """(run rows, checkpoints) of a page from the records of the runs that made a folder."""
-    rows = []
-    for i, r in enumerate(runs, 1):
-        label = f"run {i}" if len(runs) > 1 else "run"
-        rows += [(f"{label}: command", r.get("command", "unknown")),
-                 (f"{label}: code", r.get("code", "unknown")),
-                 (f"{label}: machine", r.get("machine", "unknown")),
-                 (f"{label}: at", r.get("time", "unknown"))]
+def provenance(runs: list[dict]) -> tuple[list[dict], list[dict]]:
+    """(runs, checkpoints) of a page from the records of the runs that made a folder (checkpoints once each)."""
     seen, checkpoints = set(), []
     for r in runs:
         for c in r.get("checkpoints", []):
             if (c.get("path"), c.get("sha256")) not in seen:
                 seen.add((c.get("path"), c.get("sha256")))
                 checkpoints.append(c)
-    return rows, checkpoints
+    return runs, checkpoints
 
 
 # --- links -----------------------------------------------------------------------------------------
@@ -233,7 +226,9 @@ def e(text) -> str:
 
 def render(page: Page, rows: list[dict]) -> str:
     """The index page's HTML."""
-    run = "".join(f"<tr><th>{e(k)}</th><td><code>{e(v)}</code></td></tr>" for k, v in page.run)
+    run = "<tr><th>command</th><th>code</th><th>machine</th><th>at</th></tr>" + "".join(
+        f"<tr><td><code>{e(r.get('command', 'unknown'))}</code></td><td><code>{e(r.get('code', 'unknown'))}</code></td>"
+        f"<td>{e(r.get('machine', 'unknown'))}</td><td>{e(r.get('time', ''))}</td></tr>" for r in page.runs)
     ckpt = ""
     if page.checkpoints:
         ckpt = ("<h3>Checkpoints</h3><table class='small'><tr><th>file</th><th>sha256</th><th></th></tr>"
@@ -373,7 +368,7 @@ CSS = """
 body{font:14px/1.4 system-ui,sans-serif;margin:0 1.2em 2em;color:#222}
 h1{font-size:1.35em;margin:.6em 0 .3em}h2{font-size:1.1em;margin:1.1em 0 .4em}h3{font-size:1em;margin:.8em 0 .3em}
 table{border-collapse:collapse}td,th{padding:2px 8px;border-bottom:1px solid #e4e4e4;text-align:left;vertical-align:top}
-table.small,.small{font-size:12px}.run th{white-space:nowrap;color:#555;font-weight:normal}
+table.small,.small{font-size:12px}.run td:first-child{max-width:60em}.run th{color:#555;font-weight:normal}
 code,pre{font:12px/1.35 ui-monospace,monospace}pre{background:#f6f6f6;padding:6px;overflow:auto;max-height:28em}
 details{margin:.5em 0}summary{cursor:pointer;font-weight:600}.note{color:#555;font-size:12px;max-width:70em}
 .charts{display:flex;flex-wrap:wrap;gap:1.5em}.chart{margin:0}figcaption{font-size:12px;color:#444;text-align:center}

@@ -287,10 +287,10 @@ def page(out: str | Path, results: dict | None = None) -> Path:
     order = task_names() + composition_names()
     modes, tasks = list(results), shown_tasks(results, order)
     runs = [r for m in modes for r in read_runs(out / "episodes" / m / RUNS_FILE)]
-    run_rows, checkpoints = provenance(runs)
+    runs, checkpoints = provenance(runs)
     if not runs:      # a folder of an earlier version: its commands only
-        run_rows = [("command", (out / "episodes" / m / "command.txt").read_text().strip())
-                    for m in modes if (out / "episodes" / m / "command.txt").is_file()]
+        runs = [{"command": c} for m in modes if (out / "episodes" / m / "command.txt").is_file()
+                for c in (out / "episodes" / m / "command.txt").read_text().splitlines() if c.strip()]
     cell = lambda s: "-" if s is None else (f"{s['successes']}/{s['episodes']} ({s['rate']:.0%}, "     # noqa: E731
                                             f"{s['wilson95'][0]:.2f}-{s['wilson95'][1]:.2f})")
     tables = [Table("Success per task and mode", ["task"] + modes,
@@ -340,7 +340,7 @@ def page(out: str | Path, results: dict | None = None) -> Path:
     note = (f"{len(rows)} episodes in {len(modes)} mode(s). Success: the goal holds per the grounding and per the "
             "simulator. Open a row for its detail; failures and the first success of each task and mode have a "
             "Meshcat recording (--record-failures).")
-    path = write_page(out, Page("Chained-plan benchmark: " + out.resolve().name, run_rows, checkpoints, tables,
+    path = write_page(out, Page("Chained-plan benchmark: " + out.resolve().name, runs, checkpoints, tables,
                                 charts, COLUMNS, rows, links, note), details)
     return path
 
@@ -349,6 +349,9 @@ def page(out: str | Path, results: dict | None = None) -> Path:
 def compare(dirs: list[Path], out: Path) -> Path:
     """A page of the (task, seed) episodes every run in `dirs` holds, a column per run and mode with its
     outcome, and whether it changed; links to each run's own page. ValueError when they share none."""
+    import time
+
+    from common.page import code_version, machine
     from integration.benchmark import load_episodes
     loaded = [load_episodes(d) for d in dirs]
     names = _labels(dirs)
@@ -393,7 +396,8 @@ def compare(dirs: list[Path], out: Path) -> Path:
     chart = Chart("success rate on the shared episodes", "bars", tasks,
                   {f"{names[i]}: {mode}": [_rate([cells[j][(t, s)] for (tt, s) in common if tt == t]) for t in tasks]
                    for j, (i, mode) in enumerate(columns)}, ylabel="success rate")
-    runs = [("compared", ", ".join(f"{n} = {d}" for n, d in zip(names, dirs)))]
+    runs = [{"command": f"python -m integration.report {' '.join(map(str, dirs))} --out {out}",
+             "code": code_version(), "machine": machine(), "time": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}]
     page_ = Page("Benchmark comparison", runs, [], [Table("Success on the shared episodes", ["run: mode", "success",
                                                                                              "rate"], summary,
                                                           f"{changed} of {len(common)} episodes changed outcome.")],

@@ -162,9 +162,8 @@ def page(out: Path, results: dict) -> Path:
     """Write OUT/index.html (common.page): the run, per-action success, failure causes and a row per trial."""
     from common.page import Chart, Column, Page, Table, provenance, read_runs, write_page
     per = results["per_action"]
-    run_rows, checkpoints = provenance(read_runs(out / RUNS_FILE))
-    if not run_rows:
-        run_rows = [("command", results["command"])]
+    runs, checkpoints = provenance(read_runs(out / RUNS_FILE))
+    runs = runs or [{"command": results["command"]}]
     actions = [a for a in ACTIONS if a in per]
     mean = "-" if results["mean_success"] is None else f"{results['mean_success']:.1%}"
     rows = []
@@ -199,7 +198,7 @@ def page(out: Path, results: dict) -> Path:
     note = (f"{len(trial_rows)} trials of checkpoint {results['checkpoint']} (seeds {results['seed_base']} + trial, "
             f"the {results.get('range')} range). A trial: the expert executes the plan up to the action, the policy "
             "the action; success: its PDDL effects hold in the simulator.")
-    return write_page(out, Page("Closed-loop policy evaluation: " + out.resolve().name, run_rows, checkpoints, [table],
+    return write_page(out, Page("Closed-loop policy evaluation: " + out.resolve().name, runs, checkpoints, [table],
                                 [bars, counts], columns, trial_rows, links, note,
                                 outcomes=("success", "failure", "error", "prefix_failed"), rows_title="Trials"), details)
 

@@ -45,7 +45,7 @@ def make(folder: Path, n: int = 30) -> Path:
     details = {r["key"]: [{"title": "t", "kind": "image", "src": href("logs/story board.png")},
                           {"title": "crash", "kind": "pre", "text": EVIL},
                           {"title": "files", "kind": "links", "items": [["results", "results.md"]]}] for r in rows}
-    page = Page(EVIL, [("command", EVIL)], [{"path": "x.safetensors", "sha256": "ab" * 32, "note": EVIL}],
+    page = Page(EVIL, [{"command": EVIL, "code": EVIL}], [{"path": "x.safetensors", "sha256": "ab" * 32, "note": EVIL}],
                 [Table("t", ["a", EVIL], [["1", EVIL]], folded=True)],
                 [Chart("bars", "bars", ["a", EVIL], {"m": [[0.5, 0.2, 0.8], None]}),
                  Chart("k", "lines", ["1", "2"], {EVIL: [1.0, 0.5]}), Chart("causes", "counts", [EVIL], {"m": [3]})],
