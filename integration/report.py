@@ -94,6 +94,19 @@ def to_record(out: Path) -> list[dict]:
     return jobs
 
 
+_MESHCAT = None
+
+
+def _meshcat():
+    """This process's one Meshcat, emptied (a server per recording would hold a port each until collected)."""
+    global _MESHCAT
+    if _MESHCAT is None:
+        from pydrake.geometry import Meshcat, MeshcatParams
+        _MESHCAT = Meshcat(MeshcatParams())
+    _MESHCAT.Delete()
+    return _MESHCAT
+
+
 def _record_job(job: dict) -> dict:
     """Rerun one episode with a Meshcat recording (and its logs where asked); writes <seed>.json
     beside the recording with the rerun's outcome; never raises."""
@@ -108,7 +121,7 @@ def _record_job(job: dict) -> dict:
     t = time.perf_counter()
     try:
         spec, config = episode_config(job)
-        r = run_episode(spec, config, out=job["logs"], record=path).to_dict()
+        r = run_episode(spec, config, out=job["logs"], record=path, meshcat=_meshcat()).to_dict()
         rerun = {"success": r["success"], "cause": r["cause"], "reason": r["reason"], "actions": r["actions"]}
     except Exception as err:   # an episode that crashed crashes again: the page says so
         rerun = {"success": False, "cause": "error", "reason": f"{type(err).__name__}: {err}",
