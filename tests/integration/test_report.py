@@ -165,7 +165,7 @@ def visible_rows(browser) -> list[str]:
     return browser.execute_script("return [...document.querySelectorAll('#rows tbody tr')].map(t => t.dataset.key)")
 
 
-def test_the_table_sorts_and_filters(run, browser):
+def test_the_table_sorts_and_filters(browser, run):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import Select
     open_page(browser, run)
@@ -184,7 +184,7 @@ def test_the_table_sorts_and_filters(run, browser):
     assert "4 of 4 shown" in browser.find_element(By.ID, "shown").text
 
 
-def test_a_detail_shows_its_storyboard_and_its_recording_draws(run, browser):
+def test_a_detail_shows_its_storyboard_and_its_recording_draws(browser, run):
     from selenium.webdriver.common.by import By
 
     from common.browser import distinct_colours
@@ -205,7 +205,7 @@ def test_a_detail_shows_its_storyboard_and_its_recording_draws(run, browser):
     assert colours >= 200, f"the recording shows {colours} distinct colours (greys left out)"
 
 
-def test_the_crashed_episode_renders_with_its_error(run, browser):
+def test_the_crashed_episode_renders_with_its_error(browser, run):
     from selenium.webdriver.common.by import By
     open_page(browser, run, f"{CRASHED}/{TASK}/{SEED}")
     crash = wait(browser, "return document.querySelector('#detail pre.bad')")
@@ -216,7 +216,7 @@ def test_the_crashed_episode_renders_with_its_error(run, browser):
     assert cell.text == "error"
 
 
-def test_a_copy_of_the_run_folder_opens_from_its_own_path(run, browser, tmp_path):
+def test_a_copy_of_the_run_folder_opens_from_its_own_path(browser, run, tmp_path):
     copy = tmp_path / "moved" / "bench"
     shutil.copytree(run, copy)
     open_page(browser, copy, f"{PLAIN}/{TASK}/{SEED}")
