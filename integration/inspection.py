@@ -72,13 +72,30 @@ class Inspector:
         return self._X_GC
 
     def poses(self, target: np.ndarray) -> list:
-        """Keypoints that put the wrist camera `height` above `target`, pointing down, for the hand's
-        yaw in quarter turns from its current one (nearest first); the gripper as it is."""
+        """Keypoints that put the wrist camera `height` from `target`, looking at it, for the hand's yaw
+        in quarter turns from its current one (nearest first); the gripper as it is. An open hand
+        looks straight down; a closed one (it may hold something: a cup from the side, a lid) keeps
+        its tilt, turning only about the vertical, so what it holds is neither tipped nor spilt, and
+        looks along the camera's own axis (no pose where that axis points up)."""
         from sim.keypoint import Keypoint
-        offset = self.wrist_in_hand()[:3, 3]
+        X_GC = self.wrist_in_hand()
+        offset = X_GC[:3, 3]
         R_now = self.world.ee_pose().rotation().matrix()
+        target = np.asarray(target, float)
+        if not self.planner.gripper_open():
+            out = []
+            for k in (0, 1, -1, 2):
+                c, s = np.cos(k * np.pi / 2), np.sin(k * np.pi / 2)
+                R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R_now
+                axis = R @ X_GC[:3, 2]                          # the camera's optical axis in the world
+                if axis[2] > -0.2:                              # level or up: the table is not in view
+                    continue
+                X = np.eye(4)
+                X[:3, :3], X[:3, 3] = R, target - self.config.height * axis - R @ offset
+                out.append(Keypoint.from_matrix(X, False))
+            return out
         yaw = float(np.arctan2(R_now[1, 1], R_now[0, 1]))      # the finger axis' direction
-        eye = np.asarray(target, float) + np.array([0.0, 0.0, self.config.height])
+        eye = target + np.array([0.0, 0.0, self.config.height])
         out = []
         for k in (0, 1, -1, 2):
             a = yaw + k * np.pi / 2

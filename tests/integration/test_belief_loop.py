@@ -139,3 +139,30 @@ def test_an_inspection_moves_the_wrist_camera_over_the_doubt_and_changes_the_bel
         inspection = next(e for e in events if e["event"] == "inspection")
         assert inspection["moved"] and cups[1] in inspection["objects"]
         assert not ep.inspect(plan[0])                                                 # one per decision
+
+
+@pytest.mark.parametrize("task, looks", [("pour_from_cup_to_cup", False), ("stack_blocks", True)])
+def test_an_inspection_with_something_in_the_hand_keeps_its_tilt_and_what_it_holds(task, looks):
+    """A closed hand turns only about the vertical to look (a side-held cup tipped would spill and
+    slip): the camera looks along its own axis at the point, so a block held from above is looked
+    past, and a cup held from the side (its camera level) is not inspected at all."""
+    import numpy as np
+    from integration.inspection import InspectionConfig, Inspector
+    ep, _ = episode(task, 3, OracleGrounder, None, CameraConfig(width=64, height=64))
+    plan = ep.plan(ep.ground())
+    pick, then = plan[0], plan[1]
+    assert pick.name == "pick" and len(then.args) == 2
+    outcome = ep.executor.execute(ep.world, pick, tuple(plan[1:]), ep.references)
+    assert outcome.completed, outcome.message
+    world = ep.world
+    tilt = world.ee_pose().rotation().matrix()[2].copy()          # the hand's axes' vertical parts
+    inspector = Inspector(world, InspectionConfig())
+    with world.privileged("scorer"):
+        point = np.asarray(world.snapshot().objects[then.args[1]].position)
+    poses = inspector.poses(point)
+    for kp in poses:                                                # every pose it would try: the same tilt
+        assert np.allclose(kp.matrix()[2, :3], tilt, atol=1e-6) and not kp.gripper_open
+    moved, what, _ = inspector.look(point)
+    assert moved == looks and bool(poses) == looks, what
+    assert np.allclose(world.ee_pose().rotation().matrix()[2], tilt, atol=0.05), what
+    assert Atom("holding", pick.args[0]) in grounder_truth(world)   # still held
