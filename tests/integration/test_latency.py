@@ -52,3 +52,22 @@ def test_one_action_latency(benchmark):
     outcome = benchmark.pedantic(lambda world, action: ExpertExecutor(0).execute(world, action), setup=setup,
                                  rounds=3, iterations=1)
     assert outcome.completed, outcome.message
+
+
+def test_belief_latency(benchmark, kitchen):
+    """One belief step on the largest composition: predict through an action, fuse a reading, offer the
+    five likeliest consistent states (what the loop does per grounding with `--belief`)."""
+    from integration.belief import Belief, BeliefModel
+    truth = kitchen.grounder.ground(None, kitchen.objects, kitchen.references)
+    reading = {a: 0.9 if v else 0.1 for a, v in truth.items()}      # a calibrated grounder's confidence
+    plan = kitchen.plan(kitchen.ground())
+    belief = Belief(kitchen.objects, BeliefModel())
+    belief.update(reading)
+
+    def step():
+        belief.predict(plan[0], True)
+        belief.update(reading)
+        return belief.states(5)
+
+    states = benchmark(step)
+    assert len(states) == 5 and states[0].log_prob >= states[-1].log_prob
