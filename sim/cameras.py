@@ -227,7 +227,9 @@ class CameraRig:
         lut[1:n_instances + 1] = np.arange(1, n_instances + 1, dtype=np.int16)
         self.label_to_instance = lut
 
-    def render(self, root: Context, plant: MultibodyPlant) -> dict[str, CameraImage]:
+    def render(self, root: Context, plant: MultibodyPlant, masks: bool = True) -> dict[str, CameraImage]:
+        """Every camera's images; `masks=False` renders no label images (each mask None): a third of the
+        renders that a sealed world, whose masks nobody may read, would throw away."""
         plant_ctx = plant.GetMyContextFromRoot(root)
         out = {}
         for name, sensor in self.sensors.items():
@@ -235,8 +237,10 @@ class CameraRig:
             rgba = sensor.color_image_output_port().Eval(ctx).data
             depth = np.array(sensor.depth_image_32F_output_port().Eval(ctx).data[:, :, 0], dtype=np.float32)
             depth[~np.isfinite(depth)] = 0.0
-            label = sensor.label_image_output_port().Eval(ctx).data[:, :, 0]
-            mask = self.label_to_instance[np.asarray(label, dtype=np.int64) & 0x7FFF]
+            mask = None
+            if masks:
+                label = sensor.label_image_output_port().Eval(ctx).data[:, :, 0]
+                mask = self.label_to_instance[np.asarray(label, dtype=np.int64) & 0x7FFF]
             X_WP = self.parents[name].CalcPoseInWorld(plant_ctx)
             out[name] = CameraImage(name, np.array(rgba[:, :, :3]), depth, mask, self.K[name],
                                     (X_WP @ self.X_PC[name]).GetAsMatrix4())

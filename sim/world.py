@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections import Counter
 from contextlib import contextmanager
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -553,9 +553,7 @@ class World:
             raise RuntimeError("observe(): this world was built with cameras=None")
         plant, ctx = self.plant, self.plant_context
         v = plant.GetVelocities(ctx, self.panda)
-        images = self._h.cameras.render(self.context, plant)
-        if self.sealed and not self._privileged:
-            images = {name: replace(image, mask=None) for name, image in images.items()}
+        images = self._h.cameras.render(self.context, plant, masks=not self.sealed or bool(self._privileged))
         return Observation(images, self._h.instances, self.q(), v[:7].copy(),
                            self.gripper_opening(), self.ee_pose().GetAsMatrix4(), self.time)
 

@@ -43,3 +43,8 @@ def test_what_a_robot_has_stays_readable(world):
     obs = world.observe()
     assert all(c.mask is None and c.depth.shape == (16, 16) for c in obs.cameras.values())
     assert world.q().shape == (7,) and world.gripper_opening() > 0 and world.ee_pose() is not None
+    with world.privileged("scorer"):                 # the same images, masks beside them (rendered only here)
+        full = world.observe()
+    for name, c in obs.cameras.items():
+        assert full.cameras[name].mask is not None
+        assert (full.cameras[name].rgb == c.rgb).all() and (full.cameras[name].depth == c.depth).all()
