@@ -1,6 +1,6 @@
 """python -m integration.run_task: ground, plan, act, monitor and replan one task in physics.
 
-    python -m integration.run_task                                  # the default task, oracle + expert
+    python -m integration.run_task                                  # the default task, learned + learned
     python -m integration.run_task --task compose_stack_four --seed 3 --out out/ep
     python -m integration.run_task --kinds block,block,bowl --goal "(and (in block1 bowl1) (in block2 bowl1))"
     python -m integration.run_task --scene my_scene.yaml --goal "(on block2 block1)" --record out/ep.html
