@@ -180,7 +180,9 @@ class Storyboard:
                 ax.axis("on")
                 ax.set_xticks([])
                 ax.set_yticks([])
-        if title:
-            fig.suptitle(title + "   (each panel: before | after)", fontsize=9)
+        if title:   # wrapped to the figure's width (a one-panel figure is narrow)
+            import textwrap
+            fig.suptitle(textwrap.fill(title + "   (each panel: before | after)", width=int(13 * 3.6 * cols)),
+                         fontsize=9)
         fig.tight_layout()
         return save_figure(fig, path)
