@@ -94,17 +94,6 @@ def to_record(out: Path) -> list[dict]:
     return jobs
 
 
-_MESHCAT = None
-
-
-def _meshcat():
-    """This process's one Meshcat, emptied (a server per recording would hold a port each until collected)."""
-    global _MESHCAT
-    if _MESHCAT is None:
-        from pydrake.geometry import Meshcat, MeshcatParams
-        _MESHCAT = Meshcat(MeshcatParams())
-    _MESHCAT.Delete()
-    return _MESHCAT
 
 
 def _record_job(job: dict) -> dict:
@@ -116,12 +105,13 @@ def _record_job(job: dict) -> dict:
     from common.files import atomic_write_json
     from integration.benchmark import episode_config
     from integration.episode import quiet_drake, run_episode
+    from sim.viewer import recording_meshcat
     quiet_drake()
     path = Path(job["path"])
     t = time.perf_counter()
     try:
         spec, config = episode_config(job)
-        r = run_episode(spec, config, out=job["logs"], record=path, meshcat=_meshcat()).to_dict()
+        r = run_episode(spec, config, out=job["logs"], record=path, meshcat=recording_meshcat()).to_dict()
         rerun = {"success": r["success"], "cause": r["cause"], "reason": r["reason"], "actions": r["actions"]}
     except Exception as err:   # an episode that crashed crashes again: the page says so
         rerun = {"success": False, "cause": "error", "reason": f"{type(err).__name__}: {err}",

@@ -24,6 +24,19 @@ def start_meshcat(port: int | None = None, host: str = "localhost") -> Meshcat:
     return meshcat
 
 
+_RECORDER: Meshcat | None = None
+
+
+def recording_meshcat() -> Meshcat:
+    """This process's one Meshcat for recordings, emptied (a server per recording would hold a port
+    each until collected); nothing is printed, nobody is meant to open it."""
+    global _RECORDER
+    if _RECORDER is None:
+        _RECORDER = Meshcat(MeshcatParams())
+    _RECORDER.Delete()
+    return _RECORDER
+
+
 def add_visualizer(builder, scene_graph, meshcat: Meshcat, publish_period: float = 1 / 32) -> MeshcatVisualizer:
     """Illustration geometry of `scene_graph` into `meshcat` (used by `World(meshcat=...)`)."""
     params = MeshcatVisualizerParams(publish_period=publish_period, role=Role.kIllustration)

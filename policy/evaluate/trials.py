@@ -154,18 +154,6 @@ def effects_gap(domain, objects, before, action, after) -> tuple[list[str], list
     return sorted(map(fmt, (expected - b) - a)), sorted(map(fmt, (b - expected) & a))
 
 
-_MESHCAT = None
-
-
-def _meshcat():
-    global _MESHCAT
-    if _MESHCAT is None:
-        from pydrake.geometry import Meshcat, MeshcatParams
-        _MESHCAT = Meshcat(MeshcatParams())
-    _MESHCAT.Delete()
-    return _MESHCAT
-
-
 def camera_config(policy):
     """The dataset's cameras (`sim.generate.GenerationConfig`: 128 x 128), only those the policy's
     network reads (`policy.net.cameras`) when it says."""
@@ -210,7 +198,8 @@ def attempt(task_name: str, action_name: str, seed: int, checkpoint="expert", re
         policy = checkpoint
     needs_obs = policy is not None and policy.needs_observation
     cameras = camera_config(policy) if needs_obs else None
-    meshcat = _meshcat() if record else None
+    from sim.viewer import recording_meshcat
+    meshcat = recording_meshcat() if record else None
     world = World(scene, WorldConfig(cameras=cameras), meshcat=meshcat)
     if record:
         from sim.viewer import start_recording
