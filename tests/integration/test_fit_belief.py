@@ -73,3 +73,12 @@ def test_other_ranges_and_runs_without_truth_are_refused(fit_run, tmp_path, caps
     assert "no episode logs" in capsys.readouterr().err
     assert benchmark(["--tasks", "pick_and_lift", "--episodes", "1", "--record-truth", "--out", str(tmp_path / "b")]) == 2
     assert "only with --range fit" in capsys.readouterr().err
+
+
+def test_the_shipped_belief_model_loads_and_was_fitted_on_the_fit_range():
+    from pathlib import Path
+    from integration.belief import BeliefModel
+    path = Path(__file__).resolve().parents[2] / "integration" / "belief.json"
+    model = BeliefModel.load(path)
+    assert "fit-range episodes" in model.fitted_on and "--out integration/belief.json" in model.fitted_on
+    assert all(0.0 <= w <= 1.0 for w in model.weights.values()) and 0.0 < model.reliability("pick", True) <= 1.0
