@@ -76,7 +76,7 @@ class Inspector:
         in quarter turns from its current one (nearest first); the gripper as it is. An open hand
         looks straight down; a closed one (it may hold something: a cup from the side, a lid) keeps
         its tilt, turning only about the vertical, so what it holds is neither tipped nor spilt, and
-        looks along the camera's own axis (no pose where that axis points up)."""
+        looks along the camera's own axis (no pose where that axis is level or points up)."""
         from sim.keypoint import Keypoint
         X_GC = self.wrist_in_hand()
         offset = X_GC[:3, 3]
