@@ -340,9 +340,11 @@ def page(out: str | Path, results: dict | None = None) -> Path:
                 details[key] = episode_detail(out, m, t, ep)
     links = [(name, name) for name in ("results.md", "results.json", "success.png", "success_after_k.png")
              if (out / name).is_file()]
+    recorded = sum(r["recorded"] == "yes" for r in rows)
     note = (f"{len(rows)} episodes in {len(modes)} mode(s). Success: the goal holds per the grounding and per the "
-            "simulator. Open a row for its detail; failures and the first success of each task and mode have a "
-            "Meshcat recording (--record-failures).")
+            "simulator. Open a row for its detail. " +
+            (f"{recorded} episodes (failures and each task and mode's first success) have a Meshcat recording."
+             if recorded else "No recordings: python -m integration.report OUT --record-failures makes them."))
     path = write_page(out, Page("Chained-plan benchmark: " + out.resolve().name, runs, checkpoints, tables,
                                 charts, COLUMNS, rows, links, note), details)
     return path
