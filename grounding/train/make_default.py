@@ -90,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lr", type=float, help="peak learning rate (default: the trainer's; lower it to fine-tune)")
     ap.add_argument("--object-colour", type=float, metavar="P",
                     help="probability that an object gets a colour of its own in a training batch (default: the trainer's)")
+    ap.add_argument("--mix", metavar="W1,W2,...", help="with several --data: each dataset's share of a batch "
+                    "(default: by size)")
     ap.add_argument("--init", metavar="CHECKPOINT",
                     help="fine-tune from this grounder (its card's minutes count towards the budget reported)")
     ap.add_argument("--hard", metavar="DATA", help="also score on DATA/test, a harder split (sim.generate --colors heldout ...)")
@@ -98,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     from grounding.evaluate import metrics as evaluate
-    from grounding.train.trainer import TrainConfig, train
+    from grounding.train.trainer import TrainConfig, parse_mix, train
     from sim.dataset import DatasetError
     try:
         caches = default_caches(args.data, args.size, args.hard, progress=not args.no_progress)
@@ -110,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
             if extra.get("data") != str(caches["train"]):
                 raise DatasetError(f"{run}: a run on {extra.get('data')}, not {caches['train']}; move it away first")
         overrides = {**({"lr": args.lr} if args.lr else {}),
-                     **({} if args.object_colour is None else {"object_colour": args.object_colour})}
+                     **({} if args.object_colour is None else {"object_colour": args.object_colour}),
+                     **({"mix": parse_mix(args.mix)} if args.mix else {})}
         result = train(args.model, str(caches["train"]), str(run), None, args.minutes,
                        TrainConfig(seed=args.seed, **overrides),
                        None if args.init else {"size": args.size}, resume=resume, progress=not args.no_progress,

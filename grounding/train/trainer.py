@@ -55,6 +55,8 @@ class TrainConfig:
                                       # cache's episodes (per task) is held out for validation
     augment: bool = True              # colours and camera turns (grounding.augment) on training batches
     object_colour: float = 0.0        # with augment: probability of an object's own colour (AugmentConfig.object_colour)
+    mix: tuple[float, ...] = ()       # with comma-separated data: each cache's share of a batch (normalised);
+                                      # () draws every observation alike (each cache by its size)
     seed: int = 0
 
     def __post_init__(self):
@@ -64,6 +66,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.eval_every: at least 1 step, got {self.eval_every}")
         if self.schedule not in ("cosine", "constant"):
             raise ValueError(f"TrainConfig.schedule: 'cosine' or 'constant', got {self.schedule!r}")
+        if self.mix and (min(self.mix) < 0 or sum(self.mix) <= 0):
+            raise ValueError(f"TrainConfig.mix: shares >= 0 with a positive sum, got {self.mix}")
 
     def lr_at(self, progress: float) -> float:
         """The learning rate at `progress` in [0, 1] of the training budget."""
@@ -228,6 +232,21 @@ def macro_f1(p: np.ndarray, y: np.ndarray, ids: np.ndarray) -> tuple[float, dict
     return float(np.mean(list(out.values()))) if out else 0.0, out
 
 
+def draw_weights(cache: FrameCache, pool: np.ndarray, mix: tuple[float, ...]) -> np.ndarray | None:
+    """Each pooled observation's probability of being drawn, so that part k of a `ConcatCache` gives
+    `mix[k]` of a batch (normalised; None: uniform, each part by its size)."""
+    if not mix:
+        return None
+    starts = [0] + [len(c) for c in getattr(cache, "parts", [cache])]
+    if len(mix) != len(starts) - 1:
+        raise ValueError(f"mix: {len(mix)} shares for {len(starts) - 1} caches in {cache.path}")
+    part = np.searchsorted(np.cumsum(starts)[1:], pool, side="right")
+    counts = np.bincount(part, minlength=len(mix))
+    share = np.asarray(mix, float) / sum(mix)
+    w = share[part] / np.maximum(counts[part], 1)
+    return w / w.sum()
+
+
 def train(model_name: str, data: str, out: str, val: str | None = None, minutes: float = 60.0,
           config: TrainConfig = TrainConfig(), model_config: dict | None = None, resume: bool = False,
           progress: bool = True, max_steps: int | None = None, threads: int | None = None,
@@ -242,7 +261,8 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
         model, extra = load_checkpoint(last, device)
         model.train()
         state.update(extra.get("state", {}))
-        config = TrainConfig(**extra.get("train", asdict(config)))
+        config = TrainConfig(**{**extra.get("train", asdict(config)),
+                                "mix": tuple(extra.get("train", {}).get("mix", config.mix))})
     elif init:
         model, _ = load_checkpoint(init, device)
         if not isinstance(model, model_classes()[model_name][0]):
@@ -268,6 +288,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     else:
         val_batches, val_pool = None, None
     weights = batches.class_weights().to(device) if config.balance else None
+    draw = draw_weights(cache, pool, config.mix)
     augment_config = AugmentConfig(object_colour=config.object_colour)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     rng = np.random.default_rng([config.seed, 3])
@@ -299,7 +320,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     while run.running(state["step"]):
         for group in opt.param_groups:
             group["lr"] = config.lr_at(run.progress(state["step"]))
-        index = run.shard(rng.choice(pool, config.batch, replace=len(pool) < config.batch))
+        index = run.shard(rng.choice(pool, config.batch, replace=draw is not None or len(pool) < config.batch, p=draw))
         aug = np.random.default_rng(run.seed(config.seed, 11, state["step"])) if config.augment else None
         loss, parts = loss_fn(net, batches.get(index, aug, augment_config), weights, config, device, run.mean)
         opt.zero_grad()
@@ -334,6 +355,16 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     return result
 
 
+def parse_mix(text: str | None) -> tuple[float, ...]:
+    """`--mix 1,1` as (1.0, 1.0); a one-line ValueError naming the flag otherwise."""
+    if not text:
+        return ()
+    try:
+        return tuple(float(w) for w in text.split(","))
+    except ValueError:
+        raise ValueError(f"--mix: comma-separated numbers, got {text!r}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = command_parser(__doc__, prog="python -m grounding.train", epilog=1)
     ap.add_argument("--model", default="ootamp", choices=tuple(model_classes()))
@@ -357,15 +388,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-augment", action="store_true", help="no colour / camera-turn augmentation")
     ap.add_argument("--object-colour", type=float, default=TrainConfig.object_colour, metavar="P",
                     help="probability that an object gets a colour of its own in a training batch (default 0)")
+    ap.add_argument("--mix", metavar="W1,W2,...", help="with comma-separated --data: each cache's share of a batch "
+                    "(e.g. 1,1 for half and half; default: by size)")
     ap.add_argument("--threads", type=int, help="torch threads (default: every core)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     try:
         overrides = json.loads(args.config)
+        mix = parse_mix(args.mix)
         result = train(args.model, args.data, args.out, args.val, args.minutes,
                        TrainConfig(batch=args.batch, balance=not args.natural, seed=args.seed,
                                    val_fraction=args.val_fraction, augment=not args.no_augment,
-                                   object_colour=args.object_colour, eval_every=args.eval_every), overrides,
+                                   object_colour=args.object_colour, eval_every=args.eval_every, mix=mix), overrides,
                        args.resume, not args.no_progress, args.max_steps, args.threads, args.init)
     except (DatasetError, ValueError, TypeError) as err:
         return fail(err)

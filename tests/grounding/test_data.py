@@ -104,3 +104,21 @@ def test_cli_errors_name_the_problem(dataset, tmp_path, capsys):
     assert main([str(dataset), "--out", str(tmp_path / "c"), "--cameras", "front,left_shoulder", "--no-progress"]) == 2
     assert "no camera left_shoulder" in capsys.readouterr().err
     assert main([str(tmp_path / "nothing"), "--out", str(tmp_path / "d")]) == 2
+
+
+def test_mix_gives_each_cache_its_share_of_the_draws():
+    from types import SimpleNamespace
+
+    from grounding.train.trainer import draw_weights, parse_mix
+    small, large = list(range(100)), list(range(900))
+    cache = SimpleNamespace(parts=[small, large], path="a,b")
+    pool = np.setdiff1d(np.arange(1000), np.arange(0, 1000, 10))   # held-out observations are not drawn
+    p = draw_weights(cache, pool, parse_mix("1,1"))
+    assert p.shape == pool.shape and abs(p.sum() - 1) < 1e-12
+    draws = np.random.default_rng(0).choice(pool, 20000, p=p)
+    assert abs((draws < 100).mean() - 0.5) < 0.02                  # half from the small cache, by its size 10%
+    assert draw_weights(cache, pool, ()) is None
+    with pytest.raises(ValueError, match="3 shares for 2 caches"):
+        draw_weights(cache, pool, (1, 1, 1))
+    with pytest.raises(ValueError, match="--mix"):
+        parse_mix("1,x")
