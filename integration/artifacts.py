@@ -81,6 +81,8 @@ class Printer:
         elif kind == "inspection":
             seen = ", ".join(f"{a} {p:.2f} -> {e['after'][a]:.2f}" for a, p in e["atoms"].items()) if e.get("after") else ""
             self.p(f"  inspect {' '.join(e['objects'])}: {e['what']}" + (f" ({e['seconds']:.1f} s): {seen}" if seen else ""))
+        elif kind == "unconfirmed":
+            self.p(f"  goal believed, not seen: the reading says {e['reading']}")
         elif kind == "repair":
             self.p(f"  repair: state {e['rank']} ({' '.join(e['flipped'])}) {'has a plan' if e['solved'] else 'has none'}")
         elif kind == "plan":

@@ -258,6 +258,24 @@ class Belief:
     def probability(self, atom: Atom) -> float:
         return float(self.p[self.index[atom]])
 
+    def visible(self, atom: Atom, view: str = "scene") -> bool:
+        """Whether a reading from `view` says anything of `atom`: its fitted weight is above 0 and
+        the belief does not hold it hidden (inside a closed container)."""
+        if atom not in self.index:
+            return False
+        w = self.model.weight(view, atom.name, self._last_type(atom))
+        return w > 0.0 and atom not in self.hidden()
+
+    def states_given(self, fixed: Mapping[Atom, bool], k: int = 1) -> list[State]:
+        """`states(k)` with the atoms of `fixed` set to their values (what a reading saw)."""
+        keep = self.p.copy()
+        try:
+            for a, value in fixed.items():
+                self.p[self.index[a]] = 1.0 - FLOOR if value else FLOOR
+            return self.states(k)
+        finally:
+            self.p = keep
+
     def probabilities(self) -> dict[Atom, float]:
         return {a: float(p) for a, p in zip(self.atoms, self.p)}
 

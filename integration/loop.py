@@ -14,9 +14,13 @@ when its probability is at least `threshold`). With one (`integration.belief`), 
 fused into a belief carried across the episode: each executed action is predicted through its
 PDDL effects, the state planned from and monitored against is the belief's most likely
 consistent one, and where that state has no plan the next likeliest (up to `k_best`) are tried.
-With an inspection config as well (`integration.inspection`), an atom that the next action or the
-goal depends on and that the belief doubts sends the wrist camera over the objects it names
-before acting and before a replan, and the grounder grounds again from there. At the end the simulator's own symbolic state (`true_atoms`)
+With a belief the goal also has to be seen before the loop stops: a goal literal that the latest
+reading can see (`Belief.visible`) and reads the other way leaves the goal unconfirmed, and the loop
+replans from the likeliest consistent state with the reading's values for those literals
+(`goal_unconfirmed` when the budget is spent). With an inspection config as well
+(`integration.inspection`), an atom that the next action or the goal depends on and that the
+belief doubts sends the wrist camera over the objects it names before acting and before a replan,
+and the grounder grounds again from there. At the end the simulator's own symbolic state (`true_atoms`)
 scores the episode: a goal the grounding believes reached but the simulator does not is a
 *false success*. Everything the loop does is an event (a dict) handed to `on_event`: the
 terminal printer, the JSON-lines log and the storyboard are listeners.
@@ -142,6 +146,7 @@ class Episode:
             from integration.inspection import Inspector
             self.inspector = Inspector(world, inspection, seed)
         self._inspected = 0                  # inspections since the last decision
+        self._reading: tuple[str, frozenset[Atom]] = ("scene", frozenset())   # the latest reading's view, atoms
 
     # --- events --------------------------------------------------------------------------------
     def emit(self, event: str, **data) -> None:
@@ -156,8 +161,10 @@ class Episode:
         obs = self.world.observe() if self.grounder.needs_observation else None
         probs = self.grounder.ground(obs, self.objects, self.references)
         extra = {}
+        seen = frozenset(a for a, p in probs.items() if p >= self.config.threshold)
+        self._reading = (view, seen)
         if self.belief is None:
-            state = frozenset(a for a, p in probs.items() if p >= self.config.threshold)
+            state = seen
         else:
             fused = self.belief.update(probs, view)
             offered = self.belief.states(self.config.k_best)
@@ -242,6 +249,15 @@ class Episode:
             if plan is not None:
                 return plan, other
         return None, state
+
+    def unconfirmed(self) -> dict[Atom, bool]:
+        """The goal literals the latest reading sees the other way (atom -> the reading's value);
+        always empty without a belief, where the reading is the state."""
+        if self.belief is None:
+            return {}
+        view, seen = self._reading
+        return {g.atom: g.atom in seen for g in self.goal
+                if not g.holds(seen) and self.belief.visible(g.atom, view)}
 
     def _predict(self, state: frozenset[Atom], plan: Sequence[Action]) -> frozenset[tuple] | None:
         """The state after `plan` from `state` (tuples), or None when some step is not applicable."""
@@ -329,8 +345,22 @@ class Episode:
         try:
             while True:
                 if holds(self.goal, state):
-                    r.believed = True
-                    break
+                    unseen = self.unconfirmed()
+                    if not unseen:
+                        r.believed = True
+                        break
+                    what = " ".join(f"{'' if v else '-'}{a}" for a, v in sorted(unseen.items(), key=str))
+                    self.emit("unconfirmed", reading=what,
+                              belief={str(a): round(self.belief.probability(a), 4) for a in unseen})
+                    if r.replans >= c.replans:
+                        r.reason = f"the goal is believed but the reading sees {what} (replanning budget {c.replans} spent)"
+                        r.cause = "goal_unconfirmed"
+                        break
+                    r.replans += 1
+                    self.emit("replan", count=r.replans, budget=c.replans, reason=f"the goal is not seen: {what}")
+                    offered = self.belief.states_given(unseen, self.config.k_best)
+                    state, self._alternatives = offered[0].atoms, [o.atoms for o in offered[1:]]
+                    self._state, plan = state, None
                 if plan is None:
                     plan, state = self.plan_or_repair(state)
                     if plan is None:
@@ -343,8 +373,7 @@ class Episode:
                 if self.inspect(action):                       # doubt that matters, seen again
                     state = self._state
                     if holds(self.goal, state):
-                        r.believed = True
-                        break
+                        continue                               # stop there, once the goal is seen
                     if not self._reaches_goal(state, plan):
                         plan = None
                         continue
@@ -371,8 +400,7 @@ class Episode:
                     _, go_on = self.monitor(state, None, after, rest)
                 state = after
                 if holds(self.goal, state):
-                    r.believed = True
-                    break
+                    continue                                   # stop there, once the goal is seen
                 if go_on:
                     plan = rest
                     continue

@@ -179,6 +179,8 @@ def log_sections(events: list[dict]) -> list[dict]:
             other.append([e["sim_time"], f"replan {e['count']}/{e['budget']}", e["reason"]])
         elif kind == "disturbance":
             other.append([e["sim_time"], "disturbance", e["what"]])
+        elif kind == "unconfirmed":
+            other.append([e["sim_time"], "goal not seen", f"the reading says {e['reading']}"])
         elif kind == "repair":
             other.append([e["sim_time"], f"repair (state {e['rank']})",
                           f"{' '.join(e['flipped'])}: {'a plan' if e['solved'] else 'no plan'}"])

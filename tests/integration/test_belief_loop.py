@@ -166,3 +166,42 @@ def test_an_inspection_with_something_in_the_hand_keeps_its_tilt_and_what_it_hol
     assert moved == looks and bool(poses) == looks, what
     assert np.allclose(world.ee_pose().rotation().matrix()[2], tilt, atol=0.05), what
     assert Atom("holding", pick.args[0]) in grounder_truth(world)   # still held
+
+
+def goal_reading_misread(task_name, seed, replans):
+    """An episode whose belief reaches the goal while the last reading sees one goal atom unmet."""
+    task = get_task(task_name)
+    scene = task.scene(seed)
+    goal = [g.atom for g in task.goal(scene) if not g.negated]
+    plan_len = len(task.solution(scene))
+    misread = {plan_len: {goal[-1]: 0.3}}          # right after the plan's last action
+    world = settled_world(scene)
+    events = []
+    ep = Episode(world, task.name, task.goal(scene), task.objects(scene), Unsure(world, misread=misread),
+                 ExpertExecutor(seed), LoopConfig(replans=replans), seed=seed, on_event=events.append,
+                 belief=BeliefModel())
+    return ep, events, goal[-1]
+
+
+def test_a_goal_the_belief_reaches_but_the_reading_does_not_see_is_acted_on_again_not_declared():
+    ep, events, atom = goal_reading_misread("pick_and_lift", 0, replans=2)
+    r = ep.run()
+    unseen = [e for e in events if e["event"] == "unconfirmed"]
+    assert len(unseen) == 1 and unseen[0]["reading"] == f"-{atom}" and unseen[0]["belief"][str(atom)] > 0.5
+    assert r.success and r.replans == 1 and r.actions > len(r.plans[0]), r.reason   # replanned, acted, then seen
+    # with no budget left the episode ends unconfirmed: not a success, and not a false one either
+    ep, events, atom = goal_reading_misread("pick_and_lift", 0, replans=0)
+    r = ep.run()
+    assert not r.success and not r.believed and not r.false_success and r.cause == "goal_unconfirmed", r.reason
+    assert str(atom) in r.reason
+
+
+def test_a_goal_atom_the_reading_cannot_see_rests_on_the_belief():
+    ep, _, atom = goal_reading_misread("pick_and_lift", 0, replans=0)
+    ep.ground()                                     # the start: the goal's atoms read unmet
+    assert atom in ep.unconfirmed() and ep.belief.visible(atom)
+    blind = f"scene/{atom.name}:{ep.objects[atom.args[-1]]}"
+    ep.belief.model = BeliefModel(weights={blind: 0.0})
+    assert not ep.belief.visible(atom) and atom not in ep.unconfirmed()
+    ep.belief = None                                # without a belief the reading is the state: nothing to confirm
+    assert ep.unconfirmed() == {}
