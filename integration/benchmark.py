@@ -350,9 +350,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--disturb", metavar="after=K")
     add_pool_flags(ap, workers=2)
     ap.add_argument("--out", required=True)
-    ap.add_argument("--belief", metavar="FILE", help="fuse readings into a belief with this fitted model "
-                    "(integration.belief; the mode's name gets +belief)")
-    ap.add_argument("--inspect", action="store_true", help="with --belief: inspect doubts that matter "
+    ap.add_argument("--belief", metavar="FILE|none", help="fuse readings into a belief with this fitted model "
+                    "(integration.belief; default with learned grounding: integration/belief.json; none: grounding "
+                    "from scratch); the mode's name gets +belief")
+    ap.add_argument("--inspect", action="store_true", help="with a belief: inspect doubts that matter "
                     "(integration.inspection; the mode's name gets +inspect)")
     ap.add_argument("--logs", action="store_true", help="also keep each episode's log.jsonl and storyboard.png")
     ap.add_argument("--record-truth", action="store_true",
@@ -367,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--publish", metavar="DIR", help="also copy the report (results.md/.json, PNGs) into DIR, "
                     "e.g. docs/integration_benchmark")
     args = ap.parse_args(argv)
-    from integration.episode import BadInput, EpisodeSpec, check_modes, quiet_drake
+    from integration.episode import BadInput, EpisodeSpec, belief_file, check_modes, quiet_drake
     from integration.run_task import parse_disturb
     quiet_drake()
     out = Path(args.out)
@@ -400,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
     if clash:
         print(f"error: benchmark seeds {sorted(clash)[:5]} are dataset seeds", file=sys.stderr)
         return 2
-    mode = mode_name(args.grounding, args.policy, args.replans, disturb, args.belief is not None, args.inspect)
+    mode = mode_name(args.grounding, args.policy, args.replans, disturb, belief_file(spec) is not None, args.inspect)
     logs = args.logs or args.record_truth
     from common.files import atomic_write_text
     command = "python -m integration.benchmark " + " ".join(

@@ -51,8 +51,9 @@ class EpisodeSpec:
     locator_checkpoint: str | None = None     # the grounder that places its arguments (policy.learned; default:
                                               # the learned grounding's, else the committed grounder when there is
                                               # one; "none": the policy encoder's own positions)
-    belief: str | None = None                 # a fitted belief model (integration.belief; None: each reading
-                                              # stands alone)
+    belief: str | None = None                 # a fitted belief model (integration.belief; default: the committed
+                                              # one with learned grounding, none with oracle; "none": each
+                                              # reading stands alone)
     inspect: bool = False                     # with a belief: inspect doubts that matter (integration.inspection)
 
 
@@ -181,15 +182,27 @@ def locator_checkpoint(spec: EpisodeSpec) -> Path | None:
                                "a grounder, made by python -m grounding.train", "lets the policy place the arguments itself")
 
 
+BELIEF = Path(__file__).with_name("belief.json")     # the committed belief model (integration.fit_belief)
+
+
+def belief_file(spec: EpisodeSpec) -> Path | None:
+    """The belief model `spec`'s episodes fuse readings with: its own, else the committed one with
+    learned grounding (oracle readings need none); None for "none"."""
+    if spec.belief is None:
+        return BELIEF if spec.grounding == "learned" else None
+    return None if spec.belief == "none" else Path(spec.belief)
+
+
 def belief_model(spec: EpisodeSpec):
     """The episode's `integration.belief.BeliefModel` (None without one); BadInput naming the file."""
-    if spec.belief is None:
+    path = belief_file(spec)
+    if path is None:
         return None
     from integration.belief import BeliefModel
-    if not Path(spec.belief).is_file():
-        raise BadInput(f"--belief {spec.belief}: no such file (made by python -m integration.fit_belief)")
+    if not path.is_file():
+        raise BadInput(f"--belief {path}: no such file (made by python -m integration.fit_belief)")
     try:
-        return BeliefModel.load(spec.belief)
+        return BeliefModel.load(path)
     except ValueError as err:
         raise BadInput(f"--belief {err}") from None
 
@@ -206,7 +219,8 @@ def learned_checkpoints(spec: EpisodeSpec) -> list[Path]:
 
 def used_files(spec: EpisodeSpec) -> list[Path]:
     """Every file an episode of `spec` runs with: its checkpoints and its belief model."""
-    return learned_checkpoints(spec) + ([Path(spec.belief)] if spec.belief else [])
+    belief = belief_file(spec)
+    return learned_checkpoints(spec) + ([belief] if belief else [])
 
 
 def check_modes(spec: EpisodeSpec) -> None:
@@ -217,8 +231,9 @@ def check_modes(spec: EpisodeSpec) -> None:
         raise BadInput(f"--policy {spec.policy!r}: choose from {', '.join(POLICIES)}")
     paths = learned_checkpoints(spec)
     belief_model(spec)
-    if spec.inspect and spec.belief is None:
-        raise BadInput("--inspect needs --belief (an inspection looks at what the belief doubts)")
+    if spec.inspect and belief_file(spec) is None:
+        raise BadInput("--inspect needs a belief (an inspection looks at what the belief doubts): learned "
+                       "grounding's default, or --belief FILE")
     from common.checkpoints import CheckpointError, verify
     for path in paths:
         if path is not None:

@@ -60,12 +60,15 @@ def spec_of(episode: dict, mode: str) -> dict | None:
 
     from integration.benchmark import SPEC_KEYS
     if episode.get("spec"):
-        return {k: episode["spec"].get(k) for k in SPEC_KEYS}
+        spec = {k: episode["spec"].get(k) for k in SPEC_KEYS}
+        if "+belief" not in mode:          # a mode without a belief ran from scratch, whatever today's default
+            spec["belief"] = "none"
+        return spec
     m = re.fullmatch(r"(\w+)\+(\w+)(\+belief)?(\+inspect)?_replans(\d+)(?:_disturb(\d+))?", mode)
     if m is None or m.group(3):
         return None
     return {"grounding": m.group(1), "policy": m.group(2), "replans": int(m.group(5)),
-            "disturb": int(m.group(6)) if m.group(6) else None, "belief": None, "inspect": False}
+            "disturb": int(m.group(6)) if m.group(6) else None, "belief": "none", "inspect": False}
 
 
 def to_record(out: Path) -> list[dict]:

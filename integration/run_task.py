@@ -61,11 +61,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the grounder that places the learned policy's arguments, shown the whole scene (policy.learned; "
                           "default: the learned grounding's checkpoint, else grounding/checkpoints/grounder.safetensors; "
                           "none: the policy's own encoder)")
-    how.add_argument("--belief", metavar="FILE",
+    how.add_argument("--belief", metavar="FILE|none",
                      help="fuse readings into a belief carried across the episode, with this fitted model "
-                          "(integration.belief; default: each reading stands alone)")
+                          "(integration.belief; default with learned grounding: integration/belief.json; none: "
+                          "each reading stands alone, grounding from scratch)")
     how.add_argument("--inspect", action="store_true",
-                     help="with --belief: move the wrist camera over doubted atoms that the next action or the goal "
+                     help="with a belief: move the wrist camera over doubted atoms that the next action or the goal "
                           "needs, and ground again (integration.inspection)")
     how.add_argument("--replans", type=int, default=LoopConfig.replans, help=f"replanning budget (default {LoopConfig.replans})")
     how.add_argument("--disturb", metavar="after=K", help="after the K-th successful action, move a random "

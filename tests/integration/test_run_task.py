@@ -83,7 +83,7 @@ def test_unreachable_goal_is_a_clear_no_plan_failure(capsys):
     (["--policy", "learned", "--fine-checkpoint", "no/such.safetensors"], "--fine-checkpoint no/such.safetensors"),
     (["--policy", "learned", "--locator-checkpoint", "no/such.safetensors"], "--locator-checkpoint no/such.safetensors"),
     (["--belief", "no/such.json"], "--belief no/such.json: no such file"),
-    (["--inspect"], "--inspect needs --belief"),
+    (["--grounding", "oracle", "--inspect"], "--inspect needs a belief"),
 ])
 def test_bad_input_exits_2_with_a_message(args, message):
     out = run(*args, timeout=120)
@@ -181,3 +181,14 @@ def test_the_committed_learned_policy_runs_a_task_through_the_loop(capsys):
         wins += result["success"]
         reasons.append(result.get("reason"))
     assert wins >= 2, reasons
+
+
+def test_learned_grounding_fuses_with_the_committed_belief_unless_told_none():
+    from integration.benchmark import mode_name
+    from integration.episode import BELIEF, EpisodeSpec, belief_file, belief_model, used_files
+    learned = EpisodeSpec(grounding="learned", policy="learned")
+    assert belief_file(learned) == BELIEF and BELIEF in used_files(learned) and belief_model(learned) is not None
+    assert belief_file(EpisodeSpec(grounding="learned", belief="none")) is None
+    assert belief_file(EpisodeSpec(grounding="oracle")) is None               # oracle readings need none
+    assert belief_file(EpisodeSpec(grounding="oracle", belief=str(BELIEF))) == BELIEF
+    assert mode_name("learned", "learned", 3, None, belief_file(learned) is not None) == "learned+learned+belief_replans3"
