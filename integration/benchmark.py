@@ -49,8 +49,9 @@ REPORT_FILES = ("results.md", "results.json", "success.png", "success_after_k.pn
 
 
 def mode_name(grounding: str, policy: str, replans: int, disturb: int | None, belief: bool = False,
-              inspect: bool = False) -> str:
-    return (f"{grounding}+{policy}" + ("+belief" * belief) + ("+inspect" * inspect) + f"_replans{replans}"
+              inspect: bool = False, see_goal: bool = True) -> str:
+    return (f"{grounding}+{policy}" + ("+belief" * belief) + ("+inspect" * inspect)
+            + ("+stop-on-belief" * (belief and not see_goal)) + f"_replans{replans}"
             + (f"_disturb{disturb}" if disturb else ""))
 
 
@@ -116,7 +117,7 @@ def check_range(split: str, tasks: list[str], seeds: list[int], out: Path) -> No
                              f"a {split} run needs another --out")
 
 
-SPEC_KEYS = ("grounding", "policy", "replans", "disturb", "belief", "inspect")
+SPEC_KEYS = ("grounding", "policy", "replans", "disturb", "belief", "inspect", "see_goal")
 """What a mode runs with, beside (task, seed): each episode file keeps them as its "spec", so that
 the episode can run again (`integration.report` reruns failures with a recording)."""
 
@@ -128,7 +129,7 @@ def episode_config(job: dict):
     spec = EpisodeSpec(task=job["task"], seed=job["seed"], grounding=job["grounding"], policy=job["policy"],
                        belief=job.get("belief"), inspect=job.get("inspect", False))
     config = LoopConfig(replans=job["replans"], disturb_after=job["disturb"], seed=job["seed"],
-                        record_truth=job.get("record_truth", False))
+                        record_truth=job.get("record_truth", False), see_goal=job.get("see_goal", True))
     return spec, config
 
 
@@ -355,6 +356,9 @@ def main(argv: list[str] | None = None) -> int:
                     "from scratch); the mode's name gets +belief")
     ap.add_argument("--inspect", action="store_true", help="with a belief: inspect doubts that matter "
                     "(integration.inspection; the mode's name gets +inspect)")
+    ap.add_argument("--stop-on-belief", action="store_true", help="with a belief: stop once the belief's likeliest "
+                    "state holds the goal, unseen by the latest reading (an ablation; the mode's name gets "
+                    "+stop-on-belief)")
     ap.add_argument("--logs", action="store_true", help="also keep each episode's log.jsonl and storyboard.png")
     ap.add_argument("--record-truth", action="store_true",
                     help="fit range only: each grounding's true atoms in the logs (implies --logs), what "
@@ -401,7 +405,8 @@ def main(argv: list[str] | None = None) -> int:
     if clash:
         print(f"error: benchmark seeds {sorted(clash)[:5]} are dataset seeds", file=sys.stderr)
         return 2
-    mode = mode_name(args.grounding, args.policy, args.replans, disturb, belief_file(spec) is not None, args.inspect)
+    mode = mode_name(args.grounding, args.policy, args.replans, disturb, belief_file(spec) is not None, args.inspect,
+                     not args.stop_on_belief)
     logs = args.logs or args.record_truth
     from common.files import atomic_write_text
     command = "python -m integration.benchmark " + " ".join(
@@ -422,7 +427,8 @@ def main(argv: list[str] | None = None) -> int:
             jobs.append({"task": task, "seed": seed, "grounding": args.grounding, "policy": args.policy,
                          "replans": args.replans, "disturb": disturb, "mode": mode, "path": str(path), "range": args.range,
                          "logs": str(out / "logs" / mode / task / str(seed)) if logs else None,
-                         "belief": args.belief, "inspect": args.inspect, "record_truth": args.record_truth})
+                         "belief": args.belief, "inspect": args.inspect, "see_goal": not args.stop_on_belief,
+                         "record_truth": args.record_truth})
     done = len(tasks) * len(seeds) - len(jobs)
     where = f"Ray at {args.ray}" if args.ray else f"{args.workers} workers"
     print(f"{mode}: {len(jobs)} episodes to run ({done} already done), {where}", flush=True)

@@ -52,6 +52,8 @@ class LoopConfig:
     replans: int = 3                    # replanning budget of an episode
     threshold: float = 0.5              # without a belief: an atom holds when its probability is at least this
     k_best: int = 5                     # with a belief: the likeliest consistent states tried for a plan
+    see_goal: bool = True               # with a belief: stop only once the latest reading sees the goal
+                                        # (False, an ablation: on the belief's state alone)
     optimal_time_limit: float = 2.0     # s for A* LM-cut; past it, lama-first plans
     fallback_time_limit: float = 30.0   # s for lama-first
     disturb_after: int | None = None    # disturb the world right after the K-th successful action
@@ -253,7 +255,7 @@ class Episode:
     def unconfirmed(self) -> dict[Atom, bool]:
         """The goal literals the latest reading sees the other way (atom -> the reading's value);
         always empty without a belief, where the reading is the state."""
-        if self.belief is None:
+        if self.belief is None or not self.config.see_goal:
             return {}
         view, seen = self._reading
         return {g.atom: g.atom in seen for g in self.goal

@@ -63,12 +63,13 @@ def spec_of(episode: dict, mode: str) -> dict | None:
         spec = {k: episode["spec"].get(k) for k in SPEC_KEYS}
         if "+belief" not in mode:          # a mode without a belief ran from scratch, whatever today's default
             spec["belief"] = "none"
+        spec["see_goal"] = "+stop-on-belief" not in mode
         return spec
     m = re.fullmatch(r"(\w+)\+(\w+)(\+belief)?(\+inspect)?_replans(\d+)(?:_disturb(\d+))?", mode)
     if m is None or m.group(3):
         return None
     return {"grounding": m.group(1), "policy": m.group(2), "replans": int(m.group(5)),
-            "disturb": int(m.group(6)) if m.group(6) else None, "belief": "none", "inspect": False}
+            "disturb": int(m.group(6)) if m.group(6) else None, "belief": "none", "inspect": False, "see_goal": True}
 
 
 def to_record(out: Path) -> list[dict]:

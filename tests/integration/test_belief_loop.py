@@ -205,3 +205,11 @@ def test_a_goal_atom_the_reading_cannot_see_rests_on_the_belief():
     assert not ep.belief.visible(atom) and atom not in ep.unconfirmed()
     ep.belief = None                                # without a belief the reading is the state: nothing to confirm
     assert ep.unconfirmed() == {}
+
+
+def test_stopping_on_the_belief_alone_is_the_ablation_that_declares_the_unseen_goal():
+    from dataclasses import replace
+    ep, events, atom = goal_reading_misread("pick_and_lift", 0, replans=0)
+    ep.config = replace(ep.config, see_goal=False)
+    r = ep.run()
+    assert r.believed and r.success and not any(e["event"] == "unconfirmed" for e in events), r.reason

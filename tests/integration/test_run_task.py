@@ -192,3 +192,5 @@ def test_learned_grounding_fuses_with_the_committed_belief_unless_told_none():
     assert belief_file(EpisodeSpec(grounding="oracle")) is None               # oracle readings need none
     assert belief_file(EpisodeSpec(grounding="oracle", belief=str(BELIEF))) == BELIEF
     assert mode_name("learned", "learned", 3, None, belief_file(learned) is not None) == "learned+learned+belief_replans3"
+    assert mode_name("learned", "learned", 3, None, True, see_goal=False) == "learned+learned+belief+stop-on-belief_replans3"
+    assert mode_name("learned", "learned", 3, None, False, see_goal=False) == "learned+learned_replans3"
