@@ -3,8 +3,9 @@
     python benchmarks/generation_profile.py [--episodes 1] [--label NAME] [--out docs/generation_profile.md]
 
 Each episode is `sim.generate`'s (the same seed, attempts and file), made in this process pinned to
-one core with one thread for torch, OpenMP and Mesa's rasteriser. Phases are exclusive (a phase
-called inside another counts once, in the inner one):
+one core with one thread for torch, OpenMP and Mesa's rasteriser. Phases are timed in CPU seconds of
+this process (what one dedicated core spends: other processes on a shared machine leave it alone),
+and exclusive (a phase called inside another counts once, in the inner one):
 
 - world building: `World.reset` (the plant, the scene's models, the cameras);
 - physics: `World.step` (Drake's simulator, the joint command included);
@@ -14,7 +15,7 @@ called inside another counts once, in the inner one):
 - symbolic planning: `sim.tasks.plan_for`;
 - references: `canonical_views`;
 - writing: `write_episode` (HDF5, compressed);
-- other: the rest of the episode's wall time (the expert's own Python, observations' copies).
+- other: the rest of the episode's CPU time (the expert's own Python, observations' copies).
 
 Each run is kept in OUT's JSON beside it under `--label` (a later run with another label is a
 column beside it), and the Markdown table is rewritten from all of them.
@@ -41,7 +42,7 @@ PHASES = ("world building", "physics", "rendering", "true state", "motion planni
 
 
 class PhaseClock:
-    """Exclusive wall time per phase: wrapped callables push their phase; time spent in a nested
+    """Exclusive CPU time per phase: wrapped callables push their phase; time spent in a nested
     wrapped call is taken from the caller's phase and given to the callee's."""
 
     def __init__(self):
@@ -53,12 +54,12 @@ class PhaseClock:
 
         @functools.wraps(fn)
         def timed(*args, **kwargs):
-            self.stack.append([phase, time.perf_counter(), 0.0])
+            self.stack.append([phase, time.process_time(), 0.0])
             try:
                 return fn(*args, **kwargs)
             finally:
                 ph, t0, child = self.stack.pop()
-                total = time.perf_counter() - t0
+                total = time.process_time() - t0
                 self.seconds[ph] += total - child
                 if self.stack:
                     self.stack[-1][2] += total
@@ -92,15 +93,16 @@ def profile(episodes: int) -> dict:
     from sim.tasks import task_names
     clock = instrument()
     config = GenerationConfig()
-    rows, wall = [], 0.0
+    rows, wall, cpu = [], 0.0, 0.0
     with tempfile.TemporaryDirectory() as tmp:
         for task in task_names():
             for i in range(episodes):
                 before = dict(clock.seconds)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 entry = run_job(Job("train", task, i, 0, f"{tmp}/{task}_{i}.h5", config))
-                seconds = time.perf_counter() - t0
-                wall += seconds
+                seconds = time.process_time() - c0
+                wall += time.perf_counter() - t0
+                cpu += seconds
                 phases = {p: clock.seconds[p] - before[p] for p in PHASES}
                 phases["other"] = seconds - sum(phases.values())
                 rows.append({"task": task, "index": i, "status": entry["status"], "attempts": 1 + len(entry["failures"]),
@@ -108,9 +110,9 @@ def profile(episodes: int) -> dict:
                 print(f"{task} {i}: {entry['status']} {seconds:.1f} s", flush=True)
     ok = [r for r in rows if r["status"] == "ok"]
     total = {p: float(np.sum([r["phases"][p] for r in rows])) for p in PHASES}
-    total["other"] = wall - sum(v for k, v in total.items() if k != "other")
-    return {"episodes": len(ok), "attempts": sum(r["attempts"] for r in rows), "wall": wall,
-            "per_episode": wall / max(1, len(ok)), "phases": total, "rows": rows,
+    total["other"] = cpu - sum(v for k, v in total.items() if k != "other")
+    return {"episodes": len(ok), "attempts": sum(r["attempts"] for r in rows), "cpu": cpu, "wall": wall,
+            "per_episode": cpu / max(1, len(ok)), "phases": total, "rows": rows,
             "machine": f"{platform.node()} ({os.cpu_count()} CPUs), load {os.getloadavg()[0]:.1f} at start"}
 
 
@@ -119,16 +121,18 @@ def table(runs: dict) -> str:
     lines = ["# Where a demonstration's time goes", "",
              "`python benchmarks/generation_profile.py --label NAME`: the eleven tasks' first training episode "
              "each (`sim.generate`'s seeds, failed attempts included), one process pinned to one core, one thread. "
-             "Seconds per saved episode, by phase (exclusive):", "",
+             "CPU seconds per saved episode, by phase (exclusive):", "",
              "| phase | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for p in PHASES:
         cells = []
         for lab in labels:
             r = runs[lab]
             s = r["phases"][p] / max(1, r["episodes"])
-            cells.append(f"{s:.2f} ({100 * r['phases'][p] / r['wall']:.0f}%)")
+            cells.append(f"{s:.2f} ({100 * r['phases'][p] / r['cpu']:.0f}%)")
         lines.append(f"| {p} | " + " | ".join(cells) + " |")
     lines.append("| **an episode** | " + " | ".join(f"**{runs[lab]['per_episode']:.2f}**" for lab in labels) + " |")
+    lines.append("| wall s an episode (on a shared machine) | " + " | ".join(
+        f"{runs[lab]['wall'] / max(1, runs[lab]['episodes']):.2f}" for lab in labels) + " |")
     lines.append("| episodes saved / attempts | " + " | ".join(f"{runs[lab]['episodes']} / {runs[lab]['attempts']}"
                                                           for lab in labels) + " |")
     lines += ["", "Machines: " + "; ".join(f"{lab}: {runs[lab]['machine']}" for lab in labels), ""]

@@ -267,14 +267,9 @@ class Belief:
         return w > 0.0 and atom not in self.hidden()
 
     def states_given(self, fixed: Mapping[Atom, bool], k: int = 1) -> list[State]:
-        """`states(k)` with the atoms of `fixed` set to their values (what a reading saw)."""
-        keep = self.p.copy()
-        try:
-            for a, value in fixed.items():
-                self.p[self.index[a]] = 1.0 - FLOOR if value else FLOOR
-            return self.states(k)
-        finally:
-            self.p = keep
+        """The `k` most likely consistent states in which each atom of `fixed` has its value (what a
+        reading saw); fewer, or none, when fewer consistent states have them."""
+        return self.states(k, fixed=fixed)
 
     def probabilities(self) -> dict[Atom, float]:
         return {a: float(p) for a, p in zip(self.atoms, self.p)}
@@ -284,26 +279,37 @@ class Belief:
         return {a: float(p) for a, p in zip(self.atoms, self.p) if low <= p <= high}
 
     # --- consistent states -----------------------------------------------------------------------
-    def states(self, k: int = 1, max_expansions: int = 20000) -> list[State]:
+    def states(self, k: int = 1, max_expansions: int = 20000, fixed: Mapping[Atom, bool] | None = None) -> list[State]:
         """The `k` most likely states that keep the domain's structure, best first (fewer when
-        there are fewer). Exact unless the walk of the supports' assignments passes
-        `max_expansions` (then the best found)."""
+        there are fewer), each with the values of `fixed` (atom -> value; none: any). Exact unless
+        the walk of the supports' assignments passes `max_expansions` (then the best found)."""
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
+        fixed = dict(fixed or {})
+        if any(fixed.get(a) for a in self.forced_false):
+            return []
         L1, L0 = np.log(self.p), np.log1p(-self.p)
         ix = self.index
         const = float(sum(L0[ix[a]] for a in self.forced_false))
+
+        def allowed(a: Atom | None, value: bool = True) -> bool:
+            return a is None or fixed.get(a, value) == value
         # variables of the supports: a movable object's option, a handled fixture's holding
         variables = []             # (name, [(unary score, atoms set true, held object or None)] best first)
         for x in self.movable:
             base = sum(L0[ix[a]] for a in self.options[x])
-            opts = [(base - L0[ix[a]] + L1[ix[a]], a) for a in self.options[x]]
+            opts = [(base - L0[ix[a]] + L1[ix[a]], a) for a in self.options[x]
+                    if allowed(a) and all(allowed(b, False) for b in self.options[x] if b != a)]
+            if not opts:
+                return []
             variables.append([(s, a, x if a.name == "holding" else None)
                               for s, a in sorted(opts, key=lambda t: -t[0])])
         for h in self.handled:
             i = ix[Atom("holding", h)]
-            opts = [(L1[i], Atom("holding", h), h), (L0[i], None, None)]
+            opts = [o for o in [(L1[i], Atom("holding", h), h), (L0[i], None, None)]
+                    if allowed(Atom("holding", h), o[1] is not None)]
             variables.append(sorted(opts, key=lambda t: -t[0]))
+        derived = {a: v for a, v in fixed.items() if a.name in ("clear", "free", "above", "empty")}
         names = sorted(self.objects)
         clear_ix = {y: ix[Atom("clear", y)] for y in names}
         free_i = ix[Atom("free")]
@@ -332,6 +338,9 @@ class Belief:
                 i = ix[a]
                 s += (L1[i] if a.name == "above" else L0[i]) - max(L1[i], L0[i])
             true |= {a for a in forced if a.name == "above"}
+            for a, v in derived.items():       # what the supports decide must agree with `fixed`
+                if (a.name in ("clear", "free") or a in forced) and (a in true) != v:
+                    return None
             return s, true, forced
 
         # a lazy best-first walk of the product of the variables' sorted options
@@ -368,7 +377,20 @@ class Belief:
             l1, l0 = l1_all[keep], l0_all[keep]
             on = l1 >= l0
             cost = np.abs(l1 - l0)
-            for flip_cost, flips in _cheapest_subsets(cost, k):
+            pinned = {}
+            for j, v in enumerate(free):           # a fixed free atom (or converse pair): its value, never flipped
+                values = {fixed[a] for a in v if a in fixed}
+                if len(values) > 1:
+                    return []                      # a converse pair fixed to two values: no such state
+                if values:
+                    pinned[j] = values.pop()
+            for j, value in pinned.items():
+                if on[j] != value:
+                    on[j] = value
+                    s -= cost[j]
+            movable = np.array([j for j in range(len(free)) if j not in pinned], int)
+            for flip_cost, sub in _cheapest_subsets(cost[movable], k):
+                flips = movable[list(sub)]
                 value = on.copy()
                 value[list(flips)] ^= True
                 atoms = set(true) | {a for v, t in zip(free, value) if t for a in v}

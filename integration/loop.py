@@ -354,13 +354,14 @@ class Episode:
                     what = " ".join(f"{'' if v else '-'}{a}" for a, v in sorted(unseen.items(), key=str))
                     self.emit("unconfirmed", reading=what,
                               belief={str(a): round(self.belief.probability(a), 4) for a in unseen})
-                    if r.replans >= c.replans:
-                        r.reason = f"the goal is believed but the reading sees {what} (replanning budget {c.replans} spent)"
+                    offered = self.belief.states_given(unseen, self.config.k_best)
+                    if r.replans >= c.replans or not offered:
+                        r.reason = (f"the goal is believed but the reading sees {what} ("
+                                    + (f"replanning budget {c.replans} spent)" if offered else "in no consistent state)"))
                         r.cause = "goal_unconfirmed"
                         break
                     r.replans += 1
                     self.emit("replan", count=r.replans, budget=c.replans, reason=f"the goal is not seen: {what}")
-                    offered = self.belief.states_given(unseen, self.config.k_best)
                     state, self._alternatives = offered[0].atoms, [o.atoms for o in offered[1:]]
                     self._state, plan = state, None
                 if plan is None:

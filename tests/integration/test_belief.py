@@ -162,3 +162,44 @@ def test_the_model_round_trips_and_refuses_bad_values(tmp_path):
     (tmp_path / "bad.json").write_text('{"format": "tampil-belief-model", "colour": 1}')
     with pytest.raises(ValueError, match="bad.json"):
         BeliefModel.load(tmp_path / "bad.json")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_states_given_keep_the_fixed_values_exactly_and_are_the_best_that_do(seed):
+    objects = {"block1": "block", "block2": "block", "bowl1": "bowl"}
+    b = Belief(objects)
+    rng = np.random.default_rng(seed)
+    b.update({a: float(rng.uniform(0.02, 0.98)) for a in b.atoms})
+    best = b.states(1)[0].atoms
+    # the best state's support of block1, read the other way, and a spatial atom and a clear one pinned too
+    support = next(a for a in b.options["block1"] if a in best)
+    spatial = Atom("left", "block1", "bowl1")
+    fixed = {support: False, spatial: spatial not in best, Atom("clear", "bowl1"): True}
+    given = b.states_given(fixed, 4)
+    assert given
+    for s in given:
+        assert consistent(s.atoms, objects) == []
+        assert all((a in s.atoms) == v for a, v in fixed.items())
+        direct = sum(np.log(b.probability(a)) if a in s.atoms else np.log1p(-b.probability(a)) for a in b.atoms)
+        assert s.log_prob == pytest.approx(direct, abs=1e-6)
+    # the same order as a belief sure of the fixed values (each a factor 1e6 against) offers
+    import copy
+    sure = copy.deepcopy(b)
+    for a, v in fixed.items():
+        sure.p[sure.index[a]] = 1 - 1e-6 if v else 1e-6
+    soft = sure.states(len(given))
+    assert all(all((a in s.atoms) == v for a, v in fixed.items()) for s in soft)
+    assert [s.atoms for s in given] == [s.atoms for s in soft]
+
+
+def test_a_support_read_away_from_where_the_belief_is_sure_still_moves_the_object():
+    """The belief near-certain that the steak is on the ground, the reading sure it is not: the state
+    given the reading puts it elsewhere, however unlikely (soft conditioning left it on the ground)."""
+    objects = {"steak1": "meat", "grill1": "grill"}
+    b = Belief(objects)
+    truth = {Atom("ground", "steak1"), Atom("free"), Atom("clear", "steak1"), Atom("clear", "grill1")}
+    b.update({a: (1 - 1e-4 if a in truth else 1e-4) for a in b.atoms})
+    b.update({a: (1 - 1e-4 if a in truth else 1e-4) for a in b.atoms})
+    given = b.states_given({Atom("ground", "steak1"): False}, 3)
+    assert given and all(Atom("ground", "steak1") not in s.atoms for s in given)
+    assert b.states_given({Atom("ground", "steak1"): True, Atom("holding", "steak1"): True}) == []
