@@ -310,6 +310,13 @@ class Belief:
                     if allowed(Atom("holding", h), o[1] is not None)]
             variables.append(sorted(opts, key=lambda t: -t[0]))
         derived = {a: v for a, v in fixed.items() if a.name in ("clear", "free", "above", "empty")}
+        pin = {}                                   # free variable -> its fixed value (never flipped)
+        for j, v in enumerate(self.free_vars):
+            values = {fixed[a] for a in v if a in fixed}
+            if len(values) > 1:
+                return []                          # a converse pair fixed to two values: no such state
+            if values:
+                pin[j] = values.pop()
         names = sorted(self.objects)
         clear_ix = {y: ix[Atom("clear", y)] for y in names}
         free_i = ix[Atom("free")]
@@ -377,13 +384,8 @@ class Belief:
             l1, l0 = l1_all[keep], l0_all[keep]
             on = l1 >= l0
             cost = np.abs(l1 - l0)
-            pinned = {}
-            for j, v in enumerate(free):           # a fixed free atom (or converse pair): its value, never flipped
-                values = {fixed[a] for a in v if a in fixed}
-                if len(values) > 1:
-                    return []                      # a converse pair fixed to two values: no such state
-                if values:
-                    pinned[j] = values.pop()
+            kept = np.flatnonzero(keep)            # free variable j of this state is self.free_vars[kept[j]]
+            pinned = {j: pin[i] for j, i in enumerate(kept) if i in pin}
             for j, value in pinned.items():
                 if on[j] != value:
                     on[j] = value

@@ -66,6 +66,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.eval_every: at least 1 step, got {self.eval_every}")
         if self.schedule not in ("cosine", "constant"):
             raise ValueError(f"TrainConfig.schedule: 'cosine' or 'constant', got {self.schedule!r}")
+        object.__setattr__(self, "mix", tuple(self.mix))       # a list when read back from a checkpoint's JSON
         if self.mix and (min(self.mix) < 0 or sum(self.mix) <= 0):
             raise ValueError(f"TrainConfig.mix: shares >= 0 with a positive sum, got {self.mix}")
 
@@ -237,10 +238,10 @@ def draw_weights(cache: FrameCache, pool: np.ndarray, mix: tuple[float, ...]) ->
     `mix[k]` of a batch (normalised; None: uniform, each part by its size)."""
     if not mix:
         return None
-    starts = [0] + [len(c) for c in getattr(cache, "parts", [cache])]
-    if len(mix) != len(starts) - 1:
-        raise ValueError(f"mix: {len(mix)} shares for {len(starts) - 1} caches in {cache.path}")
-    part = np.searchsorted(np.cumsum(starts)[1:], pool, side="right")
+    ends = np.cumsum([len(c) for c in getattr(cache, "parts", [cache])])
+    if len(mix) != len(ends):
+        raise ValueError(f"mix: {len(mix)} shares for {len(ends)} caches in {cache.path}")
+    part = np.searchsorted(ends, pool, side="right")
     counts = np.bincount(part, minlength=len(mix))
     share = np.asarray(mix, float) / sum(mix)
     w = share[part] / np.maximum(counts[part], 1)
@@ -261,8 +262,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
         model, extra = load_checkpoint(last, device)
         model.train()
         state.update(extra.get("state", {}))
-        config = TrainConfig(**{**extra.get("train", asdict(config)),
-                                "mix": tuple(extra.get("train", {}).get("mix", config.mix))})
+        config = TrainConfig(**extra.get("train", asdict(config)))
     elif init:
         model, _ = load_checkpoint(init, device)
         if not isinstance(model, model_classes()[model_name][0]):
