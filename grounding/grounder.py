@@ -93,11 +93,11 @@ class LearnedGrounder:
 
 
 def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES,
-                  refine: RefineConfig | None = RefineConfig(), head: str | Path | None = "beside") -> LearnedGrounder:
+                  refine: RefineConfig | None | str = "head", head: str | Path | None = "beside") -> LearnedGrounder:
     """A `LearnedGrounder` from a checkpoint of `python -m grounding.train` (safetensors, no pickles),
-    applying the consistency `rules` to its centres refined by `refine` (None: as located); `head`: a
-    parts head file fitted to this checkpoint, "beside" (`grounding.parts_head.head_path`, where one
-    lies; with `refine`) or None."""
+    applying the consistency `rules` to its centres refined by `refine` ("head": the refinement the head
+    was fitted on, `RefineConfig()` without a head; None: as located); `head`: a parts head file fitted
+    to this checkpoint, "beside" (`grounding.parts_head.head_path`, where one lies; with `refine`) or None."""
     from grounding import parts_head
     from grounding.models import load_checkpoint
     device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -105,4 +105,9 @@ def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES,
     if head == "beside":
         beside = parts_head.head_path(checkpoint)
         head = beside if refine is not None and beside.is_file() else None
-    return LearnedGrounder(model, device, rules, refine, None if head is None else parts_head.load(head, checkpoint))
+    head = None if head is None else parts_head.load(head, checkpoint)
+    if isinstance(refine, str):
+        if refine != "head":
+            raise ValueError(f"load_grounder: refine is a RefineConfig, None or 'head', not {refine!r}")
+        refine = RefineConfig() if head is None else head.refine
+    return LearnedGrounder(model, device, rules, refine, head)

@@ -9,7 +9,9 @@ stands 1.2 cm lower than a raised one (`open`), a block on another starts where 
 predicates, the grounder's logit, the predicate, and for each argument its part's shape, where the
 grounder located it and its PDDL type, plus for pairs how the two parts stand to each other; it adds a
 correction to the logit (`PartsHead.forward`).
-It is fitted after the grounder, on a split of its own (`python -m grounding.train.fit_head`).
+It is fitted after the grounder, on a split of its own (`python -m grounding.train.fit_head`), on parts
+found by one `grounding.refine.RefineConfig`, which it keeps (`PartsHead.refine`): the grounder refines
+with the same one.
 
 It sees only the grounder's outputs and the refinement's measurements (images, calibration, reference
 images, the objects' PDDL types): no masks, no poses. `grounding.grounder.load_grounder` uses the head
@@ -120,11 +122,13 @@ def features(config: HeadConfig, p: np.ndarray, predicate: np.ndarray, args: np.
 
 class PartsHead(nn.Module):
     """logit(p) + the mean of `config.members` MLPs of the standardised features: the grounder's logit
-    corrected (`features`' rows)."""
+    corrected (`features`' rows). `refine`: the refinement whose parts it was fitted on."""
 
-    def __init__(self, config: HeadConfig = HeadConfig()):
+    def __init__(self, config: HeadConfig = HeadConfig(), refine=None):
         super().__init__()
+        from grounding.refine import RefineConfig
         self.config = config
+        self.refine = RefineConfig() if refine is None else refine
         h = config.hidden
         self.members = nn.ModuleList(
             nn.Sequential(nn.Linear(config.width, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU(), nn.Linear(h, 1))
@@ -175,6 +179,13 @@ def head_path(checkpoint: str | Path) -> Path:
     return checkpoint.with_name(checkpoint.stem + ".head.safetensors")
 
 
+def refine_config(fields: Mapping) -> "RefineConfig":
+    """The `RefineConfig` of a head's saved refinement fields (JSON: lists become tuples; missing fields
+    take the defaults)."""
+    from grounding.refine import RefineConfig
+    return RefineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in dict(fields).items()})
+
+
 def load(path: str | Path, grounder: str | Path | None = None) -> PartsHead:
     """A head from `path` (CheckpointError naming the file when it is not one, or, with `grounder`, when it
     was fitted to another grounder checkpoint)."""
@@ -189,7 +200,12 @@ def load(path: str | Path, grounder: str | Path | None = None) -> PartsHead:
         head.load_state_dict(state)
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(f"{path}: a parts head whose config or weights do not fit: {err}") from None
-    fitted_to = json.loads(meta.get("extra", "{}")).get("grounder_sha256_16")
+    extra = json.loads(meta.get("extra", "{}"))
+    try:
+        head.refine = refine_config(extra.get("refine", {}))
+    except (TypeError, ValueError) as err:
+        raise CheckpointError(f"{path}: its refinement settings do not fit grounding.refine.RefineConfig: {err}") from None
+    fitted_to = extra.get("grounder_sha256_16")
     if grounder is not None and fitted_to != sha256_16(grounder):
         raise CheckpointError(f"{path}: fitted to grounder sha256 {fitted_to}, not to {grounder} ({sha256_16(grounder)})")
     return head.eval()

@@ -64,12 +64,14 @@ class RefineConfig:
     table_cut: float = 0.004      # m: a refused part is sought again above the table plane + this (0: never)
     skip_types: tuple[str, ...] = ("broom", "drawer", "tap")  # types left as located (where types are given)
     stand: float = 0.0            # m: a standing kind's part must rise this high, else it is sought again (0: never)
+    search: float = 0.0           # m: half side of the wider window an object found nowhere is sought in (0: never)
+    search_points: int = 20       # matched points a part found by that search needs
 
     def __post_init__(self):
         positive = ("window", "height", "voxel", "seed", "max_shift", "max_extent", "angle")
-        bad = [f for f in positive if not getattr(self, f) > 0] + [f for f in ("table_cut", "stand")
+        bad = [f for f in positive if not getattr(self, f) > 0] + [f for f in ("table_cut", "stand", "search")
                                                                    if not getattr(self, f) >= 0]
-        if bad or self.min_points < 1 or self.levels < 2 or not 0 < self.brightness[0] < self.brightness[1]:
+        if bad or min(self.min_points, self.search_points) < 1 or self.levels < 2 or not 0 < self.brightness[0] < self.brightness[1]:
             raise ValueError(f"RefineConfig: {', '.join(bad) or 'min_points, levels or brightness'} out of range")
 
 
@@ -219,6 +221,50 @@ def _sought_again(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, lo
     return part, _accept(part, at, config)
 
 
+def _voxel_keys(points: np.ndarray, voxel: float) -> set:
+    """The `voxel` cells (as tuples) that points (P, 3) fall in."""
+    return set(map(tuple, np.floor(np.asarray(points) / voxel).astype(np.int64)))
+
+
+def search_part(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, located: np.ndarray,
+                claimed: set, config: RefineConfig) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None:
+    """(part, (centre, extent)) of the connected part of `palette`'s colours nearest `located` within the
+    `config.search` window, of at least `search_points` points, spanning at most `max_extent`, and not
+    mostly in voxels of `claimed` (other objects' accepted parts); None where there is none."""
+    from dataclasses import replace
+    from scipy import ndimage
+    c0 = np.asarray(located, float)
+    if len(palette) == 0 or not np.isfinite(c0).all():
+        return None
+    wide = replace(config, window=config.search)
+    q = _matched(points, cells, palette, c0, wide)
+    if len(q) < config.search_points:
+        return None
+    voxels = np.floor((q - q.min(0)) / config.voxel).astype(np.int64)
+    grid = np.zeros(voxels.max(0) + 1, bool)
+    grid[tuple(voxels.T)] = True
+    labels, count = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
+    label = labels[tuple(voxels.T)]
+    best, best_d = None, np.inf
+    for k in range(1, count + 1):
+        part = q[label == k]
+        if len(part) < config.search_points or np.ptp(part[:, :2], axis=0).max() > config.max_extent:
+            continue
+        keys = _voxel_keys(part, config.voxel)
+        if claimed and len(keys & claimed) * 2 > len(keys):
+            continue
+        lo, hi = part.min(0)[:2], part.max(0)[:2]
+        d = float(np.linalg.norm((lo + hi) / 2 - c0[:2]))
+        if d < best_d:
+            best, best_d = part, d
+    if best is None:
+        return None
+    lo, hi = best.min(0)[:2], best.max(0)[:2]
+    out = c0.copy()
+    out[:2] = (lo + hi) / 2
+    return best, (out, np.stack([lo, hi]))
+
+
 def _accept(part: np.ndarray | None, located: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, np.ndarray] | None:
     """(refined centre (3,), horizontal extent (2, 2)) of a part, or None where the module doc's tests
     refuse it (it leaves the window, shifts the centre too far, or spans too much)."""
@@ -315,6 +361,18 @@ def refine_parts(points: np.ndarray, colours: np.ndarray, references: np.ndarray
             found, ok = _sought_again(points[keep], cells[keep], palettes[i], located[i], config)
             if ok is not None:
                 accepted[i], retried[i], parts[i] = ok, found, found
+    lost = [i for i in range(len(located)) if accepted[i] is None and moves[i]]
+    if config.search > 0 and lost and len(points):
+        claimed = set().union(*[_voxel_keys(parts[i], config.voxel) for i in range(len(located))
+                                if accepted[i] is not None and parts[i] is not None])
+        keep = points[:, 2] > table + config.table_cut
+        above, above_cells = points[keep], cells[keep]
+        for i in lost:
+            found = search_part(above, above_cells, palettes[i], located[i], claimed, config)
+            if found is not None:
+                parts[i], accepted[i] = found
+                retried[i] = found[0]
+                claimed |= _voxel_keys(found[0], config.voxel)
     for i in range(len(located)):
         if accepted[i] is not None and moves[i]:
             out[i], extents[i] = accepted[i]

@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 from grounding.parts_head import FORMAT, PREDICATES, HeadConfig, PartsHead, features, head_path, sha256_16, types
+from grounding.refine import RefineConfig
 
 
 def cached_features(config: HeadConfig, s: Mapping[str, np.ndarray], parts, cache) -> tuple[np.ndarray, np.ndarray]:
@@ -122,11 +123,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hidden", type=int, default=HeadConfig.hidden)
     ap.add_argument("--members", type=int, default=HeadConfig.members)
     ap.add_argument("--seed", type=int, default=HeadConfig.seed)
+    ap.add_argument("--search", type=float, default=RefineConfig.search,
+                    help="m: the refinement's wider search for objects found nowhere near where they were located "
+                         "(grounding.refine.RefineConfig.search; 0: none); the grounder refines as its head was fitted")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = ap.parse_args(argv)
     from grounding.evaluate.metrics import score
     from grounding.models import load_checkpoint
-    from grounding.refine import RefineConfig, refine_cached
+    from grounding.refine import refine_cached
     from grounding.train.cache import open_caches
     from sim.dataset import DatasetError
     if args.threads:
@@ -140,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         model, _ = load_checkpoint(args.grounder)
         cache, frames = open_caches(args.data), open_caches(args.frames)
         s = score(model, cache, index=np.arange(0, len(cache), args.every))   # the rest stays unscored (NaN)
-        parts = refine_cached(frames, s["located"], cache, RefineConfig(), progress=True)
+        refine = RefineConfig(search=args.search)
+        parts = refine_cached(frames, s["located"], cache, refine, progress=True)
     except (DatasetError, OSError, ValueError) as err:
         return fail(err)
     measured = time.time()
@@ -149,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out) if args.out else head_path(args.grounder)
     seconds = time.time() - start
     extra = {"grounder": str(args.grounder), "grounder_sha256_16": sha256_16(args.grounder), "data": args.data,
-             "frames": args.frames, "atoms": int(len(rows)), "observations": int(len(np.unique(s["obs"]))),
+             "frames": args.frames, "refine": asdict(refine), "atoms": int(len(rows)), "observations": int(len(np.unique(s["obs"]))),
              "seconds": round(seconds, 1), "seconds_scoring_and_refining": round(measured - start, 1),
              "command": "python -m grounding.train.fit_head " + " ".join(argv if argv is not None else sys.argv[1:])}
     save(out, head, extra, card={**extra, "config": asdict(config)})

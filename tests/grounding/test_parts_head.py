@@ -2,6 +2,8 @@
 from common.checkpoints import CheckpointError
 import numpy as np
 import pytest
+
+from grounding.refine import RefineConfig
 import torch
 
 from grounding import parts_head as H
@@ -66,8 +68,16 @@ def test_file_round_trip_and_clear_errors(tmp_path):
     assert path.name == "g.head.safetensors"
     F.save(path, head, {"grounder_sha256_16": H.sha256_16(grounder)})
     again = H.load(path, grounder)
-    assert again.config == head.config
+    assert again.config == head.config and again.refine == RefineConfig()     # a head saved without its refinement
     np.testing.assert_array_equal(again.probabilities(x), head.probabilities(x))
+    from dataclasses import asdict
+    searched = RefineConfig(search=0.3)
+    F.save(path, head, {"grounder_sha256_16": H.sha256_16(grounder), "refine": asdict(searched)})
+    assert H.load(path, grounder).refine == searched             # what the grounder then refines with
+    F.save(path, head, {"grounder_sha256_16": H.sha256_16(grounder), "refine": {"search": -1.0}})
+    with pytest.raises(CheckpointError, match="refinement settings"):
+        H.load(path, grounder)
+    F.save(path, head, {"grounder_sha256_16": H.sha256_16(grounder)})
     other = tmp_path / "other.safetensors"
     other.write_bytes(b"another grounder")
     with pytest.raises(CheckpointError, match="fitted to grounder sha256"):

@@ -99,6 +99,23 @@ def test_an_object_coloured_like_the_table_is_found_above_the_table_plane():
     assert not moved[0]                                          # the table's colour part spans the whole view
 
 
+def test_an_object_located_far_off_is_found_by_the_wider_search_unless_another_object_holds_the_part():
+    rgb, depth, K, X = overhead([((0.0, 0.0), 0.02, 0.04, (200, 30, 30)), ((0.15, 0.1), 0.02, 0.04, (30, 30, 200)),
+                                 ((-0.15, -0.1), 0.02, 0.04, (30, 30, 200))])
+    points, colours = scene_points(rgb, depth, K, X)
+    refs = np.stack([reference((200, 30, 30)), reference((30, 30, 200)), reference((30, 30, 200))])
+    located = np.array([[0.13, 0.02, 0.02], [0.15, 0.1, 0.02], [0.03, 0.06, 0.02]])    # 13 and 24 cm off
+    out, moved = refine_centres(points, colours, refs, located)
+    assert list(moved) == [False, True, False]                   # beyond the local search's reach
+    out, moved = refine_centres(points, colours, refs, located, RefineConfig(search=0.3))
+    assert moved.all()
+    assert np.abs(out[0, :2] - (0.0, 0.0)).max() < 0.003         # the one red part
+    assert np.abs(out[2, :2] - (-0.15, -0.1)).max() < 0.003      # the blue part no other object holds,
+    assert np.abs(out[1, :2] - (0.15, 0.1)).max() < 0.003        # though the other's is nearer to where it was located
+    out, moved = refine_centres(points, colours, refs[:1], located[:1], RefineConfig(search=0.3, search_points=10**6))
+    assert not moved[0]                                          # too few points for the search
+
+
 def test_skipped_kinds_keep_their_located_centre():
     rgb, depth, K, X = overhead([((0.0, 0.0), 0.02, 0.04, (200, 30, 30))])
     points, colours = scene_points(rgb, depth, K, X)
