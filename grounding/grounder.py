@@ -39,6 +39,7 @@ class LearnedGrounder:
         self.refine = refine
         self.head = head                        # a grounding.parts_head.PartsHead (needs `refine`) or None
         self.positions: dict[str, np.ndarray] = {}   # the last grounding's object centres (world m)
+        self.unseen: frozenset[str] = frozenset()     # the last grounding's objects the cameras did not find
         if head is not None and refine is None:
             raise ValueError("a parts head reads the refined parts: give a RefineConfig")
         consistent({}, self.rules)              # an unknown rule fails here, not at the first grounding
@@ -80,6 +81,7 @@ class LearnedGrounder:
             if self.head is not None:
                 out = self.head.revise_state(out, {n: objects[n] for n in names}, parts)
         self.positions = {} if positions is None else {n: np.asarray(c, float) for n, c in zip(names, positions)}
+        self.unseen = frozenset() if parts is None else unseen(parts, names, [objects[n] for n in names], self.refine)
         if self.rules:
             out = atoms_of(consistent(arrays(out, names), self.rules, positions, extents=extents), atoms, names)
         return out, parts
@@ -90,6 +92,16 @@ class LearnedGrounder:
         own resolution (`types`: the objects' types, for `RefineConfig.skip_types`)."""
         refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
         return refine_observation(observation, self.model.config.cameras, refs, located, self.refine, types)
+
+
+def unseen(parts, names: Sequence[str], types: Sequence[str], refine: RefineConfig) -> frozenset[str]:
+    """The objects whose colour part the refinement did not find (`grounding.refine.Parts`; kinds it leaves as
+    located: no part measured at all): their atoms are read from the model's guess of where they are, which is
+    then often wrong (docs/grounding/unseen.md)."""
+    found = np.isfinite(parts.extents[:, 0, 0])
+    measured = np.isfinite(parts.shapes[:, 0])
+    return frozenset(n for n, t, f, m in zip(names, types, found, measured)
+                     if not (m if t in refine.skip_types else f))
 
 
 def load_grounder(checkpoint: str | Path, rules: Sequence[str] = DEFAULT_RULES,

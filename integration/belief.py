@@ -21,7 +21,9 @@ weight w in [0, 1] of its predicate (and the type of its last argument) for that
 
 so a first reading with w = 1 gives q back, w = 0 ignores the reading (what no camera can see keeps
 its prediction), and v is 0 for the atoms of objects inside a container the belief holds closed
-(a shut drawer, a lidded jar) and for that container's contents, 1 otherwise.
+(a shut drawer, a lidded jar), for that container's contents, and for the atoms of objects the
+reading's cameras did not find (`grounding.grounder.unseen`: their atoms are read from where the
+model guesses they are), 1 otherwise (and 1 for the first reading, which has nothing to keep).
 
 *States.* Every state offered keeps the domain's structure: each movable object is held, on the
 ground, on one thing or in one container; at most one thing is held and (free) says whether one
@@ -234,9 +236,11 @@ class Belief:
                 out.add(a)
         return out
 
-    def update(self, probabilities: Mapping[Atom, float], view: str = "scene") -> dict:
-        """Fuse one reading (every candidate atom's calibrated probability) seen from `view`;
-        returns the reading's effect (for the log): the atoms it moved by more than 0.05."""
+    def update(self, probabilities: Mapping[Atom, float], view: str = "scene", unseen: Iterable[str] = ()) -> dict:
+        """Fuse one reading (every candidate atom's calibrated probability) seen from `view`, whose
+        cameras did not find the objects `unseen` (after the first reading, their atoms keep their
+        prediction, as hidden ones do); returns the reading's effect (for the log): the atoms it moved
+        by more than 0.05."""
         q = np.array([probabilities.get(a, np.nan) for a in self.atoms], float)
         seen = np.isfinite(q)
         q = np.clip(np.where(seen, q, 0.5), EPS, 1.0 - EPS)
@@ -245,7 +249,7 @@ class Belief:
             self._weights[view] = np.array([self.model.weight(view, a.name, self._last_type(a)) for a in self.atoms])
         w = self._weights[view].copy()
         if self.readings:
-            for a in self.hidden():
+            for a in self.hidden() | self._naming(unseen):
                 w[self.index[a]] = 0.0
         w = np.where(seen, w, 0.0)
         before = self.p.copy()
@@ -258,13 +262,19 @@ class Belief:
     def probability(self, atom: Atom) -> float:
         return float(self.p[self.index[atom]])
 
-    def visible(self, atom: Atom, view: str = "scene") -> bool:
-        """Whether a reading from `view` says anything of `atom`: its fitted weight is above 0 and
-        the belief does not hold it hidden (inside a closed container)."""
+    def visible(self, atom: Atom, view: str = "scene", unseen: Iterable[str] = ()) -> bool:
+        """Whether a reading from `view` says anything of `atom`: its fitted weight is above 0, the
+        belief does not hold it hidden (inside a closed container) and it names none of the objects
+        `unseen` that the reading's cameras did not find."""
         if atom not in self.index:
             return False
         w = self.model.weight(view, atom.name, self._last_type(atom))
-        return w > 0.0 and atom not in self.hidden()
+        return w > 0.0 and atom not in self.hidden() and not set(unseen).intersection(atom.args)
+
+    def _naming(self, objects: Iterable[str]) -> set[Atom]:
+        """The candidate atoms that name one of `objects`."""
+        objects = set(objects)
+        return {a for a in self.atoms if objects.intersection(a.args)} if objects else set()
 
     def states_given(self, fixed: Mapping[Atom, bool], k: int = 1) -> list[State]:
         """The `k` most likely consistent states in which each atom of `fixed` has its value (what a

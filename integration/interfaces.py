@@ -30,6 +30,9 @@ class Grounder(Protocol):
     positions: Mapping[str, np.ndarray]
     """The objects' centres (world metres) as the last `ground` saw them (empty: unknown): where
     the loop's inspection looks."""
+    unseen: frozenset[str]
+    """The objects the last `ground`'s cameras did not find (empty: all found, or not known): a
+    belief keeps their atoms' predictions."""
 
     def ground(self, observation: Observation | None, objects: Mapping[str, str],
                references: Mapping[str, np.ndarray]) -> dict[Atom, float]:
@@ -60,6 +63,7 @@ class OracleGrounder:
     def __init__(self, world):
         self.world = world
         self.positions: dict[str, np.ndarray] = {}
+        self.unseen: frozenset[str] = frozenset()
 
     def ground(self, observation, objects, references) -> dict[Atom, float]:
         from sim.predicates import all_ground_atoms, true_atoms

@@ -148,7 +148,8 @@ class Episode:
             from integration.inspection import Inspector
             self.inspector = Inspector(world, inspection, seed)
         self._inspected = 0                  # inspections since the last decision
-        self._reading: tuple[str, frozenset[Atom]] = ("scene", frozenset())   # the latest reading's view, atoms
+        self._reading: tuple[str, frozenset[Atom], frozenset[str]] = ("scene", frozenset(), frozenset())
+        # the latest reading's view, atoms, and the objects its cameras did not find (their atoms: not read)
 
     # --- events --------------------------------------------------------------------------------
     def emit(self, event: str, **data) -> None:
@@ -164,14 +165,15 @@ class Episode:
         probs = self.grounder.ground(obs, self.objects, self.references)
         extra = {}
         seen = frozenset(a for a, p in probs.items() if p >= self.config.threshold)
-        self._reading = (view, seen)
+        unseen = frozenset(getattr(self.grounder, "unseen", ()))
+        self._reading = (view, seen, unseen)
         if self.belief is None:
             state = seen
         else:
-            fused = self.belief.update(probs, view)
+            fused = self.belief.update(probs, view, unseen)
             offered = self.belief.states(self.config.k_best)
             state, self._alternatives = offered[0].atoms, [o.atoms for o in offered[1:]]
-            extra = {"belief": self.belief.to_log(), "moved": fused["moved"],
+            extra = {"belief": self.belief.to_log(), "moved": fused["moved"], "unseen": sorted(unseen),
                      "doubtful": {str(a): round(p, 4) for a, p in sorted(self.belief.doubtful().items())},
                      "log_probs": [round(o.log_prob, 3) for o in offered]}
         seconds = time.perf_counter() - t
@@ -257,9 +259,9 @@ class Episode:
         always empty without a belief, where the reading is the state."""
         if self.belief is None or not self.config.see_goal:
             return {}
-        view, seen = self._reading
+        view, seen, unseen = self._reading
         return {g.atom: g.atom in seen for g in self.goal
-                if not g.holds(seen) and self.belief.visible(g.atom, view)}
+                if not g.holds(seen) and self.belief.visible(g.atom, view, unseen)}
 
     def _predict(self, state: frozenset[Atom], plan: Sequence[Action]) -> frozenset[tuple] | None:
         """The state after `plan` from `state` (tuples), or None when some step is not applicable."""

@@ -141,6 +141,21 @@ def test_what_is_in_a_closed_drawer_keeps_its_belief():
     assert Atom("in", "block1", "drawer1") in b.states(1)[0].atoms
 
 
+def test_an_object_the_cameras_did_not_find_keeps_its_atoms_but_the_first_reading_counts():
+    b = Belief(OBJECTS)
+    true = start_state()
+    moved = true - {Atom("on", "block1", "block2"), Atom("above", "block1", "block2")} | {Atom("ground", "block1"),
+                                                                                         Atom("clear", "block2")}
+    b.update(reading(b, moved), unseen={"block1"})                 # a first reading: nothing to keep, it counts
+    assert b.probability(Atom("ground", "block1")) > 0.9
+    b.update(reading(b, true), unseen={"block1"})                  # later: block1 was not found, its atoms stay
+    assert b.probability(Atom("ground", "block1")) > 0.9 and b.probability(Atom("on", "block1", "block2")) < 0.1
+    assert b.probability(Atom("clear", "block2")) < 0.5            # what names only found objects is read
+    assert not b.visible(Atom("ground", "block1"), unseen={"block1"}) and b.visible(Atom("ground", "block1"))
+    b.update(reading(b, true))                                     # found again: read again, and the two
+    assert b.probability(Atom("on", "block1", "block2")) == pytest.approx(0.5)  # opposite readings balance
+
+
 def test_a_single_misread_is_outweighed_by_the_prediction():
     b = Belief(OBJECTS, BeliefModel(effects_done={"pick-from": 0.95}))
     true = start_state()

@@ -207,6 +207,17 @@ def test_a_goal_atom_the_reading_cannot_see_rests_on_the_belief():
     assert ep.unconfirmed() == {}
 
 
+def test_a_goal_atom_of_an_object_the_cameras_did_not_find_rests_on_the_belief():
+    ep, events, atom = goal_reading_misread("pick_and_lift", 0, replans=0)
+    ep.grounder.unseen = frozenset()
+    ep.ground()
+    assert atom in ep.unconfirmed()
+    ep.grounder.unseen = frozenset(atom.args[:1])                    # the reading did not find the goal's object
+    ep.ground()
+    assert atom not in ep.unconfirmed()
+    assert [e["unseen"] for e in events if e["event"] == "grounding"] == [[], sorted(atom.args[:1])]
+
+
 def test_stopping_on_the_belief_alone_is_the_ablation_that_declares_the_unseen_goal():
     from dataclasses import replace
     ep, events, atom = goal_reading_misread("pick_and_lift", 0, replans=0)
