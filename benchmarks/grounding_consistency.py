@@ -15,7 +15,9 @@ frames (`grounding.refine`), and the spreads are tried on both. `--refine 'LABEL
 rows refined with other `RefineConfig` fields, e.g. `--refine 'no table cut:{"table_cut": 0, "skip_types": []}'`.
 `--head FILE` (with `--frames`, repeatable): rows whose probabilities a parts head (`grounding.parts_head`)
 revised from the default refinement's parts before the rules, labelled `+ head` (or `+ LABEL` with
-`LABEL=FILE`).
+`LABEL=FILE`), the parts refined as that head was fitted (`PartsHead.refine`). With `--frames`, a last table
+compares the atoms that name an object the refinement did not find (`grounding.grounder.unseen`) with the rest:
+each predicate's error rate, for every refinement.
 """
 from __future__ import annotations
 
@@ -45,6 +47,38 @@ def wrong_observations(s: dict, p) -> dict[int, float]:
     bad = (np.asarray(p) >= 0.5) != (s["y"] > 0.5)
     n = int(s["obs"].max()) + 1
     return {int(k): float(np.unique(s["obs"][bad & (s["pred"] == k)]).size / n) for k in np.unique(s["pred"])}
+
+
+def unseen_rates(s: dict, p, parts, cache) -> tuple[float, dict[int, tuple[float, int, float, int]]]:
+    """(the share of observations with an object the refinement did not find, predicate id -> (error rate and
+    atom count of the atoms naming such an object, the same of the rest)), at 0.5: `parts` of `refine_cached`."""
+    import numpy as np
+    from grounding.grounder import unseen
+    from grounding.refine import Parts, RefineConfig
+    from planner import Atom
+    bad = (np.asarray(p) >= 0.5) != (s["y"] > 0.5)
+    flagged = np.zeros(len(bad), bool)
+    bounds = np.flatnonzero(np.diff(s["obs"])) + 1
+    args, observations = {}, 0
+    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(bad)]):
+        m = int(s["obs"][lo])
+        e = cache.episode_of(m)
+        ep = cache.episodes[e]
+        if e not in args:
+            args[e] = [set(Atom.parse(a).args) for a in ep["atoms"]]
+        n = len(ep["objects"])
+        lost = unseen(Parts(parts.centres[m, :n], parts.extents[m, :n], parts.shapes[m, :n], parts.table[m]),
+                      ep["objects"], ep["types"], RefineConfig())
+        observations += bool(lost)
+        if lost:
+            flagged[lo:hi] = [bool(lost & args[e][k]) for k in s["atom"][lo:hi]]
+    rates = {}
+    for k in np.unique(s["pred"]):
+        sel = s["pred"] == k
+        u, v = sel & flagged, sel & ~flagged
+        rates[int(k)] = (float(bad[u].mean()) if u.any() else float("nan"), int(u.sum()),
+                         float(bad[v].mean()) if v.any() else float("nan"), int(v.sum()))
+    return observations / (len(bounds) + 1), rates
 
 
 def refine_option(text: str):
@@ -110,19 +144,22 @@ def main(argv: list[str] | None = None) -> int:
         try:
             configs = [("refined", RefineConfig())] + [refine_option(text) for text in args.refine]
             frames = FrameCache(args.frames)
-            variants = []
+            variants, found, by_config = [], {}, {}
             for name, config in configs:
-                parts = refine_cached(frames, s["located"], cache, config, progress=True)
+                parts = by_config[config] = refine_cached(frames, s["located"], cache, config, progress=True)
                 variants.append((name, {**s, "located": parts.centres, "extents": parts.extents}))
-                if name == "refined":
-                    default_parts = parts
+                found[name] = parts
             from grounding import parts_head
             from grounding.train import fit_head
             for text in args.head:
                 label, _, path = text.rpartition("=")
                 head = parts_head.load(path, args.checkpoint)
-                variants.append((f"refined + {label or 'head'}", {**variants[0][1], "p": fit_head.revise_scores(
-                    head, s, default_parts, cache)}))
+                if head.refine not in by_config:
+                    by_config[head.refine] = refine_cached(frames, s["located"], cache, head.refine, progress=True)
+                parts = by_config[head.refine]
+                variants.append((f"refined + {label or 'head'}", {**s, "located": parts.centres, "extents": parts.extents,
+                                                                  "p": fit_head.revise_scores(head, s, parts, cache)}))
+                found[f"refined + {label or 'head'}"] = parts
         except (DatasetError, ValueError) as err:
             return fail(err)
         refined = variants[0][1]
@@ -154,6 +191,16 @@ def main(argv: list[str] | None = None) -> int:
     for k, name in enumerate(predicates()):
         if (s["pred"] == k).any():
             lines.append(f"| {name} | " + " | ".join(f"{wrong[label][k]:.3f}" for label, *_ in sets) + " |")
+    if args.frames:
+        lines += ["", "Atoms naming an object the refinement did not find (`grounding.grounder.unseen`) against the rest: each "
+                  "predicate's error rate at 0.5 (atoms), the default rules applied.", "",
+                  "| positions | observations with one | " + " | ".join(predicates()) + " |",
+                  "|---|---|" + "---|" * len(predicates())]
+        for name, parts in found.items():
+            v = next(v for n, v in variants if n == name)
+            share, rates = unseen_rates(s, on_scores(v, cache, DEFAULT_RULES), parts, cache)
+            cell = lambda k: (f"{rates[k][0]:.3f} ({rates[k][1]}) / {rates[k][2]:.4f}" if k in rates else "-")  # noqa: E731
+            lines.append(f"| {name} | {share:.3f} | " + " | ".join(cell(k) for k in range(len(predicates()))) + " |")
     if sigmas:
         import numpy as np
         horizontal = np.isin(s["pred"], [predicates().index(n) for n in ("left", "right", "front", "behind")])

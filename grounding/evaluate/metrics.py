@@ -252,12 +252,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.head and not args.frames:
             raise ValueError("--head reads the refined parts: give --frames too")
         if args.frames:
-            from grounding.refine import refine_cached
-            parts = refine_cached(open_caches(args.frames), s["located"], cache)
-            if args.head:
-                from grounding import parts_head
+            from grounding import parts_head
+            from grounding.refine import RefineConfig, refine_cached
+            head = parts_head.load(args.head, args.checkpoint) if args.head else None
+            parts = refine_cached(open_caches(args.frames), s["located"], cache,
+                                  RefineConfig() if head is None else head.refine)     # as the head was fitted
+            if head is not None:
                 from grounding.train import fit_head
-                s["p"] = fit_head.revise_scores(parts_head.load(args.head, args.checkpoint), s, parts, cache).astype(s["p"].dtype)
+                s["p"] = fit_head.revise_scores(head, s, parts, cache).astype(s["p"].dtype)
             s["located"], s["extents"] = parts.centres, parts.extents
         if rules:
             s["p"] = on_scores(s, cache, rules).astype(s["p"].dtype)

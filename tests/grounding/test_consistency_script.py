@@ -21,6 +21,7 @@ def test_rows_for_each_rule_set_and_refinement(tiny_demos, tmp_path, load_script
     for row in ("| none |", "| default |", "| default + refined |", "| default + no retry |"):
         assert row in text
     assert "--refine 'no retry:{\"table_cut\": 0, \"skip_types\": []}'" in text      # a command that runs as written
+    assert "| refined | " in text.split("did not find")[-1] and "| no retry | " in text.split("did not find")[-1]
     assert script.main(args[:-2] + ["--refine", "x:{\"colour\": 1}"]) == 2
     assert "fields of RefineConfig" in capsys.readouterr().err
 
