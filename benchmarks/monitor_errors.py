@@ -16,8 +16,7 @@ default seeds are the validation trials' (5,000,000+), not the test's.
 """
 from __future__ import annotations
 
-from grounding import DEFAULT_CHECKPOINT as DEFAULT_GROUNDER
-from policy import DEFAULT_CHECKPOINT, DEFAULT_FINE
+from policy import DEFAULT_CHECKPOINT, DEFAULT_FINE, DEFAULT_LOCATOR
 
 from common.cli import command_parser
 
@@ -31,7 +30,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-POLICY, FINE, LOCATOR = str(DEFAULT_CHECKPOINT), str(DEFAULT_FINE), str(DEFAULT_GROUNDER)
+POLICY, FINE, LOCATOR = str(DEFAULT_CHECKPOINT), str(DEFAULT_FINE), str(DEFAULT_LOCATOR)
 
 
 def run_trial(job: tuple) -> dict:

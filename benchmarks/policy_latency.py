@@ -9,13 +9,12 @@ action of `--refined-task` whose located positions the policy refines by default
 rendering the observation is not counted.
 
     python benchmarks/policy_latency.py [--policy policy/checkpoints/policy.safetensors] \\
-        [--fine policy/checkpoints/fine.safetensors] [--locator grounding/checkpoints/grounder.safetensors|none] \\
+        [--fine policy/checkpoints/fine.safetensors] [--locator policy/checkpoints/locator.safetensors|none] \\
         [--task stack_blocks] [--refined-task slide_block_to_target] [--repeats 30] [--threads 1] [--out FILE.md]
 """
 from __future__ import annotations
 
-from grounding import DEFAULT_CHECKPOINT as DEFAULT_GROUNDER
-from policy import DEFAULT_CHECKPOINT, DEFAULT_FINE
+from policy import DEFAULT_CHECKPOINT, DEFAULT_FINE, DEFAULT_LOCATOR
 
 from common.cli import command_parser
 
@@ -52,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = command_parser(__doc__)
     ap.add_argument("--policy", default=str(DEFAULT_CHECKPOINT))
     ap.add_argument("--fine", default=str(DEFAULT_FINE))
-    ap.add_argument("--locator", default=str(DEFAULT_GROUNDER),
+    ap.add_argument("--locator", default=str(DEFAULT_LOCATOR),
                     help="a grounder that places the arguments (rows with it); none: no such rows")
     ap.add_argument("--task", default="stack_blocks")
     ap.add_argument("--refined-task", default="slide_block_to_target",

@@ -1,7 +1,7 @@
 """Where the policy's arguments are, by its own encoder and by a grounder shown the whole scene.
 
     python experiments/locator_errors.py policy/checkpoints/policy.safetensors \\
-        --locator grounding/checkpoints/grounder.safetensors --data data/cache/demos-test-64-110 \\
+        --locator policy/checkpoints/locator.safetensors --data data/cache/demos-test-64-110 \\
         [--actions lift,pour] [--out FILE.md]
 
 Over a frame cache's observations before each action's first keypoint (where the policy places it,

@@ -2,7 +2,7 @@
 as located and refined asking standing and flat types for their height (`grounding.refine.RefineConfig.stand`).
 
     python experiments/locator_stand.py [--task slide_block_to_target] [--trials 290] [--seed-base 5000000] \\
-        [--locator grounding/checkpoints/grounder.safetensors] [--far 0.05] [--out FILE.md]
+        [--locator policy/checkpoints/locator.safetensors] [--far 0.05] [--out FILE.md]
 
 Each trial is the start of an episode of `--task` on seed `policy.evaluate.trial_seed(base, trial, 0)` (the seeds
 `policy.evaluate`'s trials of the task's first action use), rendered with the dataset's cameras. The grounder of
@@ -13,7 +13,7 @@ more than `--far` off, then every object more than `--far` off in some column.
 """
 from __future__ import annotations
 
-from grounding import DEFAULT_CHECKPOINT
+from policy import DEFAULT_LOCATOR
 
 from common.cli import command_parser
 
@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-LOCATOR = str(DEFAULT_CHECKPOINT)
+LOCATOR = str(DEFAULT_LOCATOR)
 COLUMNS = ("located", "refined", "refined, standing and flat types asked")
 
 

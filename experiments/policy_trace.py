@@ -2,7 +2,7 @@
 label for the same state (the expert's keypoints for the action, from the live world where it starts).
 
     python experiments/policy_trace.py policy/checkpoints/policy.safetensors [--fine policy/checkpoints/fine.safetensors] \\
-        [--locator grounding/checkpoints/grounder.safetensors] --action grasp --trials 6 [--seed-base 3000000] [--out FILE.md]
+        [--locator policy/checkpoints/locator.safetensors] --action grasp --trials 6 [--seed-base 3000000] [--out FILE.md]
 
 A trial is `policy.evaluate`'s (the same task, seed and success); each line gives a step's error
 (cm, its x y z, degrees), the gripper (policy/expert), how far the hand was from the label and, for an

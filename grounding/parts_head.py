@@ -36,10 +36,11 @@ from grounding.refine import SHAPE_FIELDS
 FORMAT = "tampil-parts-head"
 
 
-PREDICATES = ("open", "on", "above", "clear", "ground", "holding", "empty")
-"""The predicates the head revises by default: the ones about heights, contact and containment but
-`in` (on validation scenes revising it cost more than it bought); left/right/front/behind are read off
-the refined centres by `grounding.consistency`'s geometry rule."""
+PREDICATES = ("open", "on", "above", "clear", "ground", "holding", "empty", "in")
+"""The predicates the head revises by default: the ones about heights, contact and containment (`in` too: fitted on
+a split with random compositions, which put objects in bowls, drawers and racks, it lifts in's F1 on validation
+compositions from 0.55 to 0.96, docs/grounding/chain_states.md); left/right/front/behind are read off the refined
+centres by `grounding.consistency`'s geometry rule."""
 
 
 _OBJECT = ("found", "high", "low", "top", "bottom", "width_x", "width_y", "log_points", "above_table",

@@ -32,6 +32,12 @@ not found, or rises `stand` or more, is sought again among the points no higher 
 plane by `FLAT_CUT`): an olive pad beside a yellow block is located on the block, a navy pad 20 cm from where it
 was located is not found, and a brown pad merges with the table.
 
+With `search` > 0, an object still without a part (the grounder located it further off than `seed`: a block
+coloured like the table located 11 cm from where it stands, say) is sought in the wider window of half side
+`search` among the points above the table plane: of the connected parts of its colours there with at least
+`search_points` points and at most `max_extent` across, the one nearest its located centre that is not mostly
+made of another object's accepted part (`search_part`).
+
 `refine_parts` also says what was seen of each object's part (`Parts.shapes`, `SHAPE_FIELDS`: its box,
 heights above the table plane, size), skipped types included: what `grounding.parts_head` reads.
 

@@ -20,7 +20,7 @@ from integration.interfaces import ExpertExecutor, Grounder, OracleGrounder, Ski
 from integration.loop import Episode, EpisodeResult, LoopConfig
 
 from grounding import DEFAULT_CHECKPOINT as GROUNDING_CHECKPOINT
-from policy import DEFAULT_CHECKPOINT as POLICY_CHECKPOINT, DEFAULT_FINE as FINE_CHECKPOINT
+from policy import DEFAULT_CHECKPOINT as POLICY_CHECKPOINT, DEFAULT_FINE as FINE_CHECKPOINT, DEFAULT_LOCATOR as LOCATOR_CHECKPOINT
 NONE = "none"                      # a part of the learned policy left out (--fine-checkpoint none, ...)
 GROUNDINGS = ("oracle", "learned")
 POLICIES = ("expert", "learned")
@@ -49,8 +49,8 @@ class EpisodeSpec:
     fine_checkpoint: str | None = None        # its fine stage (policy.fine; default: the committed one when there
                                               # is one; "none": without)
     locator_checkpoint: str | None = None     # the grounder that places its arguments (policy.learned; default:
-                                              # the learned grounding's, else the committed grounder when there is
-                                              # one; "none": the policy encoder's own positions)
+                                              # the policy's committed locator when there is one; "none": the
+                                              # policy encoder's own positions)
     belief: str | None = None                 # a fitted belief model (integration.belief; default: the committed
                                               # one with learned grounding, none with oracle; "none": each
                                               # reading stands alone)
@@ -175,10 +175,8 @@ def fine_checkpoint(spec: EpisodeSpec) -> Path | None:
 
 def locator_checkpoint(spec: EpisodeSpec) -> Path | None:
     """The grounder that places the learned policy's arguments: `spec.locator_checkpoint`, else the
-    learned grounding's checkpoint, else the committed grounder when there is one; None for "none"."""
-    if spec.locator_checkpoint is None and spec.grounding == "learned":
-        return checkpoint("grounding", spec.grounding_checkpoint)
-    return optional_checkpoint(spec.locator_checkpoint, GROUNDING_CHECKPOINT, "--locator-checkpoint",
+    policy's committed locator when there is one; None for "none"."""
+    return optional_checkpoint(spec.locator_checkpoint, LOCATOR_CHECKPOINT, "--locator-checkpoint",
                                "a grounder, made by python -m grounding.train", "lets the policy place the arguments itself")
 
 

@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "default: policy/checkpoints/fine.safetensors when there is one; none: without)")
     how.add_argument("--locator-checkpoint", metavar="FILE|none",
                      help="the grounder that places the learned policy's arguments, shown the whole scene (policy.learned; "
-                          "default: the learned grounding's checkpoint, else grounding/checkpoints/grounder.safetensors; "
+                          "default: policy/checkpoints/locator.safetensors, the grounder the policy was evaluated with; "
                           "none: the policy's own encoder)")
     how.add_argument("--belief", metavar="FILE|none",
                      help="fuse readings into a belief carried across the episode, with this fitted model "

@@ -1,14 +1,16 @@
 """policy: learned skills (observation + action + its arguments' references -> keypoints).
 
 `load_executor(checkpoint, fine, locator)` is what `integration` uses (`--policy learned`, with the committed fine stage
-and the grounder as locator); `load_policy` gives
-the bare `KeypointPolicy`. `DEFAULT_CHECKPOINT` and `DEFAULT_FINE` are the shipped policy and its fine
-stage. Imports are lazy so that `import policy` stays light."""
+and locator); `load_policy` gives
+the bare `KeypointPolicy`. `DEFAULT_CHECKPOINT`, `DEFAULT_FINE` and `DEFAULT_LOCATOR` are the shipped policy, its fine
+stage and its locator: the grounder (with its parts head beside it) the policy was trained and evaluated with, which
+also judges its retried actions. Imports are lazy so that `import policy` stays light."""
 from pathlib import Path
 
 CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
 DEFAULT_CHECKPOINT = CHECKPOINTS / "policy.safetensors"
 DEFAULT_FINE = CHECKPOINTS / "fine.safetensors"
+DEFAULT_LOCATOR = CHECKPOINTS / "locator.safetensors"
 
 
 def load_policy(checkpoint, device: str = "cpu", fine=None, locator=None, **refinement):

@@ -76,6 +76,14 @@ def init_card(init: str | None, minutes: float, steps: int) -> dict:
             "steps_total": None if before_s is None else before_s + steps}
 
 
+def shown(path: Path) -> str:
+    """`path` relative to the repository when inside it (what a committed card names), else as it is."""
+    try:
+        return str(Path(path).resolve().relative_to(CHECKPOINTS.resolve().parents[1]))
+    except ValueError:
+        return str(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = command_parser(__doc__, prog="python -m grounding.train.make_default", epilog=1)
     ap.add_argument("--model", default="ootamp", choices=("ootamp", "pertamp"))
@@ -119,18 +127,26 @@ def main(argv: list[str] | None = None) -> int:
                        None if args.init else {"size": args.size}, resume=resume, progress=not args.no_progress,
                        threads=args.threads, init=args.init)
         print(json.dumps(result))
-        code = evaluate.main([str(run / "last.safetensors"), "--data", str(caches["test"]), "--out", str(run / "eval"),
-                              "--calibrate-held-out", str(caches["train"])])
+        trained = (run / "last.safetensors").stat().st_mtime
+
+        def evaluated(out: Path, *more: str) -> int:
+            """Score into `out` (grounding.evaluate), unless a finished score there is newer than the training."""
+            if (out / "metrics.json").is_file() and (out / "metrics.json").stat().st_mtime >= trained:
+                print(f"{out}: scored after the last training step; kept")
+                return 0
+            return evaluate.main([*more, "--out", str(out)])
+
+        code = evaluated(run / "eval", str(run / "last.safetensors"), "--data", str(caches["test"]),
+                         "--calibrate-held-out", str(caches["train"]))
         if code:
             return code
         if args.hard:
-            code = evaluate.main([str(run / "eval" / "calibrated.safetensors"), "--data", str(caches["hard"]),
-                                  "--out", str(run / "eval-hard")])
+            code = evaluated(run / "eval-hard", str(run / "eval" / "calibrated.safetensors"), "--data", str(caches["hard"]))
             if code:
                 return code
         for dataset, test in list(caches["tests"].items())[1:]:
-            code = evaluate.main([str(run / "eval" / "calibrated.safetensors"), "--data", str(test),
-                                  "--out", str(run / f"eval-{Path(dataset).name}")])
+            code = evaluated(run / f"eval-{Path(dataset).name}", str(run / "eval" / "calibrated.safetensors"),
+                             "--data", str(test))
             if code:
                 return code
     except (DatasetError, ValueError) as err:
@@ -146,8 +162,9 @@ def main(argv: list[str] | None = None) -> int:
             if stale.is_file():          # fitted to the checkpoint this one replaces: load_grounder would refuse it
                 stale.unlink()
                 stale.with_suffix(".json").unlink(missing_ok=True)
-                print(f"removed {stale}, fitted to the replaced checkpoint; fit a new one: python -m grounding.train.fit_head "
-                      f"{target} --data data/cache/demos-fit-64-440 --frames data/cache/demos-fit-128-440 --every 2 --epochs 24")
+                print(f"removed {shown(stale)}, fitted to the replaced checkpoint; fit a new one: python -m "
+                      f"grounding.train.fit_head {shown(target)} --data data/cache/demos-fit-train-64-540 --frames "
+                      f"data/cache/demos-fit-train-128-540 --every 4 --epochs 24 --search 0.3")
         card = {"model": args.model, "command": "python -m grounding.train.make_default " + " ".join(argv or sys.argv[1:]),
                 "train_cache": str(caches["train"]), "test_cache": str(caches["test"]),
                 "seed": args.seed, **init_card(args.init, args.minutes, result["step"]),
@@ -164,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
             card["hard_per_predicate_f1"] = {p: round(v["f1"], 4) for p, v in hard["per_predicate"].items()}
         from common.checkpoints import write_card
         for target in targets:
-            write_card(target, card if target == targets[0] else {"copy_of": str(targets[0]), **card})
+            write_card(target, card if target == targets[0] else {"copy_of": shown(targets[0]), **card})
         print(f"installed {', '.join(str(t) for t in targets)}")
     return 0
 

@@ -305,6 +305,7 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
     run.start(state["seconds"])
     result = {}
     running = []
+    first = state["step"]
 
     def checkpoint(val_f1):
         if not run.main:
@@ -347,7 +348,8 @@ def train(model_name: str, data: str, out: str, val: str | None = None, minutes:
             result = {"step": state["step"], "val_macro_f1": val_f1, "loss": float(mean[0])}
     bar.close()
     val_f1 = macro_f1(*predict(model, val_batches, val_index, device))[0] if val_index is not None and run.main else None
-    checkpoint(val_f1)
+    if state["step"] > first or not resuming:       # a finished run resumed changes nothing on disk
+        checkpoint(val_f1)
     if run.main:
         logf.close()
     run.close()

@@ -16,7 +16,8 @@ COMMITTED = sorted((ROOT / "grounding" / "checkpoints").glob("*.safetensors")) +
     sorted((ROOT / "policy" / "checkpoints").glob("*.safetensors"))
 FORMATS = {"grounder": "tampil-grounder", "pertamp": "tampil-grounder", "ootamp": "tampil-grounder",
            "grounder.head": "tampil-parts-head", "ootamp.head": "tampil-parts-head",
-           "policy": "tampil-policy", "fine": "tampil-fine"}
+           "policy": "tampil-policy", "fine": "tampil-fine", "locator": "tampil-grounder",
+           "locator.head": "tampil-parts-head"}
 
 
 def state() -> dict:

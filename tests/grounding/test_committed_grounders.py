@@ -52,14 +52,16 @@ def test_each_committed_grounder_grounds_fresh_task_scenes(name, scenes):
 
 def test_the_default_grounder_revises_its_atoms_with_its_parts_head(scenes):
     """grounder.safetensors has its parts head beside it (fitted to it: grounder.head.json), which
-    load_grounder takes by default; it changes the head's predicates (and what the rules derive from
-    them), never the others, and grounds fresh scenes as well."""
+    load_grounder takes by default, with the refinement it was fitted on; before the rules it changes
+    the head's predicates, never the others, and grounds fresh scenes as well."""
     from grounding import parts_head
     from grounding.grounder import load_grounder
     path = CHECKPOINTS / "grounder.safetensors"
     assert parts_head.head_path(path).is_file(), "python -m grounding.train.fit_head grounding/checkpoints/grounder.safetensors ..."
     with_head, without = load_grounder(path), load_grounder(path, head=None)
-    assert with_head.head is not None and without.head is None
+    assert with_head.head is not None and without.head is None and with_head.refine == with_head.head.refine
+    raw_head, raw = load_grounder(path, rules=()), load_grounder(path, rules=(), head=None, refine=with_head.refine)
+    own = set(with_head.head.config.predicates)
     torch.set_num_threads(1)
     right = total = changed = 0
     for objects, refs, obs, truth, _ in scenes:
@@ -69,8 +71,8 @@ def test_the_default_grounder_revises_its_atoms_with_its_parts_head(scenes):
             right += (prob > 0.5) == (atom in truth)
             total += 1
             changed += abs(prob - q[atom]) > 1e-6
-            if atom.name == "in":                         # neither the head's nor changed by a default rule
-                assert prob == q[atom]
+        a, b = raw_head.ground(obs, objects, refs), raw.ground(obs, objects, refs)
+        assert all(a[atom] == b[atom] for atom in a if atom.name not in own)
     assert changed and right / total > 0.97, (changed, right / total)
 
 

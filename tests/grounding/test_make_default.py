@@ -28,6 +28,14 @@ def test_one_command_makes_and_installs_a_calibrated_checkpoint(tiny_demos, tmp_
     assert card["train_cache"].count(",") == 1 and "more-train-16-" in card["train_cache"]
     assert 0.0 <= card["tests"][str(more)]["macro_f1"] <= 1.0 and card["tests"][str(more)]["cache"].endswith("more-test-16-1")
     assert (tmp_path / "runs" / "ootamp" / "eval-more" / "metrics.md").is_file()
+    # the same command again: the finished run is resumed without a step or a write, its scores kept
+    run = tmp_path / "runs" / "ootamp"
+    before = {p: p.stat().st_mtime_ns for p in [run / "last.safetensors", run / "eval" / "metrics.json",
+                                                 run / "eval-more" / "metrics.json"]}
+    capsys.readouterr()
+    assert make.main(args) == 0
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    assert capsys.readouterr().out.count("scored after the last training step; kept") == 3
     capsys.readouterr()
     assert make.main(["--data", str(tmp_path / "nowhere")]) == 2
     assert "no such dataset directory" in capsys.readouterr().err

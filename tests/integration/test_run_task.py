@@ -143,7 +143,7 @@ def test_learned_grounding_plugs_into_the_loop_from_a_checkpoint(tmp_path, capsy
 
 @pytest.mark.parametrize("field, default, resolve", [
     ("fine_checkpoint", "FINE_CHECKPOINT", "fine_checkpoint"),
-    ("locator_checkpoint", "GROUNDING_CHECKPOINT", "locator_checkpoint"),
+    ("locator_checkpoint", "LOCATOR_CHECKPOINT", "locator_checkpoint"),
 ])
 def test_the_fine_stage_and_the_locator_are_the_committed_ones_unless_named_or_none(tmp_path, field, default, resolve):
     import integration.episode as episode
@@ -158,13 +158,14 @@ def test_the_fine_stage_and_the_locator_are_the_committed_ones_unless_named_or_n
         resolve(EpisodeSpec(policy="learned", **{field: "no/such.safetensors"}))
 
 
-def test_the_locator_is_the_learned_groundings_checkpoint_by_default(tmp_path):
-    from integration.episode import EpisodeSpec, locator_checkpoint
+def test_the_locator_is_the_policys_own_whatever_grounder_the_loop_reads(tmp_path):
+    from integration.episode import LOCATOR_CHECKPOINT, EpisodeSpec, locator_checkpoint
     mine = tmp_path / "grounder.safetensors"
     mine.write_bytes(b"x")
-    assert locator_checkpoint(EpisodeSpec(grounding="learned", grounding_checkpoint=str(mine), policy="learned")) == mine
-    assert locator_checkpoint(EpisodeSpec(grounding="learned", grounding_checkpoint=str(mine), policy="learned",
-                                          locator_checkpoint="none")) is None
+    assert LOCATOR_CHECKPOINT.is_file() and LOCATOR_CHECKPOINT.parent.name == "checkpoints" and \
+        LOCATOR_CHECKPOINT.parent.parent.name == "policy"
+    assert locator_checkpoint(EpisodeSpec(grounding="learned", grounding_checkpoint=str(mine),
+                                          policy="learned")) == LOCATOR_CHECKPOINT
 
 
 def test_the_committed_learned_policy_runs_a_task_through_the_loop(capsys):
