@@ -185,13 +185,22 @@ def _matched(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, located
     return points[near[table[cells[near]]]].astype(np.float64)
 
 
+def _part_labels(q: np.ndarray, voxel: float) -> tuple[np.ndarray, int]:
+    """Each point's (P, 3) connected part (26-connected `voxel` cells; labels 1..count) and the count."""
+    from scipy import ndimage
+    voxels = np.floor((q - q.min(0)) / voxel).astype(np.int64)
+    grid = np.zeros(voxels.max(0) + 1, bool)
+    grid[tuple(voxels.T)] = True
+    labels, count = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
+    return labels[tuple(voxels.T)], int(count)
+
+
 def find_part(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, located: np.ndarray,
               config: RefineConfig = RefineConfig()) -> np.ndarray | None:
     """The points (P, 3) of the connected part of `palette`'s colours (`config.voxel` cells) that holds
     the matched point nearest `located`, within the search window; None where there is no such part
     (too few matched points, none within `config.seed`): `points` of `scene_points`, `cells` their
     `colour_cells`, `palette` the object's `reference_colours`."""
-    from scipy import ndimage
     c0 = np.asarray(located, float)
     if len(palette) == 0 or not np.isfinite(c0).all():
         return None
@@ -202,11 +211,7 @@ def find_part(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, locate
     nearest = int(np.argmin(dist))
     if dist[nearest] > config.seed:
         return None
-    voxels = np.floor((q - q.min(0)) / config.voxel).astype(np.int64)
-    grid = np.zeros(voxels.max(0) + 1, bool)
-    grid[tuple(voxels.T)] = True
-    labels, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
-    label = labels[tuple(voxels.T)]
+    label, _ = _part_labels(q, config.voxel)
     part = q[label == label[nearest]]
     return part if len(part) >= config.min_points else None
 
@@ -238,7 +243,6 @@ def search_part(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, loca
     `config.search` window, of at least `search_points` points, spanning at most `max_extent`, and not
     mostly in voxels of `claimed` (other objects' accepted parts); None where there is none."""
     from dataclasses import replace
-    from scipy import ndimage
     c0 = np.asarray(located, float)
     if len(palette) == 0 or not np.isfinite(c0).all():
         return None
@@ -246,11 +250,7 @@ def search_part(points: np.ndarray, cells: np.ndarray, palette: np.ndarray, loca
     q = _matched(points, cells, palette, c0, wide)
     if len(q) < config.search_points:
         return None
-    voxels = np.floor((q - q.min(0)) / config.voxel).astype(np.int64)
-    grid = np.zeros(voxels.max(0) + 1, bool)
-    grid[tuple(voxels.T)] = True
-    labels, count = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
-    label = labels[tuple(voxels.T)]
+    label, count = _part_labels(q, config.voxel)
     best, best_d = None, np.inf
     for k in range(1, count + 1):
         part = q[label == k]
