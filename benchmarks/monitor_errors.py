@@ -6,7 +6,7 @@ the final observation against the simulator's truth.
         [--thresholds 0.3,0.5,0.7,0.9] [--workers 2] [--out FILE.md] [--jsonl FILE]
 
 Each trial is `policy.evaluate`'s (the same tasks round-robin, scenes, expert prefix and seeds, a failed
-prefix retried on the next seed) with the committed policy, fine stage and grounder as locator (its
+prefix retried on the next seed) with the committed policy, fine stage and locator (its
 positions refined for the policy's `REFINED_ACTIONS`, as `policy.evaluate` does) and the executor's
 defaults but `retries` 0, so it is the first attempt that is judged. The monitor is the
 grounder of `--locator` (`policy.monitor.load_monitor`, `judge`), on the cameras' images only; success is the

@@ -97,7 +97,7 @@ class LearnedGrounder:
 def unseen(parts, names: Sequence[str], types: Sequence[str], refine: RefineConfig) -> frozenset[str]:
     """The objects whose colour part the refinement did not find (`grounding.refine.Parts`; kinds it leaves as
     located: no part measured at all): their atoms are read from the model's guess of where they are, which is
-    then often wrong (docs/grounding/unseen.md)."""
+    then often wrong (docs/grounding/chain_states.md)."""
     found = np.isfinite(parts.extents[:, 0, 0])
     measured = np.isfinite(parts.shapes[:, 0])
     return frozenset(n for n, t, f, m in zip(names, types, found, measured)
