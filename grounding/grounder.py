@@ -23,7 +23,8 @@ import torch
 from grounding.atoms import atom_rows
 from grounding.consistency import DEFAULT_RULES, arrays, atoms_of, consistent
 from grounding.inputs import from_observation
-from grounding.refine import RefineConfig, refine_observation
+from grounding.contents import ContentsConfig, read_contents
+from grounding.refine import RefineConfig, refine_parts
 from planner import Atom
 
 
@@ -32,7 +33,8 @@ class LearnedGrounder:
     needs_observation = True
 
     def __init__(self, model, device: str = "cpu", rules: Sequence[str] = DEFAULT_RULES,
-                 refine: RefineConfig | None = RefineConfig(), head=None):
+                 refine: RefineConfig | None = RefineConfig(), head=None,
+                 contents: ContentsConfig | None = ContentsConfig()):
         self.model = model.eval()
         self.device = device
         self.rules = tuple(rules)
@@ -40,6 +42,8 @@ class LearnedGrounder:
         self.head = head                        # a grounding.parts_head.PartsHead (needs `refine`) or None
         self.positions: dict[str, np.ndarray] = {}   # the last grounding's object centres (world m)
         self.unseen: frozenset[str] = frozenset()     # the last grounding's objects the cameras did not find
+        self.unread: frozenset[Atom] = frozenset()    # and its atoms no camera saw (a cup's `empty`, its floor unseen)
+        self.contents = contents                # reads deep containers' floors (`grounding.contents`; needs `refine`)
         if head is not None and refine is None:
             raise ValueError("a parts head reads the refined parts: give a RefineConfig")
         consistent({}, self.rules)              # an unknown rule fails here, not at the first grounding
@@ -75,23 +79,54 @@ class LearnedGrounder:
         out = {a: float(x) for a, x in zip(atoms, p)}
         positions = None if located is None else located[0, :len(names)].cpu().numpy()
         extents = parts = None
+        self.unread = frozenset()
         if positions is not None and self.refine is not None and (self.rules or self.head is not None):
-            parts = self.refined(observation, names, references, positions, [objects[n] for n in names])
+            points, colours = self.points(observation)
+            parts = self.refined(observation, names, references, positions, [objects[n] for n in names],
+                                 (points, colours))
             positions, extents = parts.centres, parts.extents
             if self.head is not None:
                 out = self.head.revise_state(out, {n: objects[n] for n in names}, parts)
+            if self.contents is not None:
+                out, self.unread = self.read_floors(out, objects, references, parts, points, colours)
         self.positions = {} if positions is None else {n: np.asarray(c, float) for n, c in zip(names, positions)}
         self.unseen = frozenset() if parts is None else unseen(parts, names, [objects[n] for n in names], self.refine)
         if self.rules:
             out = atoms_of(consistent(arrays(out, names), self.rules, positions, extents=extents), atoms, names)
         return out, parts
 
+    def points(self, observation) -> tuple[np.ndarray, np.ndarray]:
+        """The model's cameras' world points and colours at their own resolution (`sim.cameras.scene_points`),
+        each camera's depth lifted with its own calibration."""
+        from sim.cameras import scene_points
+        cams = [observation.cameras[c] for c in self.model.config.cameras]
+        return scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams], [c.X_WC for c in cams])
+
     def refined(self, observation, names: Sequence[str], references: Mapping[str, np.ndarray],
-                located: np.ndarray, types: Sequence[str] | None = None):
+                located: np.ndarray, types: Sequence[str] | None = None, points=None):
         """`grounding.refine.Parts` of the located centres (n, 3), refined from the model's cameras at their
-        own resolution (`types`: the objects' types, for `RefineConfig.skip_types`)."""
+        own resolution (`types`: the objects' types, for `RefineConfig.skip_types`; `points`: `points(observation)`
+        when already lifted)."""
         refs = np.stack([np.asarray(references[n], np.uint8) for n in names])
-        return refine_observation(observation, self.model.config.cameras, refs, located, self.refine, types)
+        points, colours = self.points(observation) if points is None else points
+        return refine_parts(points, colours, refs, located, self.refine, types)
+
+    def read_floors(self, probabilities: dict[Atom, float], objects: Mapping[str, str],
+                    references: Mapping[str, np.ndarray], parts, points: np.ndarray, colours: np.ndarray):
+        """(`probabilities` with `empty` of each container of `contents.types` set where a camera sees its floor,
+        the `empty` atoms of those whose floor no camera sees): `grounding.contents`."""
+        out, unread = dict(probabilities), set()
+        for i, (name, typ) in enumerate(objects.items()):
+            atom = Atom("empty", name)
+            if typ not in self.contents.types or atom not in out:
+                continue
+            r = read_contents(points, colours, np.asarray(references[name], np.uint8), parts.centres[i],
+                              float(parts.table), self.contents, self.refine)
+            if r.verdict is None:
+                unread.add(atom)
+            else:
+                out[atom] = self.contents.p_empty if r.verdict == "empty" else self.contents.p_full
+        return out, frozenset(unread)
 
 
 def unseen(parts, names: Sequence[str], types: Sequence[str], refine: RefineConfig) -> frozenset[str]:

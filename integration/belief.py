@@ -237,7 +237,8 @@ class Belief:
         return out
 
     def update(self, probabilities: Mapping[Atom, float], view: str = "scene", unseen: Iterable[str] = ()) -> dict:
-        """Fuse one reading (every candidate atom's calibrated probability) seen from `view`, whose
+        """Fuse one reading (the calibrated probability of every candidate atom it reads: an atom left out
+        keeps its prediction, and starts at 0.5 when the first reading leaves it out) seen from `view`, whose
         cameras did not find the objects `unseen` (after the first reading, their atoms keep their
         prediction, as hidden ones do); returns the reading's effect (for the log): the atoms it moved
         by more than 0.05."""
@@ -252,6 +253,8 @@ class Belief:
             for a in self.hidden() | self._naming(unseen):
                 w[self.index[a]] = 0.0
         w = np.where(seen, w, 0.0)
+        if not self.readings:
+            self.p[~seen] = 0.5                      # an atom the first reading does not read: nothing known
         before = self.p.copy()
         self.p = np.clip(sigmoid(logit(before) + w * (logit(q) - logit(pi))), FLOOR, 1.0 - FLOOR)
         self.readings += 1

@@ -109,7 +109,9 @@ def replay(events: list[dict], model: BeliefModel) -> tuple[list[Atom], np.ndarr
         if e["event"] == "outcome":
             belief.predict(Action.parse(e["action"]), bool(e["completed"]))
         elif e["event"] == "grounding":
-            belief.update({Atom.parse(a): p for a, p in e["probabilities"].items()}, e.get("view", "scene"))
+            unread = set(e.get("unread", ()))          # as the loop fuses it (integration.loop.Episode.ground)
+            belief.update({Atom.parse(a): p for a, p in e["probabilities"].items() if a not in unread},
+                          e.get("view", "scene"), e.get("unseen", ()))
             true = set(e["truth"])
             truth = np.array([str(a) in true for a in belief.atoms])
             ll += np.where(truth, np.log(belief.p), np.log1p(-belief.p))

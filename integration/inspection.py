@@ -29,7 +29,7 @@ class InspectionConfig:
     low: float = 0.2              # an atom is doubtful when its probability lies in [low, high]
     high: float = 0.8
     height: float = 0.30          # m: the wrist camera above the objects' centre
-    per_decision: int = 1         # inspections before one decision (acting, replanning)
+    per_decision: int = 2         # inspections before one decision (acting, replanning, saying done)
 
     def __post_init__(self):
         if not 0.0 < self.low < self.high < 1.0:
@@ -107,9 +107,10 @@ class Inspector:
         return out
 
     def look(self, target: np.ndarray) -> tuple[bool, str, float]:
-        """(moved, what happened, wall seconds): the first reachable of `poses(target)`."""
+        """(moved, what happened, wall seconds): the first reachable of `poses(target)`; `back` returns."""
         from sim.motion import MotionFailure
         t = time.perf_counter()
+        self._before = np.array(self.world.q(), float)         # the robot's own joint state
         why = "no pose"
         for kp in self.poses(target):
             try:
@@ -118,3 +119,17 @@ class Inspector:
             except MotionFailure as err:
                 why = f"{err.cause}: {err}"
         return False, why, time.perf_counter() - t
+
+    def back(self) -> tuple[bool, float]:
+        """(moved, wall seconds): the arm back to its configuration before the last `look`, so that the next
+        action starts where it would have started (planned around the depth, as `look`)."""
+        from sim.motion import MotionFailure
+        t = time.perf_counter()
+        if getattr(self, "_before", None) is None:
+            return False, 0.0
+        q, self._before = self._before, None
+        try:
+            self.planner.move_to_configuration(q)
+            return True, time.perf_counter() - t
+        except MotionFailure:
+            return False, time.perf_counter() - t

@@ -148,8 +148,10 @@ class Episode:
             from integration.inspection import Inspector
             self.inspector = Inspector(world, inspection, seed)
         self._inspected = 0                  # inspections since the last decision
-        self._reading: tuple[str, frozenset[Atom], frozenset[str]] = ("scene", frozenset(), frozenset())
-        # the latest reading's view, atoms, and the objects its cameras did not find (their atoms: not read)
+        self._reading: tuple[str, frozenset[Atom], frozenset[str], frozenset[Atom]] = (
+            "scene", frozenset(), frozenset(), frozenset())
+        # the latest reading's view, atoms, the objects its cameras did not find (their atoms: not read),
+        # and the atoms it could not read (a cup's `empty` where no camera sees its floor)
 
     # --- events --------------------------------------------------------------------------------
     def emit(self, event: str, **data) -> None:
@@ -166,14 +168,16 @@ class Episode:
         extra = {}
         seen = frozenset(a for a, p in probs.items() if p >= self.config.threshold)
         unseen = frozenset(getattr(self.grounder, "unseen", ()))
-        self._reading = (view, seen, unseen)
+        unread = frozenset(getattr(self.grounder, "unread", ()))
+        self._reading = (view, seen, unseen, unread)
         if self.belief is None:
             state = seen
         else:
-            fused = self.belief.update(probs, view, unseen)
+            fused = self.belief.update({a: p for a, p in probs.items() if a not in unread}, view, unseen)
             offered = self.belief.states(self.config.k_best)
             state, self._alternatives = offered[0].atoms, [o.atoms for o in offered[1:]]
             extra = {"belief": self.belief.to_log(), "moved": fused["moved"], "unseen": sorted(unseen),
+                     "unread": sorted(map(str, unread)),
                      "doubtful": {str(a): round(p, 4) for a, p in sorted(self.belief.doubtful().items())},
                      "log_probs": [round(o.log_prob, 3) for o in offered]}
         seconds = time.perf_counter() - t
@@ -211,29 +215,41 @@ class Episode:
 
     def inspect(self, action: Action | None) -> bool:
         """Inspect what the belief doubts among the atoms `action`'s precondition (None: none) and the
-        goal name, when the per-decision budget allows; True when the belief was read again."""
+        goal name, the most doubtful atom first, one atom's objects a look, while the per-decision budget
+        allows; True when the belief was read again."""
         from integration.inspection import doubtful, mattering
-        if self.inspector is None or self._inspected >= self.inspector.config.per_decision:
+        if self.inspector is None:
             return False
-        atoms = doubtful(self.belief.probabilities(), mattering(self.domain, self.objects, action, self.goal),
-                         self.inspector.config)
-        if not atoms:
-            return False
-        self._inspected += 1
-        names = sorted({x for a in atoms for x in a.args})
-        seen = [self.grounder.positions[n] for n in names if n in self.grounder.positions]
-        before = {str(a): round(self.belief.probability(a), 4) for a in atoms}
-        if not seen:
-            self.emit("inspection", atoms=before, objects=names, moved=False, what="the grounder places none of them")
-            return False
-        moved, what, seconds = self.inspector.look(np.mean(seen, axis=0))
-        self.result.seconds["inspect"] += seconds
-        if moved:
-            self.result.inspections += 1
-            self._state = self.ground("inspect")
-        self.emit("inspection", atoms=before, objects=names, moved=moved, what=what, seconds=round(seconds, 3),
-                  after={a: round(self.belief.probability(Atom.parse(a)), 4) for a in before})
-        return moved
+        looked, tried = False, set()
+        while self._inspected < self.inspector.config.per_decision:
+            atoms = [a for a in doubtful(self.belief.probabilities(),
+                                         mattering(self.domain, self.objects, action, self.goal),
+                                         self.inspector.config) if a not in tried]
+            if not atoms:
+                break
+            atom = min(atoms, key=lambda a: (abs(self.belief.probability(a) - 0.5), str(a)))
+            tried.add(atom)
+            self._inspected += 1
+            names = sorted(set(atom.args))
+            seen = [self.grounder.positions[n] for n in names if n in self.grounder.positions]
+            before = {str(atom): round(self.belief.probability(atom), 4)}
+            if not seen:
+                self.emit("inspection", atoms=before, objects=names, moved=False,
+                          what="the grounder places none of them")
+                continue
+            moved, what, seconds = self.inspector.look(np.mean(seen, axis=0))
+            self.result.seconds["inspect"] += seconds
+            back = False
+            if moved:
+                self.result.inspections += 1
+                self._state = self.ground("inspect")
+                looked = True
+                back, more = self.inspector.back()
+                seconds += more
+                self.result.seconds["inspect"] += more
+            self.emit("inspection", atoms=before, objects=names, moved=moved, what=what, seconds=round(seconds, 3),
+                      back=back, after={a: round(self.belief.probability(Atom.parse(a)), 4) for a in before})
+        return looked
 
     def plan_or_repair(self, state: frozenset[Atom]) -> tuple[list[Action] | None, frozenset[Atom]]:
         """A plan from `state`, else from the belief's next likeliest consistent states in turn
@@ -259,9 +275,9 @@ class Episode:
         always empty without a belief, where the reading is the state."""
         if self.belief is None or not self.config.see_goal:
             return {}
-        view, seen, unseen = self._reading
+        view, seen, unseen, unread = self._reading
         return {g.atom: g.atom in seen for g in self.goal
-                if not g.holds(seen) and self.belief.visible(g.atom, view, unseen)}
+                if not g.holds(seen) and g.atom not in unread and self.belief.visible(g.atom, view, unseen)}
 
     def _predict(self, state: frozenset[Atom], plan: Sequence[Action]) -> frozenset[tuple] | None:
         """The state after `plan` from `state` (tuples), or None when some step is not applicable."""
@@ -349,6 +365,10 @@ class Episode:
         try:
             while True:
                 if holds(self.goal, state):
+                    if self.inspect(None):                     # a doubted goal atom, looked at before "done"
+                        state, plan = self._state, None
+                        if not holds(self.goal, state):
+                            continue
                     unseen = self.unconfirmed()
                     if not unseen:
                         r.believed = True

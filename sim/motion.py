@@ -225,8 +225,9 @@ class MotionPlanner:
                 out.append(False)
         return out
 
-    def plan_transit(self, keypoint: Keypoint) -> list[np.ndarray]:
-        """Collision-free joint path (list of (7,)) from the current configuration to `keypoint`."""
+    def plan_transit(self, keypoint: Keypoint | None, q_goal=None) -> list[np.ndarray]:
+        """Collision-free joint path (list of (7,)) from the current configuration to `keypoint` (or to the
+        arm configuration `q_goal`, (7,), where given)."""
         checker, template, arm = self._checker()
 
         def full(q):
@@ -251,7 +252,7 @@ class MotionPlanner:
                     return False
             return True
 
-        goal = self.solve_ik(keypoint, q0, q_nominal=q0, free=free)
+        goal = self.solve_ik(keypoint, q0, q_nominal=q0, free=free) if q_goal is None else np.asarray(q_goal, float)
         if edge(q0, goal):
             return [q0, goal]
         path = self._rrt_connect(q0, goal, free, edge)
@@ -369,6 +370,13 @@ class MotionPlanner:
         return times[keep], dense[1:][keep]
 
     # --- execution -----------------------------------------------------------------------------
+    def move_to_configuration(self, q) -> None:
+        """Move the arm to configuration `q` (7,) along a collision-free path, the gripper as it is
+        (MotionFailure where there is none)."""
+        times, qs = self.timing(self.plan_transit(None, q), False)
+        self.world.follow(times, qs)
+        self.world.step(float(times[-1]) + self.config.settle)
+
     def move_to_keypoint(self, keypoint: Keypoint, linear: bool | None = None, samples: int = 0,
                          on_sample: Sampler | None = None) -> None:
         """Reach `keypoint` in the world (and set the gripper); `on_sample()` is called `samples`

@@ -115,19 +115,25 @@ def test_an_inspection_moves_the_wrist_camera_over_the_doubt_and_changes_the_bel
     cameras = CameraConfig(width=64, height=64)
     for weight in (1.0, 0.0):
         world = settled_world(scene, cameras=cameras)
-        events = []
+        events, looked = [], []
+
+        def on_event(e, world=world):
+            events.append(e)
+            if e["event"] == "grounding" and e["view"] == "inspect":     # what the inspection's pose saw
+                looked.append((world.ee_pose().translation(), world.observe().cameras["wrist"]))
         model = BeliefModel(weights={"inspect/empty": weight})
         cups = [o.name for o in scene.objects if o.kind == "cup"]
         grounder = Unsure(world, misread={0: {Atom("empty", cups[1]): 0.5}})     # the second cup's contents in doubt
         ep = Episode(world, task.name, task.goal(scene), task.objects(scene), grounder, ExpertExecutor(0),
-                     LoopConfig(), seed=0, on_event=events.append, belief=model, inspection=InspectionConfig())
+                     LoopConfig(), seed=0, on_event=on_event, belief=model, inspection=InspectionConfig(per_decision=1))
         state = ep.ground()
         plan, state = ep.plan_or_repair(state)
         before = ep.belief.probability(Atom("empty", cups[1]))
         hand = world.ee_pose().translation()
         assert ep.inspect(plan[0]) and ep.result.inspections == 1 and ep.result.seconds["inspect"] > 0
-        assert np.linalg.norm(world.ee_pose().translation() - hand) > 0.05          # the arm moved
-        obs = world.observe().cameras["wrist"]
+        (at, obs), = looked
+        assert np.linalg.norm(at - hand) > 0.05                                     # the arm moved
+        assert np.linalg.norm(world.ee_pose().translation() - hand) < 0.01          # and came back
         target = grounder.positions[cups[1]]
         p_C = np.linalg.inv(obs.X_WC) @ np.append(target, 1.0)
         u, v, w = obs.K @ p_C[:3]
@@ -137,7 +143,7 @@ def test_an_inspection_moves_the_wrist_camera_over_the_doubt_and_changes_the_bel
         expected = sigmoid(logit(before) + weight * (logit(q) - logit(0.5)))
         assert ep.belief.probability(Atom("empty", cups[1])) == pytest.approx(expected, abs=1e-9)
         inspection = next(e for e in events if e["event"] == "inspection")
-        assert inspection["moved"] and cups[1] in inspection["objects"]
+        assert inspection["moved"] and inspection["back"] and cups[1] in inspection["objects"]
         assert not ep.inspect(plan[0])                                                 # one per decision
 
 
