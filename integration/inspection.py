@@ -110,7 +110,7 @@ class Inspector:
         """(moved, what happened, wall seconds): the first reachable of `poses(target)`; `back` returns."""
         from sim.motion import MotionFailure
         t = time.perf_counter()
-        self._before = np.array(self.world.q(), float)         # the robot's own joint state
+        self._before = (np.array(self.world.q(), float), self.world.ee_pose().GetAsMatrix4())   # its own joint state
         why = "no pose"
         for kp in self.poses(target):
             try:
@@ -123,13 +123,19 @@ class Inspector:
     def back(self) -> tuple[bool, float]:
         """(moved, wall seconds): the arm back to its configuration before the last `look`, so that the next
         action starts where it would have started (planned around the depth, as `look`)."""
+        from sim.keypoint import Keypoint
         from sim.motion import MotionFailure
         t = time.perf_counter()
         if getattr(self, "_before", None) is None:
             return False, 0.0
-        q, self._before = self._before, None
+        (q, X), self._before = self._before, None
         try:
             self.planner.move_to_configuration(q)
+            return True, time.perf_counter() - t
+        except MotionFailure:
+            pass
+        try:                                                    # the same hand pose, by another configuration
+            self.planner.move_to_keypoint(Keypoint.from_matrix(X, self.planner.gripper_open()), linear=False)
             return True, time.perf_counter() - t
         except MotionFailure:
             return False, time.perf_counter() - t

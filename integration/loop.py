@@ -224,7 +224,8 @@ class Episode:
         while self._inspected < self.inspector.config.per_decision:
             atoms = [a for a in doubtful(self.belief.probabilities(),
                                          mattering(self.domain, self.objects, action, self.goal),
-                                         self.inspector.config) if a not in tried]
+                                         self.inspector.config)
+                     if a not in tried and self.belief.visible(a, "inspect")]      # one a look can tell
             if not atoms:
                 break
             atom = min(atoms, key=lambda a: (abs(self.belief.probability(a) - 0.5), str(a)))
@@ -250,6 +251,16 @@ class Episode:
             self.emit("inspection", atoms=before, objects=names, moved=moved, what=what, seconds=round(seconds, 3),
                       back=back, after={a: round(self.belief.probability(Atom.parse(a)), 4) for a in before})
         return looked
+
+    def _replan(self, why: str) -> bool:
+        """Count a replan that an inspection asked for; False (the episode ends) when the budget is spent."""
+        r, c = self.result, self.config
+        if r.replans >= c.replans:
+            r.reason, r.cause = f"replanning budget ({c.replans}) spent; last: {why}", "replans_exhausted"
+            return False
+        r.replans += 1
+        self.emit("replan", count=r.replans, budget=c.replans, reason=why)
+        return True
 
     def plan_or_repair(self, state: frozenset[Atom]) -> tuple[list[Action] | None, frozenset[Atom]]:
         """A plan from `state`, else from the belief's next likeliest consistent states in turn
@@ -368,6 +379,8 @@ class Episode:
                     if self.inspect(None):                     # a doubted goal atom, looked at before "done"
                         state, plan = self._state, None
                         if not holds(self.goal, state):
+                            if not self._replan("an inspection: the goal does not hold"):
+                                break
                             continue
                     unseen = self.unconfirmed()
                     if not unseen:
@@ -401,6 +414,8 @@ class Episode:
                         continue                               # stop there, once the goal is seen
                     if not self._reaches_goal(state, plan):
                         plan = None
+                        if not self._replan(f"an inspection: the plan from {action} no longer reaches the goal"):
+                            break
                         continue
                 self.emit("action", step=r.actions + 1, action=str(action), remaining=[str(a) for a in rest])
                 t = time.perf_counter()

@@ -69,6 +69,7 @@ class MotionConfig:
     max_segment_rad: float = 0.12      # densify paths so the tracked cubic stays near the checked line
     edge_step: float = 0.02            # rad between collision checks along an edge
     env_padding: float = 0.005         # m of clearance to the environment
+    held_contact: float = 0.012        # m a held thing (and the palm) may reach into what the cameras see
     rrt_iterations: int = 4000
     rrt_step: float = 0.3              # rad of RRT extension
     shortcut_iterations: int = 80
@@ -148,9 +149,16 @@ class MotionPlanner:
             (joint.set_translation if prismatic else joint.set_angle)(ctx, value)
         template = plant.GetPositions(ctx).copy()
         arm = np.array([plant.GetJointByName(f"panda_joint{i}", panda).position_start() for i in range(1, 8)])
+        hand = plant.GetBodyByName("panda_hand", panda)
         for X_HO, size in held:
-            checker.AddCollisionShapeToBody("held", plant.GetBodyByName("panda_hand", panda), Box(*size),
-                                            RigidTransform(X_HO))
+            checker.AddCollisionShapeToBody("held", hand, Box(*size), RigidTransform(X_HO))
+        if held and self.perception is not None:
+            # what the hand holds, as the cameras saw it, may touch what it works on (a broom's head on the
+            # table behind the debris, a block set down on another) by up to `held_contact`: the seen boxes
+            # are a voxel coarse; the fingers and the arm keep their clearance
+            table = plant.GetBodyByName("body", plant.GetModelInstanceByName("table"))
+            for other in (plant.world_body(), table):
+                checker.SetPaddingBetween(hand, other, -self.config.held_contact)
         return checker, template, arm
 
     def _true_objects(self, plant, contact, exclude: tuple[str, ...] = ()):
@@ -181,12 +189,12 @@ class MotionPlanner:
         world = self.world
         seen = perceive(world.observe(), robot_surface(str(world.urdf), world.scene.table_height,
                                                        self.perception.robot_spacing),
-                        world.scene.table_height, not self.gripper_open(), self.perception)
+                        world.scene.table_height, self.perception)
         self.last_obstacles = seen
         for i, (centre, size) in enumerate(zip(seen.centres, seen.sizes)):
             plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(centre), Box(*size), f"seen{i}",
                                             ProximityProperties())
-        return [] if seen.held is None else [seen.held]
+        return [] if seen.held is None else list(seen.held)
 
     # --- planning ------------------------------------------------------------------------------
     def solve_ik(self, keypoint: Keypoint, q_seed, q_nominal=HOME_Q, free: Callable | None = None) -> np.ndarray:
@@ -253,12 +261,14 @@ class MotionPlanner:
             return True
 
         goal = self.solve_ik(keypoint, q0, q_nominal=q0, free=free) if q_goal is None else np.asarray(q_goal, float)
+        if q_goal is not None and not free(goal):
+            raise MotionFailure("ik_infeasible", f"configuration {np.round(goal, 2)} is in collision")
         if edge(q0, goal):
             return [q0, goal]
         path = self._rrt_connect(q0, goal, free, edge)
         if path is None:
-            raise MotionFailure("no_path", f"RRT-Connect found no path to {np.round(keypoint.position, 3)} "
-                                           f"in {self.config.rrt_iterations} iterations")
+            to = np.round(keypoint.position, 3) if keypoint is not None else f"configuration {np.round(goal, 2)}"
+            raise MotionFailure("no_path", f"RRT-Connect found no path to {to} in {self.config.rrt_iterations} iterations")
         return self._shortcut(path, edge)
 
     def _rrt_connect(self, start, goal, free, edge):

@@ -8,10 +8,10 @@ depth, their calibration, the arm's joint angles and the gripper's opening) into
 2. points on the table's plane (within `table_margin` of its height) or outside `workspace` go;
 3. the robot's own points go: those within `robot_margin` of its collision surfaces posed by
    forward kinematics at the observed joint state (`RobotSurface`, a self-filter);
-4. what is left is voxelised (`voxel` m) and split into connected parts; with the gripper
-   closed on something (its opening above `empty_width`), the parts within `grasp_reach` of the
-   grasp point that do not reach down to the table are the held object: a box in the hand's
-   frame around their points;
+4. what is left is voxelised (`voxel` m) and split into connected parts; the parts within
+   `grasp_reach` of the grasp point that do not reach down to the table are on the hand (held, or
+   caught on the fingers with the hand open: nothing floats): boxes in the hand's frame, one per
+   `voxel` cell of that frame their points occupy;
 5. every other occupied voxel column becomes a box from the table up to the highest point seen
    in it (the unseen underside of what the cameras see is taken as solid).
 
@@ -41,7 +41,6 @@ class PerceptionConfig:
     table_margin: float = 0.008       # m above the table's plane that is still the table
     robot_margin: float = 0.012       # m from the robot's surface that is still the robot
     robot_spacing: float = 0.006      # m between the samples of the robot's surface
-    empty_width: float = 0.004        # m: a closed gripper opened wider than this holds something
     grasp_reach: float = 0.05         # m from the grasp point to a held part's nearest point
     lifted: float = 0.02              # m: a held part's lowest point is this far above the table
     min_points: int = 2               # points that make a voxel occupied
@@ -59,12 +58,12 @@ class PerceptionConfig:
 
 @dataclass(frozen=True)
 class Obstacles:
-    """Boxes fixed in the world and, when something is held, one box on the hand."""
+    """Boxes fixed in the world and, when something is held, boxes on the hand."""
 
     centres: np.ndarray               # (N, 3) world centres of the column boxes
     sizes: np.ndarray                 # (N, 3) their full sizes (axis-aligned)
-    held: tuple[np.ndarray, np.ndarray] | None = None
-    """(X_HB (4, 4) pose in panda_hand's frame, full size (3,)) of the held object's box."""
+    held: tuple[tuple[np.ndarray, np.ndarray], ...] | None = None
+    """The held object's boxes: (X_HB (4, 4) pose in panda_hand's frame, full size (3,)) each."""
 
     def __len__(self) -> int:
         return len(self.centres)
@@ -171,8 +170,8 @@ def grasp_point(observation: Observation) -> np.ndarray:
 
 
 def perceive(observation: Observation, robot: RobotSurface, table_height: float,
-             gripper_closed: bool, config: PerceptionConfig = PerceptionConfig()) -> Obstacles:
-    """The obstacles in `observation` (see the module doc); `gripper_closed`: the hand is commanded shut."""
+             config: PerceptionConfig = PerceptionConfig()) -> Obstacles:
+    """The obstacles in `observation` (see the module doc)."""
     c = config
     cams = list(observation.cameras.values())
     points, _ = scene_points([i.rgb for i in cams], [i.depth for i in cams], [i.K for i in cams],
@@ -195,7 +194,7 @@ def perceive(observation: Observation, robot: RobotSurface, table_height: float,
     occupied = counts >= c.min_points
     labels, n = ndimage.label(occupied, structure=np.ones((3, 3, 3), bool))
     held_box = None
-    if gripper_closed and observation.gripper > c.empty_width and n:
+    if n:                                    # closed on it, or caught on the open fingers: it moves with the hand
         X_WH = robot.pose(observation.q, observation.gripper, "panda_hand").GetAsMatrix4()
         held_box = _held(points, cells, labels, grasp_point(observation), X_WH, table_height, c)
         if held_box is not None:
@@ -219,9 +218,11 @@ def perceive(observation: Observation, robot: RobotSurface, table_height: float,
 
 
 def _held(points, cells, labels, g, X_WH, table_height, c: PerceptionConfig):
-    """(labels, (X_HB, size)) of the parts held in the hand (grasp point `g`, hand pose `X_WH`), or
-    None: every part with a point within `grasp_reach` of the grasp point whose lowest point is
-    `lifted` above the table (the fingers' own margin can split one object into several parts)."""
+    """(labels, boxes) of the parts held in the hand (grasp point `g`, hand pose `X_WH`), or None: every
+    part with a point within `grasp_reach` of the grasp point whose lowest point is `lifted` above the
+    table (the fingers' own margin can split one object into several parts). `boxes`: ((X_HB, size), ...)
+    in the hand's frame, one per `voxel` cell of the hand's frame that the parts' points occupy, tight
+    around its points: a long thing held askew (a broom) is its own shape, not one box around it."""
     labelled = labels[tuple(cells.T)]
     near = (labelled > 0) & (np.linalg.norm(points - g, axis=1) < c.grasp_reach)
     held = [label for label in np.unique(labelled[near])
@@ -231,7 +232,13 @@ def _held(points, cells, labels, g, X_WH, table_height, c: PerceptionConfig):
     part = points[np.isin(labelled, held)]
     X_HW = np.linalg.inv(X_WH)
     local = part @ X_HW[:3, :3].T + X_HW[:3, 3]
-    lo, hi = local.min(axis=0), local.max(axis=0)
-    X_HB = np.eye(4)
-    X_HB[:3, 3] = (lo + hi) / 2
-    return held, (X_HB, np.maximum(hi - lo, c.voxel / 2))
+    keys = np.floor(local / c.voxel).astype(np.int64)
+    _, which = np.unique(keys, axis=0, return_inverse=True)
+    boxes = []
+    for k in range(which.max() + 1):
+        q = local[which.reshape(-1) == k]
+        lo, hi = q.min(axis=0), q.max(axis=0)
+        X_HB = np.eye(4)
+        X_HB[:3, 3] = (lo + hi) / 2
+        boxes.append((X_HB, np.maximum(hi - lo, c.voxel / 3)))
+    return held, tuple(boxes)

@@ -218,3 +218,15 @@ def test_a_support_read_away_from_where_the_belief_is_sure_still_moves_the_objec
     given = b.states_given({Atom("ground", "steak1"): False}, 3)
     assert given and all(Atom("ground", "steak1") not in s.atoms for s in given)
     assert b.states_given({Atom("ground", "steak1"): True, Atom("holding", "steak1"): True}) == []
+
+
+def test_an_atom_the_reading_leaves_out_starts_unknown_and_keeps_its_prediction():
+    b = Belief(OBJECTS)
+    true = start_state()
+    cup = Atom("empty", "cup1")                        # cup1 is full; its floor is in no camera's view
+    b.update({a: p for a, p in reading(b, true).items() if a != cup})
+    assert b.probability(cup) == pytest.approx(0.5)   # nothing known, not the base rate
+    b.update({a: p for a, p in reading(b, true | {cup}).items() if a != cup})
+    assert b.probability(cup) == pytest.approx(0.5)   # a guess left out moves nothing
+    b.update(reading(b, true), "inspect")              # seen from above: read
+    assert b.probability(cup) < 0.1

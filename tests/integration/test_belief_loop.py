@@ -113,7 +113,7 @@ def test_an_inspection_moves_the_wrist_camera_over_the_doubt_and_changes_the_bel
     task = get_task("pour_from_cup_to_cup")
     scene = task.scene(0)
     cameras = CameraConfig(width=64, height=64)
-    for weight in (1.0, 0.0):
+    for weight in (1.0, 0.3, 0.0):
         world = settled_world(scene, cameras=cameras)
         events, looked = [], []
 
@@ -130,6 +130,10 @@ def test_an_inspection_moves_the_wrist_camera_over_the_doubt_and_changes_the_bel
         plan, state = ep.plan_or_repair(state)
         before = ep.belief.probability(Atom("empty", cups[1]))
         hand = world.ee_pose().translation()
+        if weight == 0.0:                           # a look that cannot tell is not made
+            assert not ep.inspect(plan[0]) and ep.result.inspections == 0
+            assert ep.belief.probability(Atom("empty", cups[1])) == before
+            continue
         assert ep.inspect(plan[0]) and ep.result.inspections == 1 and ep.result.seconds["inspect"] > 0
         (at, obs), = looked
         assert np.linalg.norm(at - hand) > 0.05                                     # the arm moved
@@ -230,3 +234,26 @@ def test_stopping_on_the_belief_alone_is_the_ablation_that_declares_the_unseen_g
     ep.config = replace(ep.config, see_goal=False)
     r = ep.run()
     assert r.believed and r.success and not any(e["event"] == "unconfirmed" for e in events), r.reason
+
+
+class Unreading(Unsure):
+    """Unsure, its readings of `empty` of the cups left unread (a floor no camera sees)."""
+
+    def ground(self, observation, objects, references):
+        probs = super().ground(observation, objects, references)
+        self.unread = frozenset(a for a in probs if a.name == "empty" and objects[a.args[0]] == "cup")
+        return probs
+
+
+@pytest.mark.parametrize("unread", [False, True])
+def test_a_goal_atom_the_reading_leaves_unread_rests_on_the_belief(unread):
+    task = get_task("pour_from_cup_to_cup")
+    ep, events = episode("pour_from_cup_to_cup", 0, lambda w: (Unreading if unread else Unsure)(w), BeliefModel())
+    poured = next(g.atom for g in ep.goal if g.negated)               # (not (empty target)): false at the start
+    ep.ground()
+    ep.belief.p[ep.belief.index[poured]] = 0.02                       # believed poured
+    ep.ground()                                                       # the reading says it is still empty
+    assert (poured in ep.unconfirmed()) != unread
+    assert (ep.belief.probability(poured) == pytest.approx(0.02)) == unread
+    logged = [e for e in events if e["event"] == "grounding"][-1]
+    assert (str(poured) in logged["unread"]) == unread

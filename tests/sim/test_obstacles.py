@@ -22,9 +22,9 @@ def scene_world():
                   ObjectSpec("cup", "cup1", Pose(0.4, -0.05)))
 
 
-def _seen(world, closed=False):
+def _seen(world):
     th = world.scene.table_height
-    return perceive(world.observe(), robot_surface(str(world.urdf), th), th, closed)
+    return perceive(world.observe(), robot_surface(str(world.urdf), th), th)
 
 
 def test_every_object_is_covered_to_its_height_and_nothing_else_is_seen(scene_world):
@@ -44,18 +44,33 @@ def test_every_object_is_covered_to_its_height_and_nothing_else_is_seen(scene_wo
     assert seen.held is None
 
 
-def test_an_object_in_the_hand_is_a_box_on_the_hand_and_no_obstacle():
+def test_an_object_in_the_hand_is_boxes_on_the_hand_and_no_obstacle():
     from sim.expert import Expert
     world = _world(ObjectSpec("block", "block1", Pose(0.5, 0.1, 0.0, 0.3)))
     Expert(world, seed=0, record=False).execute([Action("pick", "block1")])
-    seen = _seen(world, closed=True)
+    seen = _seen(world)
     assert seen.held is not None
-    X_HB, size = seen.held
     o = world.snapshot().objects["block1"]
     X_WH = world.plant.GetBodyByName("panda_hand", world.panda).EvalPoseInWorld(world.plant_context).GetAsMatrix4()
-    assert np.linalg.norm((np.linalg.inv(X_WH) @ o.pose)[:3, 3] - X_HB[:3, 3]) < 0.01
-    assert np.sort(size)[-1] == pytest.approx(np.sort(2 * o.half_extents)[-1], abs=0.012)
+    lo = np.min([X[:3, 3] - s / 2 for X, s in seen.held], axis=0)
+    hi = np.max([X[:3, 3] + s / 2 for X, s in seen.held], axis=0)
+    assert np.linalg.norm((np.linalg.inv(X_WH) @ o.pose)[:3, 3] - (lo + hi) / 2) < 0.01
+    assert np.sort(hi - lo)[-1] == pytest.approx(np.sort(2 * o.half_extents)[-1], abs=0.012)
     assert not (np.linalg.norm(seen.centres - o.pose[:3, 3], axis=1) < 0.05).any()
+
+
+def test_something_caught_on_the_open_hand_moves_with_it():
+    """Nothing floats: a block lifted and the fingers opened wide around it at once (it is still between
+    them) is on the hand, not a column from the table up to the hand."""
+    from sim.expert import Expert
+    world = _world(ObjectSpec("block", "block1", Pose(0.5, 0.1, 0.0, 0.3)))
+    Expert(world, seed=0, record=False).execute([Action("pick", "block1")])
+    world.set_arm_command(None, 0.08)
+    world.step(0.01)                           # opened, the block not yet fallen out of the hand's reach
+    seen = _seen(world)
+    assert seen.held is not None
+    g = world.ee_pose().translation()
+    assert not (np.linalg.norm(seen.centres[:, :2] - g[:2], axis=1) < 0.02).any()
 
 
 def test_a_goal_inside_what_the_cameras_see_is_refused_on_a_sealed_world(scene_world):
@@ -68,3 +83,17 @@ def test_a_goal_inside_what_the_cameras_see_is_refused_on_a_sealed_world(scene_w
     above = Keypoint(drawer + [0, 0, 0.25], down, True)
     assert motion.reachable([inside, above]) == [False, True]
     assert len(motion.last_obstacles) > 50
+
+
+def test_a_held_thing_may_touch_the_table_a_little_and_not_go_through_it():
+    from sim.expert import Expert
+    world = _world(ObjectSpec("block", "block1", Pose(0.5, 0.1, 0.0, 0.3)))
+    Expert(world, seed=0, record=False).execute([Action("pick", "block1")])
+    o = world.snapshot().objects["block1"]
+    bottom = o.pose[2, 3] - o.half_extents[2] - world.scene.table_height     # how far the block is lifted
+    motion = MotionPlanner(world, seed=0, perception=PerceptionConfig())
+    here = motion.current_keypoint()
+
+    def lowered(depth):                     # the block's bottom `depth` into the table
+        return Keypoint(here.position - [0, 0, bottom + depth], here.quaternion, False)
+    assert motion.reachable([lowered(0.004), lowered(0.04)]) == [True, False]
