@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from common.cli import command_parser
 
+import argparse
 import json
 import sys
 import time
@@ -127,7 +128,7 @@ def episode_config(job: dict):
     from integration.episode import EpisodeSpec
     from integration.loop import LoopConfig
     spec = EpisodeSpec(task=job["task"], seed=job["seed"], grounding=job["grounding"], policy=job["policy"],
-                       belief=job.get("belief"), inspect=job.get("inspect", False))
+                       belief=job.get("belief"), inspect=job.get("inspect"))
     config = LoopConfig(replans=job["replans"], disturb_after=job["disturb"], seed=job["seed"],
                         record_truth=job.get("record_truth", False), see_goal=job.get("see_goal", True))
     return spec, config
@@ -354,8 +355,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--belief", metavar="FILE|none", help="fuse readings into a belief with this fitted model "
                     "(integration.belief; default with learned grounding: integration/belief.json; none: grounding "
                     "from scratch); the mode's name gets +belief")
-    ap.add_argument("--inspect", action="store_true", help="with a belief: inspect doubts that matter "
-                    "(integration.inspection; the mode's name gets +inspect)")
+    ap.add_argument("--inspect", action=argparse.BooleanOptionalAction, default=None,
+                    help="inspect doubts that matter (integration.inspection; default: wherever there is a belief; "
+                    "the mode's name gets +inspect)")
     ap.add_argument("--stop-on-belief", action="store_true", help="with a belief: stop once the belief's likeliest "
                     "state holds the goal, unseen by the latest reading (an ablation; the mode's name gets "
                     "+stop-on-belief)")
@@ -372,7 +374,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--publish", metavar="DIR", help="also copy the report (results.md/.json, PNGs) into DIR, "
                     "e.g. docs/integration_benchmark")
     args = ap.parse_args(argv)
-    from integration.episode import BadInput, EpisodeSpec, belief_file, check_modes, quiet_drake
+    from integration.episode import BadInput, EpisodeSpec, belief_file, check_modes, inspects, quiet_drake
     from integration.run_task import parse_disturb
     quiet_drake()
     out = Path(args.out)
@@ -405,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
     if clash:
         print(f"error: benchmark seeds {sorted(clash)[:5]} are dataset seeds", file=sys.stderr)
         return 2
-    mode = mode_name(args.grounding, args.policy, args.replans, disturb, belief_file(spec) is not None, args.inspect,
+    mode = mode_name(args.grounding, args.policy, args.replans, disturb, belief_file(spec) is not None, inspects(spec),
                      not args.stop_on_belief)
     logs = args.logs or args.record_truth
     from common.files import atomic_write_text

@@ -54,7 +54,8 @@ class EpisodeSpec:
     belief: str | None = None                 # a fitted belief model (integration.belief; default: the committed
                                               # one with learned grounding, none with oracle; "none": each
                                               # reading stands alone)
-    inspect: bool = False                     # with a belief: inspect doubts that matter (integration.inspection)
+    inspect: bool | None = None               # with a belief: inspect doubts that matter (integration.inspection;
+                                              # default: wherever there is a belief; False: never)
 
 
 def parse_goal(text: str, objects: dict[str, str]) -> list[Literal]:
@@ -191,6 +192,11 @@ def belief_file(spec: EpisodeSpec) -> Path | None:
     return None if spec.belief == "none" else Path(spec.belief)
 
 
+def inspects(spec: EpisodeSpec) -> bool:
+    """Whether `spec`'s episodes inspect: as asked, else wherever they keep a belief."""
+    return (belief_file(spec) is not None) if spec.inspect is None else spec.inspect
+
+
 def belief_model(spec: EpisodeSpec):
     """The episode's `integration.belief.BeliefModel` (None without one); BadInput naming the file."""
     path = belief_file(spec)
@@ -286,7 +292,7 @@ def run_episode(spec: EpisodeSpec, config: LoopConfig = LoopConfig(), out: str |
     episode = Episode(world, task.name, task.goal(scene), task.objects(scene), make_grounder(spec, world),
                       make_executor(spec), config, references, spec.seed,
                       on_event=lambda e: [s(e) for s in sinks], belief=belief_model(spec),
-                      inspection=InspectionConfig() if spec.inspect else None)
+                      inspection=InspectionConfig() if inspects(spec) else None)
     episode.result.wall_seconds = time.perf_counter() - t0   # building and settling
     try:
         result = episode.run()

@@ -13,7 +13,8 @@ fit-range episodes whose logs hold each grounding's true atoms:
   [0, 1], and per predicate the share of evidence an atom naming an executed action's argument
   carries over it: each the value that maximises the log-likelihood of the truth under the
   belief replayed through each episode's readings and actions, on a grid of `--grid` steps
-  (the weights, then the shares, then the weights again).
+  (the weights, then the shares, then the weights again); then, the scene's held, the weights
+  of inspections' readings (`inspect/predicate:type`, over the episodes with inspections).
 
 Only episodes of the fit range are read (the range named in each episode's result file); a
 run of another range is refused (exit 2).
@@ -124,15 +125,18 @@ def key_of(atom: Atom, objects: dict[str, str], view: str = "scene") -> tuple[st
     return (f"{generic}:{objects[atom.args[-1]]}" if atom.args else generic), generic
 
 
-def sweep(eps: list[list[dict]], grid: np.ndarray, model_at, keys_of) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+def sweep(eps: list[list[dict]], grid: np.ndarray, model_at, keys_of,
+          view: str | None = None) -> tuple[dict[str, np.ndarray], dict[str, int]]:
     """Per key, the log-likelihood of the truth over every episode with the model `model_at(v)`
     for each grid value v (`keys_of(atom, objects)`: the keys an atom's log-likelihood counts
-    towards), and each key's readings."""
+    towards), and each key's readings (the groundings of `view`; None: every grounding)."""
     totals: dict[str, np.ndarray] = defaultdict(lambda: np.zeros(len(grid)))
     readings: dict[str, int] = defaultdict(int)
     for events in eps:
         objects = next(e["objects"] for e in events if e["event"] == "start")
-        n = sum(e["event"] == "grounding" for e in events)
+        n = sum(e["event"] == "grounding" and (view is None or e.get("view", "scene") == view) for e in events)
+        if view is not None and not n:
+            continue                                 # no reading of that view: nothing its weights change
         for j, v in enumerate(grid):
             atoms, ll = replay(events, model_at(float(v)))
             for a, x in zip(atoms, ll):
@@ -166,6 +170,13 @@ def fit(eps: list[list[dict]], grid: int = 21, min_atoms: int = 200) -> tuple[Be
                         lambda a, objects: (a.name,))
     carry = best(totals_c, {})
     weights, totals, readings = fit_weights(carry)
+    # inspections' readings: their own weights, with the scene's fitted ones held
+    totals_i, readings_i = sweep(eps, ws, lambda w: BeliefModel(**{**base.__dict__, "weights": weights, "carry": carry,
+                                                                  "default_weight": w}),
+                                 lambda a, objects: key_of(a, objects, "inspect"), view="inspect")
+    inspect = best(totals_i, readings_i, min_atoms)
+    weights = {**weights, **inspect}
+    totals, readings = {**totals, **totals_i}, {**readings, **readings_i}
     model = BeliefModel(**{**base.__dict__, "weights": weights, "carry": carry})
     report = {"episodes": len(eps), "executions": counts, "readings": dict(sorted(readings.items())),
               "log_likelihood": {k: {"best": round(float(t.max()), 3), "at_1": round(float(t[-1]), 3),

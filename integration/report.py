@@ -64,6 +64,7 @@ def spec_of(episode: dict, mode: str) -> dict | None:
         if "+belief" not in mode:          # a mode without a belief ran from scratch, whatever today's default
             spec["belief"] = "none"
         spec["see_goal"] = "+stop-on-belief" not in mode
+        spec["inspect"] = "+inspect" in mode   # likewise for inspection
         return spec
     m = re.fullmatch(r"(\w+)\+(\w+)(\+belief)?(\+inspect)?_replans(\d+)(?:_disturb(\d+))?", mode)
     if m is None or m.group(3):

@@ -65,9 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="fuse readings into a belief carried across the episode, with this fitted model "
                           "(integration.belief; default with learned grounding: integration/belief.json; none: "
                           "each reading stands alone, grounding from scratch)")
-    how.add_argument("--inspect", action="store_true",
-                     help="with a belief: move the wrist camera over doubted atoms that the next action or the goal "
-                          "needs, and ground again (integration.inspection)")
+    how.add_argument("--inspect", action=argparse.BooleanOptionalAction, default=None,
+                     help="move the wrist camera over a doubted atom that the next action or the goal needs, ground "
+                          "again, and come back (integration.inspection; default: wherever there is a belief)")
     how.add_argument("--replans", type=int, default=LoopConfig.replans, help=f"replanning budget (default {LoopConfig.replans})")
     how.add_argument("--disturb", metavar="after=K", help="after the K-th successful action, move a random "
                      "movable object to a free spot (or drop what is held)")

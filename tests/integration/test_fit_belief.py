@@ -41,6 +41,16 @@ def fit_run(tmp_path_factory):
         r = Episode(world, task.name, task.goal(scene), task.objects(scene), Blind(world, seed), ExpertExecutor(seed),
                     LoopConfig(replans=1, record_truth=True), seed=seed, on_event=log).run()
         log.close()
+        # each grounding followed by an inspection's reading of it that sees every atom right (`empty` too)
+        events = [json.loads(x) for x in (logs / "log.jsonl").read_text().splitlines()]
+        out = []
+        for e in events:
+            out.append(e)
+            if e["event"] == "grounding":
+                truth = set(e["truth"])
+                out.append({**e, "view": "inspect",
+                            "probabilities": {a: (0.999 if a in truth else 0.001) for a in e["probabilities"]}})
+        (logs / "log.jsonl").write_text("".join(json.dumps(e) + "\n" for e in out))
         result = run / "episodes" / "blind+expert_replans1" / task.name / f"{seed}.json"
         result.parent.mkdir(parents=True, exist_ok=True)
         result.write_text(json.dumps({**r.to_dict(), "range": "fit"}))
@@ -51,6 +61,7 @@ def test_an_uninformative_predicate_gets_a_low_weight_and_the_rest_a_high_one(fi
     assert fit_main([str(fit_run), "--out", str(tmp_path / "belief.json"), "--grid", "11", "--min-atoms", "10"]) == 0
     model = BeliefModel.load(tmp_path / "belief.json")
     assert model.weights["scene/empty"] <= 0.2
+    assert model.weights["inspect/empty"] >= 0.6          # an inspection's reading of it, fitted on its own
     assert model.weights["scene/holding"] >= 0.6 and model.weights["scene/left"] >= 0.6
     assert model.carry["left"] < 1.0          # a lifted object's spatial relations change without an effect
     assert 0.5 < model.effects_done["pick"] <= 1.0 and "lift" in model.effects_done

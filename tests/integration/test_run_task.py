@@ -195,3 +195,13 @@ def test_learned_grounding_fuses_with_the_committed_belief_unless_told_none():
     assert mode_name("learned", "learned", 3, None, belief_file(learned) is not None) == "learned+learned+belief_replans3"
     assert mode_name("learned", "learned", 3, None, True, see_goal=False) == "learned+learned+belief+stop-on-belief_replans3"
     assert mode_name("learned", "learned", 3, None, False, see_goal=False) == "learned+learned_replans3"
+
+
+def test_inspection_is_on_wherever_there_is_a_belief_unless_told_not():
+    from integration.episode import BadInput, EpisodeSpec, check_modes, inspects
+    assert inspects(EpisodeSpec(grounding="learned", policy="learned"))
+    assert not inspects(EpisodeSpec(grounding="learned", inspect=False))
+    assert not inspects(EpisodeSpec(grounding="learned", belief="none"))      # nothing doubted: no look
+    assert not inspects(EpisodeSpec(grounding="oracle"))
+    with pytest.raises(BadInput, match="needs a belief"):
+        check_modes(EpisodeSpec(grounding="learned", belief="none", inspect=True))
