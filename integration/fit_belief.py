@@ -106,13 +106,17 @@ def replay(events: list[dict], model: BeliefModel) -> tuple[list[Atom], np.ndarr
     objects = next(e["objects"] for e in events if e["event"] == "start")
     belief = Belief(objects, model)
     ll = np.zeros(len(belief.atoms))
-    for e in events:
+    for i, e in enumerate(events):
         if e["event"] == "outcome":
             belief.predict(Action.parse(e["action"]), bool(e["completed"]))
         elif e["event"] == "grounding":
             unread = set(e.get("unread", ()))          # as the loop fuses it (integration.loop.Episode.ground)
-            belief.update({Atom.parse(a): p for a, p in e["probabilities"].items() if a not in unread},
-                          e.get("view", "scene"), e.get("unseen", ()))
+            readings = {Atom.parse(a): p for a, p in e["probabilities"].items() if a not in unread}
+            if e.get("view") == "inspect":             # an inspection reads the atoms of what it looked at
+                looked = next((set(x["objects"]) for x in events[i + 1:] if x["event"] == "inspection"), None)
+                if looked is not None:
+                    readings = {a: p for a, p in readings.items() if looked & set(a.args)}
+            belief.update(readings, e.get("view", "scene"), e.get("unseen", ()))
             true = set(e["truth"])
             truth = np.array([str(a) in true for a in belief.atoms])
             ll += np.where(truth, np.log(belief.p), np.log1p(-belief.p))

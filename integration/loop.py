@@ -148,10 +148,10 @@ class Episode:
             from integration.inspection import Inspector
             self.inspector = Inspector(world, inspection, seed)
         self._inspected = 0                  # inspections since the last decision
-        self._reading: tuple[str, frozenset[Atom], frozenset[str], frozenset[Atom]] = (
-            "scene", frozenset(), frozenset(), frozenset())
-        # the latest reading's view, atoms, the objects its cameras did not find (their atoms: not read),
-        # and the atoms it could not read (a cup's `empty` where no camera sees its floor)
+        self._readings: dict[str, tuple[frozenset[Atom], frozenset[str], frozenset[Atom], frozenset[Atom] | None]] = {}
+        # per view, the latest reading since the last scene one: its atoms, the objects its cameras did not find
+        # (their atoms: not read), the atoms it could not read (a cup's `empty` where no camera sees its floor),
+        # and the atoms it was about (an inspection's: those naming what it looked at; None: every atom)
 
     # --- events --------------------------------------------------------------------------------
     def emit(self, event: str, **data) -> None:
@@ -160,16 +160,23 @@ class Episode:
             listener(e)
 
     # --- the parts -----------------------------------------------------------------------------
-    def ground(self, view: str = "scene") -> frozenset[Atom]:
-        """Read the world (`view`: "scene", or "inspect" after an inspection's move) into the state."""
+    def ground(self, view: str = "scene", about: Sequence[str] | None = None) -> frozenset[Atom]:
+        """Read the world (`view`: "scene", or "inspect" after an inspection's move, which reads only the atoms
+        naming one of the objects it looked at, `about`) into the state."""
         t = time.perf_counter()
         obs = self.world.observe() if self.grounder.needs_observation else None
         probs = self.grounder.ground(obs, self.objects, self.references)
+        read = None
+        if about is not None:
+            read = frozenset(a for a in probs if set(a.args) & set(about))
+            probs = {a: p for a, p in probs.items() if a in read}
         extra = {}
         seen = frozenset(a for a, p in probs.items() if p >= self.config.threshold)
         unseen = frozenset(getattr(self.grounder, "unseen", ()))
         unread = frozenset(getattr(self.grounder, "unread", ()))
-        self._reading = (view, seen, unseen, unread)
+        if view == "scene":
+            self._readings = {}
+        self._readings[view] = (seen, unseen, unread, read)
         if self.belief is None:
             state = seen
         else:
@@ -243,7 +250,7 @@ class Episode:
             back = False
             if moved:
                 self.result.inspections += 1
-                self._state = self.ground("inspect")
+                self._state = self.ground("inspect", names)
                 looked = True
                 back, more = self.inspector.back()
                 seconds += more
@@ -282,13 +289,24 @@ class Episode:
         return None, state
 
     def unconfirmed(self) -> dict[Atom, bool]:
-        """The goal literals the latest reading sees the other way (atom -> the reading's value);
-        always empty without a belief, where the reading is the state."""
+        """The goal literals the latest readings see the other way (atom -> the reading's value): each literal
+        by the most reliable view (fitted weight) whose reading since the last scene one read it; always empty
+        without a belief, where the reading is the state."""
         if self.belief is None or not self.config.see_goal:
             return {}
-        view, seen, unseen, unread = self._reading
-        return {g.atom: g.atom in seen for g in self.goal
-                if not g.holds(seen) and g.atom not in unread and self.belief.visible(g.atom, view, unseen)}
+        out = {}
+        for g in self.goal:
+            best = None                          # (weight, atoms) of the most reliable view that read it
+            for view, (seen, unseen, unread, read) in self._readings.items():
+                if (read is not None and g.atom not in read) or g.atom in unread \
+                        or not self.belief.visible(g.atom, view, unseen):
+                    continue
+                w = self.belief.model.weight(view, g.atom.name, self.belief.objects[g.atom.args[-1]] if g.atom.args else None)
+                if best is None or w > best[0]:
+                    best = (w, seen)
+            if best is not None and not g.holds(best[1]):
+                out[g.atom] = g.atom in best[1]
+        return out
 
     def _predict(self, state: frozenset[Atom], plan: Sequence[Action]) -> frozenset[tuple] | None:
         """The state after `plan` from `state` (tuples), or None when some step is not applicable."""

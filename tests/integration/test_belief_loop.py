@@ -129,6 +129,7 @@ def test_an_inspection_moves_the_wrist_camera_over_the_doubt_and_changes_the_bel
         state = ep.ground()
         plan, state = ep.plan_or_repair(state)
         before = ep.belief.probability(Atom("empty", cups[1]))
+        others = {a: p for a, p in ep.belief.probabilities().items() if cups[1] not in a.args}
         hand = world.ee_pose().translation()
         if weight == 0.0:                           # a look that cannot tell is not made
             assert not ep.inspect(plan[0]) and ep.result.inspections == 0
@@ -146,6 +147,7 @@ def test_an_inspection_moves_the_wrist_camera_over_the_doubt_and_changes_the_bel
         q = 0.9 if Atom("empty", cups[1]) in grounder_truth(world) else 0.1
         expected = sigmoid(logit(before) + weight * (logit(q) - logit(0.5)))
         assert ep.belief.probability(Atom("empty", cups[1])) == pytest.approx(expected, abs=1e-9)
+        assert all(ep.belief.probability(a) == p for a, p in others.items())   # what it did not look at: kept
         inspection = next(e for e in events if e["event"] == "inspection")
         assert inspection["moved"] and inspection["back"] and cups[1] in inspection["objects"]
         assert not ep.inspect(plan[0])                                                 # one per decision
