@@ -62,6 +62,7 @@ class Inspector:
         self.world, self.config = world, config
         self.planner = MotionPlanner(world, seed=seed, perception=PerceptionConfig())
         self._X_GC: np.ndarray | None = None
+        self._before: tuple[np.ndarray, np.ndarray] | None = None   # the arm before the last look (q, X_WE)
 
     def wrist_in_hand(self) -> np.ndarray:
         """The wrist camera's pose in the grasp frame (4, 4): its calibration X_WC beside the hand's
@@ -126,7 +127,7 @@ class Inspector:
         from sim.keypoint import Keypoint
         from sim.motion import MotionFailure
         t = time.perf_counter()
-        if getattr(self, "_before", None) is None:
+        if self._before is None:
             return False, 0.0
         (q, X), self._before = self._before, None
         try:
