@@ -24,7 +24,7 @@ from grounding.atoms import atom_rows
 from grounding.consistency import DEFAULT_RULES, arrays, atoms_of, consistent
 from grounding.inputs import from_observation
 from grounding.contents import ContentsConfig, read_contents
-from grounding.refine import RefineConfig, refine_parts
+from grounding.refine import RefineConfig, observation_points, refine_parts
 from planner import Atom
 
 
@@ -96,11 +96,8 @@ class LearnedGrounder:
         return out, parts
 
     def points(self, observation) -> tuple[np.ndarray, np.ndarray]:
-        """The model's cameras' world points and colours at their own resolution (`sim.cameras.scene_points`),
-        each camera's depth lifted with its own calibration."""
-        from sim.cameras import scene_points
-        cams = [observation.cameras[c] for c in self.model.config.cameras]
-        return scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams], [c.X_WC for c in cams])
+        """The model's cameras' world points and colours (`grounding.refine.observation_points`)."""
+        return observation_points(observation, self.model.config.cameras)
 
     def refined(self, observation, names: Sequence[str], references: Mapping[str, np.ndarray],
                 located: np.ndarray, types: Sequence[str] | None = None, points=None):

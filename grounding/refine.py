@@ -399,13 +399,18 @@ def refine_centres(points: np.ndarray, colours: np.ndarray, references: np.ndarr
     return parts.centres, ~np.isnan(parts.extents[:, 0, 0])
 
 
+def observation_points(observation, cameras) -> tuple[np.ndarray, np.ndarray]:
+    """`scene_points` of a live `sim.cameras.Observation`'s `cameras` at their own resolution, each camera's
+    depth lifted with its own calibration."""
+    cams = [observation.cameras[c] for c in cameras]
+    return scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams], [c.X_WC for c in cams])
+
+
 def refine_observation(observation, cameras, references: np.ndarray, located: np.ndarray,
                        config: RefineConfig = RefineConfig(), types=None) -> Parts:
     """`refine_parts` of `located` (n, 3) from a live `sim.cameras.Observation`'s `cameras` at their own
     resolution; `references` (n, R, R, 3) and `types` (or None) in the same order."""
-    cams = [observation.cameras[c] for c in cameras]
-    points, colours = scene_points([c.rgb for c in cams], [c.depth for c in cams], [c.K for c in cams],
-                                   [c.X_WC for c in cams])
+    points, colours = observation_points(observation, cameras)
     return refine_parts(points, colours, np.asarray(references, np.uint8), located, config, types)
 
 
